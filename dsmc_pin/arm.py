@@ -1,0 +1,563 @@
+"""The arm: a Pinocchio model and data, and every dynamics quantity controllers need.
+
+The plant is the paper's eq. (1)–(2)
+
+    M(q) q̈ + C(q, q̇) q̇ + G(q) + F(q̇) = τ,        τ = u_f + u_d,
+
+and eq. (3) writes it as q̈ = f(x) + g(x) τ with f = -M⁻¹(C q̇ + G + F), g = M⁻¹.
+Pinocchio supplies M (CRBA), h = C q̇ + G (RNEA / ``nonLinearEffects``), G
+(``computeGeneralizedGravity``), q̈ (ABA), M⁻¹ (``computeMinverse``) and the ABA
+derivatives.  Friction F is added explicitly because Pinocchio's ABA and RNEA ignore
+``model.friction`` and ``model.damping``.
+
+An :class:`Arm` is built from a URDF, from the bundled paper arm (:meth:`Arm.paper`),
+or from an example-robot-data robot by name (:meth:`Arm.from_example_robot_data`), with
+optional locked joints and gravity vector.  It can be rebuilt anywhere from its
+:attr:`Arm.source` (that is how it travels to Dask workers).
+
+Two families of methods:
+
+* single-state methods (``mass_matrix(q)`` ...) validate their inputs and are the
+  public API;
+* batched methods (``rnea_batch(Q, V, A)`` ...) take arrays of shape (B, n), run
+  Pinocchio's OpenMP ``rneaInParallel`` / ``abaInParallel`` on all cores for large
+  batches, and trust their inputs (the simulator validates once at its boundary).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import DimensionError, ModelError, ModelFileError, UnknownNameError
+from .friction import JointFriction
+from .urdf import paper_urdf_path, validate_urdf
+
+__all__ = ["Arm", "ArmSource", "PAPER_GRAVITY", "example_robot_names"]
+
+#: The paper's gravitational acceleration (Section 4), m/s², along -z of the world.
+PAPER_GRAVITY = np.array([0.0, 0.0, -9.8])
+
+
+# Batches at least this large use Pinocchio's OpenMP routines; smaller ones a loop.
+_PARALLEL_MIN_BATCH = 8
+
+
+@dataclass(frozen=True)
+class ArmSource:
+    """How to rebuild an arm: enough to pickle it, store it in a result, or ship it.
+
+    ``kind`` is ``"paper"``, ``"urdf"`` or ``"example-robot-data"``; ``name`` the URDF
+    path or the robot name; ``locked_joints`` the locked joint names with their
+    values; ``gravity`` the world gravity (m/s²); ``mass_scale`` per-body factors
+    applied after loading (model-mismatch studies); ``friction`` the viscous and
+    Coulomb coefficients.
+    """
+
+    kind: str
+    name: str = ""
+    package_dirs: tuple[str, ...] = ()
+    locked_joints: tuple[tuple[str, float], ...] = ()
+    gravity: tuple[float, float, float] | None = None
+    mass_scale: tuple[float, ...] | None = None
+    friction: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "package_dirs": list(self.package_dirs),
+            "locked_joints": {k: v for k, v in self.locked_joints},
+            "gravity": None if self.gravity is None else list(self.gravity),
+            "mass_scale": None if self.mass_scale is None else list(self.mass_scale),
+            "friction": None if self.friction is None else [list(self.friction[0]), list(self.friction[1]), self.friction[2]],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "ArmSource":
+        fr = d.get("friction")
+        return cls(
+            kind=d["kind"],
+            name=d.get("name", ""),
+            package_dirs=tuple(d.get("package_dirs", ())),
+            locked_joints=tuple((str(k), float(v)) for k, v in dict(d.get("locked_joints", {})).items()),
+            gravity=None if d.get("gravity") is None else tuple(float(x) for x in d["gravity"]),
+            mass_scale=None if d.get("mass_scale") is None else tuple(float(x) for x in d["mass_scale"]),
+            friction=None if fr is None else (tuple(fr[0]), tuple(fr[1]), float(fr[2])),
+        )
+
+
+def example_robot_names() -> list[str]:
+    """Names accepted by :meth:`Arm.from_example_robot_data`."""
+    from example_robot_data.robots_loader import ROBOTS
+
+    return sorted(ROBOTS)
+
+
+class Arm:
+    """A fixed-base serial (or tree) arm with n scalar joints, dynamics by Pinocchio.
+
+    Do not call the constructor directly; use :meth:`from_urdf`, :meth:`paper`,
+    :meth:`from_example_robot_data` or :meth:`from_source`.
+
+    Attributes
+    ----------
+    model, data : pinocchio.Model, pinocchio.Data
+    visual_model, collision_model : pinocchio.GeometryModel or None
+        Geometry for viewers (reduced along with the model when joints are locked).
+    n : int
+        Number of joints (nq == nv).
+    joint_names : list[str]
+    friction : JointFriction
+    source : ArmSource
+    urdf_path : pathlib.Path or None
+    ee_frame : str
+        Frame used as the end effector (the last body frame unless set).
+    """
+
+    def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
+                 urdf_path: Path | None, package_dirs: Sequence[str] = (),
+                 friction: JointFriction | None = None, ee_frame: str | None = None):
+        self.model = model
+        self.visual_model = visual_model
+        self.collision_model = collision_model
+        self.source = source
+        self.urdf_path = urdf_path
+        self.package_dirs = tuple(str(p) for p in package_dirs)
+        self._check_model()
+        self.n = model.nv
+        self.joint_names = [model.names[j] for j in range(1, model.njoints)]
+        self.friction = friction if friction is not None else JointFriction.none(self.n)
+        if self.friction.n != self.n:
+            raise DimensionError(f"friction has {self.friction.n} joints, the arm has {self.n}")
+        self.data = model.createData()
+        self.ee_frame = ee_frame or self._default_ee_frame()
+        self._ee_id = model.getFrameId(self.ee_frame)
+        self._pool = None
+        self._pool_threads = 0
+        self.geometry_error: str | None = None
+        self._check_mass_matrix()
+
+    # ------------------------------------------------------------------ builders
+    @classmethod
+    def paper(cls, *, gravity: Sequence[float] | None = None,
+              friction: JointFriction | None = None) -> "Arm":
+        """The paper's two-link arm (``urdf/two_link.urdf``), g = 9.8 m/s² by default."""
+        arm = cls._from_urdf_file(paper_urdf_path(), (), None,
+                                  PAPER_GRAVITY if gravity is None else gravity, friction, kind="paper")
+        return arm
+
+    @classmethod
+    def from_urdf(cls, path: str | os.PathLike, *, package_dirs: Sequence[str] = (),
+                  locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+                  gravity: Sequence[float] | None = None,
+                  friction: JointFriction | None = None, ee_frame: str | None = None) -> "Arm":
+        """Load an arm from a URDF file.
+
+        Parameters
+        ----------
+        path : URDF file.
+        package_dirs : folders that ``package://`` mesh paths are resolved against.
+        locked_joints : joint names to lock at 0, or ``{name: value}``.
+        gravity : world gravity vector, shape (3,), m/s²; Pinocchio's (0, 0, -9.81) if None.
+        friction : joint friction, zero if None.
+        """
+        return cls._from_urdf_file(Path(path), package_dirs, locked_joints, gravity, friction,
+                                   kind="urdf", ee_frame=ee_frame)
+
+    @classmethod
+    def from_example_robot_data(cls, name: str, *,
+                                locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+                                gravity: Sequence[float] | None = None,
+                                friction: JointFriction | None = None,
+                                ee_frame: str | None = None) -> "Arm":
+        """Load an example-robot-data robot by name (``"ur5"``, ``"panda"``, ...).
+
+        Joints listed in ``locked_joints`` without a value are locked at the robot's
+        reference posture (e.g. the Panda's fingers).
+        """
+        from example_robot_data.robots_loader import ROBOTS
+
+        if name not in ROBOTS:
+            raise UnknownNameError(f"unknown example-robot-data robot {name!r}; known robots: {sorted(ROBOTS)}")
+        loader = ROBOTS[name]()
+        if getattr(loader, "free_flyer", False):
+            raise ModelError(f"example-robot-data robot {name!r} has a floating base; dsmc-pin controls fixed-base arms")
+        urdf_path = Path(loader.df_path)
+        # Meshes are referenced as package://example-robot-data/robots/...: the package
+        # directory is the folder that holds "example-robot-data".
+        mp = Path(loader.model_path).resolve()
+        pkg = [str(mp), str(mp.parent), str(mp.parent.parent)]
+        ref = np.asarray(loader.robot.q0, dtype=float) if getattr(loader.robot, "q0", None) is not None else None
+        locked = _locked_with_reference(loader.robot.model, locked_joints, ref)
+        return cls._from_urdf_file(urdf_path, pkg, locked, gravity, friction,
+                                   kind="example-robot-data", name=name, ee_frame=ee_frame)
+
+    @classmethod
+    def from_source(cls, source: ArmSource | Mapping) -> "Arm":
+        """Rebuild an arm from :attr:`source` (or its ``to_dict()``)."""
+        if not isinstance(source, ArmSource):
+            source = ArmSource.from_dict(source)
+        friction = None
+        if source.friction is not None:
+            friction = JointFriction(np.array(source.friction[0]), np.array(source.friction[1]), source.friction[2])
+        locked = dict(source.locked_joints) or None
+        if source.kind == "paper":
+            arm = cls.paper(gravity=source.gravity, friction=friction)
+        elif source.kind == "urdf":
+            arm = cls.from_urdf(source.name, package_dirs=source.package_dirs, locked_joints=locked,
+                                gravity=source.gravity, friction=friction)
+        elif source.kind == "example-robot-data":
+            arm = cls.from_example_robot_data(source.name, locked_joints=locked, gravity=source.gravity,
+                                              friction=friction)
+        else:
+            raise UnknownNameError(f"unknown arm source kind {source.kind!r}; "
+                                   "valid kinds: ['paper', 'urdf', 'example-robot-data']")
+        if source.mass_scale is not None:
+            arm = arm.with_scaled_masses(source.mass_scale)
+        return arm
+
+    @classmethod
+    def _from_urdf_file(cls, path: Path, package_dirs, locked_joints, gravity, friction, *,
+                        kind: str, name: str | None = None, ee_frame: str | None = None) -> "Arm":
+        path = validate_urdf(path)
+        pkg = [str(p) for p in package_dirs]
+        for p in pkg:
+            if not Path(p).is_dir():
+                raise ModelFileError(f"package directory not found: {p!r}")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with C++ text
+            raise ModelError(f"Pinocchio could not build a model from {str(path)!r}: {exc}") from None
+        visual = collision = None
+        geometry_error = None
+        try:
+            visual = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, package_dirs=pkg)
+            collision = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION, package_dirs=pkg)
+        except Exception as exc:
+            # Geometry is only for viewers; a URDF whose meshes cannot be found still
+            # has valid dynamics.  Viewers report `geometry_error` themselves.
+            visual = collision = None
+            geometry_error = f"{type(exc).__name__}: {exc}"
+        locked = _normalise_locked(model, locked_joints)
+        if locked:
+            q_ref = pin.neutral(model)
+            ids = []
+            for jname, value in locked:
+                jid = model.getJointId(jname)
+                q_ref[model.joints[jid].idx_q] = value
+                ids.append(jid)
+            if visual is not None:
+                model_r, (visual, collision) = pin.buildReducedModel(model, [visual, collision], ids, q_ref)
+            else:
+                model_r = pin.buildReducedModel(model, ids, q_ref)
+            model = model_r
+        g = _gravity_vector(gravity)
+        if g is not None:
+            model.gravity.linear = g
+        fr = friction
+        src = ArmSource(
+            kind=kind,
+            name=name if name is not None else ("" if kind == "paper" else str(path)),
+            package_dirs=tuple(pkg) if kind == "urdf" else (),
+            locked_joints=tuple(locked),
+            gravity=None if gravity is None else tuple(float(x) for x in g),
+            friction=None if fr is None else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity),
+        )
+        arm = cls(model, visual, collision, source=src, urdf_path=path, package_dirs=pkg,
+                  friction=friction, ee_frame=ee_frame)
+        arm.geometry_error = geometry_error
+        return arm
+
+    def __reduce__(self):
+        return (Arm.from_source, (self.source,))
+
+    def with_scaled_masses(self, scale: float | Sequence[float]) -> "Arm":
+        """A copy whose moving bodies have mass and rotational inertia times ``scale``.
+
+        ``scale`` is one factor or one per joint (body j is the one joint j moves).
+        The COM of each body is kept.  Used for model mismatch: the controller's arm
+        can differ from the plant's.  (:func:`dsmc_pin.urdf.write_scaled_urdf` writes
+        the same perturbation as a URDF file.)
+        """
+        s = np.broadcast_to(np.asarray(scale, dtype=float), (self.n,)).copy() if np.ndim(scale) == 0 \
+            else np.asarray(scale, dtype=float)
+        if s.shape != (self.n,):
+            raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
+        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+            raise ModelError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
+        model = pin.Model(self.model)
+        for j in range(1, model.njoints):
+            inert = model.inertias[j]
+            model.inertias[j] = pin.Inertia(inert.mass * s[j - 1], inert.lever.copy(), inert.inertia * s[j - 1])
+        prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
+        src = ArmSource(**{**self.source.__dict__, "mass_scale": tuple((prev * s).tolist())})
+        arm = Arm(model, self.visual_model, self.collision_model, source=src, urdf_path=self.urdf_path,
+                  package_dirs=self.package_dirs, friction=self.friction, ee_frame=self.ee_frame)
+        arm.geometry_error = self.geometry_error
+        return arm
+
+    def with_friction(self, friction: JointFriction) -> "Arm":
+        """A copy with another friction model."""
+        src = ArmSource(**{**self.source.__dict__, "friction": (
+            tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity)})
+        arm = Arm(pin.Model(self.model), self.visual_model, self.collision_model, source=src,
+                  urdf_path=self.urdf_path, package_dirs=self.package_dirs, friction=friction,
+                  ee_frame=self.ee_frame)
+        arm.geometry_error = self.geometry_error
+        return arm
+
+    # ------------------------------------------------------------------ checks
+    def _check_model(self) -> None:
+        m = self.model
+        if m.njoints <= 1:
+            raise ModelError("the model has no joints to control")
+        bad = []
+        for j in range(1, m.njoints):
+            jm = m.joints[j]
+            kind = jm.shortname()
+            # The controllers treat q and q̇ as vectors of one size: one real number
+            # per joint.  That excludes continuous (cos, sin), spherical, planar,
+            # free-flyer and composite joints.
+            if jm.nq != 1 or jm.nv != 1:
+                bad.append(f"{m.names[j]} ({kind}, nq={jm.nq}, nv={jm.nv})")
+        if bad:
+            raise ModelError(
+                "joints the controllers cannot handle: " + ", ".join(bad) +
+                ". Controllers need scalar joints (revolute or prismatic, nq = nv = 1): "
+                "continuous joints use a (cos, sin) configuration and floating or spherical "
+                "joints are not actuated arms. Lock them (locked_joints=...) or use a "
+                "URDF with limited revolute joints."
+            )
+        for j in range(1, m.njoints):
+            mass = m.inertias[j].mass
+            if not np.isfinite(mass) or mass <= 0:
+                raise ModelError(
+                    f"the body moved by joint {m.names[j]!r} has mass {mass!r} (a link without "
+                    "<inertial>?); every moving body needs a mass > 0"
+                )
+
+    def _check_mass_matrix(self) -> None:
+        q = np.clip(pin.neutral(self.model), self.model.lowerPositionLimit, self.model.upperPositionLimit)
+        M = self.mass_matrix(q)
+        try:
+            np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            raise ModelError(
+                f"the mass matrix at q = {q.tolist()} is not positive definite (eigenvalues "
+                f"{np.linalg.eigvalsh(M).tolist()}): some joint moves a body with no inertia about its axis"
+            ) from None
+
+    def _default_ee_frame(self) -> str:
+        for f in reversed(self.model.frames):
+            if f.type == pin.FrameType.BODY:
+                return f.name
+        return self.model.frames[len(self.model.frames) - 1].name
+
+    def _vec(self, name: str, x) -> np.ndarray:
+        a = np.asarray(x, dtype=float)
+        if a.shape != (self.n,):
+            raise DimensionError(f"{name} must have shape ({self.n},) for this {self.n}-joint arm, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise DimensionError(f"{name} must be finite, got {a.tolist()}")
+        return a
+
+    # ------------------------------------------------------------------ info
+    @property
+    def name(self) -> str:
+        if self.source.kind == "paper":
+            return "paper-two-link"
+        return self.source.name if self.source.kind == "example-robot-data" else Path(self.source.name).stem
+
+    @property
+    def gravity(self) -> np.ndarray:
+        return np.array(self.model.gravity.linear)
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        return np.array(self.model.lowerPositionLimit)
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return np.array(self.model.upperPositionLimit)
+
+    @property
+    def effort_limits(self) -> np.ndarray:
+        return np.array(self.model.effortLimit)
+
+    def joint_index(self, joint: int | str) -> int:
+        """Index (0..n-1) of a joint given by index or name; errors list the valid ones."""
+        if isinstance(joint, (int, np.integer)) and not isinstance(joint, bool):
+            if 0 <= int(joint) < self.n:
+                return int(joint)
+            raise UnknownNameError(f"joint index {joint} out of range; this arm has joints 0..{self.n - 1} "
+                                   f"({self.joint_names})")
+        if isinstance(joint, str) and joint in self.joint_names:
+            return self.joint_names.index(joint)
+        raise UnknownNameError(f"unknown joint {joint!r}; valid joints: {self.joint_names} or 0..{self.n - 1}")
+
+    def __repr__(self) -> str:
+        return f"Arm({self.name!r}, n={self.n}, joints={self.joint_names}, gravity={self.gravity.tolist()})"
+
+    # ------------------------------------------------------------------ dynamics (single state)
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(q) by CRBA (symmetrised: Pinocchio fills the upper triangle). Eq. (1)."""
+        q = self._vec("q", q)
+        M = pin.crba(self.model, self.data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def inverse_mass_matrix(self, q) -> np.ndarray:
+        """M(q)⁻¹ = g(x) of eq. (3), by Pinocchio's ``computeMinverse``."""
+        q = self._vec("q", q)
+        Mi = pin.computeMinverse(self.model, self.data, q)
+        return np.triu(Mi) + np.triu(Mi, 1).T
+
+    def bias(self, q, v) -> np.ndarray:
+        """h(q, q̇) = C(q, q̇) q̇ + G(q) (``nonLinearEffects``), without friction."""
+        return pin.nonLinearEffects(self.model, self.data, self._vec("q", q), self._vec("v", v)).copy()
+
+    def gravity_torque(self, q) -> np.ndarray:
+        """G(q) of eq. (1)."""
+        return pin.computeGeneralizedGravity(self.model, self.data, self._vec("q", q)).copy()
+
+    def coriolis_matrix(self, q, v) -> np.ndarray:
+        """C(q, q̇) (Pinocchio's choice, for which Ṁ − 2C is skew-symmetric)."""
+        return pin.computeCoriolisMatrix(self.model, self.data, self._vec("q", q), self._vec("v", v)).copy()
+
+    def friction_torque(self, v) -> np.ndarray:
+        """F(q̇) of eq. (1)."""
+        return self.friction.torque(self._vec("v", v))
+
+    def inverse_dynamics(self, q, v, a) -> np.ndarray:
+        """τ = M q̈ + C q̇ + G + F (RNEA plus friction)."""
+        q, v, a = self._vec("q", q), self._vec("v", v), self._vec("a", a)
+        return pin.rnea(self.model, self.data, q, v, a) + self.friction.torque(v)
+
+    def forward_dynamics(self, q, v, tau) -> np.ndarray:
+        """q̈ = M⁻¹(τ − C q̇ − G − F) by ABA (friction moved to the torque side)."""
+        q, v, tau = self._vec("q", q), self._vec("v", v), self._vec("tau", tau)
+        return pin.aba(self.model, self.data, q, v, tau - self.friction.torque(v)).copy()
+
+    def forward_dynamics_derivatives(self, q, v, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(∂q̈/∂q, ∂q̈/∂q̇, ∂q̈/∂τ = M⁻¹) by ``computeABADerivatives``, friction included."""
+        q, v, tau = self._vec("q", q), self._vec("v", v), self._vec("tau", tau)
+        dq, dv, dtau = pin.computeABADerivatives(self.model, self.data, q, v, tau - self.friction.torque(v))
+        dq, dv = np.array(dq), np.array(dv)
+        dtau = np.triu(dtau) + np.triu(dtau, 1).T
+        if not self.friction.is_zero:
+            dv = dv - dtau * self.friction.dtorque_dv(v)[None, :]
+        return dq, dv, dtau
+
+    def f(self, q, v) -> np.ndarray:
+        """f(x) = −M⁻¹(q) [C(q, q̇) q̇ + G(q) + F(q̇)], eq. (3): the drift (ABA with τ = 0)."""
+        q, v = self._vec("q", q), self._vec("v", v)
+        return pin.aba(self.model, self.data, q, v, -self.friction.torque(v)).copy()
+
+    def g(self, q) -> np.ndarray:
+        """g(x) = M⁻¹(q), eq. (3)."""
+        return self.inverse_mass_matrix(q)
+
+    def end_effector_position(self, q) -> np.ndarray:
+        """World position (m) of :attr:`ee_frame` at configuration q."""
+        pin.framesForwardKinematics(self.model, self.data, self._vec("q", q))
+        return self.data.oMf[self._ee_id].translation.copy()
+
+    # ------------------------------------------------------------------ dynamics (batched, unchecked)
+    def _ensure_pool(self, threads: int) -> None:
+        if self._pool is None or self._pool_threads != threads:
+            self._pool = pin.ModelPool(self.model, threads)
+            self._pool_threads = threads
+
+    @staticmethod
+    def default_threads() -> int:
+        """Threads for batched dynamics: ``DSMC_PIN_THREADS`` or all cores."""
+        env = os.environ.get("DSMC_PIN_THREADS")
+        return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+
+    def rnea_batch(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """τ = M q̈ + h + F for B states at once; inputs and output of shape (B, n)."""
+        B = Q.shape[0]
+        if B >= _PARALLEL_MIN_BATCH:
+            t = threads or self.default_threads()
+            self._ensure_pool(t)
+            out = np.empty((self.n, B), order="F")
+            pin.rneaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
+                               np.asfortranarray(A.T), out)
+            tau = out.T
+        else:
+            tau = np.empty((B, self.n))
+            m, d = self.model, self.data
+            for i in range(B):
+                tau[i] = pin.rnea(m, d, Q[i], V[i], A[i])
+        if not self.friction.is_zero:
+            tau = tau + self.friction.torque(V)
+        return tau
+
+    def aba_batch(self, Q: np.ndarray, V: np.ndarray, TAU: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """q̈ = ABA(q, q̇, τ − F) for B states at once; inputs and output of shape (B, n)."""
+        if not self.friction.is_zero:
+            TAU = TAU - self.friction.torque(V)
+        B = Q.shape[0]
+        if B >= _PARALLEL_MIN_BATCH:
+            t = threads or self.default_threads()
+            self._ensure_pool(t)
+            out = np.empty((self.n, B), order="F")
+            pin.abaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
+                              np.asfortranarray(TAU.T), out)
+            return out.T
+        acc = np.empty((B, self.n))
+        m, d = self.model, self.data
+        for i in range(B):
+            acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i])
+        return acc
+
+
+def _gravity_vector(gravity) -> np.ndarray | None:
+    if gravity is None:
+        return None
+    g = np.asarray(gravity, dtype=float)
+    if g.shape != (3,):
+        raise DimensionError(f"gravity must be a 3-vector in m/s² (e.g. [0, 0, -9.8]), got shape {g.shape}")
+    if not np.all(np.isfinite(g)):
+        raise DimensionError(f"gravity must be finite, got {g.tolist()}")
+    return g
+
+
+def _normalise_locked(model, locked) -> list[tuple[str, float]]:
+    if not locked:
+        return []
+    items = list(locked.items()) if isinstance(locked, Mapping) else [(name, 0.0) for name in locked]
+    valid = [model.names[j] for j in range(1, model.njoints)]
+    out = []
+    for name, value in items:
+        if name not in valid:
+            raise UnknownNameError(f"cannot lock unknown joint {name!r}; joints of this model: {valid}")
+        if not np.isfinite(value):
+            raise ModelError(f"locked joint {name!r} value must be finite, got {value!r}")
+        jm = model.joints[model.getJointId(name)]
+        if jm.nq != 1:
+            raise ModelError(f"joint {name!r} has nq={jm.nq}; only scalar joints can be locked at a value")
+        out.append((str(name), float(value)))
+    return out
+
+
+def _locked_with_reference(model, locked, q_ref) -> dict[str, float] | None:
+    """Fill in reference-posture values for locked joints given by name only."""
+    if not locked:
+        return None
+    if isinstance(locked, Mapping):
+        return dict(locked)
+    valid = [model.names[j] for j in range(1, model.njoints)]
+    out = []
+    for name in locked:
+        if name not in valid:
+            raise UnknownNameError(f"cannot lock unknown joint {name!r}; joints of this model: {valid}")
+        jid = model.getJointId(name)
+        value = float(q_ref[model.joints[jid].idx_q]) if q_ref is not None else 0.0
+        out.append((name, value))
+    return dict(out)
