@@ -34,7 +34,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .errors import DimensionError, ModelError, ModelFileError, UnknownNameError
+from .errors import DimensionError, ModelError, ModelFileError, ParameterError, UnknownNameError
 from .friction import JointFriction
 from .urdf import paper_urdf_path, validate_urdf
 
@@ -56,7 +56,7 @@ class ArmSource:
     path or the robot name; ``locked_joints`` the locked joint names with their
     values; ``gravity`` the world gravity (m/s²); ``mass_scale`` per-body factors
     applied after loading (model-mismatch studies); ``friction`` the viscous and
-    Coulomb coefficients.
+    Coulomb coefficients; ``ee_frame`` the end-effector frame if one was chosen.
     """
 
     kind: str
@@ -66,6 +66,7 @@ class ArmSource:
     gravity: tuple[float, float, float] | None = None
     mass_scale: tuple[float, ...] | None = None
     friction: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
+    ee_frame: str | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -76,6 +77,7 @@ class ArmSource:
             "gravity": None if self.gravity is None else list(self.gravity),
             "mass_scale": None if self.mass_scale is None else list(self.mass_scale),
             "friction": None if self.friction is None else [list(self.friction[0]), list(self.friction[1]), self.friction[2]],
+            "ee_frame": self.ee_frame,
         }
 
     @classmethod
@@ -89,6 +91,7 @@ class ArmSource:
             gravity=None if d.get("gravity") is None else tuple(float(x) for x in d["gravity"]),
             mass_scale=None if d.get("mass_scale") is None else tuple(float(x) for x in d["mass_scale"]),
             friction=None if fr is None else (tuple(fr[0]), tuple(fr[1]), float(fr[2])),
+            ee_frame=d.get("ee_frame"),
         )
 
 
@@ -137,6 +140,9 @@ class Arm:
             raise DimensionError(f"friction has {self.friction.n} joints, the arm has {self.n}")
         self.data = model.createData()
         self.ee_frame = ee_frame or self._default_ee_frame()
+        if not model.existFrame(self.ee_frame):
+            raise UnknownNameError(f"unknown end-effector frame {self.ee_frame!r}; frames of this model: "
+                                   f"{[f.name for f in model.frames]}")
         self._ee_id = model.getFrameId(self.ee_frame)
         self._pool = None
         self._pool_threads = 0
@@ -211,10 +217,10 @@ class Arm:
             arm = cls.paper(gravity=source.gravity, friction=friction)
         elif source.kind == "urdf":
             arm = cls.from_urdf(source.name, package_dirs=source.package_dirs, locked_joints=locked,
-                                gravity=source.gravity, friction=friction)
+                                gravity=source.gravity, friction=friction, ee_frame=source.ee_frame)
         elif source.kind == "example-robot-data":
             arm = cls.from_example_robot_data(source.name, locked_joints=locked, gravity=source.gravity,
-                                              friction=friction)
+                                              friction=friction, ee_frame=source.ee_frame)
         else:
             raise UnknownNameError(f"unknown arm source kind {source.kind!r}; "
                                    "valid kinds: ['paper', 'urdf', 'example-robot-data']")
@@ -268,6 +274,7 @@ class Arm:
             locked_joints=tuple(locked),
             gravity=None if gravity is None else tuple(float(x) for x in g),
             friction=None if fr is None else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity),
+            ee_frame=ee_frame,
         )
         arm = cls(model, visual, collision, source=src, urdf_path=path, package_dirs=pkg,
                   friction=friction, ee_frame=ee_frame)
@@ -290,7 +297,7 @@ class Arm:
         if s.shape != (self.n,):
             raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
         if not np.all(np.isfinite(s)) or np.any(s <= 0):
-            raise ModelError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
+            raise ParameterError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
         model = pin.Model(self.model)
         for j in range(1, model.njoints):
             inert = model.inertias[j]
@@ -515,6 +522,12 @@ class Arm:
         for i in range(B):
             acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i])
         return acc
+
+
+    def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """M(q)⁻¹ x for B states, shape (B, n): ABA(q, 0, x) − ABA(q, 0, 0) (gravity cancels)."""
+        Z = np.zeros_like(Q)
+        return self.aba_batch(Q, Z, X, threads) - self.aba_batch(Q, Z, Z, threads)
 
 
 def _gravity_vector(gravity) -> np.ndarray | None:

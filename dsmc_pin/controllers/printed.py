@@ -1,0 +1,101 @@
+"""The paper's control law exactly as printed: eqs. (4), (8), (14), (15) and the
+adaptive laws that the Lyapunov function (11) implies.
+
+It does not track, and that is the point of keeping it: on the surface s = 0 of
+eq. (4), s = L ė + P u gives u = −P⁻¹ L ė, a pure velocity-error feedback with no
+position term and no gravity compensation, so driving s to zero cannot make e
+converge (docs/corrections.md, "Why the printed law does not track").
+
+* surface (4):              s = L ė + P u,   L = diag(l_i) < 0,  P = diag(p_i) > 0
+* control (8) with (14):    u̇ = P⁻¹ { −ρ1 s − ρ2 sat(s/δ) − L [f(x) + g(x)(K̂ u + û_d)] + L q̈_d }
+* integral form (15):       u = ∫ u̇ dt (the printed "u̇ = P⁻¹ ∫ ..." is read as u = P⁻¹ ∫ ...;
+                            both integrate (8)), forward Euler at the control period
+* adaptive laws from (11):  k̂̇ = Γ diag(u) gᵀ Lᵀ s,   û̇_d = η gᵀ Lᵀ s
+  (the printed (9)–(10) are garbled: λ_i is never defined; these are the laws for which
+  the cross terms of V̇ in (12) cancel, re-derived in docs/corrections.md)
+
+f(x) = −M⁻¹(C q̇ + G + F) and g(x) = M⁻¹ come from Pinocchio (eq. 3):
+f + g τ = ABA(q, q̇, τ).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .base import Controller, ControllerParams, StepOutput, sat
+
+__all__ = ["PaperPrintedDSMC", "PrintedParams", "PrintedState"]
+
+
+@dataclass(frozen=True)
+class PrintedParams(ControllerParams):
+    """Section 4's gains: L = −I, P = 5I, ρ1 = ρ2 = 3.
+
+    delta (δ of eq. 14), gamma (Γ) and eta (η) are not given in the paper; the
+    defaults δ = 0.1, Γ = η = 1 are our choice.  ``adapt=False`` freezes K̂ and û_d at
+    ``k_hat0`` and ``d_hat0`` (e.g. to give the law perfect knowledge of K and u_d).
+    """
+
+    L: float | np.ndarray = -1.0
+    P: float | np.ndarray = 5.0
+    rho1: float | np.ndarray = 3.0
+    rho2: float | np.ndarray = 3.0
+    delta: float | np.ndarray = 0.1
+    gamma: float | np.ndarray = 1.0
+    eta: float | np.ndarray = 1.0
+    k_hat0: float | np.ndarray = 1.0
+    d_hat0: float | np.ndarray = 0.0
+    adapt: bool = True
+
+    _positive = ("P", "rho1", "delta", "gamma", "eta")
+    _nonnegative = ("rho2", "k_hat0")
+    _negative = ("L",)
+
+    def for_joints(self, n):
+        out = super().for_joints(n)
+        from ..signals import as_joint_array
+
+        import dataclasses
+
+        return dataclasses.replace(out, d_hat0=as_joint_array("PrintedParams.d_hat0", self.d_hat0, n))
+
+
+class PrintedState(NamedTuple):
+    period: float
+    u: np.ndarray        # integrated torque of (15), N·m
+    k_hat: np.ndarray
+    d_hat: np.ndarray
+
+
+class PaperPrintedDSMC(Controller):
+    """The paper's adaptive dynamic sliding-mode law, as printed (it does not track)."""
+
+    name = "paper-printed"
+    Params = PrintedParams
+    estimate_keys = ("k_hat", "d_hat")
+
+    def initial_state(self, q0, v0, period):
+        B = q0.shape[0]
+        p = self.params
+        return PrintedState(float(period), np.zeros((B, self.n)),
+                            np.broadcast_to(p.k_hat0, (B, self.n)).astype(float),
+                            np.broadcast_to(p.d_hat0, (B, self.n)).astype(float))
+
+    def step(self, state: PrintedState, t, q, v, ref):
+        p, T = self.params, state.period
+        qd, vd, ad = ref
+        u, k_hat, d_hat = state.u, state.k_hat, state.d_hat
+        ed = v - vd
+        s = p.L * ed + p.P * u                                        # eq. (4)
+        acc_model = self.arm.aba_batch(q, v, k_hat * u + d_hat)       # f(x) + g(x)(K̂u + û_d)
+        u_dot = (-p.rho1 * s - p.rho2 * sat(s, p.delta) - p.L * acc_model + p.L * ad) / p.P   # (8), (14)
+        if p.adapt:
+            g_ls = self.arm.minv_batch(q, p.L * s)                    # gᵀ Lᵀ s (g = M⁻¹ symmetric)
+            k_hat = k_hat + T * p.gamma * u * g_ls                   # k̂̇ = Γ diag(u) gᵀLᵀs
+            d_hat = d_hat + T * p.eta * g_ls                         # û̇_d = η gᵀLᵀs
+        u_new = u + T * u_dot                                         # (15): u = ∫ u̇
+        return StepOutput(u_new, PrintedState(T, u_new, k_hat, d_hat),
+                          {"s": s, "k_hat": k_hat, "d_hat": d_hat})

@@ -1,0 +1,206 @@
+"""External disturbance torques u_d(t) of eq. (1) and sensor noise on q, q̇.
+
+A disturbance is any object with ``value(t) -> array (n,)`` (or (B, n) for a batch),
+in N·m, evaluated by the simulator at the integrator's stage times.  The paper's
+Section 4 disturbance is :func:`paper_disturbance`: u_d = [0.5 cos πt, 0.5 sin πt].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .errors import DimensionError, ParameterError
+from .signals import BlockNoise, Sinusoid, as_joint_array
+
+__all__ = ["NoDisturbance", "SinusoidDisturbance", "ConstantDisturbance", "CallableDisturbance",
+           "RandomDisturbance", "SumDisturbance", "SensorNoise", "paper_disturbance",
+           "stack_disturbances"]
+
+
+@dataclass(frozen=True)
+class NoDisturbance:
+    n: int
+
+    def value(self, t):
+        return np.zeros(self.n)
+
+    def to_dict(self):
+        return {"type": "none"}
+
+
+@dataclass(frozen=True)
+class SinusoidDisturbance:
+    """u_d(t) = offset + amplitude · sin(frequency · t + phase) (N·m, rad/s, rad)."""
+
+    signal: Sinusoid
+
+    @classmethod
+    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> "SinusoidDisturbance":
+        return cls(Sinusoid.make(amplitude, frequency, phase, offset, n))
+
+    @property
+    def n(self) -> int:
+        return self.signal.n
+
+    def value(self, t):
+        return self.signal.value(t)
+
+    def scaled(self, factor: float) -> "SinusoidDisturbance":
+        s = self.signal
+        return SinusoidDisturbance(Sinusoid(s.amplitude * factor, s.frequency, s.phase, s.offset * factor))
+
+    def to_dict(self):
+        return {"type": "sinusoid", **self.signal.to_dict()}
+
+
+@dataclass(frozen=True)
+class ConstantDisturbance:
+    """A constant torque u_d (N·m)."""
+
+    torque: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "torque", as_joint_array("disturbance torque", self.torque))
+
+    @property
+    def n(self) -> int:
+        return self.torque.shape[-1]
+
+    def value(self, t):
+        return self.torque
+
+    def scaled(self, factor: float) -> "ConstantDisturbance":
+        return ConstantDisturbance(self.torque * factor)
+
+    def to_dict(self):
+        return {"type": "constant", "torque": self.torque.tolist()}
+
+
+class CallableDisturbance:
+    """A user function ``fn(t) -> u_d`` of shape (n,), N·m (the python-control convention)."""
+
+    def __init__(self, fn: Callable[[float], Sequence[float]], n: int):
+        self.fn, self.n = fn, int(n)
+        if np.shape(fn(0.0)) != (self.n,):
+            raise DimensionError(f"disturbance function must return shape ({self.n},), got {np.shape(fn(0.0))}")
+
+    def value(self, t):
+        return np.asarray(self.fn(t), dtype=float)
+
+    def to_dict(self):
+        return {"type": "callable", "repr": repr(self.fn)}
+
+
+class RandomDisturbance:
+    """Seeded Gaussian torque noise, std per joint (N·m), each sample held ``hold`` s."""
+
+    def __init__(self, std, seed: int, hold: float = 1e-3):
+        self.std = as_joint_array("disturbance std", std, nonnegative=True)
+        self.seed, self.hold = int(seed), float(hold)
+        self.n = self.std.shape[-1]
+        self._noise = BlockNoise(self.std, self.seed, self.hold)
+
+    def value(self, t):
+        return self._noise.value(t)
+
+    def scaled(self, factor: float) -> "RandomDisturbance":
+        return RandomDisturbance(self.std * factor, self.seed, self.hold)
+
+    def to_dict(self):
+        return {"type": "random", "std": self.std.tolist(), "seed": self.seed, "hold": self.hold}
+
+
+class SumDisturbance:
+    """The sum of several disturbances (e.g. the paper's sinusoid plus noise)."""
+
+    def __init__(self, parts: Sequence):
+        if not parts:
+            raise ParameterError("SumDisturbance needs at least one part")
+        self.parts = list(parts)
+        self.n = self.parts[0].n
+
+    def value(self, t):
+        out = self.parts[0].value(t)
+        for p in self.parts[1:]:
+            out = out + p.value(t)
+        return out
+
+    def scaled(self, factor: float) -> "SumDisturbance":
+        return SumDisturbance([p.scaled(factor) for p in self.parts])
+
+    def to_dict(self):
+        return {"type": "sum", "parts": [p.to_dict() for p in self.parts]}
+
+
+def paper_disturbance() -> SinusoidDisturbance:
+    """u_d(t) = [0.5 cos πt, 0.5 sin πt] N·m (Section 4)."""
+    return SinusoidDisturbance.make([0.5, 0.5], np.pi, [np.pi / 2, 0.0])
+
+
+class _StackedDisturbance:
+    def __init__(self, items):
+        self.items, self.n = list(items), items[0].n
+
+    def value(self, t):
+        return np.stack([np.broadcast_to(d.value(t), (self.n,)) for d in self.items])
+
+
+class _StackedRandom:
+    def __init__(self, items: Sequence[RandomDisturbance]):
+        self.n = items[0].n
+        self._noise = BlockNoise(np.stack([d.std for d in items]), [d.seed for d in items], items[0].hold)
+
+    def value(self, t):
+        return self._noise.value(t)
+
+
+def stack_disturbances(items: Sequence) -> object:
+    """One disturbance evaluating a batch at once, shape (B, n) (or broadcastable)."""
+    first = items[0]
+    dicts = [d.to_dict() for d in items]
+    if all(d is first for d in items) or (dicts[0]["type"] != "callable" and all(x == dicts[0] for x in dicts)):
+        return first
+    if all(isinstance(d, (SinusoidDisturbance, NoDisturbance)) for d in items):
+        n = first.n
+        sigs = [d.signal if isinstance(d, SinusoidDisturbance) else Sinusoid.make(0.0, 0.0, 0.0, 0.0, n) for d in items]
+        return SinusoidDisturbance(Sinusoid.stack(sigs))
+    if all(isinstance(d, RandomDisturbance) for d in items) and len({d.hold for d in items}) == 1:
+        return _StackedRandom(items)
+    return _StackedDisturbance(items)
+
+
+class SensorNoise:
+    """Gaussian noise on the measured q (rad) and q̇ (rad/s), seeded, one sample per control period.
+
+    The controller sees q + n_q and q̇ + n_v; the plant is unaffected.
+    """
+
+    def __init__(self, q_std, v_std, seed: int):
+        self.q_std = as_joint_array("sensor q_std", q_std, nonnegative=True)
+        self.v_std = as_joint_array("sensor v_std", v_std, nonnegative=True)
+        if self.q_std.shape != self.v_std.shape:
+            raise DimensionError(f"sensor q_std {self.q_std.shape} and v_std {self.v_std.shape} differ in shape")
+        self.seed = int(seed)
+        self.n = self.q_std.shape[-1]
+
+    def to_dict(self):
+        return {"q_std": self.q_std.tolist(), "v_std": self.v_std.tolist(), "seed": self.seed}
+
+    @staticmethod
+    def sampler(items: Sequence["SensorNoise | None"], n: int, hold: float):
+        """A function t -> (noise_q, noise_v), each (B, n), for a batch (None = noiseless)."""
+        if all(s is None for s in items):
+            return None
+        q_std = np.stack([np.zeros(n) if s is None else s.q_std for s in items])
+        v_std = np.stack([np.zeros(n) if s is None else s.v_std for s in items])
+        seeds = [0 if s is None else s.seed for s in items]
+        noise = BlockNoise(np.concatenate([q_std, v_std], axis=1), seeds, hold)
+
+        def sample(t):
+            x = noise.value(t)
+            return x[:, :n], x[:, n:]
+
+        return sample

@@ -1,0 +1,114 @@
+"""Desired joint trajectories q_d(t) with their first two derivatives.
+
+A reference is any object with ``sample(t) -> (q_d, q̇_d, q̈_d)``, arrays of shape
+(n,) or, for a batch, (B, n).  The paper's Section 4 reference is
+:func:`paper_reference`: q_d = [cos πt, sin πt].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from .errors import DimensionError
+from .signals import Sinusoid, as_joint_array
+
+__all__ = ["Reference", "SinusoidReference", "ConstantReference", "CallableReference",
+           "paper_reference", "stack_references"]
+
+
+class Reference(Protocol):
+    n: int
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class SinusoidReference:
+    """q_d(t) = offset + amplitude · sin(frequency · t + phase), per joint (rad, rad/s)."""
+
+    signal: Sinusoid
+
+    @classmethod
+    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> "SinusoidReference":
+        return cls(Sinusoid.make(amplitude, frequency, phase, offset, n))
+
+    @property
+    def n(self) -> int:
+        return self.signal.n
+
+    def sample(self, t):
+        return self.signal.derivatives(t)
+
+    def to_dict(self) -> dict:
+        return {"type": "sinusoid", **self.signal.to_dict()}
+
+
+@dataclass(frozen=True)
+class ConstantReference:
+    """A set point q_d (rad)."""
+
+    q: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "q", as_joint_array("reference q", self.q))
+
+    @property
+    def n(self) -> int:
+        return self.q.shape[-1]
+
+    def sample(self, t):
+        z = np.zeros_like(self.q)
+        return self.q, z, z
+
+    def to_dict(self) -> dict:
+        return {"type": "constant", "q": self.q.tolist()}
+
+
+class CallableReference:
+    """A user function ``fn(t) -> (q_d, q̇_d, q̈_d)``, each of shape (n,)."""
+
+    def __init__(self, fn: Callable[[float], tuple], n: int):
+        self.fn, self.n = fn, int(n)
+        out = fn(0.0)
+        if len(out) != 3 or any(np.shape(x) != (self.n,) for x in out):
+            raise DimensionError(f"reference function must return (q_d, dq_d, ddq_d) of shape ({self.n},) each")
+
+    def sample(self, t):
+        return tuple(np.asarray(x, dtype=float) for x in self.fn(t))
+
+    def to_dict(self) -> dict:
+        return {"type": "callable", "repr": repr(self.fn)}
+
+
+def paper_reference() -> SinusoidReference:
+    """q_d = [cos πt, sin πt] (Section 4)."""
+    return SinusoidReference.make([1.0, 1.0], np.pi, [np.pi / 2, 0.0])
+
+
+class _StackedReference:
+    def __init__(self, refs: Sequence):
+        self.refs = list(refs)
+        self.n = self.refs[0].n
+
+    def sample(self, t):
+        parts = [r.sample(t) for r in self.refs]
+        return tuple(np.stack([np.broadcast_to(p[i], (self.n,)) for p in parts]) for i in range(3))
+
+
+def stack_references(refs: Sequence) -> object:
+    """One reference that samples a batch of references at once, shape (B, n).
+
+    Identical references are evaluated once (broadcast); sinusoids are vectorised;
+    anything else is sampled one by one.
+    """
+    first = refs[0]
+    if all(r is first for r in refs) or (
+            hasattr(first, "to_dict") and first.to_dict().get("type") != "callable"
+            and all(hasattr(r, "to_dict") and r.to_dict() == first.to_dict() for r in refs)):
+        return first
+    if all(isinstance(r, SinusoidReference) for r in refs):
+        return SinusoidReference(Sinusoid.stack([r.signal for r in refs]))
+    return _StackedReference(refs)

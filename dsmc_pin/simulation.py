@@ -1,0 +1,350 @@
+"""The fixed-step simulator: one scenario (:func:`simulate`) or many in lockstep
+(:func:`simulate_batch`), by one engine.
+
+Timing (time is always ``k · dt``, never an accumulated sum):
+
+* the plant is integrated with step ``dt`` (``"rk4"`` or semi-implicit ``"euler"``);
+* the controller runs once per control period ``control_dt`` (an integer multiple of
+  ``dt``), at t = k · control_dt, from the *measured* q, q̇ (plus optional sensor
+  noise) and holds its torque until the next period;
+* faults act on the held torque (evaluated at the start of each plant step);
+  disturbances are evaluated at the integrator's stage times.
+
+A scenario whose state turns non-finite or leaves the bounds (|q| <= q_max,
+|q̇| <= v_max) is retired at that control period with an explicit reason; the other
+scenarios of a batch carry on unchanged.  Nothing is drawn or slept inside the loop:
+plot and replay the returned :class:`~dsmc_pin.results.SimulationResult`.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .controllers.base import Controller, ControllerParams
+from .disturbances import NoDisturbance, SensorNoise, stack_disturbances
+from .errors import DimensionError, ParameterError, SimulationDiverged
+from .faults import Fault, FaultBank
+from .integrators import get_integrator
+from .metrics import MetricsAccumulator, MetricsConfig
+from .references import stack_references
+from .results import SimulationResult
+
+__all__ = ["SimOptions", "Case", "CaseOutcome", "simulate", "simulate_batch"]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Time steps and bounds of a run.
+
+    duration : s, > 0.   dt : plant step, s, > 0.
+    control_dt : controller period, s (default dt); must be an integer multiple of dt.
+    integrator : ``"rk4"`` or ``"euler"`` (semi-implicit).
+    record_every : record one sample per this many control periods (0: record nothing).
+    q_max, v_max : divergence bounds on |q| (rad) and |q̇| (rad/s).
+    """
+
+    duration: float
+    dt: float = 1e-3
+    control_dt: float | None = None
+    integrator: str = "rk4"
+    record_every: int = 1
+    q_max: float = 1e3
+    v_max: float = 1e4
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    def __post_init__(self):
+        for name in ("duration", "dt", "q_max", "v_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not np.isfinite(v) or v <= 0:
+                raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
+        cdt = self.dt if self.control_dt is None else self.control_dt
+        if isinstance(cdt, bool) or not np.isfinite(cdt) or cdt <= 0:
+            raise ParameterError(f"control_dt must be a finite number > 0, got {self.control_dt!r}")
+        ratio = cdt / self.dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+            raise ParameterError(f"control_dt ({cdt!r} s) must be an integer multiple of dt ({self.dt!r} s); "
+                                 f"their ratio is {ratio!r}")
+        object.__setattr__(self, "control_dt", float(cdt))
+        get_integrator(self.integrator)
+        if isinstance(self.record_every, bool) or not isinstance(self.record_every, (int, np.integer)) \
+                or self.record_every < 0:
+            raise ParameterError(f"record_every must be an integer >= 0, got {self.record_every!r}")
+        if self.control_dt > self.duration:
+            raise ParameterError(f"control_dt ({self.control_dt} s) is longer than the run ({self.duration} s)")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_dt / self.dt))
+
+    @property
+    def periods(self) -> int:
+        """Number of control periods: the run covers [0, periods · control_dt)."""
+        return int(round(self.duration / self.control_dt))
+
+
+@dataclass
+class Case:
+    """One scenario's inputs to the engine."""
+
+    controller: Controller
+    reference: object
+    q0: np.ndarray
+    v0: np.ndarray | None = None
+    faults: Sequence[Fault] = ()
+    disturbance: object | None = None
+    sensor_noise: SensorNoise | None = None
+    record: bool = True
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass
+class CaseOutcome:
+    """What the engine returns per scenario."""
+
+    metrics: dict
+    diverged: bool
+    diverged_time: float | None
+    diverged_reason: str | None
+    result: SimulationResult | None
+
+
+def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: Sequence[Fault] = (),
+             disturbance=None, sensor_noise: SensorNoise | None = None, duration: float = 10.0,
+             dt: float = 1e-3, control_dt: float | None = None, integrator: str = "rk4",
+             record_every: int = 1, q_max: float = 1e3, v_max: float = 1e4,
+             metrics: MetricsConfig = MetricsConfig(), raise_on_divergence: bool = False,
+             meta: dict | None = None) -> SimulationResult:
+    """Simulate one scenario and return its recorded result.
+
+    ``plant`` is the :class:`~dsmc_pin.arm.Arm` that is integrated; ``controller`` may
+    hold a different arm (model mismatch).  A diverging run returns a result with
+    ``diverged=True`` and the time and reason in ``meta`` (samples up to the last
+    finite state), or raises :class:`SimulationDiverged` if ``raise_on_divergence``.
+    """
+    opts = SimOptions(duration=duration, dt=dt, control_dt=control_dt, integrator=integrator,
+                      record_every=max(int(record_every), 1) if not isinstance(record_every, bool) else record_every,
+                      q_max=q_max, v_max=v_max, metrics=metrics)
+    case = Case(controller, reference, q0, v0, faults, disturbance, sensor_noise, True, dict(meta or {}))
+    out = simulate_batch(plant, [case], opts)[0]
+    if out.diverged and raise_on_divergence:
+        raise SimulationDiverged(out.diverged_time, out.diverged_reason)
+    return out.result
+
+
+def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
+    n = plant.n
+    if not cases:
+        raise ParameterError("simulate_batch needs at least one scenario")
+    ctrl_type = type(cases[0].controller)
+    for i, c in enumerate(cases):
+        where = f"scenario {i}" if len(cases) > 1 else "scenario"
+        if not isinstance(c.controller, Controller):
+            raise ParameterError(f"{where}: controller must be a dsmc_pin Controller, got {type(c.controller).__name__}")
+        if type(c.controller) is not ctrl_type or c.controller.arm is not cases[0].controller.arm:
+            raise ParameterError(f"{where}: a batch must share one controller type and one controller arm")
+        if c.controller.n != n:
+            raise DimensionError(f"{where}: controller arm has {c.controller.n} joints, plant has {n}")
+        q0 = np.asarray(c.q0, dtype=float)
+        v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
+        for name, x in (("q0", q0), ("v0", v0)):
+            if x.shape != (n,):
+                raise DimensionError(f"{where}: {name} must have shape ({n},), got {x.shape}")
+            if not np.all(np.isfinite(x)):
+                raise DimensionError(f"{where}: {name} must be finite, got {x.tolist()}")
+        c.q0, c.v0 = q0, v0
+        if getattr(c.reference, "n", n) != n:
+            raise DimensionError(f"{where}: reference has {c.reference.n} joints, plant has {n}")
+        if c.disturbance is None:
+            c.disturbance = NoDisturbance(n)
+        if getattr(c.disturbance, "n", n) != n:
+            raise DimensionError(f"{where}: disturbance has {c.disturbance.n} joints, plant has {n}")
+        if c.sensor_noise is not None and c.sensor_noise.n != n:
+            raise DimensionError(f"{where}: sensor noise has {c.sensor_noise.n} joints, plant has {n}")
+        resolved = []
+        for f in c.faults:
+            if not isinstance(f, Fault):
+                raise ParameterError(f"{where}: faults must be dsmc_pin Fault objects, got {type(f).__name__}")
+            f = f.resolve(plant.joint_names)
+            if f.onset >= opts.duration:
+                raise ParameterError(f"{where}: fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
+            resolved.append(f)
+        c.faults = resolved
+
+
+def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int | None = None) -> list[CaseOutcome]:
+    """Simulate B scenarios of one plant arm in lockstep (see module doc).
+
+    All cases share the controller type and controller arm; gains, references,
+    faults, disturbances, noise and initial states may differ.  Dynamics of the whole
+    batch go through Pinocchio's OpenMP routines on ``threads`` threads (all cores by
+    default).  Scenarios with ``record=False`` keep only their metrics.
+    """
+    cases = list(cases)
+    _validate_cases(plant, cases, opts)
+    t_wall = _time.perf_counter()
+    B, n = len(cases), plant.n
+    Tc, dt, m, N = opts.control_dt, opts.dt, opts.substeps, opts.periods
+    step_plant = get_integrator(opts.integrator)
+
+    c0 = cases[0].controller
+    params = ControllerParams.stack([c.controller.params for c in cases])
+    controller = c0 if params is c0.params else type(c0)(c0.arm, params)
+    reference = stack_references([c.reference for c in cases])
+    disturbance = stack_disturbances([c.disturbance for c in cases])
+    noise = SensorNoise.sampler([c.sensor_noise for c in cases], n, Tc)
+    bank = FaultBank([c.faults for c in cases], n)
+    acc_metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics)
+
+    Q = np.stack([c.q0 for c in cases])
+    V = np.stack([c.v0 for c in cases])
+    active = np.ones(B, dtype=bool)
+    div_time = np.full(B, np.nan)
+    div_reason: list[str | None] = [None] * B
+
+    rec_idx = [b for b, c in enumerate(cases) if c.record] if opts.record_every else []
+    n_rec = -(-N // opts.record_every) if rec_idx else 0
+    rec = _Recorder(rec_idx, n_rec, n, len(bank.flat)) if rec_idx else None
+    rec_count = np.zeros(B, dtype=int)
+
+    def measure(t):
+        if noise is None:
+            return Q, V
+        nq, nv = noise(t)
+        return Q + nq, V + nv
+
+    Qm, Vm = measure(0.0)
+    state = controller.initial_state(Qm, Vm, Tc)
+    UF = np.zeros((B, n))
+
+    def acc(t, q, v):
+        return plant.aba_batch(q, v, UF + disturbance.value(t), threads)
+
+    k_hat_key = "k_hat" if "k_hat" in controller.estimate_keys else None
+    with np.errstate(all="ignore"):
+        for k in range(N):
+            t = k * Tc
+            Qm, Vm = measure(t)
+            ref = reference.sample(t)
+            out = controller.step(state, t, Qm, Vm, ref)
+            tau, state, diag = out.tau, out.state, out.diagnostics
+            bad_tau = active & ~np.isfinite(tau).all(axis=1)
+            if bad_tau.any():
+                _retire(bad_tau, t, "controller produced a non-finite torque", active, div_time, div_reason)
+            tau = np.where(active[:, None], tau, 0.0)
+            qd = np.broadcast_to(ref[0], (B, n))
+            acc_metrics.update(t, Q - qd, tau, active, diag.get(k_hat_key) if k_hat_key else None)
+            if rec is not None and k % opts.record_every == 0:
+                rec.store(k // opts.record_every, t, Q, V, ref, tau, bank.apply(t, tau),
+                          np.broadcast_to(disturbance.value(t), (B, n)), bank.flags(t), diag)
+                rec_count[rec_idx] = np.where(active[rec_idx], k // opts.record_every + 1, rec_count[rec_idx])
+            for j in range(m):
+                tj = (k * m + j) * dt
+                UF = bank.apply(tj, tau)
+                Q, V = step_plant(acc, tj, Q, V, dt)
+            bad = active & ~(np.isfinite(Q).all(axis=1) & np.isfinite(V).all(axis=1))
+            t_end = (k + 1) * Tc
+            if bad.any():
+                _retire(bad, t_end, "non-finite state", active, div_time, div_reason)
+            over_q = active & (np.abs(Q) > opts.q_max).any(axis=1)
+            if over_q.any():
+                _retire(over_q, t_end, f"|q| exceeded q_max = {opts.q_max:g} rad", active, div_time, div_reason)
+            over_v = active & (np.abs(V) > opts.v_max).any(axis=1)
+            if over_v.any():
+                _retire(over_v, t_end, f"|dq| exceeded v_max = {opts.v_max:g} rad/s", active, div_time, div_reason)
+            if not active.all():
+                # Retired scenarios are parked at a finite state with zero torque so that
+                # they cannot disturb the batch; their numbers are no longer read.
+                dead = ~active
+                Q[dead], V[dead] = np.stack([c.q0 for c in cases])[dead], 0.0
+                if not active.any():
+                    break
+    wall = _time.perf_counter() - t_wall
+
+    outcomes = []
+    for b, c in enumerate(cases):
+        diverged = not np.isnan(div_time[b])
+        run_time = float(div_time[b]) if diverged else N * Tc
+        metrics = acc_metrics.finish(b, run_time)
+        metrics.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
+                       diverged_reason=div_reason[b], wall_time_s=wall / B,
+                       steps=int(round(run_time / dt)))
+        result = None
+        if rec is not None and b in rec_idx:
+            meta = _meta(plant, c, opts, metrics, run_time, wall / B)
+            result = rec.result(rec_idx.index(b), int(rec_count[b]), bank, b, meta)
+        outcomes.append(CaseOutcome(metrics, diverged, metrics["diverged_time"], div_reason[b], result))
+    return outcomes
+
+
+def _retire(mask, t, reason, active, div_time, div_reason):
+    for b in np.flatnonzero(mask):
+        div_time[b] = t
+        div_reason[b] = reason
+    active &= ~mask
+
+
+def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, wall: float) -> dict:
+    ctrl = case.controller
+    return {
+        **case.meta,
+        "arm": plant.source.to_dict(),
+        "arm_name": plant.name,
+        "joint_names": list(plant.joint_names),
+        "controller": ctrl.describe(),
+        "controller_arm": ctrl.arm.source.to_dict(),
+        "reference": case.reference.to_dict() if hasattr(case.reference, "to_dict") else repr(case.reference),
+        "disturbance": case.disturbance.to_dict() if hasattr(case.disturbance, "to_dict") else repr(case.disturbance),
+        "sensor_noise": None if case.sensor_noise is None else case.sensor_noise.to_dict(),
+        "faults": [f.to_dict() for f in case.faults],
+        "q0": case.q0.tolist(), "v0": case.v0.tolist(),
+        "duration": opts.duration, "duration_run": run_time, "dt": opts.dt, "control_dt": opts.control_dt,
+        "integrator": opts.integrator, "record_every": opts.record_every,
+        "diverged": metrics["diverged"], "diverged_time": metrics["diverged_time"],
+        "diverged_reason": metrics["diverged_reason"], "wall_time_s": wall,
+        "metrics": metrics,
+    }
+
+
+class _Recorder:
+    """Preallocated histories of the recorded scenarios."""
+
+    def __init__(self, idx, n_samples, n, n_faults):
+        R = len(idx)
+        self.idx = np.asarray(idx)
+        self.t = np.zeros(n_samples)
+        shape = (n_samples, R, n)
+        self.arrays = {k: np.zeros(shape) for k in ("q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")}
+        self.flags = np.zeros((n_samples, n_faults), dtype=bool)
+        self.diag: dict[str, np.ndarray] = {}
+        self.shape = shape
+
+    def store(self, i, t, Q, V, ref, tau, tau_f, dist, flags, diag):
+        ix = self.idx
+        self.t[i] = t
+        a = self.arrays
+        a["q"][i], a["v"][i] = Q[ix], V[ix]
+        a["q_ref"][i] = np.broadcast_to(ref[0], Q.shape)[ix]
+        a["v_ref"][i] = np.broadcast_to(ref[1], Q.shape)[ix]
+        a["tau_cmd"][i], a["tau_applied"][i], a["disturbance"][i] = tau[ix], tau_f[ix], dist[ix]
+        self.flags[i] = flags
+        for k, x in diag.items():
+            if k not in self.diag:
+                self.diag[k] = np.zeros(self.shape)
+            self.diag[k][i] = x[ix]
+
+    def result(self, r, count, bank: FaultBank, b, meta) -> SimulationResult:
+        sl = slice(0, count)
+        fidx = [i for i, (bb, _) in enumerate(bank.flat) if bb == b]
+        est_keys = set(meta["controller"].get("estimate_keys", ())) or {"k_hat", "d_hat"}
+        est = {k: v[sl, r].copy() for k, v in self.diag.items() if k in est_keys}
+        sliding = {k: v[sl, r].copy() for k, v in self.diag.items() if k not in est_keys}
+        a = {k: v[sl, r].copy() for k, v in self.arrays.items()}
+        return SimulationResult(
+            t=self.t[sl].copy(), fault_active=self.flags[sl][:, fidx].copy(),
+            fault_joints=np.array([bank.flat[i][1].joint for i in fidx], dtype=int),
+            fault_labels=[bank.flat[i][1].label() for i in fidx], estimates=est, sliding=sliding, meta=meta, **a)
