@@ -94,7 +94,7 @@ class Fault:
 
     def to_dict(self) -> dict:
         """The fault as a scenario-file table: ``{"type": "loss", "joint": 1, ...}``."""
-        return {"type": self.kind, **self.__dict__}
+        return {"type": self.kind, **{k: v for k, v in self.__dict__.items() if v is not None}}
 
 
 @dataclass(frozen=True)

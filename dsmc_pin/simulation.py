@@ -142,36 +142,36 @@ def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
         raise ParameterError("simulate_batch needs at least one scenario")
     ctrl_type = type(cases[0].controller)
     for i, c in enumerate(cases):
-        where = f"scenario {i}" if len(cases) > 1 else "scenario"
+        where = f"scenario {i}: " if len(cases) > 1 else ""
         if not isinstance(c.controller, Controller):
-            raise ParameterError(f"{where}: controller must be a dsmc_pin Controller, got {type(c.controller).__name__}")
+            raise ParameterError(f"{where}controller must be a dsmc_pin Controller, got {type(c.controller).__name__}")
         if type(c.controller) is not ctrl_type or c.controller.arm is not cases[0].controller.arm:
-            raise ParameterError(f"{where}: a batch must share one controller type and one controller arm")
+            raise ParameterError(f"{where}a batch must share one controller type and one controller arm")
         if c.controller.n != n:
-            raise DimensionError(f"{where}: controller arm has {c.controller.n} joints, plant has {n}")
+            raise DimensionError(f"{where}controller arm has {c.controller.n} joints, plant has {n}")
         q0 = np.asarray(c.q0, dtype=float)
         v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
         for name, x in (("q0", q0), ("v0", v0)):
             if x.shape != (n,):
-                raise DimensionError(f"{where}: {name} must have shape ({n},), got {x.shape}")
+                raise DimensionError(f"{where}{name} must have shape ({n},), got {x.shape}")
             if not np.all(np.isfinite(x)):
-                raise DimensionError(f"{where}: {name} must be finite, got {x.tolist()}")
+                raise DimensionError(f"{where}{name} must be finite, got {x.tolist()}")
         c.q0, c.v0 = q0, v0
         if getattr(c.reference, "n", n) != n:
-            raise DimensionError(f"{where}: reference has {c.reference.n} joints, plant has {n}")
+            raise DimensionError(f"{where}reference has {c.reference.n} joints, plant has {n}")
         if c.disturbance is None:
             c.disturbance = NoDisturbance(n)
         if getattr(c.disturbance, "n", n) != n:
-            raise DimensionError(f"{where}: disturbance has {c.disturbance.n} joints, plant has {n}")
+            raise DimensionError(f"{where}disturbance has {c.disturbance.n} joints, plant has {n}")
         if c.sensor_noise is not None and c.sensor_noise.n != n:
-            raise DimensionError(f"{where}: sensor noise has {c.sensor_noise.n} joints, plant has {n}")
+            raise DimensionError(f"{where}sensor noise has {c.sensor_noise.n} joints, plant has {n}")
         resolved = []
         for f in c.faults:
             if not isinstance(f, Fault):
-                raise ParameterError(f"{where}: faults must be dsmc_pin Fault objects, got {type(f).__name__}")
+                raise ParameterError(f"{where}faults must be dsmc_pin Fault objects, got {type(f).__name__}")
             f = f.resolve(plant.joint_names)
             if f.onset >= opts.duration:
-                raise ParameterError(f"{where}: fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
+                raise ParameterError(f"{where}fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
             resolved.append(f)
         c.faults = resolved
 
