@@ -184,7 +184,8 @@ class SensorNoise:
         if self.q_std.shape != self.v_std.shape:
             raise DimensionError(f"sensor q_std {self.q_std.shape} and v_std {self.v_std.shape} differ in shape")
         self.seed = int(seed)
-        self.n = self.q_std.shape[-1]
+        # Scalars apply to every joint (n = None: any arm).
+        self.n = self.q_std.shape[-1] if self.q_std.ndim else None
 
     def to_dict(self):
         return {"q_std": self.q_std.tolist(), "v_std": self.v_std.tolist(), "seed": self.seed}
@@ -194,8 +195,8 @@ class SensorNoise:
         """A function t -> (noise_q, noise_v), each (B, n), for a batch (None = noiseless)."""
         if all(s is None for s in items):
             return None
-        q_std = np.stack([np.zeros(n) if s is None else s.q_std for s in items])
-        v_std = np.stack([np.zeros(n) if s is None else s.v_std for s in items])
+        q_std = np.stack([np.zeros(n) if s is None else np.broadcast_to(s.q_std, (n,)) for s in items])
+        v_std = np.stack([np.zeros(n) if s is None else np.broadcast_to(s.v_std, (n,)) for s in items])
         seeds = [0 if s is None else s.seed for s in items]
         noise = BlockNoise(np.concatenate([q_std, v_std], axis=1), seeds, hold)
 

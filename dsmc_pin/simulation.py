@@ -163,7 +163,7 @@ def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
             c.disturbance = NoDisturbance(n)
         if getattr(c.disturbance, "n", n) != n:
             raise DimensionError(f"{where}disturbance has {c.disturbance.n} joints, plant has {n}")
-        if c.sensor_noise is not None and c.sensor_noise.n != n:
+        if c.sensor_noise is not None and c.sensor_noise.n not in (None, n):
             raise DimensionError(f"{where}sensor noise has {c.sensor_noise.n} joints, plant has {n}")
         resolved = []
         for f in c.faults:

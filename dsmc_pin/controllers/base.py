@@ -102,7 +102,7 @@ class ControllerParams:
             if type(other) is not type(first):
                 raise ParameterError("a batch must use one controller type")
             for f in dataclasses.fields(first):
-                if f.name not in first.joint_fields() and getattr(other, f.name) != getattr(first, f.name):
+                if f.name not in first.joint_fields() and not _same(getattr(other, f.name), getattr(first, f.name)):
                     raise ParameterError(f"batched scenarios must share {f.name!r} "
                                          f"({getattr(first, f.name)!r} vs {getattr(other, f.name)!r})")
         changes = {}
@@ -146,6 +146,13 @@ class Controller(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.arm.name!r}, {self.params})"
+
+
+def _same(a, b) -> bool:
+    # Non-gain fields may be arrays (PrintedParams.d_hat0): ``!=`` would be ambiguous.
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
 
 
 def _is_unstacked(params: ControllerParams) -> bool:

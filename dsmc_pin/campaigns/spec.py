@@ -1,0 +1,603 @@
+"""A campaign: one base scenario and the axes to vary, expanded into scenarios up front.
+
+A campaign is a TOML file (format in ``docs/campaigns.md``) or the equivalent
+:class:`Campaign` object::
+
+    name = "loss-sweep"
+    mode = "grid"                  # or "random" (Monte Carlo) with samples = N
+    seed = 1
+
+    [base]                         # the scenario every run starts from
+    scenario = "paper-fault-free"  # built-in name or a scenario .toml (relative to this file)
+    duration = 2.0                 # any scenario key: an override (tables are merged)
+
+    [fault]                        # the varied fault, appended to the base's faults
+    type = ["loss", "stuck"]       # a list is a grid axis; a single value is fixed
+    joint = [0, 1]
+    onset = 1.0
+    factor = [0.2, 0.5]            # applies to the types that have it (loss, intermittent)
+
+    [vary]                         # dotted scenario keys -> lists (grid) or ranges (random)
+    "disturbance.scale" = [0.5, 1.0, 2.0]
+    "controller_arm.mass_scale" = [0.95, 1.05]
+
+Grid mode takes the product of all axes; a fault key applies only to the fault types
+that have such a field (``factor`` to loss and intermittent, ``torque`` to stuck, ...),
+so each fault type contributes the product of *its* axes.  Random mode draws
+``samples`` scenarios, scenario i from its own generator seeded by (seed, i), so the
+first N samples do not depend on how many are drawn.
+
+Every scenario is validated (:class:`~dsmc_pin.scenarios.Scenario` checks every value)
+when the campaign is expanded, before anything runs; a bad value is reported with the
+scenario's index and its axis values.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+
+from ..errors import DsmcError, ScenarioError
+from ..scenarios import BUILTIN_SCENARIOS, Scenario, load_scenario, load_toml
+
+__all__ = ["Campaign", "PlannedScenario", "load_campaign", "batch_group_key", "scenario_seed",
+           "MODES", "DISTRIBUTIONS", "EXPANSION_VERSION"]
+
+#: Bumped whenever the expansion (order, seeding, sampling) changes, so results of an
+#: older expansion are never mixed with a newer one (it is part of the identity hash).
+EXPANSION_VERSION = 1
+MODES = ("grid", "random")
+#: Ranges for ``mode = "random"``: name -> what the two-element (or list) argument means.
+DISTRIBUTIONS = {
+    "uniform": "[low, high]: a float drawn uniformly, low < high",
+    "loguniform": "[low, high]: exp of a uniform draw in [ln low, ln high], 0 < low < high",
+    "normal": "[mean, std]: a Gaussian draw, std > 0",
+    "randint": "[low, high]: an integer drawn uniformly from low..high inclusive",
+    "choice": "[v1, v2, ...]: one of the values, equally likely",
+}
+#: Generators allowed in both modes (in random mode: a choice among the points).
+GENERATORS = {"linspace": "[start, stop, n]: n evenly spaced numbers, n >= 1"}
+
+_TOP = {"name": str, "description": str, "mode": str, "seed": int, "samples": int, "base": (dict, str),
+        "fault": dict, "vary": dict, "output": dict, "run": dict}
+_OUTPUT = {"save_trajectories": list, "worst": int, "worst_by": str, "plots": bool}
+_RUN = {"chunk_size": int}
+_FAULT_COMMON = ("type", "joint", "onset", "end")
+#: Columns a campaign can rank its worst cases by (``[output] worst_by``).
+WORST_BY = ("fault_peak_error", "fault_recovery_time", "rms_error_max", "steady_max_error_max",
+            "max_abs_torque_max", "torque_total_variation_max")
+
+
+def _fault_types() -> dict:
+    from ..faults import FAULT_TYPES
+
+    return FAULT_TYPES
+
+
+def _fault_fields(kind: str) -> set[str]:
+    return set(_fault_types()[kind].__dataclass_fields__)
+
+
+def scenario_seed(campaign_seed: int, index: int) -> int:
+    """The seed of scenario ``index``: 31 bits of SHA-256("campaign_seed:index").
+
+    Independent of numpy's generators, so it never changes with a numpy upgrade.
+    """
+    digest = hashlib.sha256(f"{int(campaign_seed)}:{int(index)}".encode()).digest()
+    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
+
+
+def _sha(obj: Any) -> str:
+    return hashlib.sha256(_canonical(obj).encode()).hexdigest()[:16]
+
+
+def batch_group_key(spec: Mapping) -> str:
+    """The key of the batch a scenario can run in, computed from its spec alone.
+
+    Scenarios with equal keys share what :func:`~dsmc_pin.simulation.simulate_batch`
+    requires to be shared: the plant arm, the controller's arm (model), the controller
+    type and its non-gain parameters, and the time options and bounds (SimOptions).
+    Gains, faults, disturbances, noise, references and initial states may differ.
+    """
+    from ..controllers import CONTROLLERS
+
+    arm = spec.get("arm", {"kind": "paper"})
+    carm = {**arm, **spec["controller_arm"]} if "controller_arm" in spec else arm
+    ctrl = spec.get("controller", {})
+    name = ctrl.get("name", "dsmc")
+    joint_fields = set(CONTROLLERS[name].Params.joint_fields()) if name in CONTROLLERS else set()
+    non_gain = {k: v for k, v in ctrl.get("gains", {}).items() if k not in joint_fields}
+    opts = {k: spec.get(k) for k in ("duration", "dt", "control_dt", "integrator", "record_every",
+                                     "bounds", "metrics")}
+    return _sha([arm, carm, name, non_gain, opts])
+
+
+# ---------------------------------------------------------------------------- axes
+@dataclass(frozen=True)
+class Axis:
+    """One varied key: grid ``values`` or, in random mode, a distribution."""
+
+    key: str                       # the CSV column: "fault.factor", "disturbance.scale"
+    values: tuple = ()             # grid points (or the choices)
+    dist: str | None = None        # random: "uniform", "loguniform", "normal", "randint" or None
+    args: tuple = ()
+
+    def sample(self, rng: np.random.Generator) -> Any:
+        if self.dist is None:
+            return self.values[int(rng.integers(len(self.values)))]
+        a, b = self.args
+        if self.dist == "uniform":
+            return float(rng.uniform(a, b))
+        if self.dist == "loguniform":
+            return float(math.exp(rng.uniform(math.log(a), math.log(b))))
+        if self.dist == "normal":
+            return float(rng.normal(a, b))
+        return int(rng.integers(a, b + 1))   # randint, inclusive
+
+    def describe(self) -> str:
+        if self.dist is None:
+            return f"{self.key} ({len(self.values)} values)"
+        return f"{self.key} ~ {self.dist}{list(self.args)}"
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _parse_axis(where: str, key: str, value: Any, mode: str, allow_scalar: bool) -> Axis | None:
+    """An :class:`Axis` for a list / range table, or None for a fixed value."""
+    if isinstance(value, list):
+        if not value:
+            raise ScenarioError(f"{where}: {key!r} is an empty list; an axis needs at least one value")
+        return Axis(key, tuple(value))
+    if isinstance(value, dict) and len(value) == 1 and next(iter(value)) in {**DISTRIBUTIONS, **GENERATORS}:
+        name, arg = next(iter(value.items()))
+        if name == "linspace":
+            if not (isinstance(arg, list) and len(arg) == 3 and _is_number(arg[0]) and _is_number(arg[1])
+                    and isinstance(arg[2], int) and not isinstance(arg[2], bool) and arg[2] >= 1):
+                raise ScenarioError(f"{where}: {key!r} = {{linspace = {arg!r}}}: expected "
+                                    f"{GENERATORS['linspace']}")
+            return Axis(key, tuple(float(x) for x in np.linspace(arg[0], arg[1], arg[2])))
+        if mode != "random":
+            raise ScenarioError(f"{where}: {key!r} = {{{name} = ...}} is a random range and needs "
+                                f"mode = \"random\"; grid mode takes a list or {{linspace = [start, stop, n]}}")
+        if name == "choice":
+            if not isinstance(arg, list) or not arg:
+                raise ScenarioError(f"{where}: {key!r} = {{choice = {arg!r}}}: expected a non-empty list")
+            return Axis(key, tuple(arg))
+        if not (isinstance(arg, list) and len(arg) == 2 and all(_is_number(x) for x in arg)):
+            raise ScenarioError(f"{where}: {key!r} = {{{name} = {arg!r}}}: expected {DISTRIBUTIONS[name]}")
+        a, b = arg
+        ok = {"uniform": a < b, "loguniform": 0 < a < b, "normal": b > 0,
+              "randint": isinstance(a, int) and isinstance(b, int) and a <= b}[name]
+        if not ok:
+            raise ScenarioError(f"{where}: {key!r} = {{{name} = {arg!r}}} is impossible: expected "
+                                f"{DISTRIBUTIONS[name]}")
+        return Axis(key, (), name, (a, b))
+    if isinstance(value, dict) and len(value) == 1 and not allow_scalar:
+        raise ScenarioError(f"{where}: {key!r} = {{{next(iter(value))} = ...}} is not a known range; "
+                            f"valid: {sorted({**DISTRIBUTIONS, **GENERATORS})}")
+    if not allow_scalar:
+        raise ScenarioError(f"{where}: {key!r} = {value!r} is a single value, not an axis: put fixed values "
+                            "in [base], or give a list (to vary whole tables, a list of tables)")
+    return None
+
+
+# ---------------------------------------------------------------------------- planned scenarios
+@dataclass(frozen=True)
+class PlannedScenario:
+    """One expanded, validated scenario of a campaign."""
+
+    index: int
+    seed: int
+    params: dict                 # axis column -> value (only this scenario's axes)
+    scenario: Scenario = field(repr=False)
+    key: str = ""
+    group: str = ""
+    fault_index: int | None = None  # which entry of metrics["faults"] is the varied fault
+
+    @property
+    def spec(self) -> dict:
+        return self.scenario.spec
+
+
+def _set_dotted(spec: dict, dotted: str, value: Any) -> None:
+    node = spec
+    parts = dotted.split(".")
+    for i, p in enumerate(parts[:-1]):
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ScenarioError(f"vary key {dotted!r}: {'.'.join(parts[:i + 1])} is "
+                                f"{type(nxt).__name__} {nxt!r}, not a table")
+        node = nxt
+    node[parts[-1]] = copy.deepcopy(value)
+
+
+def _merge(base: dict, over: Mapping) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _check_keys(where: str, table: Mapping, schema: Mapping) -> None:
+    for k, v in table.items():
+        if k not in schema:
+            raise ScenarioError(f"unknown key {(where + '.' if where else '') + k!r}; "
+                                f"allowed keys here: {sorted(schema)}")
+        t = schema[k]
+        if isinstance(v, bool) and t is not bool:
+            raise ScenarioError(f"{(where + '.' if where else '') + k} must be {_tname(t)}, got a boolean")
+        if not isinstance(v, t):
+            raise ScenarioError(f"{(where + '.' if where else '') + k} must be {_tname(t)}, "
+                                f"got {type(v).__name__} {v!r}")
+
+
+def _tname(t) -> str:
+    ts = t if isinstance(t, tuple) else (t,)
+    names = {int: "an integer", str: "a string", list: "an array", dict: "a table", bool: "a boolean"}
+    return " or ".join(names.get(x, x.__name__) for x in ts)
+
+
+# ---------------------------------------------------------------------------- the campaign
+class Campaign:
+    """A validated campaign description.
+
+    Parameters
+    ----------
+    base : a built-in scenario name, a scenario file path, a :class:`Scenario`, or a
+        table (``{"scenario": "paper-fault-free", "duration": 2.0, ...}``; without
+        ``scenario`` the table is the whole scenario).
+    fault : the varied-fault template (``{"type": [...], "joint": [...], ...}``) or None.
+    vary : dotted scenario keys -> lists (grid) or range tables (random).
+    mode : ``"grid"`` (the product of all axes) or ``"random"`` (``samples`` draws).
+    seed : the campaign seed; scenario i gets :func:`scenario_seed` (seed, i) as its
+        scenario ``seed`` (unless ``seed`` is itself varied).
+    output : ``save_trajectories`` (indices or ``"worst:N"``), ``worst`` (how many worst
+        cases to list, default 5), ``worst_by`` (a metric column), ``plots`` (bool).
+    run : ``chunk_size`` (scenarios per batched task, default 32).  ``output`` and ``run``
+        do not change the results and are not part of :meth:`identity`.
+    base_dir : where relative paths in the campaign (base scenario file, URDFs) start.
+
+    ``Campaign.from_dict(toml_dict)`` and :func:`load_campaign` build the same object
+    from the TOML layout.
+    """
+
+    DEFAULT_CHUNK = 32
+
+    def __init__(self, base: Any = "paper-fault-free", fault: Mapping | None = None,
+                 vary: Mapping | None = None, *, mode: str = "grid", samples: int | None = None,
+                 seed: int = 0, name: str = "campaign", description: str = "",
+                 output: Mapping | None = None, run: Mapping | None = None,
+                 base_dir: str | os.PathLike | None = None):
+        self.base_dir = Path(base_dir).resolve() if base_dir is not None else Path.cwd()
+        self.name = name
+        self.description = description
+        self.mode = mode
+        self.samples = samples
+        self.seed = seed
+        self.fault = copy.deepcopy(dict(fault)) if fault is not None else None
+        self.vary = copy.deepcopy(dict(vary or {}))
+        self.output = copy.deepcopy(dict(output or {}))
+        self.run = copy.deepcopy(dict(run or {}))
+        self._base_input = base
+        self._planned: list[PlannedScenario] | None = None
+        self._validate_structure()
+        self.base = self._resolve_base(base)
+        self.fault_axes, self.fault_fixed = self._fault_axes()
+        self.vary_axes = [_parse_axis("[vary]", k, v, self.mode, allow_scalar=False) for k, v in self.vary.items()]
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_dict(cls, data: Mapping, base_dir: str | os.PathLike | None = None,
+                  default_name: str = "campaign") -> "Campaign":
+        """A campaign from the TOML layout (a dict as :mod:`tomllib` returns it)."""
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"a campaign is a table, got {type(data).__name__}")
+        _check_keys("", data, _TOP)
+        d = dict(data)
+        return cls(d.get("base", "paper-fault-free"), d.get("fault"), d.get("vary"), mode=d.get("mode", "grid"),
+                   samples=d.get("samples"), seed=d.get("seed", 0), name=d.get("name", default_name),
+                   description=d.get("description", ""), output=d.get("output"), run=d.get("run"),
+                   base_dir=base_dir)
+
+    def to_dict(self) -> dict:
+        """The TOML layout of this campaign (with the base resolved to a full scenario table)."""
+        out = {"name": self.name, "mode": self.mode, "seed": self.seed}
+        if self.description:
+            out["description"] = self.description
+        if self.samples is not None:
+            out["samples"] = self.samples
+        out["base"] = copy.deepcopy(self.base)
+        if self.fault is not None:
+            out["fault"] = copy.deepcopy(self.fault)
+        if self.vary:
+            out["vary"] = copy.deepcopy(self.vary)
+        if self.output:
+            out["output"] = copy.deepcopy(self.output)
+        if self.run:
+            out["run"] = copy.deepcopy(self.run)
+        return out
+
+    def _validate_structure(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ScenarioError(f"name must be a non-empty string, got {self.name!r}")
+        if self.mode not in MODES:
+            raise ScenarioError(f"mode must be one of {list(MODES)}, got {self.mode!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ScenarioError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.mode == "random":
+            if self.samples is None:
+                raise ScenarioError('mode = "random" needs samples = N (the number of scenarios to draw)')
+            if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
+                raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
+        elif self.samples is not None:
+            raise ScenarioError('samples is only for mode = "random"; a grid runs every combination')
+        if self.fault is not None and not isinstance(self.fault, dict):
+            raise ScenarioError(f"fault must be a table, got {type(self.fault).__name__}")
+        for k in self.vary:
+            if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
+                raise ScenarioError(f"[vary] key {k!r} must be a dotted scenario key like 'disturbance.scale'")
+            if k == "name":
+                raise ScenarioError("[vary] cannot vary 'name': the campaign names its scenarios")
+            if k == "fault" or k.startswith("fault."):
+                raise ScenarioError(f"[vary] key {k!r}: vary the fault in the [fault] table "
+                                    "(e.g. factor = [0.2, 0.5])")
+        _check_keys("output", self.output, _OUTPUT)
+        _check_keys("run", self.run, _RUN)
+        cs = self.run.get("chunk_size", self.DEFAULT_CHUNK)
+        if cs < 1:
+            raise ScenarioError(f"run.chunk_size must be >= 1, got {cs!r}")
+        worst = self.output.get("worst", 5)
+        if worst < 0:
+            raise ScenarioError(f"output.worst must be >= 0, got {worst!r}")
+        wb = self.output.get("worst_by")
+        if wb is not None and wb not in WORST_BY:
+            raise ScenarioError(f"output.worst_by {wb!r} is not a metric column; valid: {list(WORST_BY)}")
+        for item in self.output.get("save_trajectories", []):
+            ok = (isinstance(item, int) and not isinstance(item, bool) and item >= 0) or (
+                isinstance(item, str) and item.startswith("worst:") and item[6:].isdigit())
+            if not ok:
+                raise ScenarioError(f"output.save_trajectories entries are scenario indices (>= 0) or "
+                                    f"'worst:N', got {item!r}")
+
+    def _resolve_base(self, base: Any) -> dict:
+        if isinstance(base, Scenario):
+            return copy.deepcopy(base.spec)
+        if isinstance(base, (str, os.PathLike)):
+            base = {"scenario": str(base)}
+        if not isinstance(base, Mapping):
+            raise ScenarioError(f"base must be a scenario name, a file or a table, got {type(base).__name__}")
+        base = dict(base)
+        ref = base.pop("scenario", None)
+        if ref is None:
+            return copy.deepcopy(base)
+        if not isinstance(ref, str):
+            raise ScenarioError(f"base.scenario must be a built-in name or a file path, got {ref!r}")
+        if ref in BUILTIN_SCENARIOS:
+            spec = load_scenario(ref).spec
+        else:
+            path = Path(ref) if os.path.isabs(ref) else self.base_dir / ref
+            if not path.is_file():
+                raise ScenarioError(f"base.scenario {ref!r} is neither a built-in scenario "
+                                    f"({sorted(BUILTIN_SCENARIOS)}) nor a file (looked for {str(path)!r})")
+            spec = load_toml(path)
+            for table in ("arm", "controller_arm"):   # keep URDF paths valid from the campaign's folder
+                t = spec.get(table)
+                if isinstance(t, dict) and t.get("kind") == "urdf" and isinstance(t.get("name"), str) \
+                        and not os.path.isabs(t["name"]):
+                    t["name"] = os.path.relpath((path.parent / t["name"]).resolve(), self.base_dir)
+        return _merge(spec, base)
+
+    def _fault_axes(self) -> tuple[list[Axis], dict]:
+        if self.fault is None:
+            return [], {}
+        f = self.fault
+        types = _fault_types()
+        if "type" not in f:
+            raise ScenarioError(f"[fault] needs a type (one of {sorted(types)}, or a list of them)")
+        for req in ("joint", "onset"):
+            if req not in f:
+                raise ScenarioError(f"[fault] needs {req!r} (a value or a list)")
+        type_axis = _parse_axis("[fault]", "type", f["type"], self.mode, allow_scalar=True)
+        kinds = list(type_axis.values) if type_axis else [f["type"]]
+        if type_axis is not None and type_axis.dist is not None:
+            raise ScenarioError("[fault]: type takes a list (or {choice = [...]}), not a numeric range")
+        for k in kinds:
+            if k not in types:
+                raise ScenarioError(f"[fault] type {k!r} is unknown; valid fault types: {sorted(types)}")
+        axes, fixed = [type_axis or Axis("type", (f["type"],))], {}
+        for key, value in f.items():
+            if key == "type":
+                continue
+            applies = [k for k in kinds if key in _fault_fields(k)]
+            if not applies:
+                by_type = {k: sorted(_fault_fields(k) - {"joint", "onset", "end"}) for k in sorted(types)}
+                raise ScenarioError(f"[fault] key {key!r} applies to none of the fault types {kinds}; "
+                                    f"common keys: {list(_FAULT_COMMON)}; keys by type: {by_type}")
+            ax = _parse_axis("[fault]", key, value, self.mode, allow_scalar=True)
+            if ax is None:
+                fixed[key] = value
+            else:
+                axes.append(ax)
+        return axes, fixed
+
+    # ------------------------------------------------------------------ identity
+    def identity(self) -> dict:
+        """What determines the scenario table (hashed into :meth:`identity_hash`)."""
+        return {"expansion": EXPANSION_VERSION, "name": self.name, "mode": self.mode, "seed": self.seed,
+                "samples": self.samples, "base": self.base, "fault": self.fault, "vary": self.vary}
+
+    def identity_hash(self) -> str:
+        return _sha(self.identity())
+
+    @property
+    def chunk_size(self) -> int:
+        return int(self.run.get("chunk_size", self.DEFAULT_CHUNK))
+
+    @property
+    def axes(self) -> list[Axis]:
+        """All axes, in column order (the fault's type first when there is a [fault])."""
+        return self.fault_axes_named + self.vary_axes
+
+    @property
+    def fault_axes_named(self) -> list[Axis]:
+        return [Axis("fault." + a.key, a.values, a.dist, a.args) for a in self.fault_axes]
+
+    @property
+    def columns(self) -> list[str]:
+        """The parameter columns of the table, in order."""
+        return [a.key for a in self.axes]
+
+    # ------------------------------------------------------------------ expansion
+    @property
+    def count(self) -> int:
+        """The number of scenarios, computed from the axes alone (nothing is built)."""
+        if self.mode == "random":
+            return int(self.samples)
+        n_vary = math.prod(len(a.values) for a in self.vary_axes)
+        if self.fault is None:
+            return n_vary
+        type_axis, others = self.fault_axes[0], self.fault_axes[1:]
+        total = 0
+        for kind in type_axis.values:
+            fields = _fault_fields(kind)
+            total += math.prod(len(a.values) for a in others if a.key in fields)
+        return total * n_vary
+
+    def _assignments(self) -> Iterator[dict]:
+        """Per scenario, in index order: {"fault.<key>": v, ..., "<vary key>": v}."""
+        if self.mode == "grid":
+            vary_vals = [a.values for a in self.vary_axes]
+            if self.fault is None:
+                for combo in itertools.product(*vary_vals):
+                    yield {a.key: v for a, v in zip(self.vary_axes, combo)}
+                return
+            type_axis, others = self.fault_axes[0], self.fault_axes[1:]
+            for kind in type_axis.values:
+                fields = _fault_fields(kind)
+                mine = [a for a in others if a.key in fields]
+                for combo in itertools.product(*[a.values for a in mine], *vary_vals):
+                    out = {"fault.type": kind}
+                    out.update({"fault." + a.key: v for a, v in zip(mine, combo[:len(mine)])})
+                    out.update({a.key: v for a, v in zip(self.vary_axes, combo[len(mine):])})
+                    yield out
+            return
+        for i in range(self.samples):
+            rng = np.random.default_rng([self.seed, i])
+            out = {}
+            if self.fault is not None:
+                type_axis, others = self.fault_axes[0], self.fault_axes[1:]
+                kind = type_axis.sample(rng)
+                out["fault.type"] = kind
+                fields = _fault_fields(kind)
+                for a in others:
+                    if a.key in fields:
+                        out["fault." + a.key] = a.sample(rng)
+            for a in self.vary_axes:
+                out[a.key] = a.sample(rng)
+            yield out
+
+    def _spec_for(self, index: int, assign: Mapping) -> tuple[dict, int | None]:
+        spec = copy.deepcopy(self.base)
+        for key, value in assign.items():
+            if not key.startswith("fault."):
+                _set_dotted(spec, key, value)
+        fault_index = 0 if spec.get("faults") else None
+        if self.fault is not None:
+            kind = assign["fault.type"]
+            fields = _fault_fields(kind)
+            fault = {"type": kind}
+            for k, v in self.fault.items():
+                if k == "type" or k not in fields:
+                    continue
+                fault[k] = assign.get("fault." + k, v)
+            faults = list(spec.get("faults", []))
+            fault_index = len(faults)
+            spec["faults"] = faults + [fault]
+        spec["name"] = f"{self.name}-{index:05d}"
+        if "seed" not in assign:
+            spec["seed"] = scenario_seed(self.seed, index)
+        return spec, fault_index
+
+    def scenarios(self) -> list[PlannedScenario]:
+        """Expand and validate every scenario (cached); raises ScenarioError naming the
+        first bad scenario, its axis values and the problem."""
+        if self._planned is not None:
+            return self._planned
+        raw = []
+        for index, assign in enumerate(self._assignments()):
+            spec, fault_index = self._spec_for(index, assign)
+            raw.append((index, assign, spec, fault_index, batch_group_key(spec) if _controller_known(spec) else ""))
+        # Validate group by group: build_arm's per-process cache holds a few arms, and a
+        # campaign varying the model (mass_scale) would rebuild them in index order.
+        planned: list[PlannedScenario | None] = [None] * len(raw)
+        for index, assign, spec, fault_index, group in sorted(raw, key=lambda r: (r[4], r[0])):
+            try:
+                sc = Scenario(spec, self.base_dir)
+            except DsmcError as exc:
+                shown = ", ".join(f"{k} = {v!r}" for k, v in assign.items()) or "no varied keys"
+                raise ScenarioError(f"campaign {self.name!r}: scenario {index} ({shown}) is invalid: {exc}") from None
+            planned[index] = PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
+                                             group, fault_index)
+        keys = {}
+        for p in planned:
+            if p.key in keys:  # cannot happen (names hold the index), but resume relies on it
+                raise ScenarioError(f"scenarios {keys[p.key]} and {p.index} have the same key {p.key}")
+            keys[p.key] = p.index
+        self._planned = planned
+        return planned
+
+    def describe(self) -> str:
+        """One line: the count and how it arises."""
+        if self.mode == "random":
+            shown = ", ".join(a.describe() for a in self.axes) or "no axes"
+            return f"{self.count} scenarios (random, seed {self.seed}: {shown})"
+        parts = []
+        if self.fault is not None:
+            type_axis, others = self.fault_axes[0], self.fault_axes[1:]
+            per_type = []
+            for kind in type_axis.values:
+                fields = _fault_fields(kind)
+                n = math.prod(len(a.values) for a in others if a.key in fields)
+                per_type.append(f"{kind} {n}")
+            parts.append("faults (" + " + ".join(per_type) + ")")
+        parts += [f"{a.key} {len(a.values)}" for a in self.vary_axes]
+        return f"{self.count} scenarios (grid: " + (" × ".join(parts) or "the base alone") + ")"
+
+    def __repr__(self) -> str:
+        return f"Campaign({self.name!r}, {self.describe()})"
+
+
+def _controller_known(spec) -> bool:
+    from ..controllers import CONTROLLERS
+
+    ctrl = spec.get("controller", {})
+    return isinstance(ctrl, dict) and ctrl.get("name", "dsmc") in CONTROLLERS and isinstance(ctrl.get("gains", {}), dict)
+
+
+def load_campaign(path: str | os.PathLike) -> Campaign:
+    """Read and validate a campaign TOML file (scenarios are expanded lazily by
+    :meth:`Campaign.scenarios`)."""
+    p = Path(path)
+    data = load_toml(p)
+    try:
+        return Campaign.from_dict(data, base_dir=p.parent, default_name=p.stem)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{p.name}: {exc}") from None
