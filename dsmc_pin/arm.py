@@ -232,7 +232,7 @@ class Arm:
     def _from_urdf_file(cls, path: Path, package_dirs, locked_joints, gravity, friction, *,
                         kind: str, name: str | None = None, ee_frame: str | None = None) -> "Arm":
         path = validate_urdf(path)
-        pkg = [str(p) for p in package_dirs]
+        pkg = [str(Path(p).resolve()) for p in package_dirs]
         for p in pkg:
             if not Path(p).is_dir():
                 raise ModelFileError(f"package directory not found: {p!r}")

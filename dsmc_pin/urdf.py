@@ -16,7 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors import ModelError, ModelFileError, ParameterError
+from .errors import ModelError, ModelFileError, ParameterError, UnknownNameError
 
 __all__ = ["PAPER_URDF", "paper_urdf_path", "validate_urdf", "write_scaled_urdf"]
 
@@ -127,7 +127,7 @@ def write_scaled_urdf(
     if isinstance(mass_scale, Mapping):
         unknown = sorted(set(mass_scale) - set(names))
         if unknown:
-            raise ModelError(f"unknown link(s) {unknown} in mass_scale; links of {src.name}: {names}")
+            raise UnknownNameError(f"unknown link(s) {unknown} in mass_scale; links of {src.name}: {names}")
         factors = dict(mass_scale)
     else:
         factors = {name: float(mass_scale) for name in names}

@@ -1,0 +1,148 @@
+#!/usr/bin/env python
+"""Reproduce the paper's Section 4 experiment with every controller.
+
+Runs the built-in scenarios ``paper-fault-free`` and ``paper-fault`` (40 s, dt = 1 ms)
+for each controller on all local cores, writes each result (``.npz``), its
+``metrics.json``, the paper's Figures 2–5 and error / torque / k̂ plots, and prints the
+comparison table that the README quotes (also saved as ``table.md``).
+
+    python scripts/reproduce_paper.py --out results/paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+CONTROLLERS = ["dsmc", "dsmc-noadapt", "paper-printed", "ctc-pd", "smc-sign", "smc-sat"]
+SCENARIOS = ["paper-fault-free", "paper-fault"]
+
+
+def _run(job):
+    scenario, controller, out, duration = job
+    os.environ.setdefault("DSMC_PIN_THREADS", "1")
+    from dsmc_pin.scenarios import builtin_scenario
+
+    changes = {"controller": {"name": controller}}
+    if duration is not None:
+        changes["duration"] = duration
+    sc = builtin_scenario(scenario, **changes)
+    if duration is not None:
+        sc = sc.with_changes({"faults": [f for f in sc.spec.get("faults", []) if f["onset"] < duration]})
+    result = sc.run()
+    d = Path(out) / scenario / controller
+    d.mkdir(parents=True, exist_ok=True)
+    result.save(d / "result.npz")
+    (d / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
+    return scenario, controller, str(d / "result.npz")
+
+
+def k_hat_settling(result, tol=0.02):
+    """Per fault: seconds after onset from which |k̂ − k|/k stays <= tol (None: never),
+    and the largest pre-fault |k̂ − 1| from 0 s to the first onset."""
+    from dsmc_pin.plotting import true_effectiveness
+
+    if "k_hat" not in result.estimates:
+        return None, None
+    K = true_effectiveness(result)
+    kh, t = result.estimates["k_hat"], result.t
+    onsets = sorted({f["onset"] for f in result.meta["faults"]})
+    first = onsets[0] if onsets else np.inf
+    pre = float(np.abs(kh[t < first] - 1.0).max())
+    out = []
+    for f in result.meta["faults"]:
+        j, on = f["joint"], f["onset"]
+        nxt = min([o for o in onsets if o > on], default=np.inf)
+        w = (t >= on) & (t < nxt)
+        rel = np.abs(kh[w, j] - K[w, j]) / np.maximum(K[w, j], 1e-12)
+        bad = np.flatnonzero(rel > tol)
+        if bad.size == 0:
+            out.append(0.0)
+        elif bad[-1] == rel.size - 1:
+            out.append(None)
+        else:
+            out.append(float(t[w][bad[-1] + 1] - on))
+    return pre, out
+
+
+def _fmt(x, spec=".2e"):
+    if x is None:
+        return "never"
+    if isinstance(x, (list, tuple)):
+        return " / ".join(_fmt(v, spec) for v in x)
+    return format(x, spec)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("--out", default="results/paper")
+    ap.add_argument("--controllers", nargs="*", default=CONTROLLERS)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--duration", type=float, default=None, help="shorter runs (faults after it are dropped)")
+    ap.add_argument("--no-plots", action="store_true")
+    args = ap.parse_args(argv)
+
+    from dsmc_pin.results import load_result
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(s, c, str(out), args.duration) for s in SCENARIOS for c in args.controllers]
+    print(f"running {len(jobs)} simulations ({len(SCENARIOS)} scenarios x {len(args.controllers)} controllers) "
+          f"on {args.workers} processes ...", flush=True)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        done = list(pool.map(_run, jobs))
+    wall = time.perf_counter() - t0
+    results = {(s, c): load_result(p) for s, c, p in done}
+
+    rows = []
+    header = ("| controller | scenario | steady max \\|e\\| (rad) | fault peak \\|e\\| (rad) | recovery < 0.01 rad (s) "
+              "| k̂ settle ±2 % (s) | pre-fault max \\|k̂−1\\| | torque TV (N·m/s) | max \\|u\\| (N·m) | outcome |")
+    rows.append(header)
+    rows.append("|" + "---|" * 10)
+    summary = {}
+    for (s, c), r in results.items():
+        m = r.metrics
+        pre, settle = k_hat_settling(r)
+        peaks = [f["peak_error"] for f in m["faults"]]
+        recs = [f["recovery_time"] for f in m["faults"]]
+        outcome = "ok" if not m["diverged"] else f"diverged at {m['diverged_time']:.3g} s"
+        rows.append(f"| {c} | {s} | {_fmt(m['steady_max_error'])} | {_fmt(peaks) if peaks else '–'} | "
+                    f"{_fmt(recs, '.3f') if recs else '–'} | {_fmt(settle, '.2f') if settle else '–'} | "
+                    f"{_fmt(pre, '.4f') if pre is not None else '–'} | {_fmt(m['torque_total_variation'], '.3g')} | "
+                    f"{_fmt(m['max_abs_torque'], '.3g')} | {outcome} |")
+        summary[f"{s}/{c}"] = {**m, "k_hat_pre_fault_max_dev": pre, "k_hat_settle_2pct": settle}
+    table = "\n".join(rows)
+    (out / "table.md").write_text(table + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(table)
+    print("(per-joint values are joint1 / joint2; faults in onset order as listed in the scenario: "
+          "joint 2 at 25 s, joint 1 at 30 s)")
+
+    if "dsmc" in args.controllers and "smc-sign" in args.controllers:
+        for s in SCENARIOS:
+            tv_d = np.array(results[(s, "dsmc")].metrics["torque_total_variation"])
+            tv_s = np.array(results[(s, "smc-sign")].metrics["torque_total_variation"])
+            print(f"{s}: torque total variation smc-sign / dsmc = {_fmt((tv_s / tv_d).tolist(), '.1f')}")
+    print(f"wall time {wall:.1f} s for {len(jobs)} runs of {results[jobs[0][0], jobs[0][1]].meta['duration']:g} s")
+
+    if not args.no_plots:
+        from dsmc_pin.plotting import plot_paper_figures
+
+        ff = {c: results[("paper-fault-free", c)] for c in args.controllers}
+        fa = {c: results[("paper-fault", c)] for c in args.controllers}
+        paths = plot_paper_figures(ff, fa, out / "figures")
+        results[("paper-fault", "dsmc")].plot(out / "figures", prefix="dsmc_fault_")
+        print(f"wrote {len(paths)} comparison figures and the dsmc run's plots to {out / 'figures'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
