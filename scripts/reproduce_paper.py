@@ -28,15 +28,14 @@ SCENARIOS = ["paper-fault-free", "paper-fault"]
 def _run(job):
     scenario, controller, out, duration = job
     os.environ.setdefault("DSMC_PIN_THREADS", "1")
-    from dsmc_pin.scenarios import builtin_scenario
+    from dsmc_pin.scenarios import BUILTIN_SCENARIOS, Scenario
 
-    changes = {"controller": {"name": controller}}
+    spec = BUILTIN_SCENARIOS[scenario]()
+    spec["controller"] = {"name": controller}
     if duration is not None:
-        changes["duration"] = duration
-    sc = builtin_scenario(scenario, **changes)
-    if duration is not None:
-        sc = sc.with_changes({"faults": [f for f in sc.spec.get("faults", []) if f["onset"] < duration]})
-    result = sc.run()
+        spec["duration"] = duration
+        spec["faults"] = [f for f in spec.get("faults", []) if f["onset"] < duration]
+    result = Scenario(spec).run()
     d = Path(out) / scenario / controller
     d.mkdir(parents=True, exist_ok=True)
     result.save(d / "result.npz")

@@ -25,7 +25,6 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
 import umsgpack
 from meshcat.servers.tree import SceneTree, find_node, walk
 from meshcat.visualizer import Visualizer
@@ -34,7 +33,7 @@ from ..errors import ParameterError
 from .replay import Replay, build_replay, frame_camera, place_side_by_side, resolve_arm, resolve_result
 from .scene import set_background
 
-__all__ = ["RecordingWindow", "export_html", "scene_html"]
+__all__ = ["RecordingWindow", "export_html", "scene_html", "read_html_scene", "recording_visualizer"]
 
 _VIEWER_JS = Path(__import__("meshcat").__file__).parent / "viewer" / "dist" / "main.min.js"
 
@@ -184,6 +183,22 @@ def export_html(result, path, *, fps: float = 30, arm=None, labels=None, prefixe
     os.replace(tmp, path)
     return path
 
+
+def read_html_scene(path: str | os.PathLike) -> tuple[list[dict], dict]:
+    """The scene commands (decoded) and overlay data of a page written by :func:`export_html`.
+
+    For tests and debugging: ``commands`` are the dicts meshcat's viewer receives.
+    """
+    text = Path(path).read_text(encoding="utf-8")
+    start = text.index(_CMDS_MARK) + len(_CMDS_MARK)
+    cmds = json.loads(text[start:text.index(";\n", start)])
+    start = text.index(_OVERLAY_MARK) + len(_OVERLAY_MARK)
+    overlay = json.loads(text[start:text.index(";\n", start)].replace("<\\/", "</"))
+    return [umsgpack.unpackb(base64.b64decode(c)) for c in cmds], overlay
+
+
+_CMDS_MARK = "  var cmds = "
+_OVERLAY_MARK = "var DSMC_OVERLAY = "
 
 _PAGE = """<!DOCTYPE html>
 <html>

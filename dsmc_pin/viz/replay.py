@@ -29,16 +29,14 @@ from __future__ import annotations
 import os
 import weakref
 from dataclasses import dataclass, field
-from pathlib import Path
 
+import meshcat.geometry as mg
 import numpy as np
+from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
 from ..errors import DimensionError, ParameterError, ResultFileError
 from ..results import SimulationResult, load_result
 from .scene import MeshcatArm, TextSprite, material, node_name, set_background, set_view
-
-import meshcat.geometry as mg
-from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
 __all__ = ["Replay", "FaultTrack", "build_replay", "check_result_for_arm", "resolve_result", "resolve_arm",
            "frame_indices", "fault_tracks", "replay_live", "Style", "place_side_by_side", "frame_camera",
@@ -282,7 +280,7 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
 
     # The arm, and the red copies of faulted links.
     by_joint = fault_tracks(result, per="joint")
-    faulted = {ft.joint + 1: ft for ft in by_joint}          # Pinocchio joint id = index + 1
+    faulted = {arm.model.getJointId(arm.joint_names[ft.joint]): ft for ft in by_joint}
     robot = root["robot"]
     marm.draw(robot, sub="normal")
     for jid, ft in faulted.items():
@@ -346,7 +344,7 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
     per_fault = fault_tracks(result, per="fault")
     for i, ft in enumerate(per_fault):
         node = labels[f"fault{i}"]
-        node.set_object(TextSprite(f"FAULT {ft.joint_name}: {ft.labels[0]}", size=1.3 * size, font_size=36))
+        node.set_object(TextSprite(f"FAULT {ft.joint_name}: {ft.labels[0]}", size=1.6 * size, font_size=36))
         T = np.eye(4)
         T[:3, 3] = [center[0], center[1], z_top + (i + 1) * 0.12 * radius]
         node.set_transform(T)
@@ -453,6 +451,8 @@ def replay_live(result, *, viewer=None, zmq_url: str | None = None, fps: float =
 
     result = resolve_result(result)
     arm = resolve_arm(result, arm)
+    if viewer is not None and not hasattr(viewer, "window") and hasattr(viewer, "viewer"):
+        viewer = viewer.viewer          # a pinocchio MeshcatVisualizer: use its meshcat viewer
     if viewer is None:
         if zmq_url is not None:
             viewer = connect_visualizer(zmq_url)

@@ -65,12 +65,28 @@ class LoopbackApplication(tornado.web.Application):
         return self.http_server
 
 
+def check_host(handler):
+    # Refuse requests whose Host is not the loopback: a page from another site whose
+    # DNS name was re-pointed at 127.0.0.1 (DNS rebinding) must not read the scene.
+    if handler.request.host_name not in ("127.0.0.1", "localhost"):
+        raise tornado.web.HTTPError(403)
+
+
+class StaticHandler(zs.StaticFileHandlerNoCache):
+    def prepare(self):
+        check_host(self)
+
+
+class SocketHandler(zs.WebSocketHandler):
+    def prepare(self):
+        check_host(self)
+
+
 class LoopbackBridge(zs.ZMQWebSocketBridge):
     def make_app(self):
         return LoopbackApplication([
-            (r"/static/(.*)", zs.StaticFileHandlerNoCache,
-             {"path": zs.VIEWER_ROOT, "default_filename": zs.VIEWER_HTML}),
-            (r"/", zs.WebSocketHandler, {"bridge": self}),
+            (r"/static/(.*)", StaticHandler, {"path": zs.VIEWER_ROOT, "default_filename": zs.VIEWER_HTML}),
+            (r"/", SocketHandler, {"bridge": self}),
         ])
 
     def setup_zmq(self, url):
@@ -127,7 +143,9 @@ class LoopbackMeshcatServer:
             raise MeshcatServerError(f"meshcat is not installed ({exc}); pip install meshcat") from None
         env = dict(os.environ)
         # The child must find the same meshcat as we do.
-        env["PYTHONPATH"] = os.pathsep.join([p for p in sys.path if p] + [env.get("PYTHONPATH", "")])
+        # (No empty entry: that would put the working directory on the child's path.)
+        paths = [p for p in sys.path if p] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
         self._proc = subprocess.Popen(
             [sys.executable, "-u", "-c", _CHILD_CODE, LOOPBACK, str(os.getpid())],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
