@@ -11,6 +11,7 @@ from .errors import (
     ScenarioError,
     SimulationDiverged,
     UnknownNameError,
+    ViewerError,
 )
 from .friction import JointFriction
 from .urdf import PAPER_URDF

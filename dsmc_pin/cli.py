@@ -58,9 +58,7 @@ def cmd_simulate(args) -> int:
     if args.view:
         from . import viz
 
-        viz.replay_live(result, zmq_url=args.zmq_url, open_browser=False)
-        if not args.no_wait:
-            input("replay streamed to the meshcat viewer; press Enter to stop the server ... ")
+        _live(viz, result, args)
     if result.diverged:
         print(f"DIVERGED at t = {result.meta['diverged_time']} s: {result.meta['diverged_reason']}", file=sys.stderr)
         return 1
@@ -87,11 +85,24 @@ def _summary(m: dict) -> str:
     return "\n".join(lines)
 
 
+def _live(viz, result, args, arm=None):
+    """Stream to meshcat; a server we started is stopped when the command ends."""
+    vis = viz.replay_live(result, zmq_url=args.zmq_url, fps=getattr(args, "fps", 30.0), arm=arm,
+                          open_browser=False)
+    server = getattr(getattr(vis, "window", None), "server", None)
+    try:
+        if not args.no_wait:
+            input("replay streamed to the meshcat viewer; press Enter to stop ... ")
+    finally:
+        if server is not None and hasattr(server, "close"):
+            server.close()
+
+
 def cmd_replay(args) -> int:
     from . import viz
     from .results import load_result
 
-    result = load_result(args.result)
+    results = [load_result(p) for p in args.result]
     arm = None
     if args.urdf:
         from .arm import Arm
@@ -99,13 +110,17 @@ def cmd_replay(args) -> int:
         arm = Arm.from_urdf(args.urdf)
     if not args.html and not args.live:
         raise DsmcError("replay needs --html FILE and/or --live")
+    if args.label and len(args.label) != len(results):
+        raise DsmcError(f"--label given {len(args.label)} times for {len(results)} results")
     if args.html:
-        path = viz.export_html(result, args.html, fps=args.fps, arm=arm)
+        what = results[0] if len(results) == 1 else results
+        kw = {"labels": args.label} if args.label else {}
+        path = viz.export_html(what, args.html, fps=args.fps, arm=arm, **kw)
         print(f"wrote {path} ({Path(path).stat().st_size / 1e6:.2f} MB)")
     if args.live:
-        viz.replay_live(result, zmq_url=args.zmq_url, fps=args.fps, arm=arm, open_browser=False)
-        if not args.no_wait:
-            input("replay streamed to the meshcat viewer; press Enter to stop ... ")
+        if len(results) > 1:
+            raise DsmcError("--live replays one result; use --html for side-by-side replays")
+        _live(viz, results[0], args, arm)
     return 0
 
 
@@ -144,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     r = sub.add_parser("replay", help="replay a result in meshcat (live or as one HTML file)")
-    r.add_argument("result", help="result.npz written by `dsmc-pin simulate`")
+    r.add_argument("result", nargs="+", help="result.npz written by `dsmc-pin simulate` (several: side by side)")
+    r.add_argument("--label", action="append", help="label of each result in a side-by-side replay")
     r.add_argument("--html", help="write a self-contained HTML replay to this file")
     r.add_argument("--live", action="store_true", help="stream to a meshcat viewer (loopback server)")
     r.add_argument("--zmq-url", help="attach to a running meshcat server")

@@ -43,6 +43,10 @@ class ResultFileError(DsmcError, ValueError):
     """A saved result file is truncated, inconsistent or holds non-finite values."""
 
 
+class ViewerError(DsmcError, RuntimeError):
+    """A viewer (meshcat server, browser replay) could not be started or reached."""
+
+
 class SimulationDiverged(DsmcError, ArithmeticError):
     """A simulation left its bounds or produced non-finite values.
 

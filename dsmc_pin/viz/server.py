@@ -32,7 +32,7 @@ import subprocess
 import sys
 import time
 
-from ..errors import DsmcError
+from ..errors import ViewerError
 
 __all__ = ["LoopbackMeshcatServer", "MeshcatServerError", "LOOPBACK"]
 
@@ -42,8 +42,7 @@ LOOPBACK = "127.0.0.1"
 _START_TIMEOUT_S = 20.0
 
 
-class MeshcatServerError(DsmcError, RuntimeError):
-    """A meshcat server could not be started, or did not answer on its ZeroMQ URL."""
+MeshcatServerError = ViewerError  # the package-wide name lives in dsmc_pin.errors
 
 
 # Run in the child with ``python -c``: it imports only meshcat and tornado (not
