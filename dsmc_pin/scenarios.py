@@ -153,7 +153,7 @@ def load_toml(path: str | os.PathLike) -> dict:
         raise ScenarioError(f"{p.name} is not valid TOML: {exc}") from None
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=256)
 def _arm_cached(source_json: str) -> Arm:
     return Arm.from_source(json.loads(source_json))
 

@@ -298,6 +298,7 @@ class Campaign:
         self.run = copy.deepcopy(dict(run or {}))
         self._base_input = base
         self._planned: list[PlannedScenario] | None = None
+        self.source: Path | None = None     # the TOML file, when loaded from one
         self._validate_structure()
         self.base = self._resolve_base(base)
         self.fault_axes, self.fault_fixed = self._fault_axes()
@@ -553,7 +554,9 @@ class Campaign:
                 sc = Scenario(spec, self.base_dir)
             except DsmcError as exc:
                 shown = ", ".join(f"{k} = {v!r}" for k, v in assign.items()) or "no varied keys"
-                raise ScenarioError(f"campaign {self.name!r}: scenario {index} ({shown}) is invalid: {exc}") from None
+                where = f"{self.source.name}: " if self.source is not None else ""
+                raise ScenarioError(f"{where}campaign {self.name!r}: scenario {index} ({shown}) is invalid: "
+                                    f"{exc}") from None
             planned[index] = PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
                                              group, fault_index)
         keys = {}
@@ -598,6 +601,8 @@ def load_campaign(path: str | os.PathLike) -> Campaign:
     p = Path(path)
     data = load_toml(p)
     try:
-        return Campaign.from_dict(data, base_dir=p.parent, default_name=p.stem)
+        campaign = Campaign.from_dict(data, base_dir=p.parent, default_name=p.stem)
     except ScenarioError as exc:
         raise ScenarioError(f"{p.name}: {exc}") from None
+    campaign.source = p
+    return campaign
