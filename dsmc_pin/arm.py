@@ -26,6 +26,7 @@ Two families of methods:
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,8 @@ PAPER_GRAVITY = np.array([0.0, 0.0, -9.8])
 
 # Batches at least this large use Pinocchio's OpenMP routines; smaller ones a loop.
 _PARALLEL_MIN_BATCH = 8
+# ... with at most one thread per this many states (see Arm._parallel).
+_MIN_PER_THREAD = 32
 
 
 @dataclass(frozen=True)
@@ -292,8 +295,9 @@ class Arm:
         can differ from the plant's.  (:func:`dsmc_pin.urdf.write_scaled_urdf` writes
         the same perturbation as a URDF file.)
         """
-        s = np.broadcast_to(np.asarray(scale, dtype=float), (self.n,)).copy() if np.ndim(scale) == 0 \
-            else np.asarray(scale, dtype=float)
+        s = np.asarray(scale, dtype=float)
+        if s.ndim == 0 or s.shape == (1,):          # one factor for every body
+            s = np.full(self.n, float(s.reshape(-1)[0]))
         if s.shape != (self.n,):
             raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
         if not np.all(np.isfinite(s)) or np.any(s <= 0):
@@ -486,12 +490,43 @@ class Arm:
         env = os.environ.get("DSMC_PIN_THREADS")
         return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
 
+    def _threads(self, threads: int | None) -> int:
+        return threads or getattr(self, "_batch_threads", None) or self.default_threads()
+
+    def _parallel(self, B: int, threads: int | None) -> int:
+        """Threads for one OpenMP call on B states (the pool is sized for the request).
+
+        A thread gets at least _MIN_PER_THREAD states: below that, starting and joining
+        the threads costs more than it saves (a 2-joint ABA takes about 0.5 µs).
+        """
+        t = self._threads(threads)
+        self._ensure_pool(t)
+        return max(1, min(t, B // _MIN_PER_THREAD))
+
+    @contextlib.contextmanager
+    def batch_threads(self, threads: int | None):
+        """Within the block, batched methods called without ``threads`` use ``threads``.
+
+        The simulator sets this on the plant and the controller arms for the length of
+        a run, so that ``simulate_batch(..., threads=1)`` also runs the controllers'
+        inverse dynamics on one thread (one process per core, no oversubscription).
+        """
+        previous = getattr(self, "_batch_threads", None)
+        # Resolved once here: default_threads() reads the environment.
+        self._batch_threads = threads or previous or self.default_threads()
+        try:
+            yield self
+        finally:
+            self._batch_threads = previous
+
     def rnea_batch(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, threads: int | None = None) -> np.ndarray:
         """τ = M q̈ + h + F for B states at once; inputs and output of shape (B, n)."""
         B = Q.shape[0]
-        if B >= _PARALLEL_MIN_BATCH:
-            t = threads or self.default_threads()
-            self._ensure_pool(t)
+        if B == 1:
+            tau = pin.rnea(self.model, self.data, Q[0], V[0], A[0])[None]
+        elif B >= _PARALLEL_MIN_BATCH:
+            t = self._parallel(B, threads)
+            # (B, n) C-ordered arrays are (n, B) Fortran-ordered ones: no copies.
             out = np.empty((self.n, B), order="F")
             pin.rneaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
                                np.asfortranarray(A.T), out)
@@ -510,9 +545,10 @@ class Arm:
         if not self.friction.is_zero:
             TAU = TAU - self.friction.torque(V)
         B = Q.shape[0]
+        if B == 1:
+            return pin.aba(self.model, self.data, Q[0], V[0], TAU[0])[None]
         if B >= _PARALLEL_MIN_BATCH:
-            t = threads or self.default_threads()
-            self._ensure_pool(t)
+            t = self._parallel(B, threads)
             out = np.empty((self.n, B), order="F")
             pin.abaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
                               np.asfortranarray(TAU.T), out)
@@ -523,11 +559,21 @@ class Arm:
             acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i])
         return acc
 
-
     def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
         """M(q)⁻¹ x for B states, shape (B, n): ABA(q, 0, x) − ABA(q, 0, 0) (gravity cancels)."""
         Z = np.zeros_like(Q)
         return self.aba_batch(Q, Z, X, threads) - self.aba_batch(Q, Z, Z, threads)
+
+    def _forward_dynamics_kernel(self, B: int, threads: int | None = None):
+        """The simulator's q̈ = fd(Q, V, TAU): :meth:`aba_batch` for B scenarios, and for
+        B = 1 the same ABA (and friction) on 1-D arrays of shape (n,), without the
+        batch bookkeeping (the single-scenario integrator runs on 1-D arrays)."""
+        if B != 1:
+            return lambda Q, V, TAU: self.aba_batch(Q, V, TAU, threads)
+        aba, m, d, fr = pin.aba, self.model, self.data, self.friction
+        if fr.is_zero:
+            return lambda q, v, tau: aba(m, d, q, v, tau)
+        return lambda q, v, tau: aba(m, d, q, v, tau - fr.torque(v))
 
 
 def _gravity_vector(gravity) -> np.ndarray | None:

@@ -17,7 +17,7 @@ from .signals import BlockNoise, Sinusoid, as_joint_array
 
 __all__ = ["NoDisturbance", "SinusoidDisturbance", "ConstantDisturbance", "CallableDisturbance",
            "RandomDisturbance", "SumDisturbance", "SensorNoise", "paper_disturbance",
-           "stack_disturbances"]
+           "stack_disturbances", "disturbance_table"]
 
 
 @dataclass(frozen=True)
@@ -172,6 +172,45 @@ def stack_disturbances(items: Sequence) -> object:
     return _StackedDisturbance(items)
 
 
+def disturbance_table(dist, times) -> np.ndarray:
+    """``dist.value(t)`` at every time of ``times`` (K,): shape (K, n) or (K, B, n).
+
+    Row k equals ``dist.value(times[k])`` bit for bit: sinusoids and seeded noise are
+    evaluated for all times at once with the same operations, constants are broadcast,
+    sums add their parts' tables, anything else is evaluated time by time.  The
+    simulator fills these tables ahead of the integration loop.
+    """
+    times = np.asarray(times, dtype=float)
+    K = times.shape[0]
+    kind = type(dist)   # exact types: a subclass may redefine value()
+    if kind is SinusoidDisturbance:
+        return dist.signal.value_table(times)
+    if kind in (NoDisturbance, ConstantDisturbance):
+        x = np.asarray(dist.value(0.0), dtype=float)
+        return np.broadcast_to(x, (K,) + x.shape)
+    if kind in (RandomDisturbance, _StackedRandom):
+        return dist._noise.table(times)
+    if kind is SumDisturbance:
+        out = disturbance_table(dist.parts[0], times)
+        for p in dist.parts[1:]:
+            x = disturbance_table(p, times)
+            # Align (K, n) with (K, B, n) as value(t) aligns (n,) with (B, n).
+            if x.ndim < out.ndim:
+                x = x[:, None]
+            elif out.ndim < x.ndim:
+                out = out[:, None]
+            out = out + x
+        return out
+    values = [np.asarray(dist.value(float(t)), dtype=float) for t in times]
+    shape = np.broadcast_shapes(*(v.shape for v in values))
+    return np.stack([np.broadcast_to(v, shape) for v in values])
+
+
+def is_zero_disturbance(dist) -> bool:
+    """True for a disturbance that is identically zero (the simulator skips adding it)."""
+    return type(dist) is NoDisturbance
+
+
 class SensorNoise:
     """Gaussian noise on the measured q (rad) and q̇ (rad/s), seeded, one sample per control period.
 
@@ -204,4 +243,11 @@ class SensorNoise:
             x = noise.value(t)
             return x[:, :n], x[:, n:]
 
+        def table(times):
+            x = noise.table(times)
+            return x[..., :n], x[..., n:]
+
+        # The simulator fills noise tables ahead of the control loop: sample.table(times)
+        # gives (K, B, n) arrays equal row by row to sample(t).
+        sample.table = table
         return sample

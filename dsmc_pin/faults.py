@@ -229,65 +229,142 @@ def paper_faults() -> list[Fault]:
     return [LossOfEffectiveness(1, 25.0, factor=0.5), LossOfEffectiveness(0, 30.0, factor=0.6)]
 
 
+#: Relative distance (s per s) from a fault event within which FaultBank does not
+#: reuse a cached effect (1e-9 of the time, far above the 1e-12 phase tolerance of
+#: IntermittentFault and the rounding of k · dt).
+_EVENT_MARGIN = 1e-9
+
+
 class FaultBank:
     """All faults of a batch of B scenarios, evaluated together.
 
     ``faults[b]`` is the list of (resolved) faults of scenario b.  :meth:`apply`
     returns u_f for commanded torques of shape (B, n); :meth:`flags` the activity of
     every fault.  Between fault events the effect is piecewise constant and cached,
-    so a step costs one multiply-add unless a drift fault is evolving.
+    so a step costs one multiply-add (nothing at all while no fault acts) unless a
+    drift fault is evolving.  ``horizon`` (s), if given, is the end of the run: fault
+    events after it are not listed (an intermittent fault has two per period).
     """
 
-    def __init__(self, faults: Sequence[Sequence[Fault]], n: int):
+    def __init__(self, faults: Sequence[Sequence[Fault]], n: int, horizon: float | None = None):
         self.B, self.n = len(faults), n
         self.faults = [list(fs) for fs in faults]
         self.flat = [(b, f) for b, fs in enumerate(self.faults) for f in fs]
-        self._times = sorted({t for _, f in self.flat for t in _event_times(f)})
+        self._times = sorted({t for _, f in self.flat for t in _event_times(f, horizon)})
         self._has_dynamic = any(isinstance(f, DriftFault) for _, f in self.flat)
         self._valid_from = np.inf
         self._valid_until = -np.inf
         self._cache = None
+        # Every fault's parameters as arrays, in the order of `flat`, so that the
+        # effect at a time is computed by a few array operations, not a loop.
+        fl = [f for _, f in self.flat]
+        self._b = np.array([b for b, _ in self.flat], dtype=np.intp)
+        self._j = np.array([f.joint for f in fl], dtype=np.intp)
+        self._onset = np.array([f.onset for f in fl], dtype=float)
+        self._end = np.array([np.inf if f.end is None else f.end for f in fl], dtype=float)
+        kinds = [type(f) for f in fl]
+        self._stuck = np.flatnonzero([issubclass(k, StuckActuator) for k in kinds])
+        self._bias = np.flatnonzero([issubclass(k, BiasFault) for k in kinds])
+        self._inter = np.flatnonzero([issubclass(k, IntermittentFault) for k in kinds])
+        self._drift = np.flatnonzero([issubclass(k, DriftFault) for k in kinds])
+        # Multiplicative faults: every other kind (loss, intermittent, drift, and
+        # subclasses of Fault that only override gain()).
+        known = (StuckActuator, BiasFault)
+        self._mult = np.flatnonzero([not issubclass(k, known) for k in kinds])
+        self._generic = [i for i, k in enumerate(kinds)
+                         if k not in (StuckActuator, BiasFault, IntermittentFault, DriftFault, LossOfEffectiveness)]
+        self._bias_val = np.array([fl[i].bias for i in self._bias], dtype=float)
+        self._stuck_val = np.array([fl[i].torque for i in self._stuck], dtype=float)
+        self._i_period = np.array([fl[i].period for i in self._inter], dtype=float)
+        self._i_duty = np.array([fl[i].duty for i in self._inter], dtype=float)
+        self._d_rate = np.array([fl[i].rate for i in self._drift], dtype=float)
+        self._d_floor = np.array([fl[i].floor for i in self._drift], dtype=float)
+        self._gain_const = np.array([fl[i].gain(0.0) if isinstance(fl[i], (LossOfEffectiveness, IntermittentFault))
+                                     else 1.0 for i in range(len(fl))], dtype=float)
 
     @property
     def empty(self) -> bool:
         return not self.flat
 
+    def _active(self, t: float) -> np.ndarray:
+        """Fault.active(t) of every fault (same floating-point tests, vectorised)."""
+        act = (t >= self._onset) & (t < self._end)
+        if self._inter.size:
+            i = self._inter
+            phase = ((t - self._onset[i]) / self._i_period + 1e-12) % 1.0
+            act[i] &= phase < self._i_duty
+        for i in self._generic:  # user subclasses may define their own activity
+            act[i] = self.flat[i][1].active(t)
+        return act
+
     def _compute(self, t: float):
-        K = np.ones((self.B, self.n))
-        bias = np.zeros((self.B, self.n))
-        stuck = np.zeros((self.B, self.n), dtype=bool)
-        stuck_val = np.zeros((self.B, self.n))
-        flags = np.zeros(len(self.flat), dtype=bool)
-        for i, (b, f) in enumerate(self.flat):
-            if not f.active(t):
-                continue
-            flags[i] = True
-            j = f.joint
-            if isinstance(f, StuckActuator):
-                stuck[b, j], stuck_val[b, j] = True, f.torque
-            elif isinstance(f, BiasFault):
-                bias[b, j] += f.bias
-            else:
-                K[b, j] *= f.gain(t)
-        return K, bias, (stuck if stuck.any() else None), stuck_val, flags
+        B, n = self.B, self.n
+        K = np.ones((B, n))
+        bias = np.zeros((B, n))
+        stuck = np.zeros((B, n), dtype=bool)
+        stuck_val = np.zeros((B, n))
+        flags = self._active(t)
+        gains = self._gain_const.copy()
+        if self._drift.size:
+            i = self._drift
+            gains[i] = np.maximum(self._d_floor, 1.0 - self._d_rate * (t - self._onset[i]))
+        for i in self._generic:
+            gains[i] = self.flat[i][1].gain(t)
+        m = self._mult[flags[self._mult]]
+        if m.size:  # in the order of `flat`, as K[b, j] *= gain one fault at a time
+            np.multiply.at(K, (self._b[m], self._j[m]), gains[m])
+        sel = flags[self._bias]
+        if sel.any():
+            i = self._bias[sel]
+            np.add.at(bias, (self._b[i], self._j[i]), self._bias_val[sel])
+        for i, v in zip(self._stuck[flags[self._stuck]], self._stuck_val[flags[self._stuck]]):
+            stuck[self._b[i], self._j[i]], stuck_val[self._b[i], self._j[i]] = True, v
+        # How apply() can skip work: with K = 1 and no bias, K·u + b is u (up to the
+        # sign of a zero), so the commanded torque passes through unchanged.
+        plain = not m.size or bool(np.all(K == 1.0))
+        no_bias = not bias.any()
+        return K, bias, (stuck if stuck.any() else None), stuck_val, flags, plain, no_bias
 
     def _effect(self, t: float):
         if not (self._valid_from <= t < self._valid_until):
             self._cache = self._compute(t)
-            dynamic = self._has_dynamic and any(isinstance(f, DriftFault) and f.active(t) for _, f in self.flat)
+            dynamic = self._has_dynamic and bool(self._cache[4][self._drift].any())
             i = bisect.bisect_right(self._times, t)
-            self._valid_from = self._times[i - 1] if i > 0 else -np.inf
-            self._valid_until = t if dynamic else (self._times[i] if i < len(self._times) else np.inf)
-            if dynamic:
-                self._valid_from = np.inf  # recompute at every call while a drift evolves
+            lo = self._times[i - 1] if i > 0 else -np.inf
+            hi = self._times[i] if i < len(self._times) else np.inf
+            # The cached effect is reused only strictly inside (lo, hi), away from the
+            # events by a margin: an intermittent fault's activity is decided by its
+            # phase test, which near a nominal event time onset + k·period can fall on
+            # either side of it.  Times within the margin are evaluated afresh, so the
+            # effect is a function of t alone (not of which times were asked before,
+            # which would make a scenario's numbers depend on the rest of its batch).
+            if lo > -np.inf:
+                lo += _EVENT_MARGIN * max(1.0, abs(lo))
+            if hi < np.inf:
+                hi -= _EVENT_MARGIN * max(1.0, abs(hi))
+            if dynamic or not (lo <= t < hi):
+                # recompute at every call while a drift evolves, and near events
+                self._valid_from, self._valid_until = np.inf, -np.inf
+            else:
+                self._valid_from, self._valid_until = lo, hi
         return self._cache
 
     def apply(self, t: float, u: np.ndarray) -> np.ndarray:
-        """u_f at time t for commanded torques ``u`` of shape (B, n)."""
+        """u_f at time t for commanded torques ``u`` of shape (B, n).
+
+        Returns ``u`` itself while no fault changes it (the caller must not modify it).
+        """
         if not self.flat:
             return u
-        K, bias, stuck, stuck_val, _ = self._effect(t)
-        uf = K * u + bias
+        if self._valid_from <= t < self._valid_until:
+            K, bias, stuck, stuck_val, _, plain, no_bias = self._cache
+        else:
+            K, bias, stuck, stuck_val, _, plain, no_bias = self._effect(t)
+        if plain and no_bias and stuck is None:
+            return u
+        uf = u if plain else K * u
+        if not no_bias:
+            uf = uf + bias
         if stuck is not None:
             uf = np.where(stuck, stuck_val, uf)
         return uf
@@ -305,10 +382,13 @@ class FaultBank:
         return self._effect(t)[0]
 
 
-def _event_times(f: Fault) -> list[float]:
+def _event_times(f: Fault, horizon: float | None = None) -> list[float]:
     times = [f.onset] + ([f.end] if f.end is not None else [])
     if isinstance(f, IntermittentFault):
         stop = f.end if f.end is not None else f.onset + 1e4 * f.period
+        if horizon is not None:
+            # One period past the end of the run keeps the last window closed.
+            stop = min(stop, max(horizon, f.onset) + f.period)
         k = 0
         while f.onset + k * f.period < stop and k < 200000:
             times.append(f.onset + k * f.period)

@@ -37,7 +37,14 @@ class MetricsConfig:
 
 
 class MetricsAccumulator:
-    """Online metrics for B scenarios; ``faults[b]`` lists scenario b's (resolved) faults."""
+    """Online metrics for B scenarios; ``faults[b]`` lists scenario b's (resolved) faults.
+
+    Samples come one at a time (:meth:`update`) or as a block of consecutive samples
+    (:meth:`update_block`, what the simulator uses: it buffers a block of control
+    periods and hands it over at once).  Both give the same numbers bit for bit: sums
+    are accumulated in sample order (``np.add.accumulate``), maxima are exact in any
+    order.
+    """
 
     def __init__(self, B: int, n: int, faults: Sequence[Sequence], period: float,
                  config: MetricsConfig = MetricsConfig()):
@@ -67,25 +74,62 @@ class MetricsAccumulator:
 
     def update(self, t: float, e: np.ndarray, tau: np.ndarray, active: np.ndarray, k_hat=None) -> None:
         """One sample at time t: errors and commanded torques (B, n); ``active`` (B,) bool."""
-        a = active[:, None]
-        abs_e = np.abs(e)
-        self.sum_e2 += np.where(a, e * e, 0.0)
-        self.count += active
-        self.max_tau = np.where(a, np.maximum(self.max_tau, np.abs(tau)), self.max_tau)
-        in_steady = active & (t >= self.cfg.steady_from - 1e-12) & (t < self.first_onset)
-        self.steady = np.where(in_steady[:, None], np.maximum(self.steady, abs_e), self.steady)
-        if self.prev_tau is not None:
-            self.tv += np.where(a, np.abs(tau - self.prev_tau), 0.0)
-        self.prev_tau = tau.copy()
-        self.t_last = np.where(active, t, self.t_last)
+        self.update_block(np.array([t], dtype=float), e[None], tau[None], np.asarray(active)[None],
+                          None if k_hat is None else k_hat[None])
+
+    def update_block(self, t: np.ndarray, E: np.ndarray, TAU: np.ndarray, ACTIVE: np.ndarray | None = None,
+                     K_HAT: np.ndarray | None = None) -> None:
+        """K consecutive samples at once: times (K,), errors and torques (K, B, n),
+        activity (K, B) bool (None: all active), estimates k̂ (K, B, n) or None.
+
+        Equal to K calls of :meth:`update`; the arrays are not kept (the caller may reuse them).
+        """
+        Kb = t.shape[0]
+        abs_e = np.abs(E)
+        a = None if ACTIVE is None else ACTIVE[:, :, None]
+        # Σ e², in sample order: the first row carries the running sum.
+        X = E * E if a is None else np.where(a, E * E, 0.0)
+        X[0] += self.sum_e2
+        self.sum_e2 = np.add.accumulate(X, axis=0)[-1].copy()
+        self.count = self.count + (Kb if ACTIVE is None else ACTIVE.sum(axis=0))
+        abs_tau = np.abs(TAU)
+        m = abs_tau.max(axis=0) if a is None else np.where(a, abs_tau, 0.0).max(axis=0)
+        self.max_tau = np.maximum(self.max_tau, m)     # |u| >= 0: masked samples add nothing
+        in_steady = (t >= self.cfg.steady_from - 1e-12)[:, None] & (t[:, None] < self.first_onset)
+        if ACTIVE is not None:
+            in_steady &= ACTIVE
+        if in_steady.any():
+            self.steady = np.maximum(self.steady, np.where(in_steady[:, :, None], abs_e, 0.0).max(axis=0))
+        # Σ |u_k − u_{k−1}|, in sample order.
+        if self.prev_tau is None:
+            D, start = np.abs(TAU[1:] - TAU[:-1]), 1
+        else:
+            D, start = np.abs(TAU - np.concatenate([self.prev_tau[None], TAU[:-1]])), 0
+        if D.shape[0]:
+            if a is not None:
+                D = np.where(a[start:], D, 0.0)
+            D[0] += self.tv
+            self.tv = np.add.accumulate(D, axis=0)[-1].copy()
+        self.prev_tau = TAU[-1].copy()
+        act = np.ones((Kb, self.B), dtype=bool) if ACTIVE is None else ACTIVE
+        self.t_last = _last_where(act, t, self.t_last)
         if self.fault_b.size:
-            emax = abs_e.max(axis=1)[self.fault_b]
-            in_win = (t >= self.f_onset - 1e-12) & (t < self.f_wend - 1e-12) & active[self.fault_b]
-            self.peak = np.where(in_win, np.maximum(self.peak, emax), self.peak)
-            self.last_exceed = np.where(in_win & (emax >= self.cfg.threshold), t, self.last_exceed)
-            self.last_in_window = np.where(in_win, t, self.last_in_window)
-        if k_hat is not None:
-            self.k_hat = np.where(a, k_hat, self.k_hat) if self.k_hat is not None else k_hat.copy()
+            emax = abs_e.max(axis=2)[:, self.fault_b]                      # (K, F)
+            in_win = ((t[:, None] >= self.f_onset - 1e-12) & (t[:, None] < self.f_wend - 1e-12)
+                      & act[:, self.fault_b])
+            if in_win.any():
+                self.peak = np.maximum(self.peak, np.where(in_win, emax, 0.0).max(axis=0))
+                self.last_exceed = _last_where(in_win & (emax >= self.cfg.threshold), t, self.last_exceed)
+                self.last_in_window = _last_where(in_win, t, self.last_in_window)
+        if K_HAT is not None:
+            if self.k_hat is None:
+                self.k_hat = K_HAT[0].copy()
+            if ACTIVE is None:
+                self.k_hat = K_HAT[-1].copy()
+            else:
+                last = _last_index(ACTIVE)
+                seen = last >= 0
+                self.k_hat = np.where(seen[:, None], K_HAT[np.maximum(last, 0), np.arange(self.B)], self.k_hat)
 
     def finish(self, b: int, duration: float) -> dict:
         """Metrics of scenario b as a JSON-ready dict (run time ``duration`` s)."""
@@ -122,9 +166,21 @@ def metrics_from_result(result, config: MetricsConfig = MetricsConfig()) -> dict
     faults = [fault_from_dict(d) for d in result.meta["faults"]]
     T = result.meta["control_dt"] * result.meta["record_every"]
     acc = MetricsAccumulator(1, result.n, [faults], T, config)
-    k_hat = result.estimates.get("k_hat")
-    act = np.ones(1, dtype=bool)
-    for i, t in enumerate(result.t):
-        acc.update(float(t), (result.q[i] - result.q_ref[i])[None], result.tau_cmd[i][None], act,
-                   None if k_hat is None else k_hat[i][None])
+    if len(result.t):
+        k_hat = result.estimates.get("k_hat")
+        acc.update_block(np.asarray(result.t, dtype=float), (result.q - result.q_ref)[:, None],
+                         result.tau_cmd[:, None], None, None if k_hat is None else k_hat[:, None])
     return acc.finish(0, result.meta["duration_run"])
+
+
+def _last_index(mask: np.ndarray) -> np.ndarray:
+    """Per column of a (K, M) bool array, the last row index where it is True (−1 if none)."""
+    K = mask.shape[0]
+    idx = K - 1 - np.argmax(mask[::-1], axis=0)
+    return np.where(mask.any(axis=0), idx, -1)
+
+
+def _last_where(mask: np.ndarray, t: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """Per column, t at the last row where ``mask`` is True, else ``old`` (a running "last time")."""
+    last = _last_index(mask)
+    return np.where(last >= 0, t[np.maximum(last, 0)], old)

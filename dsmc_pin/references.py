@@ -16,7 +16,7 @@ from .errors import DimensionError
 from .signals import Sinusoid, as_joint_array
 
 __all__ = ["Reference", "SinusoidReference", "ConstantReference", "CallableReference",
-           "paper_reference", "stack_references"]
+           "paper_reference", "stack_references", "reference_table"]
 
 
 class Reference(Protocol):
@@ -112,3 +112,23 @@ def stack_references(refs: Sequence) -> object:
     if all(isinstance(r, SinusoidReference) for r in refs):
         return SinusoidReference(Sinusoid.stack([r.signal for r in refs]))
     return _StackedReference(refs)
+
+
+def reference_table(ref, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q_d, q̇_d, q̈_d) of ``ref`` at every time of ``times`` (K,), each (K, n) or (K, B, n).
+
+    Row k equals ``ref.sample(times[k])`` bit for bit: sinusoids are evaluated for all
+    times at once with the same operations, constants are broadcast, anything else is
+    sampled time by time.  The simulator fills these tables ahead of the control loop.
+    """
+    times = np.asarray(times, dtype=float)
+    if type(ref) is SinusoidReference:       # exact types: a subclass may redefine sample()
+        return ref.signal.derivatives_table(times)
+    if type(ref) is ConstantReference:
+        q, v, a = ref.sample(0.0)
+        K = times.shape[0]
+        return tuple(np.broadcast_to(x, (K,) + x.shape) for x in (q, v, a))
+    samples = [ref.sample(float(t)) for t in times]
+    shape = np.broadcast_shapes(*(np.shape(x) for smp in samples for x in smp))
+    return tuple(np.stack([np.broadcast_to(np.asarray(smp[i], dtype=float), shape) for smp in samples])
+                 for i in range(3))

@@ -71,6 +71,26 @@ class Sinusoid:
         w = self.frequency
         return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
 
+    def _times(self, times) -> np.ndarray:
+        # A leading time axis in front of the parameters' own (n,) or (B, n) shape.
+        return np.asarray(times, dtype=float).reshape((-1,) + (1,) * self.amplitude.ndim)
+
+    def value_table(self, times) -> np.ndarray:
+        """:meth:`value` at every time of ``times`` (K,): shape (K, n) or (K, B, n).
+
+        The same floating-point operations as :meth:`value`, element by element, so
+        row k equals ``value(times[k])`` bit for bit.
+        """
+        t = self._times(times)
+        return self.offset + self.amplitude * np.sin(self.frequency * t + self.phase)
+
+    def derivatives_table(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`derivatives` at every time of ``times`` (K,), each (K, n) or (K, B, n)."""
+        arg = self.frequency * self._times(times) + self.phase
+        s, c = np.sin(arg), np.cos(arg)
+        w = self.frequency
+        return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
+
     @staticmethod
     def stack(items: list["Sinusoid"]) -> "Sinusoid":
         """One signal evaluating all ``items`` at once, shape (B, n)."""
@@ -119,3 +139,21 @@ class BlockNoise:
             self._block = b
         out = self._data[:, j, :] * self.std
         return out[0] if self.single else out
+
+    def table(self, times) -> np.ndarray:
+        """:meth:`value` at every time of ``times`` (K,): shape (K, n) or (K, B, n), bit for bit."""
+        times = np.asarray(times, dtype=float)
+        idx = np.floor(times / self.hold + 1e-9).astype(np.int64)
+        blocks, j = np.divmod(idx, self.BLOCK)
+        S = len(self.seeds)
+        raw = np.empty((times.shape[0], S, self.n))
+        for b in np.unique(blocks):
+            sel = blocks == b
+            if b == self._block:
+                data = self._data
+            else:
+                data = np.stack([np.random.default_rng([s, int(b)]).standard_normal((self.BLOCK, self.n))
+                                 for s in self.seeds])
+            raw[sel] = data[:, j[sel], :].transpose(1, 0, 2)
+        out = raw * self.std
+        return out[:, 0] if self.single else out

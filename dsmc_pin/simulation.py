@@ -25,12 +25,12 @@ from typing import Sequence
 import numpy as np
 
 from .controllers.base import Controller, ControllerParams
-from .disturbances import NoDisturbance, SensorNoise, stack_disturbances
+from .disturbances import NoDisturbance, SensorNoise, disturbance_table, is_zero_disturbance, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
 from .faults import Fault, FaultBank
-from .integrators import get_integrator
+from .integrators import get_integrator, get_stepper
 from .metrics import MetricsAccumulator, MetricsConfig
-from .references import stack_references
+from .references import reference_table, stack_references
 from .results import SimulationResult
 
 __all__ = ["SimOptions", "Case", "CaseOutcome", "simulate", "simulate_batch"]
@@ -182,14 +182,24 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     All cases share the controller type and controller arm; gains, references,
     faults, disturbances, noise and initial states may differ.  Dynamics of the whole
     batch go through Pinocchio's OpenMP routines on ``threads`` threads (all cores by
-    default).  Scenarios with ``record=False`` keep only their metrics.
+    default, or ``DSMC_PIN_THREADS``), the controllers' inverse dynamics included.
+    Scenarios with ``record=False`` keep only their metrics.
+
+    How the loop is kept cheap (docs/performance.md): references, disturbances and
+    sensor noise are pure functions of time, so they are tabulated for a block of
+    control periods at once; a single scenario is integrated on 1-D arrays with
+    Pinocchio's ``aba`` called directly; masks are only applied once a scenario has
+    retired; divergence is detected by one sum of squares per state, with the exact
+    per-scenario tests run only when that sum is out of bounds.
     """
     cases = list(cases)
     _validate_cases(plant, cases, opts)
     t_wall = _time.perf_counter()
     B, n = len(cases), plant.n
     Tc, dt, m, N = opts.control_dt, opts.dt, opts.substeps, opts.periods
-    step_plant = get_integrator(opts.integrator)
+    stepper = get_stepper(opts.integrator)
+    step_plant = stepper.make(dt)
+    offsets = stepper.offsets(dt)
 
     c0 = cases[0].controller
     params = ControllerParams.stack([c.controller.params for c in cases])
@@ -197,75 +207,166 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     reference = stack_references([c.reference for c in cases])
     disturbance = stack_disturbances([c.disturbance for c in cases])
     noise = SensorNoise.sampler([c.sensor_noise for c in cases], n, Tc)
-    bank = FaultBank([c.faults for c in cases], n)
+    bank = FaultBank([c.faults for c in cases], n, horizon=opts.duration)
     acc_metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics)
 
-    Q = np.stack([c.q0 for c in cases])
+    Q0 = np.stack([c.q0 for c in cases])
+    Q = Q0.copy()
     V = np.stack([c.v0 for c in cases])
     active = np.ones(B, dtype=bool)
     div_time = np.full(B, np.nan)
     div_reason: list[str | None] = [None] * B
 
-    rec_idx = [b for b, c in enumerate(cases) if c.record] if opts.record_every else []
-    n_rec = -(-N // opts.record_every) if rec_idx else 0
-    rec = _Recorder(rec_idx, n_rec, n, len(bank.flat)) if rec_idx else None
-    rec_count = np.zeros(B, dtype=int)
+    re = opts.record_every
+    rec_idx = [b for b, c in enumerate(cases) if c.record] if re else []
+    n_rec = -(-N // re) if rec_idx else 0
+    rec = _Recorder(rec_idx, n_rec, n, len(bank.flat), B) if rec_idx else None
+    rec_frozen: dict[int, int] = {}   # samples recorded while active, for retired scenarios
+    stored = 0
 
-    def measure(t):
-        if noise is None:
-            return Q, V
-        nq, nv = noise(t)
-        return Q + nq, V + nv
-
-    Qm, Vm = measure(0.0)
-    state = controller.initial_state(Qm, Vm, Tc)
-    UF = np.zeros((B, n))
-
-    def acc(t, q, v):
-        return plant.aba_batch(q, v, UF + disturbance.value(t), threads)
-
+    single = B == 1
+    zero_dist = is_zero_disturbance(disturbance)
     k_hat_key = "k_hat" if "k_hat" in controller.estimate_keys else None
-    with np.errstate(all="ignore"):
+    has_faults = bool(bank.flat)
+    # Divergence test: sum(q²) < q_max² implies every |q_i| < q_max (and finite);
+    # only when it fails are the exact per-scenario tests run.
+    q2, v2 = opts.q_max * opts.q_max, opts.v_max * opts.v_max
+    inf = np.inf
+    per_period = B * n * (3 + (2 if noise is not None else 0) + (0 if zero_dist else len(offsets) * m)
+                          + (1 if rec is not None else 0) + (3 if k_hat_key else 2))
+    K = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
+    # Metrics samples of the current block of periods, handed to the accumulator at once.
+    E_buf, TAU_buf = np.empty((K, B, n)), np.empty((K, B, n))
+    KH_buf = np.empty((K, B, n)) if k_hat_key else None
+    ACT_buf = np.empty((K, B), dtype=bool)
+    block_masked = False   # ACT_buf rows are valid (some scenario retired in this block)
+    n_buf = 0
+
+    def tables(k0, k1):
+        """References, noise and stage disturbances for control periods [k0, k1)."""
+        tk = np.arange(k0, k1) * Tc                    # k · Tc, as in the loop
+        ref = reference_table(reference, tk)
+        if single:
+            ref = tuple(x[:, None] if x.ndim == 2 else x for x in ref)
+        nz = noise.table(tk) if noise is not None else None
+        stage = ()
+        if not zero_dist:
+            tj = np.arange(k0 * m, k1 * m) * dt        # (k · m + j) · dt
+            stage = [disturbance_table(disturbance, tj if off == 0.0 else tj + off) for off in offsets]
+        if rec is not None:
+            if stage and m == 1 and Tc == dt and offsets[0] == 0.0:
+                dk = stage[0]
+            else:
+                dk = disturbance_table(disturbance, tk)
+            rec.store_signals(k0, k1, re, ref[0], ref[1], dk)
+        if single:
+            stage = [x[:, 0] if x.ndim == 3 else x for x in stage]
+        return ref, nz, stage
+
+    def retire(mask, t, reason):
+        nonlocal all_active
+        for b in np.flatnonzero(mask):
+            div_time[b] = t
+            div_reason[b] = reason
+            if rec is not None and cases[b].record:
+                rec_frozen[int(b)] = stored
+        active[mask] = False
+        all_active = False
+
+    def flush():
+        nonlocal n_buf, block_masked
+        if n_buf:
+            acc_metrics.update_block(np.arange(chunk0, chunk0 + n_buf) * Tc, E_buf[:n_buf], TAU_buf[:n_buf],
+                                     ACT_buf[:n_buf] if block_masked else None,
+                                     KH_buf[:n_buf] if KH_buf is not None else None)
+        n_buf, block_masked = 0, False
+
+    all_active = True
+    same_t = m == 1 and Tc == dt    # control and plant times coincide: k · Tc == k · dt
+    fd = plant._forward_dynamics_kernel(B)
+    n_stages = len(offsets)
+    with plant.batch_threads(threads), controller.arm.batch_threads(threads), np.errstate(all="ignore"):
+        (RQ, RV, RA), NZ, D = tables(0, K)
+        chunk0, chunk1 = 0, K
+        if NZ is None:
+            Qm, Vm = Q, V
+        else:
+            Qm, Vm = Q + NZ[0][0], V + NZ[1][0]
+        state = controller.initial_state(Qm, Vm, Tc)
+        q, v = (Q[0], V[0]) if single else (Q, V)
         for k in range(N):
+            if k >= chunk1:
+                flush()
+                chunk0, chunk1 = k, min(N, k + K)
+                (RQ, RV, RA), NZ, D = tables(chunk0, chunk1)
+            kk = k - chunk0
             t = k * Tc
-            Qm, Vm = measure(t)
-            ref = reference.sample(t)
-            out = controller.step(state, t, Qm, Vm, ref)
-            tau, state, diag = out.tau, out.state, out.diagnostics
-            bad_tau = active & ~np.isfinite(tau).all(axis=1)
-            if bad_tau.any():
-                _retire(bad_tau, t, "controller produced a non-finite torque", active, div_time, div_reason)
-            tau = np.where(active[:, None], tau, 0.0)
-            qd = np.broadcast_to(ref[0], (B, n))
-            acc_metrics.update(t, Q - qd, tau, active, diag.get(k_hat_key) if k_hat_key else None)
-            if rec is not None and k % opts.record_every == 0:
-                rec.store(k // opts.record_every, t, Q, V, ref, tau, bank.apply(t, tau),
-                          np.broadcast_to(disturbance.value(t), (B, n)), bank.flags(t), diag)
-                rec_count[rec_idx] = np.where(active[rec_idx], k // opts.record_every + 1, rec_count[rec_idx])
+            if NZ is None:
+                Qm, Vm = Q, V
+            else:
+                Qm, Vm = Q + NZ[0][kk], V + NZ[1][kk]
+            qd = RQ[kk]
+            tau, state, diag = controller.step(state, t, Qm, Vm, (qd, RV[kk], RA[kk]))
+            tf = tau.ravel()
+            if not tf @ tf < inf:   # some torque is not finite (or merely huge): test exactly
+                bad_tau = active & ~np.isfinite(tau).all(axis=1)
+                if bad_tau.any():
+                    retire(bad_tau, t, "controller produced a non-finite torque")
+            if not all_active:
+                tau = np.where(active[:, None], tau, 0.0)
+            E_buf[kk] = Q - qd
+            TAU_buf[kk] = tau
+            if KH_buf is not None:
+                KH_buf[kk] = diag[k_hat_key]
+            if not all_active:
+                if not block_masked:
+                    ACT_buf[:kk] = True
+                    block_masked = True
+                ACT_buf[kk] = active
+            n_buf = kk + 1
+            UF = bank.apply(t, tau) if same_t else None   # t == (k·m + 0)·dt: one evaluation
+            if rec is not None and k % re == 0:
+                rec.store(k // re, Q, V, tau, UF if same_t else bank.apply(t, tau),
+                          bank.flags(t) if has_faults else None, diag)
+                stored = k // re + 1
             for j in range(m):
-                tj = (k * m + j) * dt
-                UF = bank.apply(tj, tau)
-                Q, V = step_plant(acc, tj, Q, V, dt)
-            bad = active & ~(np.isfinite(Q).all(axis=1) & np.isfinite(V).all(axis=1))
-            t_end = (k + 1) * Tc
-            if bad.any():
-                _retire(bad, t_end, "non-finite state", active, div_time, div_reason)
-            over_q = active & (np.abs(Q) > opts.q_max).any(axis=1)
-            if over_q.any():
-                _retire(over_q, t_end, f"|q| exceeded q_max = {opts.q_max:g} rad", active, div_time, div_reason)
-            over_v = active & (np.abs(V) > opts.v_max).any(axis=1)
-            if over_v.any():
-                _retire(over_v, t_end, f"|dq| exceeded v_max = {opts.v_max:g} rad/s", active, div_time, div_reason)
-            if not active.all():
-                # Retired scenarios are parked at a finite state with zero torque so that
-                # they cannot disturb the batch; their numbers are no longer read.
-                dead = ~active
-                Q[dead], V[dead] = np.stack([c.q0 for c in cases])[dead], 0.0
-                if not active.any():
-                    break
+                if not same_t:
+                    UF = bank.apply((k * m + j) * dt, tau)
+                if single:
+                    UF = UF[0]
+                jj = kk * m + j
+                inputs = (UF,) * n_stages if zero_dist else [UF + d[jj] for d in D]
+                q, v = step_plant(fd, q, v, inputs)
+            if single:
+                Q, V = q[None], v[None]
+                ok = q @ q < q2 and v @ v < v2
+            else:
+                Q, V = q, v
+                qf, vf = Q.ravel(), V.ravel()
+                ok = qf @ qf < q2 and vf @ vf < v2
+            if not ok or not all_active:
+                t_end = (k + 1) * Tc
+                bad = active & ~(np.isfinite(Q).all(axis=1) & np.isfinite(V).all(axis=1))
+                if bad.any():
+                    retire(bad, t_end, "non-finite state")
+                over_q = active & (np.abs(Q) > opts.q_max).any(axis=1)
+                if over_q.any():
+                    retire(over_q, t_end, f"|q| exceeded q_max = {opts.q_max:g} rad")
+                over_v = active & (np.abs(V) > opts.v_max).any(axis=1)
+                if over_v.any():
+                    retire(over_v, t_end, f"|dq| exceeded v_max = {opts.v_max:g} rad/s")
+                if not all_active:
+                    # Retired scenarios are parked at a finite state with zero torque so that
+                    # they cannot disturb the batch; their numbers are no longer read.
+                    dead = ~active
+                    Q[dead], V[dead] = Q0[dead], 0.0
+                    if not active.any():
+                        break
+        flush()
     wall = _time.perf_counter() - t_wall
 
     outcomes = []
+    rec_pos = {b: r for r, b in enumerate(rec_idx)}
     for b, c in enumerate(cases):
         diverged = not np.isnan(div_time[b])
         run_time = float(div_time[b]) if diverged else N * Tc
@@ -274,18 +375,16 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                        diverged_reason=div_reason[b], wall_time_s=wall / B,
                        steps=int(round(run_time / dt)))
         result = None
-        if rec is not None and b in rec_idx:
+        if rec is not None and c.record:
             meta = _meta(plant, c, opts, metrics, run_time, wall / B)
-            result = rec.result(rec_idx.index(b), int(rec_count[b]), bank, b, meta)
+            result = rec.result(rec_pos[b], rec_frozen.get(b, stored), bank, b, meta, Tc, re)
         outcomes.append(CaseOutcome(metrics, diverged, metrics["diverged_time"], div_reason[b], result))
     return outcomes
 
 
-def _retire(mask, t, reason, active, div_time, div_reason):
-    for b in np.flatnonzero(mask):
-        div_time[b] = t
-        div_reason[b] = reason
-    active &= ~mask
+#: Floats of tabulated signals (references, disturbances, noise) per block of control
+#: periods: 2**20 floats = 8 MiB.  A single scenario tabulates its whole run at once.
+_TABLE_BUDGET = 1 << 20
 
 
 def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, wall: float) -> dict:
@@ -311,40 +410,72 @@ def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, w
 
 
 class _Recorder:
-    """Preallocated histories of the recorded scenarios."""
+    """Preallocated histories (samples, R, n) of the R recorded scenarios.
 
-    def __init__(self, idx, n_samples, n, n_faults):
+    The state, torques, fault flags and diagnostics are written once per recorded
+    control period; references and disturbances, which do not depend on the state,
+    are copied a block of periods at a time from the simulator's tables.
+    """
+
+    def __init__(self, idx, n_samples, n, n_faults, B):
         R = len(idx)
         self.idx = np.asarray(idx)
-        self.t = np.zeros(n_samples)
+        self.all = R == B          # every scenario recorded: no gather needed
         shape = (n_samples, R, n)
         self.arrays = {k: np.zeros(shape) for k in ("q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")}
+        self._q, self._v = self.arrays["q"], self.arrays["v"]
+        self._tau, self._tau_f = self.arrays["tau_cmd"], self.arrays["tau_applied"]
         self.flags = np.zeros((n_samples, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
         self.shape = shape
 
-    def store(self, i, t, Q, V, ref, tau, tau_f, dist, flags, diag):
-        ix = self.idx
-        self.t[i] = t
-        a = self.arrays
-        a["q"][i], a["v"][i] = Q[ix], V[ix]
-        a["q_ref"][i] = np.broadcast_to(ref[0], Q.shape)[ix]
-        a["v_ref"][i] = np.broadcast_to(ref[1], Q.shape)[ix]
-        a["tau_cmd"][i], a["tau_applied"][i], a["disturbance"][i] = tau[ix], tau_f[ix], dist[ix]
-        self.flags[i] = flags
-        for k, x in diag.items():
-            if k not in self.diag:
-                self.diag[k] = np.zeros(self.shape)
-            self.diag[k][i] = x[ix]
+    def store(self, i, Q, V, tau, tau_f, flags, diag):
+        if self.all:
+            self._q[i], self._v[i], self._tau[i], self._tau_f[i] = Q, V, tau, tau_f
+            for k, x in diag.items():
+                d = self.diag.get(k)
+                if d is None:
+                    d = self.diag[k] = np.zeros(self.shape)
+                d[i] = x
+        else:
+            ix = self.idx
+            self._q[i], self._v[i], self._tau[i], self._tau_f[i] = Q[ix], V[ix], tau[ix], tau_f[ix]
+            for k, x in diag.items():
+                d = self.diag.get(k)
+                if d is None:
+                    d = self.diag[k] = np.zeros(self.shape)
+                d[i] = x[ix]
+        if flags is not None:
+            self.flags[i] = flags
 
-    def result(self, r, count, bank: FaultBank, b, meta) -> SimulationResult:
+    def _rows(self, table, rows):
+        x = table[rows]
+        if x.ndim == 2:          # one signal for the whole batch: (k, n) -> (k, 1, n)
+            return x[:, None]
+        if not self.all and x.shape[1] != 1:
+            return x[:, self.idx]
+        return x
+
+    def store_signals(self, k0, k1, every, q_ref, v_ref, dist):
+        """References and disturbance of the recorded periods in [k0, k1) from tables (k1 − k0, ...)."""
+        i0, i1 = -(-k0 // every), -(-k1 // every)
+        if i1 <= i0:
+            return
+        rows = np.arange(i0, i1) * every - k0
+        a = self.arrays
+        a["q_ref"][i0:i1] = self._rows(q_ref, rows)
+        a["v_ref"][i0:i1] = self._rows(v_ref, rows)
+        a["disturbance"][i0:i1] = self._rows(dist, rows)
+
+    def result(self, r, count, bank: FaultBank, b, meta, Tc, every) -> SimulationResult:
         sl = slice(0, count)
         fidx = [i for i, (bb, _) in enumerate(bank.flat) if bb == b]
         est_keys = set(meta["controller"].get("estimate_keys", ())) or {"k_hat", "d_hat"}
         est = {k: v[sl, r].copy() for k, v in self.diag.items() if k in est_keys}
         sliding = {k: v[sl, r].copy() for k, v in self.diag.items() if k not in est_keys}
         a = {k: v[sl, r].copy() for k, v in self.arrays.items()}
+        t = (np.arange(count) * every) * Tc         # k · Tc with k = i · record_every
         return SimulationResult(
-            t=self.t[sl].copy(), fault_active=self.flags[sl][:, fidx].copy(),
+            t=t, fault_active=self.flags[sl][:, fidx].copy(),
             fault_joints=np.array([bank.flat[i][1].joint for i in fidx], dtype=int),
             fault_labels=[bank.flat[i][1].label() for i in fidx], estimates=est, sliding=sliding, meta=meta, **a)

@@ -145,16 +145,11 @@ def test_cli_diverging_run_exits_1_and_still_writes(tmp_path):
 
 
 def test_bundled_urdf_is_in_the_installed_package():
-    import importlib.metadata as md
-
+    """After `pip install .` (CI), the URDF ships inside the package, not beside the sources."""
     import dsmc_pin
 
     assert dsmc_pin.PAPER_URDF.is_file() and dsmc_pin.PAPER_URDF.name == "two_link.urdf"
-    try:
-        files = md.files("dsmc-pin") or []
-    except md.PackageNotFoundError:
-        pytest.skip("dsmc-pin is not installed (running from a source tree)")
-    names = {str(f) for f in files}
-    if any(n.endswith(".pth") or "__editable__" in n for n in names):
-        pytest.skip("editable install: data files live in the source tree")
-    assert "dsmc_pin/urdf_data/two_link.urdf" in names
+    pkg = Path(dsmc_pin.__file__).resolve().parent
+    if (pkg.parent / "urdf" / "two_link.urdf").is_file():
+        pytest.skip("dsmc_pin is imported from a source tree (editable); CI tests the installed wheel")
+    assert dsmc_pin.PAPER_URDF.resolve() == pkg / "urdf_data" / "two_link.urdf"

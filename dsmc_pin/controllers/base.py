@@ -22,12 +22,26 @@ import numpy as np
 from ..errors import ParameterError
 from ..signals import as_joint_array
 
-__all__ = ["Controller", "ControllerParams", "StepOutput", "sat"]
+__all__ = ["Controller", "ControllerParams", "StepOutput", "sat", "joint_constant"]
+
+
+_MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
 
 
 def sat(x: np.ndarray, width: np.ndarray) -> np.ndarray:
     """The saturation function of eq. (14): x/δ inside |x| <= δ, sign(x) outside."""
-    return np.clip(x / width, -1.0, 1.0)
+    # min(max(·, −1), 1) is what np.clip computes (NaN included), without its
+    # Python-level dispatch, which costs more than the arithmetic on small arrays.
+    return np.minimum(np.maximum(x / width, _MINUS_ONE), _ONE)
+
+
+def joint_constant(value, B: int, n: int) -> np.ndarray:
+    """A gain (scalar, (n,) or (B, n)) as a contiguous (B, n) array.
+
+    Operating on arrays of one shape skips numpy's broadcasting set-up, which on
+    small batches costs as much as the arithmetic; the values are unchanged.
+    """
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (B, n)))
 
 
 class StepOutput(NamedTuple):
@@ -98,6 +112,8 @@ class ControllerParams:
         Non-gain fields (flags, times) must be equal across the batch.
         """
         first = items[0]
+        if all(p is first for p in items):   # one controller shared by the whole batch
+            return first
         for other in items[1:]:
             if type(other) is not type(first):
                 raise ParameterError("a batch must use one controller type")
@@ -140,6 +156,23 @@ class Controller(ABC):
     @abstractmethod
     def step(self, state, t: float, q: np.ndarray, v: np.ndarray, ref: tuple) -> StepOutput:
         """One control period at time t (s): measured q, q̇ (B, n) and reference (q_d, q̇_d, q̈_d)."""
+
+    def _constants(self, T: float, B: int, build):
+        """``build(params, T, B, n)``, computed once per (params, T, B), kept on the controller.
+
+        The controllers precompute per-run constants this way (sums and products of
+        gains, exp(−T/τ) factors, gains broadcast to (B, n)): the parameters are
+        frozen, so the memo is a pure function of them, and every number equals the
+        one the inline expression would give.
+        """
+        memo = self.__dict__.get("_memo")
+        if memo is None or memo[0] is not self.params:
+            memo = self.__dict__["_memo"] = (self.params, {})
+        key = (T, B)
+        c = memo[1].get(key)
+        if c is None:
+            c = memo[1][key] = build(self.params, T, B, self.n)
+        return c
 
     def describe(self) -> dict:
         return {"name": self.name, "params": self.params.to_dict()}

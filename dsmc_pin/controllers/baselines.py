@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Controller, ControllerParams, StepOutput, sat
+from .base import Controller, ControllerParams, StepOutput, joint_constant, sat
 
 __all__ = ["ComputedTorquePD", "CTCParams", "ClassicalSMC", "SMCParams"]
 
@@ -27,10 +27,13 @@ class _Stateless(NamedTuple):
 
 @dataclass(frozen=True)
 class CTCParams(ControllerParams):
-    """kp (1/s²) and kd (1/s), > 0: closed-loop poles of ë + kd ė + kp e = 0."""
+    """kp (1/s²) and kd (1/s), > 0: closed-loop poles of ë + kd ė + kp e = 0.
 
-    kp: float | np.ndarray = 400.0
-    kd: float | np.ndarray = 40.0
+    The defaults (a double pole at −8 rad/s) match the corrected DSMC's Λ = λ = 8, so
+    the comparison is between designs of the same bandwidth."""
+
+    kp: float | np.ndarray = 64.0
+    kd: float | np.ndarray = 16.0
     _positive = ("kp", "kd")
 
 
@@ -42,11 +45,11 @@ class ComputedTorquePD(Controller):
         return _Stateless(float(period))
 
     def step(self, state, t, q, v, ref):
-        p = self.params
+        kp, kd, kp_kd = self._constants(state.period, q.shape[0], _ctc_constants)
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
-        tau = self.arm.rnea_batch(q, v, ad - p.kd * ed - p.kp * e)
-        return StepOutput(tau, state, {"s": ed + (p.kp / p.kd) * e})
+        tau = self.arm.rnea_batch(q, v, ad - kd * ed - kp * e)
+        return StepOutput(tau, state, {"s": ed + kp_kd * e})
 
 
 @dataclass(frozen=True)
@@ -54,9 +57,9 @@ class SMCParams(ControllerParams):
     """lam (Λ, 1/s) > 0, k (switching gain, rad/s²) > 0, k_lin (1/s) >= 0,
     switching ``"sign"`` or ``"sat"`` with boundary layer delta (rad/s) > 0."""
 
-    lam: float | np.ndarray = 20.0
+    lam: float | np.ndarray = 8.0
     k: float | np.ndarray = 20.0
-    k_lin: float | np.ndarray = 20.0
+    k_lin: float | np.ndarray = 8.0
     delta: float | np.ndarray = 0.05
     switching: str = "sign"
     _positive = ("lam", "k", "delta")
@@ -76,12 +79,12 @@ class ClassicalSMC(Controller):
         return _Stateless(float(period))
 
     def step(self, state, t, q, v, ref):
-        p = self.params
+        lam, k, k_lin, delta, sign = self._constants(state.period, q.shape[0], _smc_constants)
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
-        s = ed + p.lam * e
-        sw = np.sign(s) if p.switching == "sign" else sat(s, p.delta)
-        tau = self.arm.rnea_batch(q, v, ad - p.lam * ed - p.k_lin * s - p.k * sw)
+        s = ed + lam * e
+        sw = np.sign(s) if sign else sat(s, delta)
+        tau = self.arm.rnea_batch(q, v, ad - lam * ed - k_lin * s - k * sw)
         return StepOutput(tau, state, {"s": s})
 
 
@@ -93,3 +96,13 @@ class SaturatedSMC(ClassicalSMC):
     def __init__(self, arm, params=None, **overrides):
         overrides.setdefault("switching", "sat")
         super().__init__(arm, params, **overrides)
+
+
+# Per-run constants (see ``Controller._constants``): the gains as (B, n) arrays.
+def _ctc_constants(p: CTCParams, T, B, n):
+    return joint_constant(p.kp, B, n), joint_constant(p.kd, B, n), joint_constant(p.kp / p.kd, B, n)
+
+
+def _smc_constants(p: SMCParams, T, B, n):
+    return (joint_constant(p.lam, B, n), joint_constant(p.k, B, n), joint_constant(p.k_lin, B, n),
+            joint_constant(p.delta, B, n), p.switching == "sign")

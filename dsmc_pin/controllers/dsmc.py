@@ -23,10 +23,12 @@ designed quantity; u is its integral, computed in closed form as the paper's
 Remark 3.3 intends).
 
 The fault factors and the disturbance are estimated from inverse dynamics, the
-observation RNEA(q, q̇, q̈̂) = K u + u_d (q̈̂ from the measured velocity), by a per-joint
-recursive least-squares fit of y_i = k_i u_i + b_i with exponential forgetting and
-projection of k̂_i onto [k_min, 1], plus a first-order disturbance observer
-û̇_d = ω_d (y − K̂ u − û_d).
+observation y = RNEA(q, q̇, q̈̂) = K u + u_d (q̈̂ from the measured velocity), by a
+per-joint two-state Kalman filter on y_i = k_i u_i + b_i: k_i a random walk projected
+onto [k_min, 1], b_i = û_d,i a bounded (Ornstein–Uhlenbeck) disturbance.  The bound on
+b is what tells a fault (a persistent change of the gain on u) from a disturbance.
+z is clamped to |z| <= z_max (anti-windup: a joint that cannot follow, e.g. a stuck
+actuator, must not wind up the integrator whose coupling torques reach the others).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Controller, ControllerParams, StepOutput, sat
+from .base import Controller, ControllerParams, StepOutput, joint_constant, sat
 
 __all__ = ["AdaptiveDSMC", "DSMCParams", "DSMCState", "NonAdaptiveDSMC"]
 
@@ -52,11 +54,13 @@ class DSMCParams(ControllerParams):
     delta : boundary-layer width δ of sat(σ/δ), rad/s², > 0.
     adapt : estimate K and u_d online (False: K̂ = I, û_d = 0, only the sliding integrator acts).
     k_min : lower bound of the projection of k̂ (0 < k_min <= 1).
-    memory : time constant of the RLS forgetting, s, > 0.
-    disturbance_bandwidth : ω_d of the disturbance observer, rad/s, > 0.
+    z_max : bound on |z|, rad/s², > 0 (anti-windup).
+    k_rate : random-walk intensity of k in the Kalman filter, 1/√s, > 0 (how fast k may change).
+    sigma_b : prior standard deviation of the disturbance b, N·m, > 0.
+    tau_b : correlation time of the disturbance b, s, > 0.
+    sigma_y : standard deviation of the torque observation, N·m, > 0.
+    p_k0, p_k_max : initial and largest variance of k̂, > 0.
     accel_bandwidth : low-pass on the acceleration estimate, rad/s (inf: raw backward difference).
-    p0 : initial RLS covariance for (k, b), > 0.
-    p_max : bound on the trace of the RLS covariance (anti wind-up), > 0.
     """
 
     lam_e: float | np.ndarray = 8.0
@@ -66,11 +70,14 @@ class DSMCParams(ControllerParams):
     delta: float | np.ndarray = 1.0
     adapt: bool = True
     k_min: float = 0.05
-    memory: float = 0.5
-    disturbance_bandwidth: float = 30.0
+    z_max: float = 200.0
+    k_rate: float = 0.05
+    sigma_b: float = 2.0
+    tau_b: float = 0.05
+    sigma_y: float = 0.05
+    p_k0: float = 0.01
+    p_k_max: float = 0.25
     accel_bandwidth: float = np.inf
-    p0: tuple[float, float] = (1e-3, 1.0)
-    p_max: float = 10.0
 
     _positive = ("lam_e", "lam_s", "rho1", "delta")
     _nonnegative = ("rho2",)
@@ -79,14 +86,12 @@ class DSMCParams(ControllerParams):
         super().__post_init__()
         if not (0 < self.k_min <= 1):
             raise ParameterError(f"DSMCParams.k_min must be in (0, 1], got {self.k_min!r}")
-        for name in ("memory", "disturbance_bandwidth", "p_max"):
+        for name in ("z_max", "k_rate", "sigma_b", "tau_b", "sigma_y", "p_k0", "p_k_max"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"DSMCParams.{name} must be finite and > 0, got {v!r}")
         if not (self.accel_bandwidth > 0):
             raise ParameterError(f"DSMCParams.accel_bandwidth must be > 0 (inf = no filter), got {self.accel_bandwidth!r}")
-        if len(self.p0) != 2 or not all(np.isfinite(x) and x > 0 for x in self.p0):
-            raise ParameterError(f"DSMCParams.p0 must be two positive numbers, got {self.p0!r}")
 
 
 class DSMCState(NamedTuple):
@@ -101,9 +106,9 @@ class DSMCState(NamedTuple):
     a_r_prev: np.ndarray
     u_prev: np.ndarray   # torque commanded over the last period, N·m
     k_hat: np.ndarray    # fault-factor estimate
-    b_hat: np.ndarray    # RLS intercept (window mean of the disturbance), N·m
-    d_hat: np.ndarray    # disturbance estimate used by the control law, N·m
-    p11: np.ndarray      # RLS covariance entries
+    b_hat: np.ndarray    # Kalman estimate of the disturbance b, N·m
+    d_hat: np.ndarray    # disturbance estimate used by the control law (= b̂), N·m
+    p11: np.ndarray      # Kalman covariance of (k, b)
     p12: np.ndarray
     p22: np.ndarray
 
@@ -118,60 +123,102 @@ class AdaptiveDSMC(Controller):
     def initial_state(self, q0, v0, period):
         B = q0.shape[0]
         zeros = np.zeros((B, self.n))
-        p0k, p0b = self.params.p0
+        p0k, p0b = self.params.p_k0, self.params.sigma_b ** 2
         return DSMCState(float(period), False, zeros, q0.copy(), v0.copy(), zeros, zeros, zeros,
                          np.ones((B, self.n)), zeros, zeros,
                          np.full((B, self.n), p0k), zeros, np.full((B, self.n), p0b))
 
     def step(self, state: DSMCState, t, q, v, ref):
-        p, T = self.params, state.period
+        T = state.period
+        c = self._constants(T, q.shape[0], _DSMCConstants.make)
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
-        a_r = ad - (p.lam_e + p.lam_s) * ed - (p.lam_s * p.lam_e) * e
-        s = ed + p.lam_e * e
+        a_r = ad - c.lam_sum * ed - c.lam_prod * e        # a_r = q̈_d − (Λ + λ) ė − λΛ e
+        s = ed + c.lam_e * e
         z, k_hat, b_hat, d_hat = state.z, state.k_hat, state.b_hat, state.d_hat
         p11, p12, p22, a_est = state.p11, state.p12, state.p22, state.a_est
         if state.started:
-            a_raw = (v - state.v_prev) / T
-            if np.isfinite(p.accel_bandwidth):
-                alpha = 1.0 - np.exp(-p.accel_bandwidth * T)
-                a_est = a_est + alpha * (a_raw - a_est)
+            a_raw = (v - state.v_prev) / c.T
+            if c.alpha_acc is not None:
+                a_est = a_est + c.alpha_acc * (a_raw - a_est)
             else:
                 a_est = a_raw
             # a_est is the mean acceleration over the last period: compare it with the
             # mid-period a_r, and evaluate inverse dynamics at the mid-period state.
-            sigma = a_est - 0.5 * (a_r + state.a_r_prev)
-            if p.adapt:
-                y = self.arm.rnea_batch(0.5 * (q + state.q_prev), 0.5 * (v + state.v_prev), a_est)
-                k_hat, b_hat, d_hat, p11, p12, p22 = self._estimate(state, y, T)
-            z = z + T * (-p.rho1 * sigma - p.rho2 * sat(sigma, p.delta))
+            sigma = a_est - c.half * (a_r + state.a_r_prev)
+            if c.adapt:
+                y = self.arm.rnea_batch(c.half * (q + state.q_prev), c.half * (v + state.v_prev), a_est)
+                k_hat, b_hat, d_hat, p11, p12, p22 = self._estimate(state, y, T, c)
+            z = z + c.T * (c.neg_rho1 * sigma - c.rho2 * sat(sigma, c.delta))
+            z = np.minimum(np.maximum(z, c.neg_z_max), c.z_max)          # anti-windup
         else:
             sigma = np.zeros_like(q)
         tau = (self.arm.rnea_batch(q, v, a_r + z) - d_hat) / k_hat
         new = DSMCState(T, True, z, q, v, a_est, a_r, tau, k_hat, b_hat, d_hat, p11, p12, p22)
         return StepOutput(tau, new, {"s": s, "sigma": sigma, "z": z, "k_hat": k_hat, "d_hat": d_hat})
 
-    def _estimate(self, st: DSMCState, y, T):
-        """RLS on y = k u + b per joint, forgetting factor exp(−T/memory), k̂ projected."""
-        p = self.params
-        lam = np.exp(-T / p.memory)
+    def _estimate(self, st: DSMCState, y, T, c=None):
+        """One Kalman step per joint on y = k u + b (see the module doc).
+
+        Predict: k random walk (variance + k_rate² T, capped), b ← ρ b with
+        ρ = exp(−T/τ_b) and variance ρ² P_bb + σ_b²(1 − ρ²).  Update with H = [u, 1]
+        and observation variance σ_y²; project k̂ onto [k_min, 1].
+        """
+        if c is None:
+            c = self._constants(T, y.shape[0], _DSMCConstants.make)
         u = st.u_prev
-        err = y - (st.k_hat * u + st.b_hat)
-        pu1 = st.p11 * u + st.p12
-        pu2 = st.p12 * u + st.p22
-        den = lam + u * pu1 + pu2
+        b = c.rho_b * st.b_hat
+        p11 = np.minimum(st.p11 + c.q_k, c.p_k_max)
+        p12 = c.rho_b * st.p12
+        p22 = c.rho_b2 * st.p22 + c.q_b
+        err = y - (st.k_hat * u + b)
+        pu1 = p11 * u + p12
+        pu2 = p12 * u + p22
+        den = c.r_y + u * pu1 + pu2
         g1, g2 = pu1 / den, pu2 / den
-        k_hat = np.clip(st.k_hat + g1 * err, p.k_min, 1.0)
-        b_hat = st.b_hat + g2 * err
-        p11 = (st.p11 - g1 * pu1) / lam
-        p12 = (st.p12 - g1 * pu2) / lam
-        p22 = (st.p22 - g2 * pu2) / lam
-        tr = p11 + p22
-        scale = np.where(tr > p.p_max, p.p_max / tr, 1.0)
-        p11, p12, p22 = p11 * scale, p12 * scale, p22 * scale
-        alpha = 1.0 - np.exp(-p.disturbance_bandwidth * T)
-        d_hat = st.d_hat + alpha * (y - k_hat * u - st.d_hat)
-        return k_hat, b_hat, d_hat, p11, p12, p22
+        k_hat = np.minimum(np.maximum(st.k_hat + g1 * err, c.k_min), c.one)   # projection onto [k_min, 1]
+        b_hat = b + g2 * err
+        p11, p12, p22 = p11 - g1 * pu1, p12 - g1 * pu2, p22 - g2 * pu2
+        return k_hat, b_hat, b_hat, p11, p12, p22
+
+
+class _DSMCConstants(NamedTuple):
+    """Per-run constants of :class:`AdaptiveDSMC` (see ``Controller._constants``)."""
+
+    T: np.ndarray            # 0-d arrays: numpy multiplies them faster than Python floats
+    half: np.ndarray
+    one: np.ndarray
+    lam_e: np.ndarray        # (B, n) gains and their combinations
+    lam_sum: np.ndarray      # Λ + λ
+    lam_prod: np.ndarray     # λ Λ
+    neg_rho1: np.ndarray
+    rho2: np.ndarray
+    delta: np.ndarray
+    alpha_acc: np.ndarray | None   # 1 − exp(−ω_a T), None without the filter
+    z_max: np.ndarray
+    neg_z_max: np.ndarray
+    rho_b: np.ndarray        # exp(−T / τ_b)
+    rho_b2: np.ndarray
+    q_b: np.ndarray          # σ_b² (1 − ρ_b²)
+    q_k: np.ndarray          # k_rate² T
+    r_y: np.ndarray          # σ_y²
+    k_min: np.ndarray
+    p_k_max: np.ndarray
+    adapt: bool
+
+    @staticmethod
+    def make(p: DSMCParams, T: float, B: int, n: int) -> "_DSMCConstants":
+        j = lambda x: joint_constant(x, B, n)  # noqa: E731
+        return _DSMCConstants(
+            T=np.array(T), half=np.array(0.5), one=np.array(1.0),
+            lam_e=j(p.lam_e), lam_sum=j(p.lam_e + p.lam_s), lam_prod=j(p.lam_s * p.lam_e),
+            neg_rho1=j(-p.rho1), rho2=j(p.rho2), delta=j(p.delta),
+            alpha_acc=np.array(1.0 - np.exp(-p.accel_bandwidth * T)) if np.isfinite(p.accel_bandwidth) else None,
+            z_max=np.array(p.z_max), neg_z_max=np.array(-p.z_max),
+            rho_b=np.array(np.exp(-T / p.tau_b)), rho_b2=np.array(np.exp(-2.0 * T / p.tau_b)),
+            q_b=np.array(p.sigma_b ** 2 * (1.0 - np.exp(-2.0 * T / p.tau_b))),
+            q_k=np.array(p.k_rate ** 2 * T), r_y=np.array(p.sigma_y ** 2),
+            k_min=np.array(p.k_min), p_k_max=np.array(p.p_k_max), adapt=bool(p.adapt))
 
 
 class NonAdaptiveDSMC(AdaptiveDSMC):

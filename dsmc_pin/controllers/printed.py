@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .base import Controller, ControllerParams, StepOutput, sat
+from .base import Controller, ControllerParams, StepOutput, joint_constant, sat
 
 __all__ = ["PaperPrintedDSMC", "PrintedParams", "PrintedState"]
 
@@ -85,17 +85,38 @@ class PaperPrintedDSMC(Controller):
                             np.broadcast_to(p.d_hat0, (B, self.n)).astype(float))
 
     def step(self, state: PrintedState, t, q, v, ref):
-        p, T = self.params, state.period
+        T = state.period
+        c = self._constants(T, q.shape[0], _PrintedConstants.make)   # the gains as (B, n) arrays
         qd, vd, ad = ref
         u, k_hat, d_hat = state.u, state.k_hat, state.d_hat
         ed = v - vd
-        s = p.L * ed + p.P * u                                        # eq. (4)
+        s = c.L * ed + c.P * u                                        # eq. (4)
         acc_model = self.arm.aba_batch(q, v, k_hat * u + d_hat)       # f(x) + g(x)(K̂u + û_d)
-        u_dot = (-p.rho1 * s - p.rho2 * sat(s, p.delta) - p.L * acc_model + p.L * ad) / p.P   # (8), (14)
-        if p.adapt:
-            g_ls = self.arm.minv_batch(q, p.L * s)                    # gᵀ Lᵀ s (g = M⁻¹ symmetric)
-            k_hat = k_hat + T * p.gamma * u * g_ls                   # k̂̇ = Γ diag(u) gᵀLᵀs
-            d_hat = d_hat + T * p.eta * g_ls                         # û̇_d = η gᵀLᵀs
-        u_new = u + T * u_dot                                         # (15): u = ∫ u̇
+        u_dot = (c.neg_rho1 * s - c.rho2 * sat(s, c.delta) - c.L * acc_model + c.L * ad) / c.P   # (8), (14)
+        if c.adapt:
+            g_ls = self.arm.minv_batch(q, c.L * s)                    # gᵀ Lᵀ s (g = M⁻¹ symmetric)
+            k_hat = k_hat + c.T_gamma * u * g_ls                     # k̂̇ = Γ diag(u) gᵀLᵀs
+            d_hat = d_hat + c.T_eta * g_ls                           # û̇_d = η gᵀLᵀs
+        u_new = u + c.T * u_dot                                       # (15): u = ∫ u̇
         return StepOutput(u_new, PrintedState(T, u_new, k_hat, d_hat),
                           {"s": s, "k_hat": k_hat, "d_hat": d_hat})
+
+
+class _PrintedConstants(NamedTuple):
+    """Per-run constants of :class:`PaperPrintedDSMC` (see ``Controller._constants``)."""
+
+    T: np.ndarray
+    L: np.ndarray
+    P: np.ndarray
+    neg_rho1: np.ndarray
+    rho2: np.ndarray
+    delta: np.ndarray
+    T_gamma: np.ndarray      # T · Γ
+    T_eta: np.ndarray        # T · η
+    adapt: bool
+
+    @staticmethod
+    def make(p: PrintedParams, T: float, B: int, n: int) -> "_PrintedConstants":
+        j = lambda x: joint_constant(x, B, n)  # noqa: E731
+        return _PrintedConstants(np.array(T), j(p.L), j(p.P), j(-p.rho1), j(p.rho2), j(p.delta),
+                                 j(T * p.gamma), j(T * p.eta), bool(p.adapt))
