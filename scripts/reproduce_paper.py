@@ -62,7 +62,9 @@ def k_hat_settling(result, tol=0.02):
         w = (t >= on) & (t < nxt)
         rel = np.abs(kh[w, j] - K[w, j]) / np.maximum(K[w, j], 1e-12)
         bad = np.flatnonzero(rel > tol)
-        if bad.size == 0:
+        if not w.any():
+            out.append("n/a")           # the run ended (diverged) before this onset
+        elif bad.size == 0:
             out.append(0.0)
         elif bad[-1] == rel.size - 1:
             out.append(None)
@@ -74,6 +76,8 @@ def k_hat_settling(result, tol=0.02):
 def _fmt(x, spec=".2e"):
     if x is None:
         return "never"
+    if isinstance(x, str):
+        return x
     if isinstance(x, (list, tuple)):
         return " / ".join(_fmt(v, spec) for v in x)
     return format(x, spec)
@@ -110,8 +114,9 @@ def main(argv=None):
     for (s, c), r in results.items():
         m = r.metrics
         pre, settle = k_hat_settling(r)
-        peaks = [f["peak_error"] for f in m["faults"]]
-        recs = [f["recovery_time"] for f in m["faults"]]
+        # peak_error is None when the run ended (diverged) before the onset
+        peaks = [f["peak_error"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
+        recs = [f["recovery_time"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
         outcome = "ok" if not m["diverged"] else f"diverged at {m['diverged_time']:.3g} s"
         rows.append(f"| {c} | {s} | {_fmt(m['steady_max_error'])} | {_fmt(peaks) if peaks else '–'} | "
                     f"{_fmt(recs, '.3f') if recs else '–'} | {_fmt(settle, '.2f') if settle else '–'} | "
