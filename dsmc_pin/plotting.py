@@ -191,11 +191,12 @@ def plot_paper_figures(fault_free: Mapping[str, object], faulty: Mapping[str, ob
     if est:
         fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
         for name, r in est.items():
-            K = true_effectiveness(r)
             for j in range(2):
                 axes[j].plot(r.t, r.estimates["k_hat"][:, j], lw=1, label=name)
+        longest = max(est.values(), key=lambda x: x.t.size)   # a diverged run stops early
+        K = true_effectiveness(longest)
         for j in range(2):
-            axes[j].plot(r.t, K[:, j], "k--", lw=1, label="true k")
+            axes[j].plot(longest.t, K[:, j], "k--", lw=1, label="true k")
             axes[j].set_ylabel(f"k̂{j + 1}")
             axes[j].set_ylim(-0.2, 1.4)
         axes[1].set_xlabel("t [s]")
