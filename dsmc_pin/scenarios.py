@@ -112,11 +112,23 @@ _METRICS = {"steady_from": _NUM, "threshold": _NUM}
 
 def _tname(t) -> str:
     ts = t if isinstance(t, tuple) else (t,)
-    names = {int: "integer", float: "number", str: "string", list: "array", dict: "table", bool: "boolean"}
+    names = {int: "an integer", float: "a number", str: "a string", list: "an array", dict: "a table",
+             bool: "a boolean"}
     return " or ".join(dict.fromkeys(names.get(x, x.__name__) for x in ts))
 
 
-def _check_table(where: str, table: Any, schema: Mapping[str, Any]) -> None:
+def check_table(where: str, table: Any, schema: Mapping[str, Any], numeric_lists: bool = True) -> None:
+    """Check a TOML table against ``{key: type or tuple of types}``.
+
+    Unknown keys, wrong types, booleans where numbers are expected and non-finite
+    numbers raise :class:`ScenarioError` naming the dotted key.  With
+    ``numeric_lists``, arrays must hold finite numbers (except the keys that hold
+    tables or names).  Used by scenario and campaign files alike.
+    """
+    _check_table(where, table, schema, numeric_lists)
+
+
+def _check_table(where: str, table: Any, schema: Mapping[str, Any], numeric_lists: bool = True) -> None:
     if not isinstance(table, dict):
         raise ScenarioError(f"{where} must be a table, got {type(table).__name__}")
     for key, value in table.items():
@@ -131,7 +143,7 @@ def _check_table(where: str, table: Any, schema: Mapping[str, Any]) -> None:
                                 f"got {type(value).__name__} {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
             raise ScenarioError(f"{where + '.' if where else ''}{key} must be finite, got {value!r}")
-        if isinstance(value, list) and key not in ("faults", "locked_joints", "package_dirs"):
+        if numeric_lists and isinstance(value, list) and key not in ("faults", "locked_joints", "package_dirs"):
             for x in value:
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                     raise ScenarioError(f"{where + '.' if where else ''}{key} must hold finite numbers, got {x!r}")

@@ -47,7 +47,7 @@ from typing import Any, Iterator, Mapping
 import numpy as np
 
 from ..errors import DsmcError, ScenarioError
-from ..scenarios import BUILTIN_SCENARIOS, Scenario, load_scenario, load_toml
+from ..scenarios import BUILTIN_SCENARIOS, Scenario, check_table, load_scenario, load_toml
 
 __all__ = ["Campaign", "PlannedScenario", "load_campaign", "batch_group_key", "scenario_seed",
            "MODES", "DISTRIBUTIONS", "EXPANSION_VERSION"]
@@ -237,22 +237,8 @@ def _merge(base: dict, over: Mapping) -> dict:
 
 
 def _check_keys(where: str, table: Mapping, schema: Mapping) -> None:
-    for k, v in table.items():
-        if k not in schema:
-            raise ScenarioError(f"unknown key {(where + '.' if where else '') + k!r}; "
-                                f"allowed keys here: {sorted(schema)}")
-        t = schema[k]
-        if isinstance(v, bool) and t is not bool:
-            raise ScenarioError(f"{(where + '.' if where else '') + k} must be {_tname(t)}, got a boolean")
-        if not isinstance(v, t):
-            raise ScenarioError(f"{(where + '.' if where else '') + k} must be {_tname(t)}, "
-                                f"got {type(v).__name__} {v!r}")
-
-
-def _tname(t) -> str:
-    ts = t if isinstance(t, tuple) else (t,)
-    names = {int: "an integer", str: "a string", list: "an array", dict: "a table", bool: "a boolean"}
-    return " or ".join(names.get(x, x.__name__) for x in ts)
+    # The scenario files' checker; campaign arrays may hold tables and names.
+    check_table(where, table, schema, numeric_lists=False)
 
 
 # ---------------------------------------------------------------------------- the campaign
