@@ -371,7 +371,10 @@ class Arm:
         return self.model.frames[len(self.model.frames) - 1].name
 
     def _vec(self, name: str, x) -> np.ndarray:
-        a = np.asarray(x, dtype=float)
+        try:
+            a = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise DimensionError(f"{name} must be {self.n} numbers, got {x!r}") from None
         if a.shape != (self.n,):
             raise DimensionError(f"{name} must have shape ({self.n},) for this {self.n}-joint arm, got {a.shape}")
         if not np.all(np.isfinite(a)):
