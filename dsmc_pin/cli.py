@@ -20,6 +20,9 @@ def _parse_gain(text: str):
     if "=" not in text:
         raise DsmcError(f"--gain expects NAME=VALUE, got {text!r}")
     k, v = text.split("=", 1)
+    low = v.strip().lower()
+    if low in ("true", "false"):
+        return k.strip(), low == "true"
     try:
         value = json.loads(v)
     except json.JSONDecodeError:

@@ -41,8 +41,18 @@ def _check_time(name: str, value, allow_none=False):
     return v
 
 
+def _num(name: str, value) -> float:
+    """``value`` as a float, or a ParameterError naming the field."""
+    if isinstance(value, bool):
+        raise ParameterError(f"fault {name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"fault {name} must be a number, got {value!r}") from None
+
+
 def _check_factor(name: str, value) -> float:
-    v = float(value)
+    v = _num(name, value)
     if not (np.isfinite(v) and 0.0 <= v <= 1.0):
         raise ParameterError(f"fault {name} must be in [0, 1] (0 = total loss, 1 = healthy), got {value!r}")
     return v
@@ -124,7 +134,7 @@ class StuckActuator(Fault):
 
     def __post_init__(self):
         super().__post_init__()
-        if not np.isfinite(self.torque):
+        if not np.isfinite(_num("torque", self.torque)):
             raise ParameterError(f"stuck torque must be finite, got {self.torque!r}")
         object.__setattr__(self, "torque", float(self.torque))
 
@@ -141,7 +151,7 @@ class BiasFault(Fault):
 
     def __post_init__(self):
         super().__post_init__()
-        if not np.isfinite(self.bias):
+        if not np.isfinite(_num("bias", self.bias)):
             raise ParameterError(f"bias must be finite, got {self.bias!r}")
         object.__setattr__(self, "bias", float(self.bias))
 
@@ -162,9 +172,9 @@ class IntermittentFault(Fault):
     def __post_init__(self):
         super().__post_init__()
         object.__setattr__(self, "factor", _check_factor("factor", self.factor))
-        if not (np.isfinite(self.period) and self.period > 0):
+        if not (np.isfinite(_num("period", self.period)) and self.period > 0):
             raise ParameterError(f"intermittent fault period must be > 0 s, got {self.period!r}")
-        if not (0 < self.duty <= 1):
+        if not (0 < _num("duty", self.duty) <= 1):
             raise ParameterError(f"intermittent fault duty must be in (0, 1], got {self.duty!r}")
 
     def active(self, t):
@@ -191,7 +201,7 @@ class DriftFault(Fault):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (np.isfinite(self.rate) and self.rate > 0):
+        if not (np.isfinite(_num("rate", self.rate)) and self.rate > 0):
             raise ParameterError(f"drift rate must be finite and > 0 per s, got {self.rate!r}")
         object.__setattr__(self, "floor", _check_factor("floor", self.floor))
 

@@ -10,7 +10,8 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
 * ``rms_error``: per joint, sqrt(mean e²) over the run.
 * ``max_abs_torque``: per joint, max |u| of the commanded torque.
 * ``steady_max_error``: per joint, max |e| from ``steady_from`` (2 s) to the first fault
-  onset (or the end).
+  onset (or the end); null when that window is empty (a run shorter than 2 s, or a
+  fault at or before 2 s).
 * ``faults``: one entry per fault: ``joint``, ``type``, ``onset``, ``peak_error`` (max over
   joints of |e| from the onset to the next later onset or the end) and
   ``recovery_time`` (seconds from the onset until max over joints of |e| stays below
@@ -53,6 +54,7 @@ class MetricsAccumulator:
         self.count = np.zeros(B)
         self.max_tau = np.zeros((B, n))
         self.steady = np.zeros((B, n))
+        self.steady_count = np.zeros(B, dtype=np.int64)
         self.tv = np.zeros((B, n))
         self.prev_tau = None
         self.first_onset = np.array([min((f.onset for f in fs), default=np.inf) for fs in faults])
@@ -99,6 +101,7 @@ class MetricsAccumulator:
         if ACTIVE is not None:
             in_steady &= ACTIVE
         if in_steady.any():
+            self.steady_count = self.steady_count + in_steady.sum(axis=0)
             self.steady = np.maximum(self.steady, np.where(in_steady[:, :, None], abs_e, 0.0).max(axis=0))
         # Σ |u_k − u_{k−1}|, in sample order.
         if self.prev_tau is None:
@@ -152,7 +155,8 @@ class MetricsAccumulator:
         return {
             "rms_error": np.sqrt(self.sum_e2[b] / cnt).tolist(),
             "max_abs_torque": self.max_tau[b].tolist(),
-            "steady_max_error": self.steady[b].tolist(),
+            # null when the window [steady_from, first onset) holds no sample
+            "steady_max_error": self.steady[b].tolist() if self.steady_count[b] else None,
             "faults": faults,
             "torque_total_variation": (self.tv[b] / max(duration, 1e-300)).tolist(),
             "k_hat_final": None if self.k_hat is None else self.k_hat[b].tolist(),

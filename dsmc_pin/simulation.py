@@ -63,7 +63,8 @@ class SimOptions:
                     or not np.isfinite(v) or v <= 0:
                 raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
         cdt = self.dt if self.control_dt is None else self.control_dt
-        if isinstance(cdt, bool) or not np.isfinite(cdt) or cdt <= 0:
+        if isinstance(cdt, bool) or not isinstance(cdt, (int, float, np.floating, np.integer)) \
+                or not np.isfinite(cdt) or cdt <= 0:
             raise ParameterError(f"control_dt must be a finite number > 0, got {self.control_dt!r}")
         ratio = cdt / self.dt
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
@@ -74,6 +75,10 @@ class SimOptions:
         if isinstance(self.record_every, bool) or not isinstance(self.record_every, (int, np.integer)) \
                 or self.record_every < 0:
             raise ParameterError(f"record_every must be an integer >= 0, got {self.record_every!r}")
+        periods = self.duration / self.control_dt
+        if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
+            raise ParameterError(f"duration ({self.duration!r} s) must be an integer multiple of the control "
+                                 f"period ({self.control_dt!r} s); their ratio is {periods!r}")
         if self.control_dt > self.duration:
             raise ParameterError(f"control_dt ({self.control_dt} s) is longer than the run ({self.duration} s)")
 
@@ -127,7 +132,7 @@ def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: S
     finite state), or raises :class:`SimulationDiverged` if ``raise_on_divergence``.
     """
     opts = SimOptions(duration=duration, dt=dt, control_dt=control_dt, integrator=integrator,
-                      record_every=max(int(record_every), 1) if not isinstance(record_every, bool) else record_every,
+                      record_every=record_every,
                       q_max=q_max, v_max=v_max, metrics=metrics)
     case = Case(controller, reference, q0, v0, faults, disturbance, sensor_noise, True, dict(meta or {}))
     out = simulate_batch(plant, [case], opts)[0]
@@ -149,8 +154,11 @@ def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
             raise ParameterError(f"{where}a batch must share one controller type and one controller arm")
         if c.controller.n != n:
             raise DimensionError(f"{where}controller arm has {c.controller.n} joints, plant has {n}")
-        q0 = np.asarray(c.q0, dtype=float)
-        v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
+        try:
+            q0 = np.asarray(c.q0, dtype=float)
+            v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}q0 and v0 must be {n} numbers each, got {c.q0!r}, {c.v0!r}") from None
         for name, x in (("q0", q0), ("v0", v0)):
             if x.shape != (n,):
                 raise DimensionError(f"{where}{name} must have shape ({n},), got {x.shape}")

@@ -135,6 +135,9 @@ def test_batch_equals_single_runs_and_retires_the_diverging_one(paper_arm, paral
         assert not out.diverged and out.diverged_time is None and out.diverged_reason is None
         worst = max(worst, _max_difference(out.result, alone.result))
         for key in ("rms_error", "max_abs_torque", "steady_max_error", "torque_total_variation"):
+            if alone.metrics[key] is None:      # e.g. steady_max_error of a run shorter than 2 s
+                assert out.metrics[key] is None, key
+                continue
             np.testing.assert_allclose(out.metrics[key], alone.metrics[key], rtol=BOUND, atol=BOUND)
         assert [f["recovery_time"] is None for f in out.metrics["faults"]] == \
                [f["recovery_time"] is None for f in alone.metrics["faults"]]

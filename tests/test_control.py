@@ -296,5 +296,30 @@ def test_every_controller_runs(paper_arm):
         assert r.metrics["steps"] == 300 or r.diverged, name
 
 
+def test_bad_types_get_package_errors(paper_arm):
+    from dsmc_pin.faults import BiasFault, IntermittentFault
+
+    with pytest.raises(ParameterError, match="factor must be a number"):
+        LossOfEffectiveness(0, 1.0, factor="abc")
+    with pytest.raises(ParameterError, match="bias must be a number"):
+        BiasFault(0, 1.0, bias=None)
+    with pytest.raises(ParameterError, match="period must be a number"):
+        IntermittentFault(0, 1.0, period="x")
+    with pytest.raises(ParameterError, match="adapt must be true or false"):
+        make_controller("dsmc", paper_arm, adapt="no")
+    with pytest.raises(ParameterError, match="lam_e must be a number"):
+        make_controller("dsmc", paper_arm, lam_e="x")
+    with pytest.raises(ParameterError, match="q0 and v0 must be"):
+        simulate(paper_arm, make_controller("dsmc", paper_arm), paper_reference(), ["a", 0.0], duration=0.1)
+    with pytest.raises(ParameterError, match="integer multiple of the control"):
+        run(paper_arm, duration=0.0105)
+    with pytest.raises(ParameterError, match="record_every"):
+        run(paper_arm, duration=0.1, record_every=-3)
+
+
+def test_steady_error_is_null_when_its_window_is_empty(paper_arm):
+    assert run(paper_arm, duration=0.5).metrics["steady_max_error"] is None
+
+
 def test_sat_is_eq_14():
     np.testing.assert_allclose(sat(np.array([-3.0, -0.05, 0.0, 0.02, 9.0]), 0.1), [-1.0, -0.5, 0.0, 0.2, 1.0])

@@ -68,7 +68,14 @@ class ControllerParams:
 
     def __post_init__(self):
         for name in self._positive + self._nonnegative + self._negative:
-            value = np.asarray(getattr(self, name), dtype=float)
+            raw = getattr(self, name)
+            try:
+                if isinstance(raw, bool) or (isinstance(raw, (list, tuple)) and any(isinstance(x, bool) for x in raw)):
+                    raise TypeError
+                value = np.asarray(raw, dtype=float)
+            except (TypeError, ValueError):
+                raise ParameterError(f"{type(self).__name__}.{name} must be a number or one number per joint, "
+                                     f"got {raw!r}") from None
             if not np.all(np.isfinite(value)):
                 raise ParameterError(f"{type(self).__name__}.{name} must be finite, got {getattr(self, name)!r}")
             if name in self._positive and np.any(value <= 0):

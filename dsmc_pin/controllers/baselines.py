@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import ParameterError
 from .base import Controller, ControllerParams, StepOutput, joint_constant, sat
 
-__all__ = ["ComputedTorquePD", "CTCParams", "ClassicalSMC", "SMCParams"]
+__all__ = ["ComputedTorquePD", "CTCParams", "ClassicalSMC", "SaturatedSMC", "SMCParams"]
 
 
 class _Stateless(NamedTuple):
@@ -86,6 +86,14 @@ class ClassicalSMC(Controller):
         sw = np.sign(s) if sign else sat(s, delta)
         tau = self.arm.rnea_batch(q, v, ad - lam * ed - k_lin * s - k * sw)
         return StepOutput(tau, state, {"s": s})
+
+
+def _smc_describe(self) -> dict:
+    # the name follows the switching function actually used (sign or sat)
+    return {"name": "smc-sat" if self.params.switching == "sat" else "smc-sign", "params": self.params.to_dict()}
+
+
+ClassicalSMC.describe = _smc_describe
 
 
 class SaturatedSMC(ClassicalSMC):

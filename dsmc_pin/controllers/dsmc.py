@@ -84,11 +84,14 @@ class DSMCParams(ControllerParams):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (0 < self.k_min <= 1):
+        if not isinstance(self.adapt, (bool, np.bool_)):
+            raise ParameterError(f"DSMCParams.adapt must be true or false, got {self.adapt!r}")
+        if isinstance(self.k_min, bool) or not isinstance(self.k_min, (int, float, np.number)) \
+                or not (0 < self.k_min <= 1):
             raise ParameterError(f"DSMCParams.k_min must be in (0, 1], got {self.k_min!r}")
         for name in ("z_max", "k_rate", "sigma_b", "tau_b", "sigma_y", "p_k0", "p_k_max"):
             v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (np.isfinite(v) and v > 0):
                 raise ParameterError(f"DSMCParams.{name} must be finite and > 0, got {v!r}")
         if not (self.accel_bandwidth > 0):
             raise ParameterError(f"DSMCParams.accel_bandwidth must be > 0 (inf = no filter), got {self.accel_bandwidth!r}")

@@ -54,6 +54,13 @@ class PrintedParams(ControllerParams):
     _nonnegative = ("rho2", "k_hat0")
     _negative = ("L",)
 
+    def __post_init__(self):
+        super().__post_init__()
+        if not isinstance(self.adapt, (bool, np.bool_)):
+            from ..errors import ParameterError
+
+            raise ParameterError(f"PrintedParams.adapt must be true or false, got {self.adapt!r}")
+
     def for_joints(self, n):
         out = super().for_joints(n)
         from ..signals import as_joint_array
