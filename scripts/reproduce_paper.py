@@ -54,7 +54,7 @@ def k_hat_settling(result, tol=0.02):
     kh, t = result.estimates["k_hat"], result.t
     onsets = sorted({f["onset"] for f in result.meta["faults"]})
     first = onsets[0] if onsets else np.inf
-    pre = float(np.abs(kh[t < first] - 1.0).max())
+    pre = float(np.abs(kh[t < first] - 1.0).max()) if np.any(t < first) else None
     out = []
     for f in result.meta["faults"]:
         j, on = f["joint"], f["onset"]
@@ -83,6 +83,48 @@ def _fmt(x, spec=".2e"):
     return format(x, spec)
 
 
+def extras(out: Path) -> None:
+    """The numbers the README quotes beyond the table."""
+    from dsmc_pin import Arm
+    from dsmc_pin.controllers import make_controller
+    from dsmc_pin.references import paper_reference
+    from dsmc_pin.scenarios import builtin_scenario
+    from dsmc_pin.simulation import simulate
+
+    print()
+    arm = Arm.paper()
+    ctrl = make_controller("paper-printed", arm, adapt=False)       # K̂ = K = I, û_d = u_d = 0: perfect knowledge
+    r = simulate(arm, ctrl, paper_reference(), [0.5, 0.0], duration=10.0, dt=1e-3)
+    e_end = np.abs(r.error[-1])
+    s_mean = np.abs(r.sliding["s"][r.t > 2.0]).mean(axis=0)
+    print(f"printed law, perfect knowledge, no fault, no disturbance: |e| at t = {r.t[-1]:.3f} s = "
+          f"{_fmt(e_end.tolist(), '.3g')} rad, mean |s| after 2 s = {_fmt(s_mean.tolist(), '.3g')}")
+    u = r.tau_cmd[:, 0]
+    print(f"dsmc initial transient: see max |u| above; |u1| > 150 N·m until "
+          f"t = {results_time_over(out, 150.0):.3f} s (paper-fault run)")
+    ur5 = builtin_scenario("ur5-fault").run()
+    m = ur5.metrics
+    print("ur5-fault (dsmc, 6 joints, 10 s): fault peaks " +
+          ", ".join(f"{f['type']} joint {f['joint']} at {f['onset']:g} s: {f['peak_error']:.3g} rad" for f in m["faults"]) +
+          f"; k_hat final {_fmt(m['k_hat_final'], '.3f')}; diverged {m['diverged']}")
+    try:
+        from dsmc_pin import viz
+        from dsmc_pin.results import load_result
+
+        path = viz.export_html(load_result(out / "paper-fault" / "dsmc" / "result.npz"), out / "replay_dsmc_fault.html")
+        print(f"HTML replay of the dsmc paper-fault run: {path} ({path.stat().st_size / 1e6:.2f} MB, 30 fps)")
+    except Exception as exc:  # the viewer is optional for the table
+        print(f"HTML replay skipped: {exc}")
+
+
+def results_time_over(out: Path, limit: float) -> float:
+    from dsmc_pin.results import load_result
+
+    r = load_result(out / "paper-fault" / "dsmc" / "result.npz")
+    over = np.flatnonzero(np.abs(r.tau_cmd[:, 0]) > limit)
+    return float(r.t[over[-1]]) if over.size else 0.0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--out", default="results/paper")
@@ -90,6 +132,8 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--duration", type=float, default=None, help="shorter runs (faults after it are dropped)")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--no-extras", action="store_true",
+                    help="skip the printed law with perfect knowledge, the UR5 run and the HTML replay")
     args = ap.parse_args(argv)
 
     from dsmc_pin.results import load_result
@@ -124,6 +168,22 @@ def main(argv=None):
                     f"{_fmt(m['max_abs_torque'], '.3g')} | {outcome} |")
         summary[f"{s}/{c}"] = {**m, "k_hat_pre_fault_max_dev": pre, "k_hat_settle_2pct": settle}
     table = "\n".join(rows)
+    # The README's table: the faulty run, one row per controller.
+    readme = ["| controller | steady max \\|e\\|, 2 s → 25 s (rad) | fault peak \\|e\\| (rad) | back under 0.01 rad (s) "
+              "| k̂ within 2 % after (s) | pre-fault max \\|k̂ − 1\\| | torque TV (N·m/s) | outcome |",
+              "|" + "---|" * 8]
+    for c in args.controllers:
+        r = results[("paper-fault", c)]
+        m = r.metrics
+        pre, settle = k_hat_settling(r) if r.meta["controller"]["params"].get("adapt", True) else (None, None)
+        peaks = [f["peak_error"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
+        recs = [f["recovery_time"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
+        outcome = "ok" if not m["diverged"] else f"diverged at {m['diverged_time']:.3g} s"
+        steady = m["steady_max_error"]
+        readme.append(f"| {c} | {_fmt(steady) if steady else 'n/a'} | {_fmt(peaks)} | {_fmt(recs, '.3f')} | "
+                      f"{_fmt(settle, '.2f') if settle else '–'} | {_fmt(pre, '.4f') if pre is not None else '–'} | "
+                      f"{_fmt(m['torque_total_variation'], '.3g')} | {outcome} |")
+    (out / "readme_table.md").write_text("\n".join(readme) + "\n")
     (out / "table.md").write_text(table + "\n")
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(table)
@@ -136,6 +196,11 @@ def main(argv=None):
             tv_s = np.array(results[(s, "smc-sign")].metrics["torque_total_variation"])
             print(f"{s}: torque total variation smc-sign / dsmc = {_fmt((tv_s / tv_d).tolist(), '.1f')}")
     print(f"wall time {wall:.1f} s for {len(jobs)} runs of {results[jobs[0][0], jobs[0][1]].meta['duration']:g} s")
+    print()
+    print("README table (paper-fault; also in readme_table.md):")
+    print("\n".join(readme))
+    if not args.no_extras:
+        extras(out)
 
     if not args.no_plots:
         from dsmc_pin.plotting import plot_paper_figures
