@@ -21,6 +21,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from test_fdiff import fd_jacobian
+
 import dsmc_pin
 from dsmc_pin import Arm, ArmSource, JointFriction
 from dsmc_pin.arm import PAPER_GRAVITY
@@ -58,16 +60,6 @@ def G_paper(q, g=G_PAPER):
 def F_formula(fr, v):
     """F(q̇) = b q̇ + c tanh(q̇ / v_c), written out independently of JointFriction.torque."""
     return fr.viscous * v + fr.coulomb * np.tanh(v / fr.coulomb_velocity)
-
-
-def fd_jacobian(fun, x, h=1e-3):
-    """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        cols.append((-fun(x + 2 * e) + 8 * fun(x + e) - 8 * fun(x - e) + fun(x - 2 * e)) / (12 * h))
-    return np.array(cols).T
 
 
 def states(seed, n=2, count=N_STATES):

@@ -11,6 +11,8 @@ import pickle
 import numpy as np
 import pytest
 
+from test_fdiff import fd_jacobian
+
 from dsmc_pin import Arm, JointFriction, example_robot_names
 
 TOL = 1e-10
@@ -34,16 +36,6 @@ ROBOTS = {"ur5": 6, "panda": 7, "double_pendulum": 2}
 def robot(request):
     fixture = {"ur5": "ur5_arm", "panda": "panda_arm", "double_pendulum": "double_pendulum_arm"}
     return request.param, request.getfixturevalue(fixture[request.param])
-
-
-def fd_jacobian(fun, x, h=1e-3):
-    """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        cols.append((-fun(x + 2 * e) + 8 * fun(x + e) - 8 * fun(x - e) + fun(x - 2 * e)) / (12 * h))
-    return np.array(cols).T
 
 
 def random_states(arm, seed, count):
