@@ -37,6 +37,21 @@ def _mark_faults(ax, result):
         ax.axvline(onset, color="tab:red", lw=0.8, ls="--", alpha=0.7)
 
 
+def _per_joint(plt, result, title: str, unit: str, series):
+    """One subplot per joint, each drawing every (T, n) array of ``series`` with its style."""
+    n, t = result.n, result.t
+    fig, axes = plt.subplots(n, 1, figsize=(8, 1.8 * n + 1), sharex=True, squeeze=False)
+    for i, ax in enumerate(axes[:, 0]):
+        for data, style in series:
+            ax.plot(t, data[:, i], **style)
+        _mark_faults(ax, result)
+        ax.set_ylabel(f"{result.joint_names[i]} [{unit}]")
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(title)
+    return fig
+
+
 def plot_result(result, out_dir=None, prefix: str = "", show_sliding: bool = True) -> dict:
     """Write (or return) the standard figures of one result; returns {name: Figure or path}."""
     plt = _plt()
@@ -45,16 +60,9 @@ def plot_result(result, out_dir=None, prefix: str = "", show_sliding: bool = Tru
     title = f"{result.meta.get('scenario_name', '')} — {result.meta.get('controller', {}).get('name', '')}"
     figs = {}
 
-    fig, axes = plt.subplots(n, 1, figsize=(8, 1.8 * n + 1), sharex=True, squeeze=False)
-    for i, ax in enumerate(axes[:, 0]):
-        ax.plot(t, result.q_ref[:, i], "k--", lw=1, label="desired $q_d$")
-        ax.plot(t, result.q[:, i], lw=1.2, label="actual $q$")
-        _mark_faults(ax, result)
-        ax.set_ylabel(f"{names[i]} [rad]")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Tracking {title}")
-    figs["tracking"] = fig
+    figs["tracking"] = _per_joint(plt, result, f"Tracking {title}", "rad",
+                                  [(result.q_ref, dict(ls="--", color="k", lw=1, label="desired $q_d$")),
+                                   (result.q, dict(lw=1.2, label="actual $q$"))])
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     for i in range(n):
@@ -71,16 +79,9 @@ def plot_result(result, out_dir=None, prefix: str = "", show_sliding: bool = Tru
     fig.suptitle(f"Tracking error {title}")
     figs["error"] = fig
 
-    fig, axes = plt.subplots(n, 1, figsize=(8, 1.8 * n + 1), sharex=True, squeeze=False)
-    for i, ax in enumerate(axes[:, 0]):
-        ax.plot(t, result.tau_cmd[:, i], lw=1, label="commanded u")
-        ax.plot(t, result.tau_applied[:, i], lw=1, alpha=0.8, label="applied $u_f$")
-        _mark_faults(ax, result)
-        ax.set_ylabel(f"{names[i]} [N·m]")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle(f"Torque {title}")
-    figs["torque"] = fig
+    figs["torque"] = _per_joint(plt, result, f"Torque {title}", "N·m",
+                                [(result.tau_cmd, dict(lw=1, label="commanded u")),
+                                 (result.tau_applied, dict(lw=1, alpha=0.8, label="applied $u_f$"))])
 
     if "k_hat" in result.estimates:
         K = true_effectiveness(result)

@@ -87,13 +87,9 @@ class ClassicalSMC(Controller):
         tau = self.arm.rnea_batch(q, v, ad - lam * ed - k_lin * s - k * sw)
         return StepOutput(tau, state, {"s": s})
 
-
-def _smc_describe(self) -> dict:
-    # the name follows the switching function actually used (sign or sat)
-    return {"name": "smc-sat" if self.params.switching == "sat" else "smc-sign", "params": self.params.to_dict()}
-
-
-ClassicalSMC.describe = _smc_describe
+    def describe(self) -> dict:
+        # the name follows the switching function actually used (sign or sat)
+        return {"name": "smc-sat" if self.params.switching == "sat" else "smc-sign", "params": self.params.to_dict()}
 
 
 class SaturatedSMC(ClassicalSMC):
