@@ -43,6 +43,10 @@ class ResultFileError(DsmcError, ValueError):
     """A saved result file is truncated, inconsistent or holds non-finite values."""
 
 
+class OutputError(DsmcError, OSError):
+    """An output (folder or file) cannot be written: not a folder, read-only, full disk, locked by another run."""
+
+
 class ViewerError(DsmcError, RuntimeError):
     """A viewer (meshcat server, browser replay) could not be started or reached."""
 
