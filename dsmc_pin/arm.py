@@ -15,6 +15,11 @@ or from an example-robot-data robot by name (:meth:`Arm.from_example_robot_data`
 optional locked joints and gravity vector.  It can be rebuilt anywhere from its
 :attr:`Arm.source` (that is how it travels to Dask workers).
 
+Every builder also takes ``base="free-floating"`` (with ``base_mass``, ``base_inertia``,
+``base_com``): the arm is then mounted on a free-flying base and the builder returns a
+:class:`dsmc_pin.floating.FloatingBaseArm`, which presents the same joint-space methods
+on the arm's *reduced* (generalized-inertia) dynamics; see ``docs/floating_base.md``.
+
 Two families of methods:
 
 * single-state methods (``mass_matrix(q)`` ...) validate their inputs and are the
@@ -27,6 +32,7 @@ Two families of methods:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,11 +45,14 @@ from .errors import DimensionError, ModelError, ModelFileError, ParameterError, 
 from .friction import JointFriction
 from .urdf import paper_urdf_path, validate_urdf
 
-__all__ = ["Arm", "ArmSource", "PAPER_GRAVITY", "example_robot_names"]
+__all__ = ["Arm", "ArmSource", "BASE_KINDS", "PAPER_GRAVITY", "default_threads", "example_robot_names"]
 
 #: The paper's gravitational acceleration (Section 4), m/s², along -z of the world.
 PAPER_GRAVITY = np.array([0.0, 0.0, -9.8])
 
+
+#: Values of ``base``: an arm bolted to the world, or mounted on a free-flying base.
+BASE_KINDS = ("fixed", "free-floating")
 
 # Batches at least this large use Pinocchio's OpenMP routines; smaller ones a loop.
 _PARALLEL_MIN_BATCH = 8
@@ -57,22 +66,34 @@ class ArmSource:
 
     ``kind`` is ``"paper"``, ``"urdf"`` or ``"example-robot-data"``; ``name`` the URDF
     path or the robot name; ``locked_joints`` the locked joint names with their
-    values; ``gravity`` the world gravity (m/s²); ``mass_scale`` per-body factors
-    applied after loading (model-mismatch studies); ``friction`` the viscous and
-    Coulomb coefficients; ``ee_frame`` the end-effector frame if one was chosen.
+    values (rad or m; ``None`` = the robot's reference posture, or 0 for a plain URDF);
+    ``gravity`` the world gravity (m/s²); ``mass_scale`` per-body factors applied after
+    loading (model-mismatch studies); ``friction`` the viscous and Coulomb
+    coefficients; ``ee_frame`` the end-effector frame if one was chosen.
+
+    ``base`` is ``"fixed"`` or ``"free-floating"``; for a floating base, ``base_mass``
+    (kg), ``base_inertia`` (kg·m², 3×3 about the base's COM in the root link's axes, or
+    its 3 diagonal entries) and ``base_com`` (m, in the root link frame) replace the
+    URDF root body's values when given.  ``to_dict`` writes the four base keys only for
+    a floating base, so a fixed arm's dictionary (and every key hashed from it) is the
+    same as before they existed.
     """
 
     kind: str
     name: str = ""
     package_dirs: tuple[str, ...] = ()
-    locked_joints: tuple[tuple[str, float], ...] = ()
+    locked_joints: tuple[tuple[str, float | None], ...] = ()
     gravity: tuple[float, float, float] | None = None
     mass_scale: tuple[float, ...] | None = None
     friction: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
     ee_frame: str | None = None
+    base: str = "fixed"
+    base_mass: float | None = None
+    base_inertia: tuple[tuple[float, float, float], ...] | tuple[float, float, float] | None = None
+    base_com: tuple[float, float, float] | None = None
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "kind": self.kind,
             "name": self.name,
             "package_dirs": list(self.package_dirs),
@@ -82,20 +103,72 @@ class ArmSource:
             "friction": None if self.friction is None else [list(self.friction[0]), list(self.friction[1]), self.friction[2]],
             "ee_frame": self.ee_frame,
         }
+        if self.base != "fixed" or self.base_mass is not None or self.base_inertia is not None \
+                or self.base_com is not None:
+            d["base"] = self.base
+            d["base_mass"] = self.base_mass
+            d["base_inertia"] = None if self.base_inertia is None else _nested_list(self.base_inertia)
+            d["base_com"] = None if self.base_com is None else list(self.base_com)
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping) -> "ArmSource":
         fr = d.get("friction")
+        bi = d.get("base_inertia")
         return cls(
             kind=d["kind"],
             name=d.get("name", ""),
             package_dirs=tuple(d.get("package_dirs", ())),
-            locked_joints=tuple((str(k), float(v)) for k, v in dict(d.get("locked_joints", {})).items()),
+            # A value of None means "at the reference posture" (the list form of
+            # locked_joints in scenario files); it is resolved when the arm is built.
+            locked_joints=tuple((str(k), None if v is None else float(v))
+                                for k, v in dict(d.get("locked_joints") or {}).items()),
             gravity=None if d.get("gravity") is None else tuple(float(x) for x in d["gravity"]),
             mass_scale=None if d.get("mass_scale") is None else tuple(float(x) for x in d["mass_scale"]),
             friction=None if fr is None else (tuple(fr[0]), tuple(fr[1]), float(fr[2])),
             ee_frame=d.get("ee_frame"),
+            base=d.get("base", "fixed"),
+            base_mass=None if d.get("base_mass") is None else float(d["base_mass"]),
+            base_inertia=None if bi is None else _nested_tuple(bi),
+            base_com=None if d.get("base_com") is None else tuple(float(x) for x in d["base_com"]),
         )
+
+    def with_changes(self, **changes) -> "ArmSource":
+        """A copy with some fields replaced (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _nested_list(x):
+    return [_nested_list(e) for e in x] if isinstance(x, (tuple, list)) else float(x)
+
+
+def _nested_tuple(x):
+    try:
+        return tuple(_nested_tuple(e) for e in x)
+    except TypeError:
+        return float(x)
+
+
+def default_threads(default: int | None = None) -> int:
+    """Threads for batched dynamics: the environment variable ``DSMC_PIN_THREADS``, if set.
+
+    Otherwise ``default``, or all cores (``os.cpu_count()``) when ``default`` is None:
+    a single run uses every core by default, while the campaign runner, which runs one
+    scenario per core, passes ``default=1``.  Raises :class:`ParameterError` when the
+    variable is not a whole number >= 1.
+    """
+    env = os.environ.get("DSMC_PIN_THREADS", "").strip()
+    if env:
+        try:
+            value = int(env)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise ParameterError(f"DSMC_PIN_THREADS must be a whole number >= 1, got {env!r}")
+        return value
+    if default is not None:
+        return max(1, int(default))
+    return max(1, os.cpu_count() or 1)
 
 
 def example_robot_names() -> list[str]:
@@ -155,57 +228,85 @@ class Arm:
     # ------------------------------------------------------------------ builders
     @classmethod
     def paper(cls, *, gravity: Sequence[float] | None = None,
-              friction: JointFriction | None = None) -> "Arm":
-        """The paper's two-link arm (``urdf/two_link.urdf``), g = 9.8 m/s² by default."""
-        arm = cls._from_urdf_file(paper_urdf_path(), (), None,
-                                  PAPER_GRAVITY if gravity is None else gravity, friction, kind="paper")
-        return arm
+              friction: JointFriction | None = None, base: str = "fixed",
+              base_mass: float | None = None, base_inertia=None, base_com=None) -> "Arm":
+        """The paper's two-link arm (``urdf/two_link.urdf``).
+
+        Fixed base: g = 9.8 m/s² by default (the paper's Section 4).  With
+        ``base="free-floating"`` the arm sits on a free-flying base whose mass (kg) and
+        inertia must be given (the bundled URDF's base link has none); gravity is then
+        zero by default.  :func:`dsmc_pin.floating.space_paper` builds the 50 kg, 1 m
+        cube base of the ``space-paper`` arm.
+        """
+        if gravity is None and _check_base(base) == "fixed":
+            gravity = PAPER_GRAVITY
+        return cls._from_urdf_file(paper_urdf_path(), (), None, gravity, friction, kind="paper",
+                                   base=base, base_mass=base_mass, base_inertia=base_inertia,
+                                   base_com=base_com)
 
     @classmethod
     def from_urdf(cls, path: str | os.PathLike, *, package_dirs: Sequence[str] = (),
-                  locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+                  locked_joints: Sequence[str] | Mapping[str, float | None] | None = None,
                   gravity: Sequence[float] | None = None,
-                  friction: JointFriction | None = None, ee_frame: str | None = None) -> "Arm":
+                  friction: JointFriction | None = None, ee_frame: str | None = None,
+                  base: str = "fixed", base_mass: float | None = None, base_inertia=None,
+                  base_com=None) -> "Arm":
         """Load an arm from a URDF file.
 
         Parameters
         ----------
         path : URDF file.
         package_dirs : folders that ``package://`` mesh paths are resolved against.
-        locked_joints : joint names to lock at 0, or ``{name: value}``.
-        gravity : world gravity vector, shape (3,), m/s²; Pinocchio's (0, 0, -9.81) if None.
+        locked_joints : joint names to lock at their neutral value (0), or
+            ``{name: value}`` (rad or m; a value of None also means neutral).
+        gravity : world gravity vector, shape (3,), m/s²; Pinocchio's (0, 0, -9.81) if None
+            for a fixed base, zero for a floating base.
         friction : joint friction, zero if None.
+        base : ``"fixed"`` (the root link is bolted to the world) or ``"free-floating"``
+            (Pinocchio's free-flyer root joint; returns a
+            :class:`~dsmc_pin.floating.FloatingBaseArm`).
+        base_mass : kg, > 0.  Floating base only: replaces the mass of the base body (the
+            URDF's root link with every link fixed to it).
+        base_inertia : kg·m², 3×3 symmetric positive definite about the base COM in the
+            root link's axes, or its 3 diagonal entries.  Replaces the base body's.
+        base_com : m, (3,), the base COM in the root link frame.  Replaces the base body's.
         """
         return cls._from_urdf_file(Path(path), package_dirs, locked_joints, gravity, friction,
-                                   kind="urdf", ee_frame=ee_frame)
+                                   kind="urdf", ee_frame=ee_frame, base=base, base_mass=base_mass,
+                                   base_inertia=base_inertia, base_com=base_com)
 
     @classmethod
     def from_example_robot_data(cls, name: str, *,
-                                locked_joints: Sequence[str] | Mapping[str, float] | None = None,
+                                locked_joints: Sequence[str] | Mapping[str, float | None] | None = None,
                                 gravity: Sequence[float] | None = None,
                                 friction: JointFriction | None = None,
-                                ee_frame: str | None = None) -> "Arm":
+                                ee_frame: str | None = None, base: str = "fixed",
+                                base_mass: float | None = None, base_inertia=None,
+                                base_com=None) -> "Arm":
         """Load an example-robot-data robot by name (``"ur5"``, ``"panda"``, ...).
 
-        Joints listed in ``locked_joints`` without a value are locked at the robot's
-        reference posture (e.g. the Panda's fingers).
+        Joints listed in ``locked_joints`` without a value (or with None) are locked at
+        the robot's reference posture (e.g. the Panda's fingers).  ``base`` and the base
+        parameters are as in :meth:`from_urdf`.
         """
         from example_robot_data.robots_loader import ROBOTS
 
         if name not in ROBOTS:
             raise UnknownNameError(f"unknown example-robot-data robot {name!r}; known robots: {sorted(ROBOTS)}")
         loader = ROBOTS[name]()
-        if getattr(loader, "free_flyer", False):
-            raise ModelError(f"example-robot-data robot {name!r} has a floating base; dsmc-pin controls fixed-base arms")
+        if getattr(loader, "free_flyer", False) and _check_base(base) == "fixed":
+            raise ModelError(f"example-robot-data robot {name!r} has a floating base; dsmc-pin controls "
+                             "fixed-base arms unless base='free-floating' is given")
         urdf_path = Path(loader.df_path)
         # Meshes are referenced as package://example-robot-data/robots/...: the package
         # directory is the folder that holds "example-robot-data".
         mp = Path(loader.model_path).resolve()
         pkg = [str(mp), str(mp.parent), str(mp.parent.parent)]
-        ref = np.asarray(loader.robot.q0, dtype=float) if getattr(loader.robot, "q0", None) is not None else None
-        locked = _locked_with_reference(loader.robot.model, locked_joints, ref)
-        return cls._from_urdf_file(urdf_path, pkg, locked, gravity, friction,
-                                   kind="example-robot-data", name=name, ee_frame=ee_frame)
+        reference = _reference_posture(loader.robot.model, getattr(loader.robot, "q0", None))
+        return cls._from_urdf_file(urdf_path, pkg, locked_joints, gravity, friction,
+                                   kind="example-robot-data", name=name, ee_frame=ee_frame,
+                                   reference=reference, base=base, base_mass=base_mass,
+                                   base_inertia=base_inertia, base_com=base_com)
 
     @classmethod
     def from_source(cls, source: ArmSource | Mapping) -> "Arm":
@@ -216,14 +317,20 @@ class Arm:
         if source.friction is not None:
             friction = JointFriction(np.array(source.friction[0]), np.array(source.friction[1]), source.friction[2])
         locked = dict(source.locked_joints) or None
+        base = dict(base=source.base, base_mass=source.base_mass, base_inertia=source.base_inertia,
+                    base_com=source.base_com)
+        arm: Arm
         if source.kind == "paper":
-            arm = cls.paper(gravity=source.gravity, friction=friction)
+            if locked:
+                raise ParameterError("locked_joints cannot be used with the paper arm (it has two joints, "
+                                     "both controlled); use kind 'urdf' with the bundled URDF instead")
+            arm = cls.paper(gravity=source.gravity, friction=friction, **base)
         elif source.kind == "urdf":
             arm = cls.from_urdf(source.name, package_dirs=source.package_dirs, locked_joints=locked,
-                                gravity=source.gravity, friction=friction, ee_frame=source.ee_frame)
+                                gravity=source.gravity, friction=friction, ee_frame=source.ee_frame, **base)
         elif source.kind == "example-robot-data":
             arm = cls.from_example_robot_data(source.name, locked_joints=locked, gravity=source.gravity,
-                                              friction=friction, ee_frame=source.ee_frame)
+                                              friction=friction, ee_frame=source.ee_frame, **base)
         else:
             raise UnknownNameError(f"unknown arm source kind {source.kind!r}; "
                                    "valid kinds: ['paper', 'urdf', 'example-robot-data']")
@@ -233,14 +340,26 @@ class Arm:
 
     @classmethod
     def _from_urdf_file(cls, path: Path, package_dirs, locked_joints, gravity, friction, *,
-                        kind: str, name: str | None = None, ee_frame: str | None = None) -> "Arm":
+                        kind: str, name: str | None = None, ee_frame: str | None = None,
+                        reference: Mapping[str, float] | None = None, base: str = "fixed",
+                        base_mass=None, base_inertia=None, base_com=None) -> "Arm":
+        base = _check_base(base)
+        floating = base == "free-floating"
+        if not floating:
+            for key, value in (("base_mass", base_mass), ("base_inertia", base_inertia), ("base_com", base_com)):
+                if value is not None:
+                    raise ParameterError(f"{key} is only used with base = 'free-floating' (this arm has "
+                                         f"base = 'fixed'); got {key} = {value!r}")
         path = validate_urdf(path)
         pkg = [str(Path(p).resolve()) for p in package_dirs]
         for p in pkg:
             if not Path(p).is_dir():
                 raise ModelFileError(f"package directory not found: {p!r}")
         try:
-            model = pin.buildModelFromUrdf(str(path))
+            if floating:
+                model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
+            else:
+                model = pin.buildModelFromUrdf(str(path))
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with C++ text
             raise ModelError(f"Pinocchio could not build a model from {str(path)!r}: {exc}") from None
         visual = collision = None
@@ -253,7 +372,7 @@ class Arm:
             # has valid dynamics.  Viewers report `geometry_error` themselves.
             visual = collision = None
             geometry_error = f"{type(exc).__name__}: {exc}"
-        locked = _normalise_locked(model, locked_joints)
+        locked = resolve_locked_joints(model, locked_joints, reference)
         if locked:
             q_ref = pin.neutral(model)
             ids = []
@@ -266,7 +385,15 @@ class Arm:
             else:
                 model_r = pin.buildReducedModel(model, ids, q_ref)
             model = model_r
-        g = _gravity_vector(gravity)
+        if floating:
+            from .floating import set_base_inertia
+
+            set_base_inertia(model, base_mass, base_inertia, base_com, path.name)
+            # In orbit: a floating base falls freely, and its joint dynamics do not feel
+            # a uniform gravity field at all (docs/floating_base.md), so zero is the default.
+            g = _gravity_vector(gravity if gravity is not None else (0.0, 0.0, 0.0))
+        else:
+            g = _gravity_vector(gravity)
         if g is not None:
             model.gravity.linear = g
         fr = friction
@@ -278,9 +405,19 @@ class Arm:
             gravity=None if gravity is None else tuple(float(x) for x in g),
             friction=None if fr is None else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity),
             ee_frame=ee_frame,
+            base=base,
+            base_mass=None if base_mass is None else float(base_mass),
+            base_inertia=None if base_inertia is None else _nested_tuple(np.asarray(base_inertia, dtype=float).tolist()),
+            base_com=None if base_com is None else tuple(float(x) for x in np.asarray(base_com, dtype=float)),
         )
-        arm = cls(model, visual, collision, source=src, urdf_path=path, package_dirs=pkg,
-                  friction=friction, ee_frame=ee_frame)
+        if floating:
+            from .floating import FloatingBaseArm
+
+            arm: Arm = FloatingBaseArm(model, visual, collision, source=src, urdf_path=path,
+                                       package_dirs=pkg, friction=friction, ee_frame=ee_frame)
+        else:
+            arm = cls(model, visual, collision, source=src, urdf_path=path, package_dirs=pkg,
+                      friction=friction, ee_frame=ee_frame)
         arm.geometry_error = geometry_error
         return arm
 
@@ -325,33 +462,7 @@ class Arm:
 
     # ------------------------------------------------------------------ checks
     def _check_model(self) -> None:
-        m = self.model
-        if m.njoints <= 1:
-            raise ModelError("the model has no joints to control")
-        bad = []
-        for j in range(1, m.njoints):
-            jm = m.joints[j]
-            kind = jm.shortname()
-            # The controllers treat q and q̇ as vectors of one size: one real number
-            # per joint.  That excludes continuous (cos, sin), spherical, planar,
-            # free-flyer and composite joints.
-            if jm.nq != 1 or jm.nv != 1:
-                bad.append(f"{m.names[j]} ({kind}, nq={jm.nq}, nv={jm.nv})")
-        if bad:
-            raise ModelError(
-                "joints the controllers cannot handle: " + ", ".join(bad) +
-                ". Controllers need scalar joints (revolute or prismatic, nq = nv = 1): "
-                "continuous joints use a (cos, sin) configuration and floating or spherical "
-                "joints are not actuated arms. Lock them (locked_joints=...) or use a "
-                "URDF with limited revolute joints."
-            )
-        for j in range(1, m.njoints):
-            mass = m.inertias[j].mass
-            if not np.isfinite(mass) or mass <= 0:
-                raise ModelError(
-                    f"the body moved by joint {m.names[j]!r} has mass {mass!r} (a link without "
-                    "<inertial>?); every moving body needs a mass > 0"
-                )
+        _check_scalar_joints(self.model, first=1)
 
     def _check_mass_matrix(self) -> None:
         q = np.clip(pin.neutral(self.model), self.model.lowerPositionLimit, self.model.upperPositionLimit)
@@ -379,6 +490,21 @@ class Arm:
             raise DimensionError(f"{name} must have shape ({self.n},) for this {self.n}-joint arm, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise DimensionError(f"{name} must be finite, got {a.tolist()}")
+        return a
+
+    def _batch(self, name: str, x) -> np.ndarray | None:
+        """``x`` as a checked (B, n) array, or None when it is not two-dimensional."""
+        try:
+            a = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise DimensionError(f"{name} must be {self.n} numbers or a (B, {self.n}) array, got {x!r}") from None
+        if a.ndim != 2:
+            return None
+        if a.shape[1] != self.n or a.shape[0] < 1:
+            raise DimensionError(f"{name} must have shape ({self.n},) or (B, {self.n}) for this {self.n}-joint arm, "
+                                 f"got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise DimensionError(f"{name} must be finite")
         return a
 
     # ------------------------------------------------------------------ info
@@ -436,8 +562,14 @@ class Arm:
         return pin.nonLinearEffects(self.model, self.data, self._vec("q", q), self._vec("v", v)).copy()
 
     def gravity_torque(self, q) -> np.ndarray:
-        """G(q) of eq. (1)."""
-        return pin.computeGeneralizedGravity(self.model, self.data, self._vec("q", q)).copy()
+        """G(q) of eq. (1), N·m: ``q`` of shape (n,) gives (n,), a batch (B, n) gives (B, n)."""
+        Q = self._batch("q", q)
+        if Q is None:
+            return pin.computeGeneralizedGravity(self.model, self.data, self._vec("q", q)).copy()
+        G = np.empty_like(Q)
+        for i in range(Q.shape[0]):
+            G[i] = pin.computeGeneralizedGravity(self.model, self.data, Q[i])
+        return G
 
     def coriolis_matrix(self, q, v) -> np.ndarray:
         """C(q, q̇) (Pinocchio's choice, for which Ṁ − 2C is skew-symmetric)."""
@@ -489,12 +621,11 @@ class Arm:
 
     @staticmethod
     def default_threads() -> int:
-        """Threads for batched dynamics: ``DSMC_PIN_THREADS`` or all cores."""
-        env = os.environ.get("DSMC_PIN_THREADS")
-        return max(1, int(env)) if env else max(1, os.cpu_count() or 1)
+        """Threads for batched dynamics: ``DSMC_PIN_THREADS`` or all cores (:func:`default_threads`)."""
+        return default_threads()
 
     def _threads(self, threads: int | None) -> int:
-        return threads or getattr(self, "_batch_threads", None) or self.default_threads()
+        return threads or getattr(self, "_batch_threads", None) or default_threads()
 
     def _parallel(self, B: int, threads: int | None) -> int:
         """Threads for one OpenMP call on B states (the pool is sized for the request).
@@ -516,7 +647,7 @@ class Arm:
         """
         previous = getattr(self, "_batch_threads", None)
         # Resolved once here: default_threads() reads the environment.
-        self._batch_threads = threads or previous or self.default_threads()
+        self._batch_threads = threads or previous or default_threads()
         try:
             yield self
         finally:
@@ -579,6 +710,37 @@ class Arm:
         return lambda q, v, tau: aba(m, d, q, v, tau - fr.torque(v))
 
 
+def _check_scalar_joints(model, first: int) -> None:
+    """Joints ``first``.. must be scalar and move bodies with mass (the controllers' rule)."""
+    m = model
+    if m.njoints <= first:
+        raise ModelError("the model has no joints to control")
+    bad = []
+    for j in range(first, m.njoints):
+        jm = m.joints[j]
+        kind = jm.shortname()
+        # The controllers treat q and q̇ as vectors of one size: one real number
+        # per joint.  That excludes continuous (cos, sin), spherical, planar,
+        # free-flyer and composite joints.
+        if jm.nq != 1 or jm.nv != 1:
+            bad.append(f"{m.names[j]} ({kind}, nq={jm.nq}, nv={jm.nv})")
+    if bad:
+        raise ModelError(
+            "joints the controllers cannot handle: " + ", ".join(bad) +
+            ". Controllers need scalar joints (revolute or prismatic, nq = nv = 1): "
+            "continuous joints use a (cos, sin) configuration and floating or spherical "
+            "joints are not actuated arms. Lock them (locked_joints=...) or use a "
+            "URDF with limited revolute joints."
+        )
+    for j in range(first, m.njoints):
+        mass = m.inertias[j].mass
+        if not np.isfinite(mass) or mass <= 0:
+            raise ModelError(
+                f"the body moved by joint {m.names[j]!r} has mass {mass!r} (a link without "
+                "<inertial>?); every moving body needs a mass > 0"
+            )
+
+
 def _gravity_vector(gravity) -> np.ndarray | None:
     if gravity is None:
         return None
@@ -590,36 +752,57 @@ def _gravity_vector(gravity) -> np.ndarray | None:
     return g
 
 
-def _normalise_locked(model, locked) -> list[tuple[str, float]]:
+def _check_base(base) -> str:
+    if base not in BASE_KINDS:
+        raise UnknownNameError(f"unknown base {base!r}; valid values of base: {list(BASE_KINDS)}")
+    return str(base)
+
+
+def _reference_posture(model, q0) -> dict[str, float]:
+    """{joint name: value} of a robot's reference configuration q0 (scalar joints only)."""
+    if q0 is None:
+        return {}
+    q0 = np.asarray(q0, dtype=float)
+    out = {}
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if jm.nq == 1 and jm.idx_q < q0.shape[0]:
+            out[model.names[j]] = float(q0[jm.idx_q])
+    return out
+
+
+def resolve_locked_joints(model, locked, reference: Mapping[str, float] | None = None
+                          ) -> list[tuple[str, float]]:
+    """The one check of ``locked_joints``: ``[(name, value), ...]`` for ``model``.
+
+    ``locked`` is None, a sequence of joint names, or a mapping ``{name: value}`` in
+    rad (or m).  A name given without a value, or with None, is locked at
+    ``reference[name]`` (an example-robot-data robot's reference posture) or else at
+    the joint's neutral value, 0.  Only scalar joints (nq = nv = 1) can be locked; a
+    floating base's ``root_joint`` cannot.
+    """
     if not locked:
         return []
-    items = list(locked.items()) if isinstance(locked, Mapping) else [(name, 0.0) for name in locked]
+    if isinstance(locked, str):
+        locked = [locked]
+    items = list(locked.items()) if isinstance(locked, Mapping) else [(name, None) for name in locked]
     valid = [model.names[j] for j in range(1, model.njoints)]
+    reference = reference or {}
     out = []
     for name, value in items:
-        if name not in valid:
+        if not isinstance(name, str) or name not in valid:
             raise UnknownNameError(f"cannot lock unknown joint {name!r}; joints of this model: {valid}")
+        if value is None:
+            value = reference.get(name, 0.0)
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ModelError(f"locked joint {name!r} value must be a finite number (rad or m) or None "
+                             f"(reference posture), got {value!r}") from None
         if not np.isfinite(value):
             raise ModelError(f"locked joint {name!r} value must be finite, got {value!r}")
         jm = model.joints[model.getJointId(name)]
         if jm.nq != 1:
             raise ModelError(f"joint {name!r} has nq={jm.nq}; only scalar joints can be locked at a value")
-        out.append((str(name), float(value)))
-    return out
-
-
-def _locked_with_reference(model, locked, q_ref) -> dict[str, float] | None:
-    """Fill in reference-posture values for locked joints given by name only."""
-    if not locked:
-        return None
-    if isinstance(locked, Mapping):
-        return dict(locked)
-    valid = [model.names[j] for j in range(1, model.njoints)]
-    out = []
-    for name in locked:
-        if name not in valid:
-            raise UnknownNameError(f"cannot lock unknown joint {name!r}; joints of this model: {valid}")
-        jid = model.getJointId(name)
-        value = float(q_ref[model.joints[jid].idx_q]) if q_ref is not None else 0.0
         out.append((name, value))
-    return dict(out)
+    return out

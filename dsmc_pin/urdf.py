@@ -22,18 +22,25 @@ __all__ = ["PAPER_URDF", "paper_urdf_path", "validate_urdf", "write_scaled_urdf"
 
 
 def paper_urdf_path() -> Path:
-    """Path of the bundled ``two_link.urdf`` (the paper's arm).
+    """Path of the bundled ``two_link.urdf`` (the paper's arm), read with importlib.resources.
 
-    The file lives in the repository's top-level ``urdf/``; a wheel installs it as
-    ``dsmc_pin/urdf_data/``.  Both locations are searched.
+    The file lives in the repository's top-level ``urdf/``, which the package installs as
+    the data package ``dsmc_pin.urdf_data`` (``pyproject.toml``: ``package-dir``); an
+    editable install maps the same name onto the source folder.  Pinocchio needs a real
+    file, so a package that is not on the file system (a zip) is refused.
     """
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "urdf_data" / "two_link.urdf", here.parent / "urdf" / "two_link.urdf"):
-        if candidate.is_file():
-            return candidate
-    raise ModelFileError(
-        f"the bundled two_link.urdf was not found next to {here} (installation is incomplete)"
-    )
+    from importlib.resources import files
+
+    try:
+        resource = files("dsmc_pin.urdf_data") / "two_link.urdf"
+    except ModuleNotFoundError:
+        raise ModelFileError("the bundled URDF data package dsmc_pin.urdf_data is missing "
+                             "(installation is incomplete; reinstall dsmc-pin)") from None
+    path = Path(str(resource))
+    if not path.is_file():
+        raise ModelFileError(f"the bundled two_link.urdf was not found at {str(path)!r} "
+                             "(installation is incomplete, or installed as a zip)")
+    return path
 
 
 PAPER_URDF = paper_urdf_path()

@@ -1,0 +1,638 @@
+"""An arm on a free-floating base: the space manipulator, with Pinocchio's free-flyer root joint.
+
+The full system has a 6-dof unactuated base (subscript b) and the n actuated arm joints
+(subscript m).  Its configuration lives on SE(3) × Rⁿ: ``Qf = (p, quat, q_m)`` with the
+base position p (m, world frame) and the base orientation as a unit quaternion
+``(qx, qy, qz, qw)`` (Pinocchio's order), so ``nq = 7 + n``; its velocity
+``Vf = (v_b, q̇_m)`` has ``nv = 6 + n`` entries, where ``v_b = (v, ω)`` is the base's
+spatial velocity *in the base frame* (m/s, rad/s; Pinocchio's free-flyer convention).
+The equations of motion, with every joint torque internal (no wrench on the base):
+
+    [H_bb  H_bm] [v̇_b]   [h_b]   [ 0 ]
+    [H_mb  H_mm] [q̈_m] + [h_m] = [τ_m],       h = C(Qf, Vf) Vf + G(Qf),        (1)
+
+(H by CRBA, h by RNEA).  The base rows of H Vf are the total spatial momentum of the
+system expressed in the base frame, so a system at rest, or one whose momentum is zero,
+keeps it zero, and its base velocity follows from the joints:
+
+    v_b = −H_bb⁻¹ H_bm q̇_m.                                                       (2)
+
+Eliminating v̇_b = −H_bb⁻¹ (H_bm q̈_m + h_b) from the base rows of (1) gives the
+*reduced* (generalized-inertia) joint dynamics that the controllers act on:
+
+    H* q̈_m + h* = τ_m,    H* = H_mm − H_mb H_bb⁻¹ H_bm,    h* = h_m − H_mb H_bb⁻¹ h_b,   (3)
+
+with h evaluated at the velocity (2).  :class:`FloatingBaseArm` presents these through
+the same methods as a fixed :class:`~dsmc_pin.arm.Arm` (``mass_matrix`` is H*,
+``rnea_batch`` is (3) solved for τ_m, ``aba_batch`` is the full ABA with zero base
+wrench, ``minv_batch`` is (H⁻¹)_mm = H*⁻¹), so every controller runs on it unchanged.
+
+Why these are functions of (q_m, q̇_m) only (they are evaluated at the neutral base pose):
+in Pinocchio's local free-flyer coordinates H and C do not depend on the base pose at
+all, and a *uniform* gravity field drops out of (3) exactly: Pinocchio applies gravity as
+a base acceleration −g, so G = H_{·b} a_g and h*'s gravity part is
+H_mb a_g − H_mb H_bb⁻¹ H_bb a_g = 0 (the equivalence principle: a freely falling
+spacecraft's joints do not feel gravity; only its COM falls).  Gravity is zero by
+default for a floating base anyway.  What (2)–(3) do assume is zero total momentum
+(more precisely: zero angular momentum about the COM; a uniform linear momentum does
+not change the joint motion).  The plant methods (``forward_dynamics_full``) integrate
+the full system (1) for any state; a state with non-zero angular momentum makes the
+reduced model a mismatched model for a controller, nothing worse.
+
+References: Y. Umetani and K. Yoshida, "Resolved motion rate control of space
+manipulators with generalized Jacobian matrix", IEEE Trans. Robotics and Automation 5(3),
+1989 (the zero-momentum reduction); R. Featherstone, *Rigid Body Dynamics Algorithms*,
+Springer 2008, §9.5 (floating-base inverse dynamics); SpaceDyn and SPART, which compute
+the same generalized inertia.  See docs/floating_base.md for the numbers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .arm import _PARALLEL_MIN_BATCH, Arm, ArmSource, _check_scalar_joints
+from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
+from .friction import JointFriction
+
+__all__ = ["FloatingBaseArm", "QUATERNION_TOL", "SPACE_PAPER_BASE_MASS", "set_base_inertia", "space_paper"]
+
+#: A quaternion whose norm differs from 1 by more than this is refused (a typed
+#: ``0.7071`` is 5e-6 off: write more digits); closer ones are normalised exactly.
+QUATERNION_TOL = 1e-9
+
+#: The ``space-paper`` arm's base: a 50 kg uniform cube of side 1 m (issue 13).
+SPACE_PAPER_BASE_MASS = 50.0
+
+
+def space_paper(base_mass: float = SPACE_PAPER_BASE_MASS, side: float = 1.0, *,
+                friction: JointFriction | None = None, gravity=None) -> "FloatingBaseArm":
+    """The paper's two-link arm on a free-floating uniform cube (the ``space-paper`` arm).
+
+    ``base_mass`` in kg (50 by default), ``side`` in m (1 by default); a uniform cube has
+    I = m side² / 6 about each axis through its centre, which is put at the base link's
+    origin (the first joint's axis passes through it).  Zero gravity unless given.
+    """
+    m = float(base_mass)
+    s = float(side)
+    if not (np.isfinite(s) and s > 0):
+        raise ParameterError(f"side of the base cube must be finite and > 0 (m), got {side!r}")
+    arm = Arm.paper(base="free-floating", base_mass=m, base_inertia=[m * s * s / 6.0] * 3,
+                    friction=friction, gravity=gravity)
+    assert isinstance(arm, FloatingBaseArm)
+    return arm
+
+
+# ---------------------------------------------------------------------------- loading
+def _root_link_name(model) -> str:
+    for f in model.frames:
+        if f.parentJoint == 1 and f.type == pin.FrameType.BODY:
+            return f.name
+    return model.names[1]
+
+
+def _inertia_matrix(value) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"base_inertia must be 3 numbers (the diagonal) or a 3×3 matrix in kg·m², "
+                             f"got {value!r}") from None
+    if a.shape == (3,):
+        a = np.diag(a)
+    if a.shape != (3, 3):
+        raise ParameterError(f"base_inertia must be 3 numbers (the diagonal) or a 3×3 matrix in kg·m², "
+                             f"got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"base_inertia must be finite, got {a.tolist()}")
+    if not np.allclose(a, a.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
+        raise ParameterError(f"base_inertia must be symmetric, got {a.tolist()}")
+    return 0.5 * (a + a.T)
+
+
+def _check_rotational_inertia(I: np.ndarray, where: str) -> None:
+    eig = np.linalg.eigvalsh(I)
+    scale = max(1.0, float(np.abs(eig).max()))
+    if eig.min() <= 1e-12 * scale:
+        raise ParameterError(
+            f"base_inertia {where} is not positive definite (principal moments {eig.tolist()} kg·m²); "
+            "a floating base needs three principal moments > 0")
+    a, b, c = np.sort(eig)
+    if a + b < c * (1 - 1e-12):
+        raise ParameterError(
+            f"base_inertia {where} has principal moments {eig.tolist()} kg·m² that violate the triangle "
+            "inequality (I1 + I2 >= I3) that every rigid body satisfies")
+
+
+def set_base_inertia(model, base_mass, base_inertia, base_com, file_name: str = "the URDF") -> None:
+    """Give the free-flyer body of ``model`` (joint 1) its mass, COM and inertia, in place.
+
+    The base body is the URDF's root link together with every link fixed to it (Pinocchio
+    merges them).  Each of ``base_mass`` (kg), ``base_inertia`` (kg·m², about the COM, 3×3
+    or its diagonal) and ``base_com`` (m, root link frame) that is given replaces that part
+    of the base body's inertia; the others are the URDF's.  Raises
+    :class:`~dsmc_pin.errors.ParameterError` for a bad given value and
+    :class:`~dsmc_pin.errors.ModelError` when the URDF's root has no mass and no
+    ``base_mass`` is given; both name the key.
+    """
+    root = _root_link_name(model)
+    current = model.inertias[1]
+    mass, lever, rot = float(current.mass), np.array(current.lever), np.array(current.inertia)
+    if base_mass is not None:
+        try:
+            mass = float(base_mass)
+        except (TypeError, ValueError):
+            raise ParameterError(f"base_mass must be a number in kg, got {base_mass!r}") from None
+        if not (np.isfinite(mass) and mass > 0):
+            raise ParameterError(f"base_mass must be finite and > 0 (kg), got {base_mass!r}")
+    elif not (np.isfinite(mass) and mass > 0):
+        raise ModelError(
+            f"{file_name}: the root link {root!r} of this floating-base arm has no inertia (mass {mass!r}); "
+            "give base_mass (kg) and base_inertia (kg·m²), or add an <inertial> to the root link")
+    if base_com is not None:
+        try:
+            lever = np.asarray(base_com, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"base_com must be 3 numbers in m, got {base_com!r}") from None
+        if lever.shape != (3,) or not np.all(np.isfinite(lever)):
+            raise ParameterError(f"base_com must be 3 finite numbers in m (root link frame), got {base_com!r}")
+    if base_inertia is not None:
+        rot = _inertia_matrix(base_inertia)
+        _check_rotational_inertia(rot, "(given)")
+    else:
+        _check_rotational_inertia(rot, f"of the root link {root!r} in {file_name} (give base_inertia to replace it)")
+    model.inertias[1] = pin.Inertia(mass, lever, rot)
+
+
+# ---------------------------------------------------------------------------- the arm
+class FloatingBaseArm(Arm):
+    """An arm on a free-floating base; joint-space methods give the reduced dynamics (3).
+
+    Build it with ``Arm.from_urdf(..., base="free-floating")``, ``Arm.paper(...)``,
+    ``Arm.from_example_robot_data(...)`` (same keyword) or :func:`space_paper`.
+
+    Joint space (controllers), all of size ``n`` = the actuated arm joints, evaluated at
+    zero total momentum and the neutral base pose (exact for any base pose, and for any
+    uniform gravity; see the module docstring): :meth:`mass_matrix` = H*,
+    :meth:`bias` = h*, :meth:`gravity_torque` = h*(q, 0) (zero: a falling system's joints
+    feel no uniform gravity), :meth:`inverse_dynamics` / :meth:`rnea_batch`
+    τ = H* q̈ + h* + F, :meth:`forward_dynamics` / :meth:`aba_batch`, :meth:`minv_batch`
+    H*⁻¹ x.  Joint friction F(q̇) acts between two bodies of the system, so it is internal
+    too and conserves momentum.
+
+    Full state (the plant): :attr:`nq` = 7 + n, :attr:`nv` = 6 + n, :meth:`full_state`,
+    :meth:`forward_dynamics_full` (and ``_batch``), :meth:`integrate` (and ``_batch``),
+    :meth:`difference`, :meth:`joint_part`, :meth:`momentum`, :meth:`com`,
+    :meth:`base_pose`, :meth:`kinetic_energy`.
+
+    Attributes (beyond :class:`~dsmc_pin.arm.Arm`'s): ``model`` is the full free-flyer
+    model; ``base_link`` the URDF root link's name.
+    """
+
+    def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
+                 urdf_path, package_dirs=(), friction: JointFriction | None = None,
+                 ee_frame: str | None = None):
+        # Arm.__init__ is not called: its checks and sizes are those of a fixed base.
+        self.model = model
+        self.visual_model = visual_model
+        self.collision_model = collision_model
+        self.source = source
+        self.urdf_path = urdf_path
+        self.package_dirs = tuple(str(p) for p in package_dirs)
+        if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
+            raise ModelError("a FloatingBaseArm needs a model whose first joint is a free flyer "
+                             "(pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()))")
+        _check_scalar_joints(model, first=2)
+        self.nq = int(model.nq)
+        self.nv = int(model.nv)
+        self.n = self.nv - 6
+        self.joint_names = [model.names[j] for j in range(2, model.njoints)]
+        self.base_link = _root_link_name(model)
+        self.friction = friction if friction is not None else JointFriction.none(self.n)
+        if self.friction.n != self.n:
+            raise DimensionError(f"friction has {self.friction.n} joints, the arm has {self.n}")
+        self.data = model.createData()
+        self.ee_frame = ee_frame or self._default_ee_frame()
+        if not model.existFrame(self.ee_frame):
+            raise UnknownNameError(f"unknown end-effector frame {self.ee_frame!r}; frames of this model: "
+                                   f"{[f.name for f in model.frames]}")
+        self._ee_id = model.getFrameId(self.ee_frame)
+        self._q_base0 = np.array(pin.neutral(model)[:7])
+        self._pool = None
+        self._pool_threads = 0
+        self.geometry_error: str | None = None
+        inert = model.inertias[1]
+        _check_rotational_inertia(np.array(inert.inertia), f"of the base link {self.base_link!r}")
+        self._check_mass_matrix()
+
+    def _check_mass_matrix(self) -> None:
+        lo, hi = self.lower_limits, self.upper_limits
+        q = np.clip(np.zeros(self.n), lo, hi)
+        M = self.mass_matrix(q)
+        try:
+            np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            raise ModelError(
+                f"the reduced mass matrix at q = {q.tolist()} is not positive definite (eigenvalues "
+                f"{np.linalg.eigvalsh(M).tolist()}): some joint moves a body with no inertia about its axis"
+            ) from None
+
+    # ------------------------------------------------------------------ info
+    @property
+    def name(self) -> str:
+        fixed = "paper" if self.source.kind == "paper" else Arm.name.fget(self)  # type: ignore[attr-defined]
+        return f"space-{fixed}"
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        return np.array(self.model.lowerPositionLimit[7:])
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return np.array(self.model.upperPositionLimit[7:])
+
+    @property
+    def effort_limits(self) -> np.ndarray:
+        return np.array(self.model.effortLimit[6:])
+
+    @property
+    def base_mass(self) -> float:
+        """Mass of the base body (kg)."""
+        return float(self.model.inertias[1].mass)
+
+    @property
+    def base_inertia(self) -> np.ndarray:
+        """Rotational inertia of the base body about its COM, root link axes (kg·m², 3×3)."""
+        return np.array(self.model.inertias[1].inertia)
+
+    @property
+    def base_com(self) -> np.ndarray:
+        """COM of the base body in the root link frame (m)."""
+        return np.array(self.model.inertias[1].lever)
+
+    @property
+    def total_mass(self) -> float:
+        """Mass of the whole system, base and arm (kg)."""
+        return float(sum(self.model.inertias[j].mass for j in range(1, self.model.njoints)))
+
+    def __repr__(self) -> str:
+        return (f"FloatingBaseArm({self.name!r}, n={self.n}, joints={self.joint_names}, "
+                f"base_mass={self.base_mass:g} kg, gravity={self.gravity.tolist()})")
+
+    # ------------------------------------------------------------------ copies
+    def with_scaled_masses(self, scale) -> "FloatingBaseArm":
+        """A copy whose arm bodies (not the base) have mass and rotational inertia times ``scale``."""
+        s = np.asarray(scale, dtype=float)
+        if s.ndim == 0 or s.shape == (1,):
+            s = np.full(self.n, float(s.reshape(-1)[0]))
+        if s.shape != (self.n,):
+            raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
+        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+            raise ParameterError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
+        model = pin.Model(self.model)
+        for j in range(2, model.njoints):
+            inert = model.inertias[j]
+            model.inertias[j] = pin.Inertia(inert.mass * s[j - 2], inert.lever.copy(), inert.inertia * s[j - 2])
+        prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
+        src = self.source.with_changes(mass_scale=tuple((prev * s).tolist()))
+        return self._copy(model, src, self.friction)
+
+    def with_friction(self, friction: JointFriction) -> "FloatingBaseArm":
+        """A copy with another friction model."""
+        src = self.source.with_changes(friction=(
+            tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity))
+        return self._copy(pin.Model(self.model), src, friction)
+
+    def _copy(self, model, src: ArmSource, friction: JointFriction) -> "FloatingBaseArm":
+        arm = FloatingBaseArm(model, self.visual_model, self.collision_model, source=src,
+                              urdf_path=self.urdf_path, package_dirs=self.package_dirs,
+                              friction=friction, ee_frame=self.ee_frame)
+        arm.geometry_error = self.geometry_error
+        return arm
+
+    # ------------------------------------------------------------------ the reduced model, batched
+    def _full_q(self, Q: np.ndarray) -> np.ndarray:
+        """(B, n) joint angles → (B, nq) configurations at the neutral base pose."""
+        Qf = np.empty((Q.shape[0], self.nq))
+        Qf[:, :7] = self._q_base0
+        Qf[:, 7:] = Q
+        return Qf
+
+    def _crba(self, Qf: np.ndarray) -> np.ndarray:
+        """H(Qf) for B configurations, (B, nv, nv), symmetric."""
+        H = np.empty((Qf.shape[0], self.nv, self.nv))
+        m, d = self.model, self.data
+        for i in range(Qf.shape[0]):
+            H[i] = pin.crba(m, d, Qf[i])
+        # Pinocchio fills (at least) the upper triangle.
+        return np.triu(H) + np.swapaxes(np.triu(H, 1), -1, -2)
+
+    @staticmethod
+    def _solve_bb(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """H_bb⁻¹ x for stacks: H (B, nv, nv), x (B, 6) → (B, 6)."""
+        return np.linalg.solve(H[:, :6, :6], x[..., None])[..., 0]
+
+    def _zero_momentum_velocity(self, H: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Eq. (2): (B, nv) velocities whose base part gives zero total momentum."""
+        Vf = np.empty((V.shape[0], self.nv))
+        Vf[:, :6] = -self._solve_bb(H, np.einsum("bij,bj->bi", H[:, :6, 6:], V))
+        Vf[:, 6:] = V
+        return Vf
+
+    def _reduced_rnea(self, Q, V, A, threads=None) -> np.ndarray:
+        """τ_m of eq. (3) without friction: full RNEA with v̇_b solved from the base rows."""
+        Qf = self._full_q(Q)
+        H = self._crba(Qf)
+        Vf = self._zero_momentum_velocity(H, V)
+        Af = np.zeros_like(Vf)
+        Af[:, 6:] = A
+        r = self._rnea_full(Qf, Vf, Af, threads)          # base rows: H_bm q̈ + h_b (≠ 0 yet)
+        a_b = -self._solve_bb(H, r[:, :6])                 # the base acceleration that zeroes them
+        return r[:, 6:] + np.einsum("bij,bj->bi", H[:, 6:, :6], a_b)
+
+    def rnea_batch(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """τ = H* q̈ + h* + F for B states at once; (B, n) in and out (eq. 3)."""
+        tau = self._reduced_rnea(Q, V, A, threads)
+        if not self.friction.is_zero:
+            tau = tau + self.friction.torque(V)
+        return tau
+
+    def aba_batch(self, Q: np.ndarray, V: np.ndarray, TAU: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """q̈ = H*⁻¹(τ − F − h*) for B states: the full ABA with zero base wrench, joint rows."""
+        if not self.friction.is_zero:
+            TAU = TAU - self.friction.torque(V)
+        Qf = self._full_q(Q)
+        Vf = self._zero_momentum_velocity(self._crba(Qf), V)
+        Tf = np.zeros_like(Vf)
+        Tf[:, 6:] = TAU
+        return self._aba_full(Qf, Vf, Tf, threads)[:, 6:]
+
+    def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """H*⁻¹ x = (H⁻¹)_mm x (Schur complement identity), by two full ABAs at rest."""
+        Qf = self._full_q(Q)
+        Z = np.zeros((Q.shape[0], self.nv))
+        Tf = Z.copy()
+        Tf[:, 6:] = X
+        return (self._aba_full(Qf, Z, Tf, threads) - self._aba_full(Qf, Z, Z, threads))[:, 6:]
+
+    def _forward_dynamics_kernel(self, B: int, threads: int | None = None):
+        """The fixed-base simulator's q̈ = fd(Q, V, TAU) on the reduced dynamics; for B = 1
+        on 1-D arrays.  (Integrating it advances the joints exactly; the base pose is the
+        full plant's business: :meth:`forward_dynamics_full_batch`.)"""
+        if B != 1:
+            return lambda Q, V, TAU: self.aba_batch(Q, V, TAU, threads)
+        return lambda q, v, tau: self.aba_batch(q[None], v[None], tau[None], threads)[0]
+
+    # ------------------------------------------------------------------ full-model kernels
+    def _rnea_full(self, Qf, Vf, Af, threads=None) -> np.ndarray:
+        B = Qf.shape[0]
+        if B >= _PARALLEL_MIN_BATCH:
+            t = self._parallel(B, threads)
+            out = np.empty((self.nv, B), order="F")
+            pin.rneaInParallel(t, self._pool, np.asfortranarray(Qf.T), np.asfortranarray(Vf.T),
+                               np.asfortranarray(Af.T), out)
+            return out.T
+        out = np.empty((B, self.nv))
+        m, d = self.model, self.data
+        for i in range(B):
+            out[i] = pin.rnea(m, d, Qf[i], Vf[i], Af[i])
+        return out
+
+    def _aba_full(self, Qf, Vf, Tf, threads=None) -> np.ndarray:
+        B = Qf.shape[0]
+        if B >= _PARALLEL_MIN_BATCH:
+            t = self._parallel(B, threads)
+            out = np.empty((self.nv, B), order="F")
+            pin.abaInParallel(t, self._pool, np.asfortranarray(Qf.T), np.asfortranarray(Vf.T),
+                              np.asfortranarray(Tf.T), out)
+            return out.T
+        out = np.empty((B, self.nv))
+        m, d = self.model, self.data
+        for i in range(B):
+            out[i] = pin.aba(m, d, Qf[i], Vf[i], Tf[i])
+        return out
+
+    # ------------------------------------------------------------------ the reduced model, one state
+    def mass_matrix(self, q) -> np.ndarray:
+        """H*(q) = H_mm − H_mb H_bb⁻¹ H_bm, eq. (3) (kg·m²), symmetric."""
+        q = self._vec("q", q)
+        H = self._crba(self._full_q(q[None]))[0]
+        Hs = H[6:, 6:] - H[6:, :6] @ np.linalg.solve(H[:6, :6], H[:6, 6:])
+        return 0.5 * (Hs + Hs.T)
+
+    def inverse_mass_matrix(self, q) -> np.ndarray:
+        """H*(q)⁻¹ = (H⁻¹)_mm, the joint block of Pinocchio's ``computeMinverse``."""
+        q = self._vec("q", q)
+        Mi = pin.computeMinverse(self.model, self.data, self._full_q(q[None])[0])
+        Mi = np.triu(Mi) + np.triu(Mi, 1).T
+        return np.array(Mi[6:, 6:])
+
+    def bias(self, q, v) -> np.ndarray:
+        """h*(q, q̇) of eq. (3) at zero momentum, without friction (N·m)."""
+        return self._reduced_rnea(self._vec("q", q)[None], self._vec("v", v)[None], np.zeros((1, self.n)))[0]
+
+    def gravity_torque(self, q) -> np.ndarray:
+        """h*(q, 0): the joint torque that holds a floating arm still.  Zero for any uniform
+        gravity (module docstring); computed, not assumed.  (n,) or (B, n)."""
+        Q = self._batch("q", q)
+        single = Q is None
+        if single:
+            Q = self._vec("q", q)[None]
+        G = self._reduced_rnea(Q, np.zeros_like(Q), np.zeros_like(Q))
+        return G[0] if single else G
+
+    def coriolis_matrix(self, q, v) -> np.ndarray:
+        raise ModelError("coriolis_matrix is not available for a floating-base arm: use bias(q, v) = h* "
+                         "(the reduced dynamics have no Pinocchio Coriolis matrix)")
+
+    def forward_dynamics_derivatives(self, q, v, tau):
+        raise ModelError("forward_dynamics_derivatives is not available for a floating-base arm; "
+                         "differentiate forward_dynamics numerically")
+
+    def inverse_dynamics(self, q, v, a) -> np.ndarray:
+        """τ = H* q̈ + h* + F (eq. 3 plus friction), N·m."""
+        q, v, a = self._vec("q", q), self._vec("v", v), self._vec("a", a)
+        return self.rnea_batch(q[None], v[None], a[None])[0]
+
+    def forward_dynamics(self, q, v, tau) -> np.ndarray:
+        """q̈ = H*⁻¹ (τ − h* − F) (rad/s²), the joint part of the full ABA at zero momentum."""
+        q, v, tau = self._vec("q", q), self._vec("v", v), self._vec("tau", tau)
+        return self.aba_batch(q[None], v[None], tau[None])[0]
+
+    def f(self, q, v) -> np.ndarray:
+        """f(x) = −H*⁻¹ (h* + F), eq. (3) of the paper on the reduced dynamics."""
+        q, v = self._vec("q", q), self._vec("v", v)
+        return self.aba_batch(q[None], v[None], np.zeros((1, self.n)))[0]
+
+    def g(self, q) -> np.ndarray:
+        """g(x) = H*⁻¹."""
+        return self.inverse_mass_matrix(q)
+
+    def end_effector_position(self, q) -> np.ndarray:
+        """Position (m) of :attr:`ee_frame` in the *base* frame at joint angles q."""
+        pin.framesForwardKinematics(self.model, self.data, self._full_q(self._vec("q", q)[None])[0])
+        return self.data.oMf[self._ee_id].translation.copy()
+
+    # ------------------------------------------------------------------ the full state (plant)
+    def check_configuration(self, Qf, key: str = "q") -> np.ndarray:
+        """``Qf`` as a float (nq,) array with a unit quaternion; errors name ``key``.
+
+        A quaternion within :data:`QUATERNION_TOL` of unit norm is normalised; further
+        off is refused (it is not a rotation, and normalising would hide a typo).
+        """
+        try:
+            a = np.array(Qf, dtype=float)
+        except (TypeError, ValueError):
+            raise DimensionError(f"{key} must be {self.nq} numbers (x, y, z, qx, qy, qz, qw, joints), "
+                                 f"got {Qf!r}") from None
+        if a.shape != (self.nq,):
+            raise DimensionError(f"{key} must have shape ({self.nq},) (base position 3, quaternion 4, "
+                                 f"{self.n} joints), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise DimensionError(f"{key} must be finite, got {a.tolist()}")
+        a[3:7] = _unit_quaternion(a[3:7], f"{key} (quaternion entries 3:7, order qx, qy, qz, qw)")
+        return a
+
+    def full_state(self, q_m0, v_m0, base_pose=None, *, key: str = "base_pose") -> tuple[np.ndarray, np.ndarray]:
+        """The full state (Qf, Vf) of joints at ``q_m0`` (rad) moving at ``v_m0`` (rad/s) with
+        zero total momentum (eq. 2), the base at ``base_pose``.
+
+        ``base_pose``: None (the world origin, identity attitude); 7 numbers
+        ``(x, y, z, qx, qy, qz, qw)`` (m, unit quaternion in Pinocchio's order); a 4×4
+        homogeneous transform; or a ``pinocchio.SE3``.  Errors name ``key``.
+        """
+        q = self._vec("q_m0", q_m0)
+        v = self._vec("v_m0", v_m0)
+        Qf = np.empty(self.nq)
+        Qf[:7] = _pose7(base_pose, key)
+        Qf[7:] = q
+        H = self._crba(Qf[None])
+        Vf = self._zero_momentum_velocity(H, v[None])[0]
+        return Qf, Vf
+
+    def joint_part(self, Qf, Vf) -> tuple[np.ndarray, np.ndarray]:
+        """(q_m, q̇_m) of a full state; (nq,)/(nv,) or batches (B, nq)/(B, nv)."""
+        return np.array(np.asarray(Qf)[..., 7:]), np.array(np.asarray(Vf)[..., 6:])
+
+    def forward_dynamics_full(self, Qf, Vf, tau_m) -> np.ndarray:
+        """dVf = (v̇_b, q̈_m), shape (nv,): the full ABA of eq. (1) with zero base wrench and
+        joint torques τ_m − F(q̇_m)."""
+        Qf = np.asarray(Qf, dtype=float)
+        Vf = np.asarray(Vf, dtype=float)
+        tau = self._vec("tau_m", tau_m)
+        if Qf.shape != (self.nq,) or Vf.shape != (self.nv,):
+            raise DimensionError(f"Qf and Vf must have shapes ({self.nq},) and ({self.nv},), "
+                                 f"got {Qf.shape} and {Vf.shape}")
+        return self.forward_dynamics_full_batch(Qf[None], Vf[None], tau[None])[0]
+
+    def forward_dynamics_full_batch(self, Qf: np.ndarray, Vf: np.ndarray, TAU: np.ndarray,
+                                    threads: int | None = None) -> np.ndarray:
+        """dVf for B states, (B, nq), (B, nv), (B, n) → (B, nv); inputs trusted."""
+        if not self.friction.is_zero:
+            TAU = TAU - self.friction.torque(Vf[:, 6:])
+        Tf = np.zeros((Qf.shape[0], self.nv))
+        Tf[:, 6:] = TAU
+        return self._aba_full(Qf, Vf, Tf, threads)
+
+    def integrate(self, Qf, dV) -> np.ndarray:
+        """Qf ⊕ dV (``pinocchio.integrate``): the base moves along the screw exp(dV_b) of SE(3)
+        in its own frame, the joints by q_m + dV_m.  dV is a velocity times a time (nv,)."""
+        return np.array(pin.integrate(self.model, np.asarray(Qf, dtype=float), np.asarray(dV, dtype=float)))
+
+    def integrate_batch(self, Qf: np.ndarray, dV: np.ndarray) -> np.ndarray:
+        """:meth:`integrate` for (B, nq), (B, nv) → (B, nq)."""
+        out = np.empty_like(Qf, dtype=float)
+        m = self.model
+        for i in range(Qf.shape[0]):
+            out[i] = pin.integrate(m, Qf[i], dV[i])
+        return out
+
+    def difference(self, Q0, Q1) -> np.ndarray:
+        """The tangent vector dV with Q0 ⊕ dV = Q1 (``pinocchio.difference``); (nq,) or (B, nq)."""
+        Q0, Q1 = np.asarray(Q0, dtype=float), np.asarray(Q1, dtype=float)
+        if Q0.ndim == 1:
+            return np.array(pin.difference(self.model, Q0, Q1))
+        return np.stack([pin.difference(self.model, a, b) for a, b in zip(Q0, Q1)])
+
+    def momentum(self, Qf, Vf) -> np.ndarray:
+        """Total spatial momentum (L, K_O) about the world origin, world axes: (6,) or (B, 6).
+
+        L = Σ m_i ċ_i (N·s); K_O = K_G + c × L (N·m·s) with K_G Pinocchio's centroidal
+        angular momentum (``computeCentroidalMomentum``) and c the system COM.
+        """
+        Qf, Vf = np.asarray(Qf, dtype=float), np.asarray(Vf, dtype=float)
+        single = Qf.ndim == 1
+        Qb, Vb = np.atleast_2d(Qf), np.atleast_2d(Vf)
+        out = np.empty((Qb.shape[0], 6))
+        m, d = self.model, self.data
+        for i in range(Qb.shape[0]):
+            hg = pin.computeCentroidalMomentum(m, d, Qb[i], Vb[i])
+            c = d.com[0]
+            out[i, :3] = hg.linear
+            out[i, 3:] = hg.angular + np.cross(c, hg.linear)
+        return out[0] if single else out
+
+    def com(self, Qf) -> np.ndarray:
+        """Centre of mass of the whole system in the world (m): (3,) or (B, 3)."""
+        Qf = np.asarray(Qf, dtype=float)
+        if Qf.ndim == 1:
+            return np.array(pin.centerOfMass(self.model, self.data, Qf))
+        return np.stack([pin.centerOfMass(self.model, self.data, q) for q in Qf])
+
+    def base_pose(self, Qf) -> np.ndarray:
+        """The base's pose in the world as a 4×4 homogeneous transform: (4, 4) or (B, 4, 4)."""
+        Qf = np.asarray(Qf, dtype=float)
+        if Qf.ndim == 1:
+            return pin.XYZQUATToSE3(Qf[:7]).homogeneous
+        return np.stack([pin.XYZQUATToSE3(q[:7]).homogeneous for q in Qf])
+
+    def base_attitude_angle(self, Qf, reference=None) -> np.ndarray:
+        """Rotation angle (rad) of the base from ``reference`` (a pose as in :meth:`full_state`;
+        identity if None): ‖log(R_ref⁻¹ R)‖.  Scalar or (B,)."""
+        Qf = np.asarray(Qf, dtype=float)
+        R0 = pin.XYZQUATToSE3(_pose7(reference, "reference")).rotation
+        Qb = np.atleast_2d(Qf)
+        out = np.array([np.linalg.norm(pin.log3(R0.T @ pin.XYZQUATToSE3(q[:7]).rotation)) for q in Qb])
+        return out[0] if Qf.ndim == 1 else out
+
+    def kinetic_energy(self, Qf, Vf) -> float:
+        """½ Vfᵀ H Vf (J)."""
+        return float(pin.computeKineticEnergy(self.model, self.data, np.asarray(Qf, dtype=float),
+                                              np.asarray(Vf, dtype=float)))
+
+
+def _unit_quaternion(quat, key: str) -> np.ndarray:
+    quat = np.asarray(quat, dtype=float)
+    norm = float(np.linalg.norm(quat))
+    if not abs(norm - 1.0) <= QUATERNION_TOL:
+        hint = f"; normalised it is {(quat / norm).tolist()}" if norm > 0 and np.isfinite(norm) else ""
+        raise ParameterError(f"{key} must be a unit quaternion (norm 1 within {QUATERNION_TOL:g}), "
+                             f"got {quat.tolist()} with norm {norm!r}{hint}")
+    return quat / norm
+
+
+def _pose7(pose, key: str) -> np.ndarray:
+    """A base pose as (x, y, z, qx, qy, qz, qw) with a unit quaternion; errors name ``key``."""
+    if pose is None:
+        return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    if isinstance(pose, pin.SE3):
+        return np.array(pin.SE3ToXYZQUAT(pose))
+    try:
+        a = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError):
+        raise DimensionError(f"{key} must be 7 numbers (x, y, z, qx, qy, qz, qw) or a 4×4 transform, "
+                             f"got {pose!r}") from None
+    if not np.all(np.isfinite(a)):
+        raise DimensionError(f"{key} must be finite, got {a.tolist()}")
+    if a.shape == (7,):
+        out = a.copy()
+        out[3:] = _unit_quaternion(a[3:], f"{key} quaternion (entries 3:7, order qx, qy, qz, qw)")
+        return out
+    if a.shape == (4, 4):
+        R = a[:3, :3]
+        if (not np.allclose(R.T @ R, np.eye(3), rtol=0, atol=1e-9) or abs(np.linalg.det(R) - 1) > 1e-9
+                or not np.allclose(a[3], [0, 0, 0, 1], rtol=0, atol=0)):
+            raise ParameterError(f"{key} must be a rigid transform (orthonormal rotation with det 1, "
+                                 f"last row 0 0 0 1), got {a.tolist()}")
+        return np.array(pin.SE3ToXYZQUAT(pin.SE3(R, a[:3, 3])))
+    raise DimensionError(f"{key} must be 7 numbers (x, y, z, qx, qy, qz, qw) or a 4×4 transform, "
+                         f"got shape {a.shape}")
