@@ -1,26 +1,28 @@
 """Fault campaigns: expansion, validation, local runs, durability and resume.
 
-The campaigns here run 1-1.5 s of simulated time at dt = 2 ms, so the whole module
-takes well under a minute.  Results are compared between runs on every column but
+The campaigns here run 1-7 s of simulated time at dt = 2 ms, so the whole module
+takes about a minute.  Results are compared between runs on every column but
 ``wall_time_s`` (the only machine-dependent one).
 """
 
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
 import time
-import tomllib
 from pathlib import Path
 
-import numpy as np
 import pytest
+import tomli_w
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 
 from dsmc_pin.campaigns import Campaign, load_campaign, read_results, read_table, run_campaign
-from dsmc_pin.campaigns import toml_io
-from dsmc_pin.campaigns.runner import make_chunks, run_chunk
+from dsmc_pin.campaigns.runner import make_chunks, make_executor, run_chunk
 from dsmc_pin.campaigns.spec import batch_group_key, scenario_seed
 from dsmc_pin.campaigns.store import NONDETERMINISTIC_COLUMNS, deterministic_view
 from dsmc_pin.cli import main
@@ -72,32 +74,13 @@ def smoke_reference(tmp_path_factory):
     return out
 
 
-# ---------------------------------------------------------------------------- TOML writer
-@pytest.mark.parametrize("data", [
-    {"a": 1, "b": -2.5, "c": 1e-5, "d": 1e300, "e": "text \"quoted\" \\ back\nslash", "f": True, "g": [1, 2.0, 3]},
-    {"name": "ünïcödé ✓", "odd key": 1, "dotted.key": {"x": [[1, 2], [3]]}, "tab\tkey": "\x7f\x01"},
-    {"top": 0, "t": {"u": {"v": {"w": 1}}, "s": "x"}, "empty": {}, "arr": [], "strs": ["a", "b"]},
-    {"faults": [{"type": "loss", "joint": 1, "onset": 25.0, "factor": 0.5}, {"type": "stuck", "joint": "j2",
-                                                                                  "onset": 1.0, "sub": {"k": 1}}]},
-    {"inline": [{"a": 1}, 2], "mixed": [[{"x": 1.5}], []], "inf": math.inf, "ninf": -math.inf, "neg0": -0.0},
-])
-def test_toml_writer_round_trips(data):
-    assert tomllib.loads(toml_io.dumps(data)) == data
-
-
-def test_toml_writer_nan_and_refusals():
-    assert math.isnan(tomllib.loads(toml_io.dumps({"x": math.nan}))["x"])
-    assert tomllib.loads(toml_io.dumps({"x": np.float64(0.25), "n": np.int64(3)})) == {"x": 0.25, "n": 3}
-    with pytest.raises(TypeError, match="null"):
-        toml_io.dumps({"x": None})
-
-
+# ---------------------------------------------------------------------------- TOML (tomli-w)
 def test_every_builtin_scenario_round_trips_through_toml():
     from dsmc_pin.scenarios import BUILTIN_SCENARIOS
 
     for name, make in BUILTIN_SCENARIOS.items():
         spec = make()
-        assert tomllib.loads(toml_io.dumps(spec)) == spec
+        assert tomllib.loads(tomli_w.dumps(spec)) == spec
 
 
 # ---------------------------------------------------------------------------- expansion
@@ -116,12 +99,12 @@ def test_grid_count_order_and_fault_applicability():
     for p in planned:
         fault = p.spec["faults"][p.fault_index]
         kind = p.params["fault.type"]
-        assert fault["type"] == kind and fault["joint"] == 1 and fault["onset"] == 1.0
+        assert fault["type"] == kind and fault["joint"] == 1 and fault["onset"] == 5.0
         assert set(fault) - {"type"} <= set(FAULT_TYPES[kind].__dataclass_fields__)
         assert p.spec["disturbance"]["scale"] == p.params["disturbance.scale"]
         assert p.seed == p.spec["seed"] == scenario_seed(1, p.index)
         assert p.key == Scenario(p.spec).key()
-    assert planned[7].spec["faults"][0] == {"type": "bias", "joint": 1, "onset": 1.0, "bias": 5.0}
+    assert planned[7].spec["faults"][0] == {"type": "bias", "joint": 1, "onset": 5.0, "bias": 5.0}
     assert len({p.key for p in planned}) == 14
     assert len({p.group for p in planned}) == 1   # only disturbances and faults vary: one batch group
 
@@ -261,7 +244,7 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     assert {r["fault.type"] for r in rows} == set(FAULT_TYPES)
     stuck = [r for r in rows if r["fault.type"] == "stuck"]
     assert all(r["fault.factor"] == "" for r in stuck)            # not a stuck fault's parameter
-    assert all(int(r["steps"]) == 750 for r in rows)
+    assert all(int(r["steps"]) == 3500 for r in rows)      # 7 s at 2 ms
     # same table whatever ran it: 2 local processes here, this process in the fixture
     assert _table(out) == _table(smoke_reference)
     # every JSON line is a complete row with its parameters and seed
@@ -530,14 +513,14 @@ def test_killed_local_worker_is_replaced_and_nothing_is_lost(smoke_reference, sm
 def test_python_object_is_equivalent_to_the_toml_file():
     from_file = load_campaign(SMOKE)
     in_python = Campaign(
-        {"scenario": "paper-fault-free", "duration": 1.5, "dt": 0.002},
-        fault={"type": ["loss", "stuck", "bias", "intermittent", "drift"], "joint": 1, "onset": 1.0,
+        {"scenario": "paper-fault-free", "duration": 7.0, "dt": 0.002},
+        fault={"type": ["loss", "stuck", "bias", "intermittent", "drift"], "joint": 1, "onset": 5.0,
                "factor": [0.3, 0.6], "torque": 0.0, "bias": 5.0, "period": 0.2, "rate": 1.0},
         vary={"disturbance.scale": [1.0, 2.0]}, mode="grid", seed=1, name="smoke", run={"chunk_size": 2})
     assert in_python.identity_hash() == from_file.identity_hash()
     assert [p.key for p in in_python.scenarios()] == [p.key for p in from_file.scenarios()]
     # and back to TOML: the written campaign is the same campaign
-    again = Campaign.from_dict(tomllib.loads(toml_io.dumps(from_file.to_dict())), base_dir=SMOKE.parent)
+    again = Campaign.from_dict(tomllib.loads(tomli_w.dumps(from_file.to_dict())), base_dir=SMOKE.parent)
     assert again.identity_hash() == from_file.identity_hash() and again.count == 14
 
 
@@ -549,13 +532,11 @@ def _task_crashing_on_3(payload):
 
 
 def test_a_scenario_that_kills_its_worker_is_isolated_and_recorded(capfd):
-    from dsmc_pin.campaigns.runner import LocalExecutor
-
     camp = Campaign({"scenario": "paper-fault-free", "duration": 0.2, "dt": 0.002},
                     vary={"disturbance.scale": [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]}, name="crash")
     chunks = make_chunks(camp.scenarios(), 3, camp.base_dir)     # [0 1 2] [3 4 5]
     results = {}
-    ex = LocalExecutor(2, max_attempts=2, task=_task_crashing_on_3)
+    ex = make_executor(2, max_attempts=2, task=_task_crashing_on_3)
     ex.execute(chunks, lambda c, res: results.update({r["index"]: r for r in res["rows"]}))
     assert sorted(results) == list(range(6))
     assert [results[i]["outcome"] for i in range(6)] == ["ok", "ok", "ok", "error", "ok", "ok"]

@@ -4,9 +4,9 @@
   sampling), :func:`load_campaign` for TOML files;
 * :mod:`.runner`: :func:`run_campaign`: batched chunks on local processes or a Dask
   cluster, resumable;
-* :mod:`.store`: the durable results (``results.jsonl``) and the table (``results.csv``);
-* :mod:`.summary`: printed table, plots, worst cases;
-* :mod:`.toml_io`: a small TOML writer.
+* :mod:`.store`: the durable results (``results.jsonl``) and the tables
+  (``results.csv``, ``results.parquet``; pandas and pyarrow);
+* :mod:`.summary`: printed table, plots, worst cases (scenario files written with tomli-w).
 
 The format and guarantees are described in ``docs/campaigns.md``.  This package
 depends on the core (scenarios, simulation); the core never imports it.
@@ -14,7 +14,7 @@ depends on the core (scenarios, simulation); the core never imports it.
 
 from .runner import CampaignRun, run_campaign
 from .spec import Campaign, PlannedScenario, load_campaign
-from .store import NONDETERMINISTIC_COLUMNS, CampaignChangedError, read_results, read_table
+from .store import NONDETERMINISTIC_COLUMNS, CampaignChangedError, read_results, read_table, table_frame
 
 __all__ = ["Campaign", "PlannedScenario", "load_campaign", "run_campaign", "CampaignRun",
-           "CampaignChangedError", "read_results", "read_table", "NONDETERMINISTIC_COLUMNS"]
+           "CampaignChangedError", "read_results", "read_table", "table_frame", "NONDETERMINISTIC_COLUMNS"]

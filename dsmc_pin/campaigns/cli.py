@@ -1,8 +1,9 @@
 """``dsmc-pin campaign FILE --out DIR``: the command-line side of :mod:`dsmc_pin.campaigns`.
 
-Exit codes: 0 every scenario has a row (ok, diverged or error), 2 a bad campaign file
-or a changed campaign in DIR (the message says what), 130 interrupted (the finished
-scenarios are saved; the same command resumes).
+Exit codes: 0 every scenario has a row (ok, diverged or error), 2 a bad campaign file,
+a changed campaign in DIR, a DIR that cannot be written or that another run is writing
+(the message says what), 130 interrupted (the finished scenarios are saved; the same
+command resumes).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ def run(args) -> int:
         groups = len({p.group for p in planned})
         print(f"validated {len(planned)} scenarios in {time.perf_counter() - t0:.2f} s: {groups} batch groups, "
               f"{len(chunks)} chunks of at most {campaign.chunk_size}")
+        for w in campaign.startup_warnings():
+            print(f"dsmc-pin: warning: {w}", file=sys.stderr)
         return 0
     if args.scheduler and args.workers is not None:
         print("dsmc-pin: --workers is for local runs; the Dask cluster decides its workers", file=sys.stderr)

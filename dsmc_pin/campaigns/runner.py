@@ -12,11 +12,12 @@
 * If a whole batch raises, its scenarios are re-run one by one, so one bad scenario is
   recorded as ``error`` and the others of its chunk still complete.
 * The main process commits each finished chunk to the :class:`~.store.ResultStore`
-  (fsync) before it counts as done.  A local worker that dies breaks the process pool:
-  the pool is restarted and the chunks that were in flight re-run one at a time, so the
-  one that kills its worker is found (see :class:`LocalExecutor`).  On Dask, the
-  scheduler reschedules the tasks of a lost worker itself; ``retries`` re-runs tasks
-  that raised.
+  (fsync) before it counts as done.  One loop, :class:`ChunkExecutor`, holds the
+  failure rules for every backend (this process, a ``concurrent.futures`` process pool,
+  a Dask client): a local worker that dies breaks the process pool, so the pool is
+  restarted and the chunks that were in flight re-run one at a time to find the one
+  that kills its worker; on Dask, the scheduler reschedules the tasks of a lost worker
+  itself and ``retries`` re-runs tasks that raised.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ from typing import Any, Callable, Sequence
 from ..errors import DsmcError
 from .spec import Campaign, PlannedScenario
 
-__all__ = ["Chunk", "make_chunks", "run_chunk", "run_campaign", "CampaignRun",
-           "InlineExecutor", "LocalExecutor", "DaskExecutor"]
+__all__ = ["Chunk", "make_chunks", "run_chunk", "run_campaign", "CampaignRun", "ChunkExecutor", "make_executor",
+           "InlineBackend", "ProcessPoolBackend", "DaskBackend"]
 
 
 # ---------------------------------------------------------------------------- chunks
@@ -148,182 +149,188 @@ def run_chunk(payload: dict) -> dict:
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
+# ---------------------------------------------------------------------------- executors
+# One scheduling loop (ChunkExecutor) holds every rule about failures; a backend only
+# submits chunks and reports how each ended: a result, an exception, or "lost" (its
+# worker died).  The backends are this process, a concurrent.futures process pool, and
+# a Dask client.
+Commit = Callable[[Chunk, dict], None]
+Task = Callable[[dict], dict]
+
+
+@dataclass
+class Finished:
+    """How a submitted chunk ended (exactly one of result / error / lost)."""
+
+    chunk: Chunk
+    result: dict | None = None
+    error: BaseException | None = None
+    lost: bool = False          # its worker died: the chunk may or may not be to blame
+    started: bool = True        # False: it never reached a worker (the pool was already broken)
+
+
+class InlineBackend:
+    """Runs each chunk at once in this process (``workers=0``: debugging, tests)."""
+
+    capacity = 1
+    broken = False
+
+    def __init__(self, task: Task = None):
+        self.task = task or run_chunk
+        self._done: list[Finished] = []
+
+    def describe(self) -> str:
+        return "this process (inline)"
+
+    def start(self) -> None:
+        pass
+
+    def submit(self, chunk: Chunk) -> None:
+        try:
+            self._done.append(Finished(chunk, result=self.task(chunk.payload())))
+        except Exception as exc:  # noqa: BLE001 - handled by the loop's rules
+            self._done.append(Finished(chunk, error=exc))
+
+    def busy(self) -> int:
+        return len(self._done)
+
+    def wait(self) -> list[Finished]:
+        done, self._done = self._done, []
+        return done
+
+    def abort(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _init_local_worker(lifeline) -> None:
+    """Pool worker set-up: one dynamics thread, Ctrl-C left to the campaign process, and
+    exit as soon as the campaign process closes the lifeline or dies (a SIGKILLed parent
+    must not leave workers computing for nobody)."""
+    os.environ["DSMC_PIN_THREADS"] = "1"
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch():
+        try:
+            lifeline.recv_bytes()    # EOF when the parent's end closes: it said stop, or it died
+        except BaseException:  # noqa: BLE001
+            pass
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="dsmc-pin-lifeline").start()
+
+
+class ProcessPoolBackend:
+    """A :class:`concurrent.futures.ProcessPoolExecutor` of ``workers`` spawned processes.
+
+    A worker that dies breaks the whole pool (every future in flight fails with
+    ``BrokenProcessPool`` and the executor terminates the other workers): those chunks
+    are reported ``lost`` and the loop starts a fresh pool.  Each pool has a
+    *lifeline*, a pipe whose reading end every worker watches: closing the campaign
+    process's end (Ctrl-C, an error) or that process dying makes every worker exit at
+    once, which ``ProcessPoolExecutor.shutdown`` (it waits for running tasks) cannot.
+    """
+
+    def __init__(self, workers: int | None = None, task: Task = None):
+        if workers is None:
+            workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        self.workers = max(1, int(workers))
+        self.capacity = self.workers + 1      # one queued chunk, so a worker never waits for the next
+        self.task = task or run_chunk
+        self.broken = False
+        self._pool: ProcessPoolExecutor | None = None
+        self._lifeline = None        # (reading end, writing end); the workers inherit the reading end
+        self._in_flight: dict = {}
+        self._early: list[Finished] = []
+
+    def describe(self) -> str:
+        return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
+
+    def start(self) -> None:
+        import multiprocessing as mp
+
+        self._stop(now=True)     # after a break its workers are gone already
+        ctx = mp.get_context("spawn")                  # clean interpreters
+        self._lifeline = ctx.Pipe(duplex=False)
+        # Workers are spawned on demand by submit(); each gets a copy of the reading end.
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                         initializer=_init_local_worker, initargs=(self._lifeline[0],))
+        self.broken = False
+
+    def submit(self, chunk: Chunk) -> None:
+        try:
+            fut = self._pool.submit(self.task, chunk.payload())
+        except BrokenProcessPool:   # it broke before any of its futures said so
+            self.broken = True
+            self._early.append(Finished(chunk, lost=True, started=False))
+            return
+        self._in_flight[fut] = chunk
+
+    def busy(self) -> int:
+        return len(self._in_flight) + len(self._early)
+
+    def wait(self) -> list[Finished]:
+        out, self._early = self._early, []
+        if not self._in_flight:
+            return out
+        done, _ = wait(self._in_flight, return_when=FIRST_COMPLETED)
+        if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
+            self.broken = True
+            for fut, chunk in self._in_flight.items():    # all of them: the pool is gone
+                ok = fut.done() and not fut.cancelled() and fut.exception() is None
+                out.append(Finished(chunk, result=fut.result()) if ok else Finished(chunk, lost=True))
+            self._in_flight.clear()
+            return out
+        for fut in done:
+            chunk = self._in_flight.pop(fut)
+            exc = fut.exception()
+            out.append(Finished(chunk, error=exc) if exc is not None else Finished(chunk, result=fut.result()))
+        return out
+
+    def _stop(self, now: bool) -> None:
+        if now and self._lifeline is not None:
+            self._lifeline[1].close()     # every worker exits at once
+        if self._pool is not None:
+            self._pool.shutdown(wait=not now, cancel_futures=True)
+            self._pool = None
+        if self._lifeline is not None:
+            for end in self._lifeline:
+                end.close()
+            self._lifeline = None
+        self._in_flight.clear()
+        self._early.clear()
+
+    def abort(self) -> None:
+        self._stop(now=True)
+
+    def close(self) -> None:
+        self._stop(now=False)
+
+
 def _probe() -> dict:
     from .. import __version__
 
     return {"version": __version__, "threads": _threads(), "pid": os.getpid()}
 
 
-# ---------------------------------------------------------------------------- executors
-Commit = Callable[[Chunk, dict], None]
-
-
-class InlineExecutor:
-    """Runs chunks one after another in this process (``workers=0``: debugging, tests)."""
-
-    def describe(self) -> str:
-        return "this process (inline)"
-
-    def execute(self, chunks: list[Chunk], commit: Commit) -> None:
-        for c in chunks:
-            commit(c, run_chunk(c.payload()))
-
-
-def _watch_parent(parent_pid: int) -> None:
-    while True:
-        time.sleep(1.0)
-        if os.getppid() != parent_pid:   # the campaign process died (SIGKILL): do not linger
-            os._exit(1)
-
-
-def _init_local_worker(parent_pid: int) -> None:
-    os.environ["DSMC_PIN_THREADS"] = "1"
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
-
-
-def _kill_pool(pool: ProcessPoolExecutor) -> None:
-    # ProcessPoolExecutor.shutdown() waits for running tasks; on Ctrl-C or after a
-    # crash we want the workers gone now.  Python >= 3.14 has kill_workers().
-    kill = getattr(pool, "kill_workers", None)
-    if kill is not None:
-        try:
-            kill()
-        except Exception:  # noqa: BLE001
-            pass
-    else:
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            try:
-                proc.kill()
-            except Exception:  # noqa: BLE001
-                pass
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-class LocalExecutor:
-    """A pool of ``workers`` local processes (default: all cores).
-
-    A worker that dies breaks the whole pool (Python cannot tell which task killed
-    it), so the chunks that were in flight are *suspects*: on a fresh pool they are
-    re-run one at a time, which finds the culprit without blaming the others.  A chunk
-    that breaks the pool ``max_attempts`` times on its own is split into single
-    scenarios, and a single scenario that does is recorded as ``error``.
-    """
-
-    def __init__(self, workers: int | None = None, *, max_attempts: int = 3, task: Callable | None = None):
-        if workers is None:
-            workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        self.workers = max(1, int(workers))
-        self.max_attempts = max_attempts
-        self.task = task or run_chunk      # a stand-in for run_chunk (tests)
-        self.restarts = 0
-
-    def describe(self) -> str:
-        return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
-
-    def _pool(self, n: int) -> ProcessPoolExecutor:
-        import multiprocessing as mp
-
-        return ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"),  # clean interpreters
-                                   initializer=_init_local_worker, initargs=(os.getpid(),))
-
-    def _result(self, c: Chunk, fut) -> dict:
-        try:
-            return fut.result()
-        except BrokenProcessPool:
-            raise
-        except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result: recorded, not fatal
-            return {"id": c.id, "worker": "?", "rows": [_error_row(p.index, p.key, exc) for p in c.items]}
-
-    def _parallel(self, pool, queue: list[Chunk], commit: Commit) -> list[Chunk] | None:
-        """Run ``queue`` on all workers; on a pool failure return the unfinished chunks."""
-        in_flight: dict = {}
-        while queue or in_flight:
-            while queue and len(in_flight) < self.workers + 1:
-                try:
-                    fut = pool.submit(self.task, queue[0].payload())
-                except BrokenProcessPool:   # it broke before any of its futures said so
-                    return self._harvest(in_flight, commit)
-                in_flight[fut] = queue.pop(0)
-            done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-            for fut in done:
-                if isinstance(fut.exception(), BrokenProcessPool):
-                    return self._harvest(in_flight, commit)
-                c = in_flight.pop(fut)
-                commit(c, self._result(c, fut))
-        return None
-
-    def _harvest(self, in_flight: dict, commit: Commit) -> list[Chunk]:
-        unfinished = []
-        for fut, c in in_flight.items():
-            if fut.done() and not fut.cancelled() and fut.exception() is None:
-                commit(c, fut.result())
-            else:
-                unfinished.append(c)
-        return sorted(unfinished, key=lambda c: c.items[0].index)
-
-    def _isolate(self, pool, suspects: list[Chunk], commit: Commit) -> Chunk | None:
-        """Run suspects one at a time; return the one that broke the pool, if any."""
-        while suspects:
-            c = suspects[0]
-            try:
-                fut = pool.submit(self.task, c.payload())
-                wait([fut])
-                result = self._result(c, fut)
-            except BrokenProcessPool:
-                return suspects.pop(0)
-            suspects.pop(0)
-            commit(c, result)
-        return None
-
-    def execute(self, chunks: list[Chunk], commit: Commit) -> None:
-        queue, suspects = list(chunks), []
-        while queue or suspects:
-            pool = self._pool(1 if suspects else min(self.workers, len(queue)))
-            try:
-                if suspects:
-                    culprit = self._isolate(pool, suspects, commit)
-                    broke = culprit is not None
-                    if broke:
-                        self._blame(culprit, suspects, commit)
-                else:
-                    unfinished = self._parallel(pool, queue, commit)
-                    broke = unfinished is not None
-                    suspects = unfinished or []
-            except BaseException:
-                _kill_pool(pool)
-                raise
-            if not broke:
-                pool.shutdown(wait=True)
-                continue
-            _kill_pool(pool)
-            self.restarts += 1
-            print(f"dsmc-pin: a worker process died; restarting the pool and re-running the "
-                  f"{sum(len(c) for c in suspects)} scenarios that were in flight, one chunk at a time",
-                  file=sys.stderr, flush=True)
-
-    def _blame(self, culprit: Chunk, suspects: list[Chunk], commit: Commit) -> None:
-        culprit.attempts += 1
-        if culprit.attempts < self.max_attempts:
-            suspects.insert(0, culprit)
-        elif len(culprit) > 1:
-            suspects[0:0] = culprit.split()
-        else:
-            p = culprit.items[0]
-            commit(culprit, {"id": culprit.id, "worker": "?", "rows": [_error_row(
-                p.index, p.key, f"worker process died {culprit.attempts} times while running this scenario alone")]})
-
-
-class DaskExecutor:
+class DaskBackend:
     """Chunks as tasks on a Dask cluster: a ``distributed.Client`` or a scheduler address.
 
     Workers must be able to import ``dsmc_pin`` (pip-installed, or on ``PYTHONPATH``)
     and should run with ``DSMC_PIN_THREADS=1`` and one thread per core (``--nthreads 1``).
+    The scheduler reschedules the tasks of a lost worker itself; a task that raised is
+    retried ``retries`` times, and one that keeps killing workers ends as
+    ``KilledWorker``: both reach the loop as an error.
     """
 
+    capacity = math.inf       # the scheduler balances the tasks
+    broken = False
+
     def __init__(self, client: Any, retries: int = 3, connect_timeout: float = 30.0,
-                 worker_timeout: float = 120.0):
+                 worker_timeout: float = 120.0, task: Task = None):
         from distributed import Client
 
         self.owns_client = not isinstance(client, Client)
@@ -335,7 +342,10 @@ class DaskExecutor:
         self.client = client
         self.retries = retries
         self.worker_timeout = worker_timeout
+        self.task = task or run_chunk
         self.token = uuid.uuid4().hex[:8]
+        self._in_flight: dict = {}
+        self._ac = None
 
     def describe(self) -> str:
         info = self.client.scheduler_info()
@@ -343,7 +353,10 @@ class DaskExecutor:
         threads = sum(w.get("nthreads", 0) for w in workers.values())
         return f"Dask cluster {info.get('address', '?')} ({len(workers)} workers, {threads} threads)"
 
-    def check_workers(self) -> None:
+    def start(self) -> None:
+        """Check that a worker is there and imports ``dsmc_pin`` (warn on other versions)."""
+        from distributed import as_completed
+
         from .. import __version__
 
         try:
@@ -359,41 +372,130 @@ class DaskExecutor:
         if other:
             print(f"dsmc-pin: warning: workers run other dsmc_pin versions than {__version__}: {other}",
                   file=sys.stderr)
+        self._ac = as_completed()
 
-    def execute(self, chunks: list[Chunk], commit: Commit) -> None:
-        from distributed import as_completed
+    def submit(self, chunk: Chunk) -> None:
+        fut = self.client.submit(self.task, chunk.payload(), key=f"dsmc-pin-{self.token}-{chunk.id}-{chunk.attempts}",
+                                 retries=self.retries, pure=False)
+        self._in_flight[fut.key] = (fut, chunk)
+        self._ac.add(fut)
 
-        self.check_workers()
-        futures: dict = {}
+    def busy(self) -> int:
+        return len(self._in_flight)
 
-        def submit(c: Chunk):
-            fut = self.client.submit(run_chunk, c.payload(), key=f"dsmc-pin-{self.token}-{c.id}-{c.attempts}",
-                                     retries=self.retries, pure=False)
-            futures[fut.key] = (fut, c)
-            return fut
-
-        ac = as_completed([submit(c) for c in chunks])
+    def wait(self) -> list[Finished]:
+        fut = next(self._ac)
+        _, chunk = self._in_flight.pop(fut.key)
         try:
-            for fut in ac:
-                _, c = futures.pop(fut.key)
-                try:
-                    result = fut.result()
-                except Exception as exc:  # noqa: BLE001 - KilledWorker, or raised `retries` times
-                    if len(c) > 1:
-                        for single in c.split():
-                            ac.add(submit(single))
-                        fut.release()
-                        continue
-                    p = c.items[0]
-                    result = {"id": c.id, "worker": "?", "rows": [_error_row(p.index, p.key, exc)]}
-                commit(c, result)
-                fut.release()
+            done = Finished(chunk, result=fut.result())
+        except Exception as exc:  # noqa: BLE001 - KilledWorker, or raised `retries` times
+            done = Finished(chunk, error=exc)
+        fut.release()
+        return [done]
+
+    def abort(self) -> None:
+        self.client.cancel([f for f, _ in self._in_flight.values()])
+        self._in_flight.clear()
+
+    def close(self) -> None:
+        if self.owns_client:
+            self.client.close()
+
+
+class ChunkExecutor:
+    """Runs chunks on a backend and commits each finished one; the failure rules:
+
+    * A chunk that *raised* (on Dask: ``retries`` times, or ``KilledWorker``) is split
+      into single scenarios; a single scenario that raises is recorded as ``error``.
+    * A chunk that was *lost* with its worker (a local pool breaks as a whole, so every
+      chunk in flight is lost and none can be blamed) becomes a suspect.  On a fresh
+      pool the suspects run one at a time, which finds the culprit without blaming the
+      others.  A chunk lost while alone is retried up to ``max_attempts`` times, then
+      split into single scenarios; a single scenario that still kills its worker is
+      recorded as ``error``.
+    """
+
+    def __init__(self, backend, *, max_attempts: int = 3):
+        self.backend = backend
+        self.max_attempts = max_attempts
+        self.restarts = 0
+
+    def describe(self) -> str:
+        return self.backend.describe()
+
+    def execute(self, chunks: Sequence[Chunk], commit: Commit) -> None:
+        backend = self.backend
+        queue, suspects = list(chunks), []
+        alone: Chunk | None = None
+        backend.start()
+        try:
+            while queue or suspects or backend.busy():
+                if suspects:
+                    if not backend.busy():
+                        alone = suspects.pop(0)
+                        backend.submit(alone)
+                else:
+                    while queue and backend.busy() < backend.capacity:
+                        backend.submit(queue.pop(0))
+                for f in backend.wait():
+                    was_alone = f.chunk is alone
+                    if was_alone:
+                        alone = None
+                    if f.result is not None:
+                        commit(f.chunk, f.result)
+                    elif f.lost and not f.started:    # never ran: not a suspect, just not done
+                        (suspects if was_alone else queue).insert(0, f.chunk)
+                    elif f.lost:
+                        if was_alone:
+                            self._blame(f.chunk, suspects, commit)
+                        else:
+                            suspects.append(f.chunk)
+                    else:
+                        self._raised(f.chunk, f.error, queue, commit)
+                if backend.broken:
+                    suspects.sort(key=lambda c: c.items[0].index)
+                    self.restarts += 1
+                    print(f"dsmc-pin: a worker process died; restarting the pool and re-running the "
+                          f"{sum(len(c) for c in suspects)} scenarios that were in flight, one chunk at a time",
+                          file=sys.stderr, flush=True)
+                    backend.start()
         except BaseException:
-            self.client.cancel([f for f, _ in futures.values()])
+            backend.abort()
             raise
         finally:
-            if self.owns_client:
-                self.client.close()
+            backend.close()
+
+    @staticmethod
+    def _raised(chunk: Chunk, exc: BaseException | None, queue: list[Chunk], commit: Commit) -> None:
+        if len(chunk) > 1:
+            queue[0:0] = chunk.split()
+            return
+        p = chunk.items[0]
+        commit(chunk, {"id": chunk.id, "worker": "?", "rows": [_error_row(p.index, p.key, exc or "task failed")]})
+
+    def _blame(self, culprit: Chunk, suspects: list[Chunk], commit: Commit) -> None:
+        culprit.attempts += 1
+        if culprit.attempts < self.max_attempts:
+            suspects.insert(0, culprit)
+        elif len(culprit) > 1:
+            suspects[0:0] = culprit.split()
+        else:
+            p = culprit.items[0]
+            commit(culprit, {"id": culprit.id, "worker": "?", "rows": [_error_row(
+                p.index, p.key, f"worker process died {culprit.attempts} times while running this scenario alone")]})
+
+
+def make_executor(workers: int | None = None, scheduler: str | None = None, client: Any = None, *,
+                  max_attempts: int = 3, task: Task = None) -> ChunkExecutor:
+    """The executor for ``workers`` local processes (0: this process), or a Dask
+    ``scheduler`` address / ``client``.  ``task`` stands in for :func:`run_chunk` (tests)."""
+    if client is not None or scheduler is not None:
+        backend = DaskBackend(client if client is not None else scheduler, task=task)
+    elif workers == 0:
+        backend = InlineBackend(task)
+    else:
+        backend = ProcessPoolBackend(workers, task)
+    return ChunkExecutor(backend, max_attempts=max_attempts)
 
 
 # ---------------------------------------------------------------------------- the campaign loop
@@ -405,7 +507,7 @@ class CampaignRun:
     total: int
     done: int
     counts: dict                      # outcome -> number of scenarios
-    table: Path | None = None         # results.csv
+    table: Path | None = None         # results.csv (results.parquet beside it)
     summary: Any = None               # summary.Summary (when complete)
     elapsed_s: float = 0.0
     ran: int = 0                      # scenarios simulated by this call
@@ -422,12 +524,15 @@ class CampaignRun:
         return self.ran / self.elapsed_s if self.elapsed_s > 0 else float("nan")
 
 
-def _executor(client, scheduler, workers):
-    if client is not None or scheduler is not None:
-        return DaskExecutor(client if client is not None else scheduler)
-    if workers == 0:
-        return InlineExecutor()
-    return LocalExecutor(workers)
+def _progress_bar(total: int, start: int, enabled: bool, stream):
+    """A tqdm bar on ``stream``: done / total, rate, ETA, and failures as its postfix.
+    On a terminal it redraws up to 10 times a second; in a log, every 10 s."""
+    from tqdm import tqdm
+
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    return tqdm(total=total, initial=start, file=stream, disable=not enabled, unit="scenario",
+                mininterval=0.1 if tty else 10.0, dynamic_ncols=tty, ascii=not tty, smoothing=0.1,
+                desc="scenarios")
 
 
 def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int | None = None,
@@ -440,19 +545,36 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
     ``scheduler`` (an address) or ``client`` (a ``distributed.Client``): run on Dask.
     ``restart``: discard the results already in ``out_dir``.  Otherwise finished
     scenarios are kept and only the others run; a directory holding results of a
-    different campaign is refused (:class:`~.store.CampaignChangedError`).
+    different campaign is refused (:class:`~.store.CampaignChangedError`), and so is a
+    directory another run is writing, or one that cannot be written
+    (:class:`~dsmc_pin.errors.OutputError`).
     """
-    from .progress import Progress
-    from .store import ResultStore, read_results
+    from .store import ResultStore, require_pandas
 
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
+    require_pandas()      # before any work: the tables need it
     t0 = time.perf_counter()
     print(f"campaign {campaign.name!r}: {campaign.describe()}", file=stdout, flush=True)
     planned = campaign.scenarios()
     print(f"validated {len(planned)} scenarios in {time.perf_counter() - t0:.2f} s", file=stdout, flush=True)
+    for w in campaign.startup_warnings():
+        print(f"dsmc-pin: warning: {w}", file=stderr, flush=True)
 
     store = ResultStore(out_dir)
+    store.lock()
+    try:
+        return _run_locked(campaign, planned, store, workers, scheduler, client, restart, progress, summary,
+                           source_text, stdout, stderr)
+    finally:
+        store.close()
+        store.unlock()
+
+
+def _run_locked(campaign, planned, store, workers, scheduler, client, restart, progress, summary, source_text,
+                stdout, stderr) -> CampaignRun:
+    from .store import read_results
+
     done = store.prepare(campaign, restart=restart, source_text=source_text)
     by_key = {p.key: p for p in planned}
     done = {k: r for k, r in done.items() if k in by_key}
@@ -463,16 +585,16 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
     counts = {"ok": 0, "diverged": 0, "error": 0}
     for r in done.values():
         counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1
-    executor = None
     where = ""
     ran = 0
     t_run = time.perf_counter()
     if todo:
-        executor = _executor(client, scheduler, workers)
+        executor = make_executor(workers, scheduler, client)
         where = executor.describe()
         print(f"{len(done)} already done, {remaining} to run in {len(todo)} chunks on {where}",
               file=stdout, flush=True)
-        bar = Progress(len(planned), len(done), counts, enabled=progress, stream=stderr)
+        bar = _progress_bar(len(planned), len(done), progress, stderr)
+        bar.set_postfix(diverged=counts["diverged"], error=counts["error"], refresh=False)
 
         def commit(chunk: Chunk, result: dict) -> None:
             nonlocal ran
@@ -488,6 +610,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
                 done[row["key"]] = row
                 counts[row["outcome"]] = counts.get(row["outcome"], 0) + 1
             ran += len(new)
+            bar.set_postfix(diverged=counts["diverged"], error=counts["error"], refresh=False)
             bar.update(len(new))
 
         try:
@@ -497,24 +620,25 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
             # From the file, not from `done`: the interrupt may have landed between a
             # durable append and the bookkeeping that follows it.
             saved = {k: r for k, r in read_results(store.dir).items() if k in by_key}
-            store.write_table(campaign, planned, saved)
+            try:
+                store.write_table(campaign, planned, saved)
+            except DsmcError as table_exc:    # e.g. the disk is full: the log still holds every row
+                print(f"dsmc-pin: {table_exc}", file=stderr, flush=True)
             what = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"stopped by {type(exc).__name__}"
             print(f"\n{what}: {len(saved)} of {len(planned)} scenarios are saved in {store.dir}; run the "
                   "same command again to resume", file=stderr, flush=True)
             raise
-        finally:
-            store.close()
         bar.close()
     else:
         print(f"all {len(planned)} scenarios already done in {store.dir}", file=stdout, flush=True)
-        store.close()
+    store.close()
     elapsed = time.perf_counter() - t_run
     table = store.write_table(campaign, planned, done)
     run = CampaignRun(store.dir, len(planned), len(done), counts, table, None, elapsed, ran, where)
     if ran:
         print(f"ran {ran} scenarios in {elapsed:.1f} s ({run.rate:.2f} scenarios/s) on {run.executor}",
               file=stdout, flush=True)
-    print(f"wrote {table}", file=stdout, flush=True)
+    print(f"wrote {table} and {table.with_suffix('.parquet').name}", file=stdout, flush=True)
     if summary and run.complete:
         from .summary import summarize
 

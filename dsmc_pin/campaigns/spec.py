@@ -29,7 +29,9 @@ first N samples do not depend on how many are drawn.
 
 Every scenario is validated (:class:`~dsmc_pin.scenarios.Scenario` checks every value)
 when the campaign is expanded, before anything runs; a bad value is reported with the
-scenario's index and its axis values.
+scenario's index and its axis values.  A scenario is the base with its axis values set
+by :meth:`~dsmc_pin.scenarios.Scenario.with_changes` (the one dotted-key rule) and is
+keyed by :meth:`~dsmc_pin.scenarios.Scenario.key`.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from typing import Any, Iterator, Mapping
 import numpy as np
 
 from ..errors import DsmcError, ScenarioError
+from ..metrics import MetricsConfig
 from ..scenarios import BUILTIN_SCENARIOS, Scenario, check_table, load_scenario, load_toml
 
 __all__ = ["Campaign", "PlannedScenario", "load_campaign", "batch_group_key", "scenario_seed",
@@ -96,12 +99,11 @@ def scenario_seed(campaign_seed: int, index: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
-def _canonical(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
-
-
 def _sha(obj: Any) -> str:
-    return hashlib.sha256(_canonical(obj).encode()).hexdigest()[:16]
+    # The same canonical JSON as Scenario.canonical_json() (which only hashes a
+    # scenario's own spec); to be replaced by a module-level helper in scenarios.py.
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def batch_group_key(spec: Mapping) -> str:
@@ -214,16 +216,18 @@ class PlannedScenario:
         return self.scenario.spec
 
 
-def _set_dotted(spec: dict, dotted: str, value: Any) -> None:
-    node = spec
+def _check_dotted_path(spec: Mapping, dotted: str) -> None:
+    """Refuse a [vary] key that runs through a value that is not a table (a check only:
+    the value is set by Scenario.with_changes)."""
+    node: Any = spec
     parts = dotted.split(".")
     for i, p in enumerate(parts[:-1]):
-        nxt = node.setdefault(p, {})
-        if not isinstance(nxt, dict):
-            raise ScenarioError(f"vary key {dotted!r}: {'.'.join(parts[:i + 1])} is "
-                                f"{type(nxt).__name__} {nxt!r}, not a table")
-        node = nxt
-    node[parts[-1]] = copy.deepcopy(value)
+        if not isinstance(node, Mapping) or p not in node:
+            return
+        node = node[p]
+        if not isinstance(node, Mapping):
+            raise ScenarioError(f"[vary] key {dotted!r}: {'.'.join(parts[:i + 1])} is "
+                                f"{type(node).__name__} {node!r}, not a table")
 
 
 def _merge(base: dict, over: Mapping) -> dict:
@@ -284,11 +288,14 @@ class Campaign:
         self.run = copy.deepcopy(dict(run or {}))
         self._base_input = base
         self._planned: list[PlannedScenario] | None = None
+        self._urdf: dict[str, str] | None = None
         self.source: Path | None = None     # the TOML file, when loaded from one
         self._validate_structure()
         self.base = self._resolve_base(base)
         self.fault_axes, self.fault_fixed = self._fault_axes()
         self.vary_axes = [_parse_axis("[vary]", k, v, self.mode, allow_scalar=False) for k, v in self.vary.items()]
+        for k in self.vary:
+            _check_dotted_path(self.base, k)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -427,9 +434,69 @@ class Campaign:
 
     # ------------------------------------------------------------------ identity
     def identity(self) -> dict:
-        """What determines the scenario table (hashed into :meth:`identity_hash`)."""
+        """What determines the scenario table (hashed into :meth:`identity_hash`).
+
+        Besides the description, ``urdf`` holds the SHA-256 of every URDF file the
+        scenarios load (:meth:`urdf_digests`): a scenario's key names its URDF by path,
+        so an edited URDF must change the campaign, not keep stale results.
+        """
         return {"expansion": EXPANSION_VERSION, "name": self.name, "mode": self.mode, "seed": self.seed,
-                "samples": self.samples, "base": self.base, "fault": self.fault, "vary": self.vary}
+                "samples": self.samples, "base": self.base, "fault": self.fault, "vary": self.vary,
+                "urdf": self.urdf_digests()}
+
+    def urdf_digests(self) -> dict[str, str]:
+        """SHA-256 (hex) of the bytes of every URDF file the scenarios load, by path as
+        written (relative to the campaign's folder), the bundled arm as ``"paper"``.
+
+        Only the URDF file itself is hashed, not the meshes it refers to (they do not
+        enter the dynamics).  ``example-robot-data`` arms are identified by name: their
+        files belong to that package's installed version.  Expands the campaign.
+        """
+        if self._urdf is not None:
+            return self._urdf
+        from ..urdf import paper_urdf_path
+
+        out: dict[str, str] = {}
+        for p in self.scenarios():
+            arm = p.spec.get("arm", {"kind": "paper"})
+            tables = [arm] + ([{**arm, **p.spec["controller_arm"]}] if "controller_arm" in p.spec else [])
+            for t in tables:
+                kind = t.get("kind", "paper")
+                if kind == "paper":
+                    label, path = "paper", paper_urdf_path()
+                elif kind == "urdf":
+                    label = t["name"]
+                    path = Path(label) if os.path.isabs(label) else self.base_dir / label
+                else:
+                    continue
+                if label not in out:
+                    try:
+                        out[label] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+                    except OSError as exc:
+                        raise ScenarioError(f"cannot read the URDF {str(path)!r}: {exc.strerror or exc}") from None
+        self._urdf = out
+        return out
+
+    def startup_warnings(self) -> list[str]:
+        """Warnings for fault onsets inside the start-up window ``t < metrics.steady_from``.
+
+        Before ``steady_from`` (2 s by default) the tracking error is the start-up
+        transient, so a fault's peak error and recovery time there measure the transient
+        as much as the fault.  Expands the campaign.
+        """
+        default = MetricsConfig().steady_from
+        hits: dict[float, tuple[int, set]] = {}
+        planned = self.scenarios()
+        for p in planned:
+            steady = float(p.spec.get("metrics", {}).get("steady_from", default))
+            early = {float(f["onset"]) for f in p.spec.get("faults", []) if float(f.get("onset", math.inf)) < steady}
+            if early:
+                n, onsets = hits.get(steady, (0, set()))
+                hits[steady] = (n + 1, onsets | early)
+        return [f"{n} of {len(planned)} scenarios have a fault onset inside the start-up window "
+                f"t < metrics.steady_from = {steady:g} s (onsets {', '.join(f'{x:g}' for x in sorted(onsets))} s): "
+                f"their fault metrics measure the start-up transient as much as the fault; move the onset "
+                f"after {steady:g} s" for steady, (n, onsets) in sorted(hits.items())]
 
     def identity_hash(self) -> str:
         return _sha(self.identity())
@@ -501,12 +568,11 @@ class Campaign:
                 out[a.key] = a.sample(rng)
             yield out
 
-    def _spec_for(self, index: int, assign: Mapping) -> tuple[dict, int | None]:
-        spec = copy.deepcopy(self.base)
-        for key, value in assign.items():
-            if not key.startswith("fault."):
-                _set_dotted(spec, key, value)
-        fault_index = 0 if spec.get("faults") else None
+    def _changes_for(self, index: int, assign: Mapping) -> tuple[dict, int | None]:
+        """The dotted-key changes that turn the base into scenario ``index``."""
+        changes: dict[str, Any] = {k: v for k, v in assign.items() if not k.startswith("fault.")}
+        base_faults = list(self.base.get("faults", []))
+        fault_index = 0 if base_faults else None
         if self.fault is not None:
             kind = assign["fault.type"]
             fields = _fault_fields(kind)
@@ -515,36 +581,37 @@ class Campaign:
                 if k == "type" or k not in fields:
                     continue
                 fault[k] = assign.get("fault." + k, v)
-            faults = list(spec.get("faults", []))
-            fault_index = len(faults)
-            spec["faults"] = faults + [fault]
-        spec["name"] = f"{self.name}-{index:05d}"
+            fault_index = len(base_faults)
+            changes["faults"] = base_faults + [fault]
+        changes["name"] = f"{self.name}-{index:05d}"
         if "seed" not in assign:
-            spec["seed"] = scenario_seed(self.seed, index)
-        return spec, fault_index
+            changes["seed"] = scenario_seed(self.seed, index)
+        return changes, fault_index
 
     def scenarios(self) -> list[PlannedScenario]:
         """Expand and validate every scenario (cached); raises ScenarioError naming the
         first bad scenario, its axis values and the problem."""
         if self._planned is not None:
             return self._planned
-        raw = []
+        where = f"{self.source.name}: " if self.source is not None else ""
+        try:
+            base = Scenario(self.base, self.base_dir)
+        except DsmcError as exc:
+            raise ScenarioError(f"{where}campaign {self.name!r}: the base scenario is invalid: {exc}") from None
+        planned: list[PlannedScenario] = []
         for index, assign in enumerate(self._assignments()):
-            spec, fault_index = self._spec_for(index, assign)
-            raw.append((index, assign, spec, fault_index, batch_group_key(spec) if _controller_known(spec) else ""))
-        # Validate group by group: build_arm's per-process cache holds a few arms, and a
-        # campaign varying the model (mass_scale) would rebuild them in index order.
-        planned: list[PlannedScenario | None] = [None] * len(raw)
-        for index, assign, spec, fault_index, group in sorted(raw, key=lambda r: (r[4], r[0])):
+            changes, fault_index = self._changes_for(index, assign)
             try:
-                sc = Scenario(spec, self.base_dir)
-            except DsmcError as exc:
+                sc = base.with_changes(changes)
+            except (DsmcError, AttributeError, TypeError) as exc:
+                # AttributeError/TypeError: a dotted key through a value that a table-valued
+                # axis made a non-table (the base itself was checked in __init__)
                 shown = ", ".join(f"{k} = {v!r}" for k, v in assign.items()) or "no varied keys"
-                where = f"{self.source.name}: " if self.source is not None else ""
                 raise ScenarioError(f"{where}campaign {self.name!r}: scenario {index} ({shown}) is invalid: "
                                     f"{exc}") from None
-            planned[index] = PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
-                                             group, fault_index)
+            group = batch_group_key(sc.spec)
+            planned.append(PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
+                                           group, fault_index))
         keys = {}
         for p in planned:
             if p.key in keys:  # cannot happen (names hold the index), but resume relies on it
@@ -572,13 +639,6 @@ class Campaign:
 
     def __repr__(self) -> str:
         return f"Campaign({self.name!r}, {self.describe()})"
-
-
-def _controller_known(spec) -> bool:
-    from ..controllers import CONTROLLERS
-
-    ctrl = spec.get("controller", {})
-    return isinstance(ctrl, dict) and ctrl.get("name", "dsmc") in CONTROLLERS and isinstance(ctrl.get("gains", {}), dict)
 
 
 def load_campaign(path: str | os.PathLike) -> Campaign:

@@ -2,39 +2,43 @@
 
 Layout of a campaign directory::
 
+    .lock             held (fcntl.flock) by the run writing the directory
     campaign.json     identity of the campaign (hash of its normalized description)
     campaign.toml     the campaign file as given (for people; not read back)
     results.jsonl     one JSON object per finished scenario, appended and fsync'ed
     results.csv       the table, one row per scenario sorted by index (rebuilt from the log)
+    results.parquet   the same table with typed columns (list-valued axes as lists)
 
 A scenario counts as done only once its line is on disk (``write`` + ``flush`` +
 ``os.fsync``), so a crash, a kill or Ctrl-C loses at most the scenarios in flight.  A
 line cut short by a crash is dropped (and the file truncated to its last complete line)
-when the directory is opened again.  Rows are keyed by the scenario key
-(:meth:`~dsmc_pin.scenarios.Scenario.key`); the first row of a key wins.
+when the directory is opened again; a complete line that is not a result (edited by
+hand) stops the run with an error naming the line, and nothing is changed.  Rows are
+keyed by the scenario key (:meth:`~dsmc_pin.scenarios.Scenario.key`); the first row of a
+key wins.  Every other file is written with :func:`dsmc_pin.atomic.atomic_write`.
 
-``results.csv`` needs nothing but a CSV reader (``pandas.read_csv`` works): empty cells
-are missing values, tables and arrays are JSON text.  Its column ``wall_time_s`` is the
-only one that depends on the machine and the load; :data:`NONDETERMINISTIC_COLUMNS`
-lists what to drop before comparing two runs.
+The tables are built with pandas and written with pandas (CSV) and pyarrow (Parquet),
+which a campaign needs (``pip install "dsmc-pin[cluster]"`` or ``pip install pandas
+pyarrow``).  Their column ``wall_time_s`` is the only one that depends on the machine
+and the load; :data:`NONDETERMINISTIC_COLUMNS` lists what to drop before comparing two
+runs.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import json
-import math
 import os
 import shutil
 import time
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from ..errors import ScenarioError
+from ..atomic import atomic_write, atomic_write_text, check_output_dir
+from ..errors import OutputError, ResultFileError, ScenarioError
 
-__all__ = ["ResultStore", "CampaignChangedError", "table_rows", "read_results", "read_table",
-           "NONDETERMINISTIC_COLUMNS", "PER_JOINT_METRICS"]
+__all__ = ["ResultStore", "CampaignChangedError", "table_frame", "table_records", "read_results", "read_table",
+           "NONDETERMINISTIC_COLUMNS", "PER_JOINT_METRICS", "OUTCOMES", "require_pandas"]
 
 FORMAT_VERSION = 1
 #: Columns that differ between two runs of the same campaign (timings).
@@ -42,35 +46,23 @@ NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
 #: Per-joint metrics, written as ``<name>_<joint>`` columns (and ``<name>_max``).
 PER_JOINT_METRICS = ("rms_error", "steady_max_error", "max_abs_torque", "torque_total_variation", "k_hat_final")
 _MAX_OF = ("rms_error", "steady_max_error", "max_abs_torque", "torque_total_variation")
+#: What a scenario's row can say about its run.
+OUTCOMES = ("ok", "diverged", "error")
 
 
 class CampaignChangedError(ScenarioError):
     """The output directory holds results of a different campaign."""
 
 
-def _fsync_dir(path: Path) -> None:
+def require_pandas():
+    """``(pandas, pyarrow)``, or a clear error with the install command."""
     try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-    return path
+        import pandas
+        import pyarrow
+    except ImportError as exc:
+        raise OutputError(f"campaign tables need pandas and pyarrow ({exc}); install them with "
+                          "`pip install \"dsmc-pin[cluster]\"` or `pip install pandas pyarrow`") from None
+    return pandas, pyarrow
 
 
 def _json_default(x):
@@ -81,11 +73,16 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
+def _json(v: Any) -> str:
+    return json.dumps(v, sort_keys=True, separators=(",", ":"), default=_json_default)
+
+
 class ResultStore:
-    """The campaign directory ``out_dir`` (created if needed)."""
+    """The campaign directory ``out_dir`` (created if needed; refused with an
+    :class:`~dsmc_pin.errors.OutputError` if it cannot be a folder we write)."""
 
     #: Everything a campaign run writes; ``--restart`` removes exactly these.
-    OUTPUTS = ("campaign.json", "campaign.toml", "results.jsonl", "results.csv", "summary.txt",
+    OUTPUTS = ("campaign.json", "campaign.toml", "results.jsonl", "results.csv", "results.parquet", "summary.txt",
                "plots", "worst", "trajectories")
 
     def __init__(self, out_dir: str | os.PathLike):
@@ -93,12 +90,54 @@ class ResultStore:
         self.log_path = self.dir / "results.jsonl"
         self.meta_path = self.dir / "campaign.json"
         self.csv_path = self.dir / "results.csv"
+        self.parquet_path = self.dir / "results.parquet"
         self._fh = None
+        self._lock = None
+
+    # ------------------------------------------------------------------ the lock
+    def lock(self) -> None:
+        """Check the folder and take its lock (``fcntl.flock`` on ``.lock``).
+
+        Two runs on one folder would both run every scenario and interleave their
+        lines; the second is refused with an :class:`OutputError` naming the folder.
+        The lock goes with the process (a killed run leaves no stale lock).  On
+        systems without ``fcntl`` (Windows) the folder is not locked.
+        """
+        check_output_dir(self.dir, "--out")
+        try:
+            import fcntl
+        except ImportError:   # pragma: no cover - Windows
+            return
+        path = self.dir / ".lock"
+        try:
+            fh = open(path, "a+", encoding="utf-8")
+        except OSError as exc:
+            raise OutputError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise OutputError(f"--out {str(self.dir)!r} is in use by another campaign run ({holder}); wait for it "
+                              "to finish or choose another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}\n")
+        fh.flush()
+        self._lock = fh
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()    # closing the file releases the flock
+            self._lock = None
 
     # ------------------------------------------------------------------ opening
     def prepare(self, campaign, *, restart: bool = False, source_text: str | None = None) -> dict[str, dict]:
-        """Check (or record) the campaign's identity; return the finished rows by key."""
-        self.dir.mkdir(parents=True, exist_ok=True)
+        """Lock the folder, check (or record) the campaign's identity; return the
+        finished rows by key."""
+        if self._lock is None:
+            self.lock()
         if restart:
             for name in self.OUTPUTS:
                 p = self.dir / name
@@ -109,18 +148,23 @@ class ResultStore:
         identity, digest = campaign.identity(), campaign.identity_hash()
         if self.meta_path.exists():
             try:
-                stored = json.loads(self.meta_path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
+                stored = json.loads(self.meta_path.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
                 raise CampaignChangedError(f"{self.meta_path} is unreadable ({exc}); use --restart to start over "
                                            "or choose another --out") from None
-            if stored.get("identity_hash") != digest:
-                old = stored.get("identity", {})
+            if not isinstance(stored, dict) or stored.get("identity_hash") != digest:
+                old = stored.get("identity", {}) if isinstance(stored, dict) else {}
                 changed = sorted(k for k in set(old) | set(identity) if old.get(k) != identity.get(k))
+                urdf = ""
+                if "urdf" in changed and isinstance(old.get("urdf"), dict):
+                    files = sorted(f for f in set(old["urdf"]) | set(identity["urdf"])
+                                   if old["urdf"].get(f) != identity["urdf"].get(f))
+                    urdf = f" (URDF files changed: {', '.join(files)})"
                 raise CampaignChangedError(
                     f"{self.dir} holds results of a different campaign: it was started from a campaign hashing to "
-                    f"{stored.get('identity_hash')}, this one hashes to {digest} (changed: {', '.join(changed)}). "
-                    f"Re-run with --restart to discard those results (restart=True in Python), or choose another "
-                    f"--out directory.")
+                    f"{stored.get('identity_hash') if isinstance(stored, dict) else '?'}, this one hashes to "
+                    f"{digest} (changed: {', '.join(changed)}){urdf}. Re-run with --restart to discard those results "
+                    f"(restart=True in Python), or choose another --out directory.")
         elif self.log_path.exists() and self.log_path.stat().st_size > 0:
             raise CampaignChangedError(f"{self.log_path} exists but {self.meta_path.name} does not: cannot tell "
                                        "which campaign it belongs to; use --restart or another --out")
@@ -132,7 +176,10 @@ class ResultStore:
             if source_text is not None:
                 atomic_write_text(self.dir / "campaign.toml", source_text)
         done = read_results(self.dir, repair=True)
-        self._fh = open(self.log_path, "a", encoding="utf-8")
+        try:
+            self._fh = open(self.log_path, "a", encoding="utf-8")
+        except OSError as exc:
+            raise OutputError(f"cannot write {str(self.log_path)!r}: {exc.strerror or exc}") from None
         return done
 
     # ------------------------------------------------------------------ writing
@@ -140,13 +187,16 @@ class ResultStore:
         """Append rows and make them durable before returning."""
         if not rows:
             return
-        if self._fh is None:
-            self._fh = open(self.log_path, "a", encoding="utf-8")
         text = "".join(json.dumps(r, sort_keys=True, separators=(",", ":"), default=_json_default,
                                   allow_nan=True) + "\n" for r in rows)
-        self._fh.write(text)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        try:
+            if self._fh is None:
+                self._fh = open(self.log_path, "a", encoding="utf-8")
+            self._fh.write(text)
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise OutputError(f"cannot append to {str(self.log_path)!r}: {exc.strerror or exc}") from None
 
     def close(self) -> None:
         if self._fh is not None:
@@ -154,15 +204,29 @@ class ResultStore:
             self._fh = None
 
     def write_table(self, campaign, planned, done: Mapping[str, Mapping]) -> Path:
-        """Write ``results.csv`` (rows of the finished scenarios, sorted by index) atomically."""
-        columns, rows = table_rows(campaign, planned, done)
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_cell(r.get(c)) for c in columns])
-        self.dir.mkdir(parents=True, exist_ok=True)
-        return atomic_write_text(self.csv_path, buf.getvalue())
+        """Write ``results.csv`` and ``results.parquet`` (the finished scenarios, sorted
+        by index), each atomically; returns the CSV's path."""
+        df = table_frame(campaign, planned, done)
+        text_cols = {c: df[c].map(lambda v: v if v is None or isinstance(v, str) else _json(v))
+                     for c in df.columns if df[c].dtype == object and c not in ("key", "outcome", "message")}
+        csv_text = df.assign(**text_cols).to_csv(index=False, lineterminator="\n")
+        atomic_write_text(self.csv_path, csv_text)
+        table = _arrow_table(df)
+        import pyarrow.parquet as pq
+
+        atomic_write(self.parquet_path, lambda fh: pq.write_table(table, fh))
+        return self.csv_path
+
+
+def _check_row(row: Any) -> str | None:
+    """What is wrong with a result row, or None."""
+    if not isinstance(row, dict):
+        return f"is a JSON {type(row).__name__}, not an object"
+    if not isinstance(row.get("key"), str) or not row["key"]:
+        return "has no scenario 'key' (a string)"
+    if row.get("outcome") not in OUTCOMES:
+        return f"has no valid 'outcome' (one of {list(OUTCOMES)}), got {row.get('outcome')!r}"
+    return None
 
 
 def read_results(out_dir: str | os.PathLike, repair: bool = False) -> dict[str, dict]:
@@ -170,101 +234,162 @@ def read_results(out_dir: str | os.PathLike, repair: bool = False) -> dict[str, 
 
     A last line without its newline (a crash while writing) is ignored, and with
     ``repair`` the file is truncated to its last complete line so appends stay valid.
+    A complete line that is not valid JSON or lacks ``key`` or ``outcome`` raises
+    :class:`~dsmc_pin.errors.ResultFileError` naming the file and line; the file is
+    left as it is.
     """
     path = Path(out_dir) / "results.jsonl"
     if not path.exists():
         return {}
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ResultFileError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
     cut = data.rfind(b"\n") + 1
-    if cut < len(data) and repair:
-        with open(path, "r+b") as fh:
-            fh.truncate(cut)
-            fh.flush()
-            os.fsync(fh.fileno())
     out: dict[str, dict] = {}
-    for line in data[:cut].splitlines():
+    for lineno, line in enumerate(data[:cut].split(b"\n")[:-1], start=1):
         if not line.strip():
             continue
         try:
             row = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # cannot happen with whole lines; never lose the rest for it
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            problem = f"is not valid JSON ({exc})"
+        else:
+            problem = _check_row(row)
+        if problem is not None:
+            raise ResultFileError(f"{path}: line {lineno} {problem}. It was not written by dsmc-pin: repair or "
+                                  "delete that line (every other line is kept and resumed), or start over with "
+                                  "--restart")
         out.setdefault(row["key"], row)
+    if cut < len(data) and repair:
+        try:
+            with open(path, "r+b") as fh:
+                fh.truncate(cut)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise OutputError(f"cannot repair {str(path)!r}: {exc.strerror or exc}") from None
     return out
 
 
 # ---------------------------------------------------------------------------- the table
-def _cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "True" if v else "False"
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
-    if isinstance(v, (int, str)):
-        return str(v)
-    return json.dumps(v, sort_keys=True, separators=(",", ":"), default=_json_default)
-
-
-def _metric_columns(row: Mapping, fault_index: int | None) -> dict:
+def _fault_columns(row: Mapping, fault_index: int | None) -> dict:
     m = row.get("metrics") or {}
-    out: dict[str, Any] = {}
-    fault = None
     faults = m.get("faults") or []
-    if fault_index is not None and fault_index < len(faults):
-        fault = faults[fault_index]
-    if fault is not None:
-        out["fault_peak_error"] = fault.get("peak_error")
-        out["fault_recovery_time"] = fault.get("recovery_time")
-        out["fault_recovered"] = None if fault.get("peak_error") is None else fault.get("recovery_time") is not None
-    for name in _MAX_OF:
-        vals = m.get(name)
-        if vals:
-            out[f"{name}_max"] = max(vals)
-    for name in PER_JOINT_METRICS:
-        for j, x in enumerate(m.get(name) or []):
-            out[f"{name}_{j}"] = x
-    if m:
-        out["diverged_time"] = m.get("diverged_time")
-        out["steps"] = m.get("steps")
-    return out
+    if fault_index is None or fault_index >= len(faults):
+        return {}
+    fault = faults[fault_index]
+    return {"fault_peak_error": fault.get("peak_error"), "fault_recovery_time": fault.get("recovery_time"),
+            "fault_recovered": None if fault.get("peak_error") is None else fault.get("recovery_time") is not None}
 
 
-def table_rows(campaign, planned, done: Mapping[str, Mapping]) -> tuple[list[str], list[dict]]:
-    """Columns and rows (dicts) of the table: finished scenarios only, sorted by index.
+def succeeded(row: Mapping) -> bool:
+    """A scenario succeeds only if it recovered: it ran to the end without diverging and
+    every one of its faults has a recovery time (``metrics.faults[i].recovery_time`` not
+    null: the error came back below ``metrics.threshold`` and stayed there)."""
+    if row.get("outcome") != "ok":
+        return False
+    return all(f.get("recovery_time") is not None for f in (row.get("metrics") or {}).get("faults") or [])
+
+
+def _series(pd, values: list, dtype_hint: str | None = None):
+    """A column with the narrowest honest dtype: nullable integers, booleans, floats,
+    strings, or objects (lists, tables, mixed values)."""
+    present = [v for v in values if v is not None]
+    if dtype_hint is not None:
+        return pd.Series(values, dtype=dtype_hint)
+    if present and all(isinstance(v, bool) for v in present):
+        return pd.Series(values, dtype="boolean")
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        return pd.Series(values, dtype="Int64")
+    if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+        return pd.Series([float("nan") if v is None else float(v) for v in values], dtype="float64")
+    return pd.Series(values, dtype=object)
+
+
+def table_frame(campaign, planned, done: Mapping[str, Mapping]):
+    """The table as a :class:`pandas.DataFrame`: finished scenarios only, sorted by index.
 
     Columns: ``index, key, seed``, one per axis (``fault.type``, ``fault.factor``,
-    ``disturbance.scale`` ...), ``outcome`` (ok / diverged / error), ``message``, the
-    varied fault's ``fault_peak_error`` (rad), ``fault_recovery_time`` (s; empty: never
-    recovered), ``fault_recovered``, per-joint maxima ``<metric>_max``, per-joint
-    ``<metric>_<j>``, ``diverged_time`` (s), ``steps``, and ``wall_time_s`` (not
-    deterministic).
+    ``disturbance.scale`` ...; missing where a fault key does not apply to the row's
+    type), ``outcome`` (ok / diverged / error), ``message``, ``success`` (the run did not
+    diverge and every fault recovered, see :func:`succeeded`), the varied fault's
+    ``fault_peak_error`` (rad), ``fault_recovery_time`` (s; missing: never recovered),
+    ``fault_recovered``, per-joint maxima ``<metric>_max``, per-joint ``<metric>_<j>``,
+    ``diverged_time`` (s), ``steps``, and ``wall_time_s`` (not deterministic).
     """
-    rows = []
-    n_joints = 0
-    for p in sorted(planned, key=lambda p: p.index):
-        r = done.get(p.key)
-        if r is None:
-            continue
-        row = {"index": p.index, "key": p.key, "seed": p.seed}
-        row.update({c: p.params.get(c) for c in campaign.columns})
-        row["outcome"] = r.get("outcome")
-        row["message"] = r.get("message") or ""
-        row.update(_metric_columns(r, p.fault_index))
-        row["wall_time_s"] = r.get("wall_time_s")
-        n_joints = max(n_joints, len((r.get("metrics") or {}).get("rms_error") or []))
-        rows.append(row)
-    columns = ["index", "key", "seed", *campaign.columns, "outcome", "message"]
-    if campaign.fault is not None or any(p.fault_index is not None for p in planned):
-        columns += ["fault_peak_error", "fault_recovery_time", "fault_recovered"]
-    columns += [f"{name}_max" for name in _MAX_OF]
-    columns += [f"{name}_{j}" for name in PER_JOINT_METRICS for j in range(n_joints)]
-    columns += ["diverged_time", "steps", "wall_time_s"]
-    return columns, rows
+    pd, _ = require_pandas()
+    finished = [(p, done[p.key]) for p in sorted(planned, key=lambda p: p.index) if p.key in done]
+    has_fault = campaign.fault is not None or any(p.fault_index is not None for p in planned)
+    metrics = [r.get("metrics") or {} for _, r in finished]
+    cols: dict[str, Any] = {
+        "index": _series(pd, [p.index for p, _ in finished], "Int64"),
+        "key": _series(pd, [p.key for p, _ in finished], object),
+        "seed": _series(pd, [p.seed for p, _ in finished], "Int64"),
+    }
+    for c in campaign.columns:
+        cols[c] = _series(pd, [p.params.get(c) for p, _ in finished])
+    cols["outcome"] = _series(pd, [r.get("outcome") for _, r in finished], object)
+    cols["message"] = _series(pd, [r.get("message") or "" for _, r in finished], object)
+    cols["success"] = _series(pd, [succeeded(r) for _, r in finished], "boolean")
+    if has_fault:
+        fault = [_fault_columns(r, p.fault_index) for p, r in finished]
+        cols["fault_peak_error"] = _series(pd, [f.get("fault_peak_error") for f in fault], "float64")
+        cols["fault_recovery_time"] = _series(pd, [f.get("fault_recovery_time") for f in fault], "float64")
+        cols["fault_recovered"] = _series(pd, [f.get("fault_recovered") for f in fault], "boolean")
+    df = pd.DataFrame(cols)
+    # Per-joint lists -> one column per joint (missing lists or entries: NaN).
+    n_joints = max((len(m.get(name) or []) for m in metrics for name in PER_JOINT_METRICS), default=0)
+
+    def per_joint(name):
+        vals = [[float("nan") if x is None else x for x in (m.get(name) or [])] for m in metrics]
+        return pd.DataFrame([v + [float("nan")] * (n_joints - len(v)) for v in vals], index=df.index,
+                            columns=range(n_joints), dtype="float64")
+
+    wide = {name: per_joint(name) for name in PER_JOINT_METRICS}
+    extra = {f"{name}_max": wide[name].max(axis=1) for name in _MAX_OF}
+    for name in PER_JOINT_METRICS:
+        for j in range(n_joints):
+            extra[f"{name}_{j}"] = wide[name][j]
+    extra["diverged_time"] = _series(pd, [m.get("diverged_time") for m in metrics], "float64")
+    extra["steps"] = _series(pd, [m.get("steps") for m in metrics], "Int64")
+    extra["wall_time_s"] = _series(pd, [r.get("wall_time_s") for _, r in finished], "float64")
+    return pd.concat([df, pd.DataFrame(extra, index=df.index)], axis=1)
+
+
+def table_records(campaign, planned, done: Mapping[str, Mapping]) -> list[dict]:
+    """The rows of :func:`table_frame` as dicts of plain Python values (missing: None)."""
+    df = table_frame(campaign, planned, done)
+    rows = df.astype(object).where(df.notna(), None).to_dict("records")
+    return [{k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()} for r in rows]
+
+
+def _arrow_table(df):
+    """A pyarrow table of ``df``: list-valued columns as Arrow lists; a column pyarrow
+    cannot type (tables, mixed kinds) as JSON text."""
+    _, pa = require_pandas()
+    arrays, names = [], []
+    for c in df.columns:
+        s = df[c]
+        if s.dtype == object and c not in ("key", "outcome", "message"):
+            values = [None if v is None else v for v in s.tolist()]
+            try:
+                arr = pa.array(values)
+                if pa.types.is_struct(arr.type):
+                    raise TypeError("tables are written as JSON text")
+            except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):
+                arr = pa.array([None if v is None else (v if isinstance(v, str) else _json(v)) for v in values],
+                               type=pa.string())
+        else:
+            arr = pa.Array.from_pandas(s)
+        arrays.append(arr)
+        names.append(str(c))
+    return pa.Table.from_arrays(arrays, names=names)
 
 
 def read_table(path: str | os.PathLike) -> list[dict[str, str]]:
-    """``results.csv`` as a list of {column: text} (no pandas needed)."""
+    """``results.csv`` as a list of {column: text} (the standard library's CSV reader;
+    ``pandas.read_csv`` or ``pandas.read_parquet`` give typed columns)."""
     with open(path, newline="", encoding="utf-8") as fh:
         return list(csv.DictReader(fh))
 

@@ -2,8 +2,13 @@
 
 * The table has one line per fault type (or one line, ``all``, without a ``[fault]``)
   and one per value of every other categorical axis (e.g. ``controller.name``):
-  scenarios, ok / diverged / error, success rate (ok / all), median and max of the
-  varied fault's peak error (rad) and recovery time (s), and how many never recovered.
+  scenarios, ok / diverged / error, the success rate, median and max of the varied
+  fault's peak error (rad) and recovery time (s), and how many never recovered.  A
+  scenario *succeeds* only if it recovered: it did not diverge (nor raise) and every
+  fault's recovery time is not null (:func:`~.store.succeeded`); a stuck joint that
+  never comes back below the threshold is a failure, however small its error.
+* Warnings (fault onsets inside the start-up window ``t < metrics.steady_from``) are
+  printed and written at the top of the summary.
 * Plots (``plots/``): recovery time and peak error against the fault factor and the
   onset time (where those are axes), and the outcome shares per fault type.
 * Worst cases: diverged scenarios first (earliest divergence first), then those that
@@ -21,13 +26,16 @@ import copy
 import math
 import os
 import shlex
+import statistics
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping
 
-from . import toml_io
-from .store import atomic_write_text, table_rows
+import tomli_w
+
+from ..atomic import atomic_write, atomic_write_text
+from .store import table_records
 
 __all__ = ["Summary", "summarize", "worst_cases", "write_scenario_file"]
 
@@ -39,18 +47,15 @@ class Summary:
     errors: list = field(default_factory=list)       # [(PlannedScenario, message)]
     plots: list = field(default_factory=list)        # paths
     trajectories: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)     # [str]
 
 
 def _num(x):
     return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
 
 
-def _median(xs: Sequence[float]) -> float | None:
-    xs = sorted(xs)
-    if not xs:
-        return None
-    m = len(xs) // 2
-    return xs[m] if len(xs) % 2 else 0.5 * (xs[m - 1] + xs[m])
+def _median(xs: list[float]) -> float | None:
+    return statistics.median(xs) if xs else None
 
 
 def _fmt(x, unit="") -> str:
@@ -67,7 +72,8 @@ def _line(label: str, rows: list[dict]) -> list[str]:
     recs = [_num(r.get("fault_recovery_time")) for r in rows if r["outcome"] == "ok"]
     recs = [x for x in recs if x is not None]
     never = sum(1 for r in rows if r["outcome"] == "ok" and r.get("fault_recovered") is False)
-    return [label, str(n), str(ok), str(div), str(err), f"{100.0 * ok / n:.0f}%" if n else "-",
+    success = sum(r.get("success") is True for r in rows)
+    return [label, str(n), str(ok), str(div), str(err), f"{100.0 * success / n:.0f}%" if n else "-",
             _fmt(_median(peaks)), _fmt(max(peaks) if peaks else None),
             _fmt(_median(recs)), _fmt(max(recs) if recs else None), str(never)]
 
@@ -120,9 +126,12 @@ def _absolute_paths(spec: dict, base_dir: Path) -> dict:
 def write_scenario_file(planned, campaign, path: Path, header: str = "") -> Path:
     """The scenario of ``planned`` as a stand-alone scenario TOML file (paths made absolute)."""
     spec = _absolute_paths(planned.spec, campaign.base_dir)
-    text = "".join(f"# {line}\n" for line in header.splitlines()) + toml_io.dumps(spec)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(spec)
     return atomic_write_text(path, text)
+
+
+def _save_figure(fig, path: Path) -> Path:
+    return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
 
 
 def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
@@ -157,9 +166,7 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
                 ax.grid(alpha=0.3)
         axes[0, 0].legend(fontsize=7)
         fig.suptitle(f"{campaign.name}: the varied fault (ok scenarios)")
-        p = out / "fault_metrics.png"
-        fig.savefig(p, dpi=110)
-        paths.append(p)
+        paths.append(_save_figure(fig, out / "fault_metrics.png"))
     group = "fault.type" if "fault.type" in cols else None
     labels = sorted({str(r.get(group)) for r in rows}) if group else ["all"]
     fig = Figure(figsize=(max(4.0, 1.1 * len(labels) + 2), 3.6), layout="constrained")
@@ -176,9 +183,7 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
     ax.set_ylim(0, 1)
     ax.set_title(f"{campaign.name}: outcome per fault type" if group else f"{campaign.name}: outcomes")
     ax.legend(fontsize=8, loc="lower right")
-    p = out / "success_rate.png"
-    fig.savefig(p, dpi=110)
-    paths.append(p)
+    paths.append(_save_figure(fig, out / "success_rate.png"))
     return paths
 
 
@@ -211,8 +216,9 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
     """Print and write (``summary.txt``, ``plots/``, ``worst/``) the summary of a campaign."""
     stream = stream or sys.stdout
     out = Path(out_dir)
-    _, rows = table_rows(campaign, planned, done)
+    rows = table_records(campaign, planned, done)
     by_index = {p.index: p for p in planned}
+    warnings = campaign.startup_warnings()
     lines = []
     if "fault.type" in campaign.columns:
         for kind in sorted({r["fault.type"] for r in rows}, key=str):
@@ -221,9 +227,11 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
         for v in sorted({r[col] for r in rows}):
             lines.append(_line(f"{col} = {v}", [r for r in rows if r[col] == v]))
     lines.append(_line("all", rows))
-    parts = [f"campaign {campaign.name!r}: {len(rows)} of {len(planned)} scenarios", _table(lines),
-             "peak: the varied fault's peak |e| (rad); recov: its recovery time (s) below the "
-             "metrics threshold; over ok scenarios"]
+    parts = [f"warning: {w}" for w in warnings]
+    parts += [f"campaign {campaign.name!r}: {len(rows)} of {len(planned)} scenarios", _table(lines),
+              "success: did not diverge and every fault recovered (its error back below metrics.threshold "
+              "for good); peak: the varied fault's peak |e| (rad); recov: its recovery time (s); "
+              "peak and recov over ok scenarios"]
 
     by = campaign.output.get("worst_by") or ("fault_peak_error" if campaign.fault is not None else "rms_error_max")
     n_worst = int(campaign.output.get("worst", 5))
@@ -260,4 +268,4 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
         plot_paths = _plots(campaign, rows, out / "plots")
         print(f"wrote {len(plot_paths)} plots to {out / 'plots'}", file=stream)
     traj = _save_trajectories(campaign, planned, done, rows, ranked, out, stream)
-    return Summary(text, worst, errors, plot_paths, traj)
+    return Summary(text, worst, errors, plot_paths, traj, warnings)
