@@ -17,7 +17,15 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
   ``recovery_time`` (seconds from the onset until max over joints of |e| stays below
   ``threshold`` (0.01) up to the next onset or the end; 0 if it never left, null if it
   never came back).
+  Each fault entry also has ``joint_name``, ``pre_fault_band`` (twice the largest |e|
+  over joints in the second before the onset, rad), ``recovery_time_relative`` (as
+  ``recovery_time`` with that band as the threshold: back within 2× the pre-fault
+  error) and ``k_hat_settle_time`` (for faults with a gain: seconds from the onset until
+  |k̂ − k| <= 5 % of k (0.05 absolute for k = 0) on the faulted joint for the rest of the
+  window; null if it never settles or the controller has no k̂).
 * ``torque_total_variation``: per joint, Σ|u_k − u_{k−1}| divided by the run time (N·m/s).
+* ``max_torque_step``, ``max_applied_torque_step``: per joint, the largest per-period
+  change |u_k − u_{k−1}| of the commanded and of the applied torque (N·m).
 * ``k_hat_final``: the controller's last fault-factor estimate (null if it has none).
 """
 
@@ -28,13 +36,56 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["MetricsConfig", "MetricsAccumulator", "metrics_from_result"]
+from .errors import ParameterError
+
+__all__ = ["MetricsConfig", "MetricsAccumulator", "MetricsBuffer", "metrics_from_result"]
+
+#: Seconds before an onset over which the pre-fault error band is measured.
+PRE_FAULT_WINDOW = 1.0
+#: Relative tolerance of k̂ around the true k for ``k_hat_settle_time``.
+K_HAT_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True)
 class MetricsConfig:
+    """steady_from : s, start of the steady window.  threshold : rad, absolute recovery band."""
+
     steady_from: float = 2.0
     threshold: float = 0.01
+
+    def __post_init__(self):
+        for name in ("steady_from", "threshold"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v):
+                raise ParameterError(f"metrics.{name} must be a finite number, got {v!r}")
+        if self.steady_from < 0:
+            raise ParameterError(f"metrics.steady_from must be >= 0 s, got {self.steady_from!r}")
+        if self.threshold <= 0:
+            raise ParameterError(f"metrics.threshold must be > 0 rad, got {self.threshold!r}")
+
+
+class MetricsBuffer:
+    """The samples of one block of control periods, handed to the accumulator at once."""
+
+    def __init__(self, K: int, B: int, n: int):
+        self.t = np.empty(K)
+        self.E, self.TAU, self.TAU_A = (np.empty((K, B, n)) for _ in range(3))
+        self.K_HAT = np.empty((K, B, n))
+        self.K_TRUE = np.ones((K, B, n))
+        self.ACTIVE = np.ones((K, B), dtype=bool)
+        self.has_k_hat = self.has_k_true = False
+        self.count = 0
+
+    def store(self, i, t, e, tau, tau_applied, k_hat=None, k_true=None, active=None) -> None:
+        self.t[i], self.E[i], self.TAU[i], self.TAU_A[i] = t, e, tau, tau_applied
+        if k_hat is not None:
+            self.K_HAT[i], self.has_k_hat = k_hat, True
+        if k_true is not None:
+            self.K_TRUE[i], self.has_k_true = k_true, True
+        elif self.has_k_true:
+            self.K_TRUE[i] = 1.0
+        if active is not None:
+            self.ACTIVE[i] = active
 
 
 class MetricsAccumulator:
@@ -73,6 +124,33 @@ class MetricsAccumulator:
         self.last_in_window = np.full(F, np.nan)
         self.k_hat = None
         self.t_last = np.zeros(B)
+        self.max_step = np.zeros((B, n))
+        self.max_step_applied = np.zeros((B, n))
+        self.prev_tau_applied = None
+        self.f_joint = np.array([int(f.joint) for f in self.fault_objs], dtype=int)
+        self.f_has_gain = np.array([f.role == "gain" for f in self.fault_objs], dtype=bool)
+        self.pre_max = np.zeros(F)
+        self.last_exceed_rel = np.full(F, np.nan)
+        self.last_k_out = np.full(F, np.nan)
+        self.k_seen = np.zeros(F, dtype=bool)
+
+    def buffer(self, K: int) -> MetricsBuffer:
+        """A buffer for K control periods (see :meth:`update_buffer`)."""
+        return MetricsBuffer(K, self.B, self.n)
+
+    def update_buffer(self, buf: MetricsBuffer, active: np.ndarray | None = None) -> None:
+        """Consume the ``buf.count`` samples of a buffer, then empty it.
+
+        ``active`` (B,) is the activity after the block: a scenario that retired during
+        it keeps the samples up to its retirement (``buf.ACTIVE`` rows).
+        """
+        c = buf.count
+        if c:
+            self.update_block(buf.t[:c], buf.E[:c], buf.TAU[:c], buf.ACTIVE[:c] if not buf.ACTIVE[:c].all() else None,
+                              buf.K_HAT[:c] if buf.has_k_hat else None, tau_applied=buf.TAU_A[:c],
+                              k_true=buf.K_TRUE[:c] if buf.has_k_true else None)
+        buf.count = 0
+        buf.ACTIVE[:] = True if active is None else active[None, :]
 
     def update(self, t: float, e: np.ndarray, tau: np.ndarray, active: np.ndarray, k_hat=None) -> None:
         """One sample at time t: errors and commanded torques (B, n); ``active`` (B,) bool."""
@@ -80,9 +158,12 @@ class MetricsAccumulator:
                           None if k_hat is None else k_hat[None])
 
     def update_block(self, t: np.ndarray, E: np.ndarray, TAU: np.ndarray, ACTIVE: np.ndarray | None = None,
-                     K_HAT: np.ndarray | None = None) -> None:
-        """K consecutive samples at once: times (K,), errors and torques (K, B, n),
-        activity (K, B) bool (None: all active), estimates k̂ (K, B, n) or None.
+                     K_HAT: np.ndarray | None = None, *, tau_applied: np.ndarray | None = None,
+                     k_true: np.ndarray | None = None) -> None:
+        """K consecutive samples at once: times (K,), errors and commanded torques
+        (K, B, n), activity (K, B) bool (None: all active), estimates k̂ (K, B, n) or
+        None, applied torques (K, B, n) or None, the true fault gain K (K, B, n) or None
+        (healthy).
 
         Equal to K calls of :meth:`update`; the arrays are not kept (the caller may reuse them).
         """
@@ -111,19 +192,44 @@ class MetricsAccumulator:
         if D.shape[0]:
             if a is not None:
                 D = np.where(a[start:], D, 0.0)
+            self.max_step = np.maximum(self.max_step, D.max(axis=0))
             D[0] += self.tv
             self.tv = np.add.accumulate(D, axis=0)[-1].copy()
         self.prev_tau = TAU[-1].copy()
+        if tau_applied is not None:
+            if self.prev_tau_applied is None:
+                DA, sa = np.abs(tau_applied[1:] - tau_applied[:-1]), 1
+            else:
+                DA, sa = np.abs(tau_applied - np.concatenate([self.prev_tau_applied[None], tau_applied[:-1]])), 0
+            if DA.shape[0]:
+                if a is not None:
+                    DA = np.where(a[sa:], DA, 0.0)
+                self.max_step_applied = np.maximum(self.max_step_applied, DA.max(axis=0))
+            self.prev_tau_applied = tau_applied[-1].copy()
         act = np.ones((Kb, self.B), dtype=bool) if ACTIVE is None else ACTIVE
         self.t_last = _last_where(act, t, self.t_last)
         if self.fault_b.size:
             emax = abs_e.max(axis=2)[:, self.fault_b]                      # (K, F)
             in_win = ((t[:, None] >= self.f_onset - 1e-12) & (t[:, None] < self.f_wend - 1e-12)
                       & act[:, self.fault_b])
+            # Pre-fault band: samples of [onset − 1 s, onset) come before any sample of the
+            # window, so the band is complete before it is used below.
+            in_pre = ((t[:, None] >= self.f_onset - PRE_FAULT_WINDOW - 1e-12) & (t[:, None] < self.f_onset - 1e-12)
+                      & act[:, self.fault_b])
+            if in_pre.any():
+                self.pre_max = np.maximum(self.pre_max, np.where(in_pre, emax, 0.0).max(axis=0))
             if in_win.any():
                 self.peak = np.maximum(self.peak, np.where(in_win, emax, 0.0).max(axis=0))
                 self.last_exceed = _last_where(in_win & (emax >= self.cfg.threshold), t, self.last_exceed)
+                self.last_exceed_rel = _last_where(in_win & (emax >= 2.0 * self.pre_max), t, self.last_exceed_rel)
                 self.last_in_window = _last_where(in_win, t, self.last_in_window)
+                if K_HAT is not None:
+                    kh = K_HAT[:, self.fault_b, self.f_joint]                  # (K, F)
+                    kt = (k_true[:, self.fault_b, self.f_joint] if k_true is not None else np.ones_like(kh))
+                    tol = np.where(kt > 0, K_HAT_TOLERANCE * kt, K_HAT_TOLERANCE)
+                    out = in_win & self.f_has_gain & ~(np.abs(kh - kt) <= tol)
+                    self.last_k_out = _last_where(out, t, self.last_k_out)
+                    self.k_seen |= in_win.any(axis=0)
         if K_HAT is not None:
             if self.k_hat is None:
                 self.k_hat = K_HAT[0].copy()
@@ -134,7 +240,7 @@ class MetricsAccumulator:
                 seen = last >= 0
                 self.k_hat = np.where(seen[:, None], K_HAT[np.maximum(last, 0), np.arange(self.B)], self.k_hat)
 
-    def finish(self, b: int, duration: float) -> dict:
+    def finish(self, b: int, duration: float, joint_names: Sequence[str] | None = None) -> dict:
         """Metrics of scenario b as a JSON-ready dict (run time ``duration`` s)."""
         cnt = max(self.count[b], 1)
         faults = []
@@ -150,8 +256,18 @@ class MetricsAccumulator:
                     rec = None
                 else:
                     rec = float(self.last_exceed[i] + self.T - f.onset)
-            faults.append({"joint": int(f.joint), "type": f.kind, "onset": float(f.onset),
-                           "peak_error": peak, "recovery_time": rec})
+            rel = settle = band = None
+            if peak is not None:
+                band = float(2.0 * self.pre_max[i]) if f.onset >= PRE_FAULT_WINDOW else None
+                if band is not None:
+                    rel = _recovery(self.last_exceed_rel[i], self.last_in_window[i], self.T, f.onset)
+                if self.k_seen[i] and self.f_has_gain[i]:
+                    settle = _recovery(self.last_k_out[i], self.last_in_window[i], self.T, f.onset)
+            faults.append({"joint": int(f.joint),
+                           "joint_name": None if joint_names is None else str(joint_names[int(f.joint)]),
+                           "type": f.kind, "onset": float(f.onset),
+                           "peak_error": peak, "recovery_time": rec, "pre_fault_band": band,
+                           "recovery_time_relative": rel, "k_hat_settle_time": settle})
         return {
             "rms_error": np.sqrt(self.sum_e2[b] / cnt).tolist(),
             "max_abs_torque": self.max_tau[b].tolist(),
@@ -159,22 +275,37 @@ class MetricsAccumulator:
             "steady_max_error": self.steady[b].tolist() if self.steady_count[b] else None,
             "faults": faults,
             "torque_total_variation": (self.tv[b] / max(duration, 1e-300)).tolist(),
+            "max_torque_step": self.max_step[b].tolist(),
+            "max_applied_torque_step": self.max_step_applied[b].tolist(),
             "k_hat_final": None if self.k_hat is None else self.k_hat[b].tolist(),
         }
 
 
 def metrics_from_result(result, config: MetricsConfig = MetricsConfig()) -> dict:
     """Recompute the metrics from a recorded result (same definitions, for checking)."""
-    from .faults import fault_from_dict
+    from .faults import FaultBank, fault_from_dict
 
     faults = [fault_from_dict(d) for d in result.meta["faults"]]
     T = result.meta["control_dt"] * result.meta["record_every"]
     acc = MetricsAccumulator(1, result.n, [faults], T, config)
     if len(result.t):
         k_hat = result.estimates.get("k_hat")
-        acc.update_block(np.asarray(result.t, dtype=float), (result.q - result.q_ref)[:, None],
-                         result.tau_cmd[:, None], None, None if k_hat is None else k_hat[:, None])
-    return acc.finish(0, result.meta["duration_run"])
+        t = np.asarray(result.t, dtype=float)
+        k_true = FaultBank([faults], result.n).table(t).gain if faults else None
+        acc.update_block(t, (result.q - result.q_ref)[:, None], result.tau_cmd[:, None], None,
+                         None if k_hat is None else k_hat[:, None], tau_applied=result.tau_applied[:, None],
+                         k_true=k_true)
+    return acc.finish(0, result.meta["duration_run"], result.meta.get("joint_names"))
+
+
+def _recovery(last_out: float, last_in: float, T: float, onset: float) -> float | None:
+    """Seconds from the onset until a condition held for the rest of the window: 0 if it
+    never failed, None if it failed at the window's last sample."""
+    if np.isnan(last_out):
+        return 0.0
+    if last_out >= last_in - 1e-12:
+        return None
+    return float(last_out + T - onset)
 
 
 def _last_index(mask: np.ndarray) -> np.ndarray:

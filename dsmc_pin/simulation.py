@@ -1,39 +1,69 @@
-"""The fixed-step simulator: one scenario (:func:`simulate`) or many in lockstep
-(:func:`simulate_batch`), by one engine.
+"""The fixed-step closed loop: one scenario (:func:`simulate`) or many in lockstep
+(:func:`simulate_batch`), by one plain loop over the stages of a control system::
 
-Timing (time is always ``k · dt``, never an accumulated sum):
+    reference -> sensors -> controller -> actuators (limits, lag) -> faults -> + u_d -> plant
 
-* the plant is integrated with step ``dt`` (``"rk4"`` or semi-implicit ``"euler"``);
-* the controller runs once per control period ``control_dt`` (an integer multiple of
-  ``dt``), at t = k · control_dt, from the *measured* q, q̇ (plus optional sensor
-  noise) and holds its torque until the next period;
-* faults act on the held torque (evaluated at the start of each plant step);
-  disturbances are evaluated at the integrator's stage times.
+Every stage works on (B, n) arrays (B = 1 for one scenario) and is written once:
 
-A scenario whose state turns non-finite or leaves the bounds (|q| <= q_max,
-|q̇| <= v_max) is retired at that control period with an explicit reason; the other
-scenarios of a batch carry on unchanged.  Nothing is drawn or slept inside the loop:
-plot and replay the returned :class:`~dsmc_pin.results.SimulationResult`.
+* reference (:mod:`~dsmc_pin.references`), disturbance (:mod:`~dsmc_pin.disturbances`),
+  sensor noise and faults (:mod:`~dsmc_pin.faults`) are pure functions of time, so they
+  are tabulated for a block of control periods before the block runs;
+* sensors (:mod:`~dsmc_pin.sensors`): quantisation, noise, bias, latency, velocity;
+* the controller runs once per control period ``control_dt`` at t = k · control_dt from
+  what the sensors output, and its command is held for the period;
+* actuators (:mod:`~dsmc_pin.actuators`): saturation and rate limit once per period, the
+  lag once per plant step; then the faults act on what the actuator delivers, then the
+  disturbance is added at the integrator's stage times;
+* the plant (:mod:`~dsmc_pin.plant`) is integrated with step ``dt`` (``"rk4"`` or
+  semi-implicit ``"euler"``), an integer number of steps per control period.
+
+Time is always ``k · dt`` or ``k · control_dt``, never an accumulated sum.  A scenario
+whose state turns non-finite or leaves the bounds (|q| <= q_max, |q̇| <= v_max), or whose
+sensor or actuator stage produces non-finite values, is retired at that period with an
+explicit reason; the others carry on.  A controller that returns the wrong shape is a
+programming error and raises :class:`~dsmc_pin.errors.DimensionError` naming it.
+Nothing is drawn or slept inside the loop: plot and replay the returned
+:class:`~dsmc_pin.results.SimulationResult`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
+from .actuators import ActuatorBank, Actuators
 from .controllers.base import Controller, ControllerParams
-from .disturbances import NoDisturbance, SensorNoise, disturbance_table, is_zero_disturbance, stack_disturbances
+from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
 from .faults import Fault, FaultBank
-from .integrators import get_integrator, get_stepper
+from .integrators import get_stepper
 from .metrics import MetricsAccumulator, MetricsConfig
+from .plant import Plant
+from .recording import Recorder
 from .references import reference_table, stack_references
 from .results import SimulationResult
+from .sensors import SensorBank, Sensors
 
-__all__ = ["SimOptions", "Case", "CaseOutcome", "simulate", "simulate_batch"]
+__all__ = ["SimOptions", "Case", "CaseOutcome", "simulate", "simulate_batch", "prepare_cases",
+           "MAX_PLANT_STEPS", "MAX_RECORD_BYTES"]
+
+#: Largest run accepted, in plant steps (at ~20 µs per step this is over 5 hours).
+MAX_PLANT_STEPS = 10 ** 9
+#: Largest recorded history accepted, bytes (refused before the run starts).
+MAX_RECORD_BYTES = 8 * 2 ** 30
+#: Floats of tabulated signals per block of control periods (2**20 floats = 8 MiB).
+_TABLE_BUDGET = 1 << 20
+
+
+def _number(name: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) \
+            or v <= 0:
+        raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
+    return float(v)
 
 
 @dataclass(frozen=True)
@@ -43,8 +73,9 @@ class SimOptions:
     duration : s, > 0.   dt : plant step, s, > 0.
     control_dt : controller period, s (default dt); must be an integer multiple of dt.
     integrator : ``"rk4"`` or ``"euler"`` (semi-implicit).
-    record_every : record one sample per this many control periods (0: record nothing).
-    q_max, v_max : divergence bounds on |q| (rad) and |q̇| (rad/s).
+    record_every : record one sample per this many control periods (0: record nothing,
+        the result then holds no samples but its metrics).
+    q_max, v_max : divergence bounds on |q| (rad) and |q̇| (rad/s) of the arm joints.
     """
 
     duration: float
@@ -58,29 +89,29 @@ class SimOptions:
 
     def __post_init__(self):
         for name in ("duration", "dt", "q_max", "v_max"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
-                    or not np.isfinite(v) or v <= 0:
-                raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
-        cdt = self.dt if self.control_dt is None else self.control_dt
-        if isinstance(cdt, bool) or not isinstance(cdt, (int, float, np.floating, np.integer)) \
-                or not np.isfinite(cdt) or cdt <= 0:
-            raise ParameterError(f"control_dt must be a finite number > 0, got {self.control_dt!r}")
+            _number(name, getattr(self, name))
+        cdt = _number("control_dt", self.dt if self.control_dt is None else self.control_dt)
         ratio = cdt / self.dt
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ParameterError(f"control_dt ({cdt!r} s) must be an integer multiple of dt ({self.dt!r} s); "
                                  f"their ratio is {ratio!r}")
-        object.__setattr__(self, "control_dt", float(cdt))
-        get_integrator(self.integrator)
+        object.__setattr__(self, "control_dt", cdt)
+        get_stepper(self.integrator)
         if isinstance(self.record_every, bool) or not isinstance(self.record_every, (int, np.integer)) \
                 or self.record_every < 0:
             raise ParameterError(f"record_every must be an integer >= 0, got {self.record_every!r}")
+        if self.control_dt > self.duration:
+            raise ParameterError(f"control_dt ({self.control_dt} s) is longer than the run ({self.duration} s)")
+        steps = self.duration / self.dt
+        if steps > MAX_PLANT_STEPS:
+            raise ParameterError(f"duration / dt = {steps:.3g} plant steps; at most {MAX_PLANT_STEPS:.0e} are "
+                                 f"accepted (about {steps * 2e-5 / 3600:.3g} h of computing at 20 µs per step)")
         periods = self.duration / self.control_dt
         if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
             raise ParameterError(f"duration ({self.duration!r} s) must be an integer multiple of the control "
                                  f"period ({self.control_dt!r} s); their ratio is {periods!r}")
-        if self.control_dt > self.duration:
-            raise ParameterError(f"control_dt ({self.control_dt} s) is longer than the run ({self.duration} s)")
+        if not isinstance(self.metrics, MetricsConfig):
+            raise ParameterError(f"metrics must be a MetricsConfig, got {type(self.metrics).__name__}")
 
     @property
     def substeps(self) -> int:
@@ -91,10 +122,21 @@ class SimOptions:
         """Number of control periods: the run covers [0, periods · control_dt)."""
         return int(round(self.duration / self.control_dt))
 
+    def record_bytes(self, n: int, recorded: int, n_diag: int = 6) -> int:
+        """Bytes of the recorded histories of ``recorded`` scenarios of n joints."""
+        if not self.record_every or not recorded:
+            return 0
+        samples = -(-self.periods // self.record_every)
+        return samples * recorded * n * (11 + n_diag) * 8
+
 
 @dataclass
 class Case:
-    """One scenario's inputs to the engine."""
+    """One scenario's inputs to the engine.
+
+    ``sensors`` and ``actuators`` default to ideal; ``sensor_noise`` is the older name
+    for white-noise-only sensors (``Sensors(q_std=..., v_std=..., seed=...)``).
+    """
 
     controller: Controller
     reference: object
@@ -102,9 +144,11 @@ class Case:
     v0: np.ndarray | None = None
     faults: Sequence[Fault] = ()
     disturbance: object | None = None
-    sensor_noise: SensorNoise | None = None
+    sensor_noise: Sensors | None = None
     record: bool = True
     meta: dict = field(default_factory=dict)
+    sensors: Sensors | None = None
+    actuators: Actuators | None = None
 
 
 @dataclass
@@ -119,29 +163,35 @@ class CaseOutcome:
 
 
 def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: Sequence[Fault] = (),
-             disturbance=None, sensor_noise: SensorNoise | None = None, duration: float = 10.0,
-             dt: float = 1e-3, control_dt: float | None = None, integrator: str = "rk4",
-             record_every: int = 1, q_max: float = 1e3, v_max: float = 1e4,
-             metrics: MetricsConfig = MetricsConfig(), raise_on_divergence: bool = False,
-             meta: dict | None = None) -> SimulationResult:
+             disturbance=None, sensors: Sensors | None = None, actuators: Actuators | None = None,
+             sensor_noise: Sensors | None = None, duration: float = 10.0, dt: float = 1e-3,
+             control_dt: float | None = None, integrator: str = "rk4", record_every: int = 1,
+             q_max: float = 1e3, v_max: float = 1e4, metrics: MetricsConfig = MetricsConfig(),
+             raise_on_divergence: bool = False, meta: dict | None = None,
+             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
     """Simulate one scenario and return its recorded result.
 
     ``plant`` is the :class:`~dsmc_pin.arm.Arm` that is integrated; ``controller`` may
     hold a different arm (model mismatch).  A diverging run returns a result with
     ``diverged=True`` and the time and reason in ``meta`` (samples up to the last
     finite state), or raises :class:`SimulationDiverged` if ``raise_on_divergence``.
+    ``progress(k, N)`` is called every 1000 control periods and at the end.
     """
     opts = SimOptions(duration=duration, dt=dt, control_dt=control_dt, integrator=integrator,
-                      record_every=record_every,
-                      q_max=q_max, v_max=v_max, metrics=metrics)
-    case = Case(controller, reference, q0, v0, faults, disturbance, sensor_noise, True, dict(meta or {}))
-    out = simulate_batch(plant, [case], opts)[0]
+                      record_every=record_every, q_max=q_max, v_max=v_max, metrics=metrics)
+    case = Case(controller, reference, q0, v0, faults, disturbance, sensor_noise, True, dict(meta or {}),
+                sensors=sensors, actuators=actuators)
+    out = simulate_batch(plant, [case], opts, progress=progress)[0]
     if out.diverged and raise_on_divergence:
         raise SimulationDiverged(out.diverged_time, out.diverged_reason)
+    assert out.result is not None
     return out.result
 
 
-def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
+def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
+    """Validate and complete the cases in place (shapes, faults resolved to joint
+    indices, sensors and actuators resolved against the plant, controllers told the
+    actuator limits); raises a :class:`~dsmc_pin.errors.DsmcError` naming the problem."""
     n = plant.n
     if not cases:
         raise ParameterError("simulate_batch needs at least one scenario")
@@ -171,8 +221,22 @@ def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
             c.disturbance = NoDisturbance(n)
         if getattr(c.disturbance, "n", n) != n:
             raise DimensionError(f"{where}disturbance has {c.disturbance.n} joints, plant has {n}")
-        if c.sensor_noise is not None and c.sensor_noise.n not in (None, n):
-            raise DimensionError(f"{where}sensor noise has {c.sensor_noise.n} joints, plant has {n}")
+        if c.sensor_noise is not None:
+            if c.sensors is not None:
+                raise ParameterError(f"{where}give sensors or sensor_noise, not both")
+            c.sensors, c.sensor_noise = c.sensor_noise, None
+        if c.sensors is not None:
+            if not isinstance(c.sensors, Sensors):
+                raise ParameterError(f"{where}sensors must be a dsmc_pin.sensors.Sensors, "
+                                     f"got {type(c.sensors).__name__}")
+            if c.sensors.n not in (None, n):
+                raise DimensionError(f"{where}sensor model has {c.sensors.n} joints, plant has {n}")
+        if c.actuators is not None:
+            if not isinstance(c.actuators, Actuators):
+                raise ParameterError(f"{where}actuators must be a dsmc_pin.actuators.Actuators, "
+                                     f"got {type(c.actuators).__name__}")
+            c.actuators = c.actuators.resolve(plant.effort_limits)
+            c.controller = _told_limits(c.controller, c.actuators)
         resolved = []
         for f in c.faults:
             if not isinstance(f, Fault):
@@ -182,217 +246,200 @@ def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions):
                 raise ParameterError(f"{where}fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
             resolved.append(f)
         c.faults = resolved
+    arms = {id(c.controller.arm) for c in cases}
+    if len(arms) != 1 or len({type(c.controller) for c in cases}) != 1:
+        raise ParameterError("a batch must share one controller type and one controller arm")
+    need = opts.record_bytes(n, sum(1 for c in cases if c.record))
+    if need > MAX_RECORD_BYTES:
+        raise ParameterError(f"recording this run needs about {need / 2 ** 30:.3g} GiB (> "
+                             f"{MAX_RECORD_BYTES / 2 ** 30:.0f} GiB); raise record_every or set it to 0")
+    return list(cases)
 
 
-def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int | None = None) -> list[CaseOutcome]:
-    """Simulate B scenarios of one plant arm in lockstep (see module doc).
+def _told_limits(controller: Controller, act: Actuators) -> Controller:
+    """The controller, with its ``u_max`` parameter set to the actuator limit if it has
+    one and it was left unset (inf): a controller knows its own limits."""
+    params = controller.params
+    if act.limit is None or not hasattr(params, "u_max"):
+        return controller
+    if np.all(np.isfinite(np.asarray(params.u_max, dtype=float))):
+        return controller
+    return type(controller)(controller.arm, dataclasses.replace(params, u_max=np.asarray(act.limit, dtype=float)))
 
-    All cases share the controller type and controller arm; gains, references,
-    faults, disturbances, noise and initial states may differ.  Dynamics of the whole
-    batch go through Pinocchio's OpenMP routines on ``threads`` threads (all cores by
-    default, or ``DSMC_PIN_THREADS``), the controllers' inverse dynamics included.
+
+def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
+    """Deprecated name of :func:`prepare_cases`."""
+    return prepare_cases(plant, cases, opts)
+
+
+class _Tables:
+    """The pure-time signals of one block of control periods [k0, k1)."""
+
+    def __init__(self, k0, k1, reference, disturbance, sensors: SensorBank, bank: FaultBank,
+                 offsets, Tc, dt, m, B):
+        tk = np.arange(k0, k1) * Tc                      # k · Tc, as in the loop
+        ref = reference_table(reference, tk)
+        self.ref = tuple(np.broadcast_to(x[:, None] if x.ndim == 2 else x, (k1 - k0, B, x.shape[-1])) for x in ref)
+        self.noise = sensors.noise_table(k0, k1)
+        tj = np.arange(k0 * m, k1 * m) * dt              # (k · m + j) · dt
+        self.faults = None if bank.empty else bank.table(tj)
+        self.dist = [_batch(disturbance_table(disturbance, tj if off == 0.0 else tj + off), B) for off in offsets]
+        self.dist_k = self.dist[0][::m] if offsets[0] == 0.0 else _batch(disturbance_table(disturbance, tk), B)
+        self.k0 = k0
+
+
+def _batch(x: np.ndarray, B: int) -> np.ndarray:
+    """A table (K, n) or (K, B, n) as (K, B, n) (a view)."""
+    return np.broadcast_to(x[:, None] if x.ndim == 2 else x, (x.shape[0], B, x.shape[-1]))
+
+
+def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> list[CaseOutcome]:
+    """Simulate B scenarios of one plant arm in lockstep (see the module doc).
+
+    All cases share the controller type and controller arm; gains, references, faults,
+    disturbances, sensors, actuators and initial states may differ.  Dynamics of the
+    whole batch go through Pinocchio's OpenMP routines on ``threads`` threads (all cores
+    by default, or ``DSMC_PIN_THREADS``), the controllers' inverse dynamics included.
     Scenarios with ``record=False`` keep only their metrics.
-
-    How the loop is kept cheap (docs/performance.md): references, disturbances and
-    sensor noise are pure functions of time, so they are tabulated for a block of
-    control periods at once; a single scenario is integrated on 1-D arrays with
-    Pinocchio's ``aba`` called directly; masks are only applied once a scenario has
-    retired; divergence is detected by one sum of squares per state, with the exact
-    per-scenario tests run only when that sum is out of bounds.
     """
-    cases = list(cases)
-    _validate_cases(plant, cases, opts)
+    cases = prepare_cases(plant, list(cases), opts)
     t_wall = _time.perf_counter()
     B, n = len(cases), plant.n
     Tc, dt, m, N = opts.control_dt, opts.dt, opts.substeps, opts.periods
-    stepper = get_stepper(opts.integrator)
-    step_plant = stepper.make(dt)
-    offsets = stepper.offsets(dt)
 
     c0 = cases[0].controller
     params = ControllerParams.stack([c.controller.params for c in cases])
     controller = c0 if params is c0.params else type(c0)(c0.arm, params)
     reference = stack_references([c.reference for c in cases])
     disturbance = stack_disturbances([c.disturbance for c in cases])
-    noise = SensorNoise.sampler([c.sensor_noise for c in cases], n, Tc)
+    sensors = SensorBank([c.sensors for c in cases], n, Tc)
+    actuators = ActuatorBank([c.actuators for c in cases], n, Tc, dt)
     bank = FaultBank([c.faults for c in cases], n, horizon=opts.duration)
-    acc_metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics)
+    pl = Plant(plant, opts.integrator, dt, B, threads)
+    metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics)
+    rec_idx = [b for b, c in enumerate(cases) if c.record] if opts.record_every else []
+    rec = Recorder(rec_idx, N, opts.record_every, n, len(bank.flat), B, base=pl.floating)
 
-    Q0 = np.stack([c.q0 for c in cases])
-    Q = Q0.copy()
-    V = np.stack([c.v0 for c in cases])
+    q0 = np.stack([c.q0 for c in cases])
+    Q, V = pl.initial_state(q0, np.stack([c.v0 for c in cases]))
+    Q_park, V_park = Q.copy(), V.copy()
     active = np.ones(B, dtype=bool)
     div_time = np.full(B, np.nan)
     div_reason: list[str | None] = [None] * B
-
-    re = opts.record_every
-    rec_idx = [b for b, c in enumerate(cases) if c.record] if re else []
-    n_rec = -(-N // re) if rec_idx else 0
-    rec = _Recorder(rec_idx, n_rec, n, len(bank.flat), B) if rec_idx else None
-    rec_frozen: dict[int, int] = {}   # samples recorded while active, for retired scenarios
-    stored = 0
-
-    single = B == 1
-    zero_dist = is_zero_disturbance(disturbance)
     k_hat_key = "k_hat" if "k_hat" in controller.estimate_keys else None
-    has_faults = bool(bank.flat)
-    # Divergence test: sum(q²) < q_max² implies every |q_i| < q_max (and finite);
-    # only when it fails are the exact per-scenario tests run.
-    q2, v2 = opts.q_max * opts.q_max, opts.v_max * opts.v_max
-    inf = np.inf
-    per_period = B * n * (3 + (2 if noise is not None else 0) + (0 if zero_dist else len(offsets) * m)
-                          + (1 if rec is not None else 0) + (3 if k_hat_key else 2))
-    K = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
-    # Metrics samples of the current block of periods, handed to the accumulator at once.
-    E_buf, TAU_buf = np.empty((K, B, n)), np.empty((K, B, n))
-    KH_buf = np.empty((K, B, n)) if k_hat_key else None
-    ACT_buf = np.empty((K, B), dtype=bool)
-    block_masked = False   # ACT_buf rows are valid (some scenario retired in this block)
-    n_buf = 0
 
-    def tables(k0, k1):
-        """References, noise and stage disturbances for control periods [k0, k1)."""
-        tk = np.arange(k0, k1) * Tc                    # k · Tc, as in the loop
-        ref = reference_table(reference, tk)
-        if single:
-            ref = tuple(x[:, None] if x.ndim == 2 else x for x in ref)
-        nz = noise.table(tk) if noise is not None else None
-        stage = ()
-        if not zero_dist:
-            tj = np.arange(k0 * m, k1 * m) * dt        # (k · m + j) · dt
-            stage = [disturbance_table(disturbance, tj if off == 0.0 else tj + off) for off in offsets]
-        if rec is not None:
-            if stage and m == 1 and Tc == dt and offsets[0] == 0.0:
-                dk = stage[0]
-            else:
-                dk = disturbance_table(disturbance, tk)
-            rec.store_signals(k0, k1, re, ref[0], ref[1], dk)
-        if single:
-            stage = [x[:, 0] if x.ndim == 3 else x for x in stage]
-        return ref, nz, stage
+    per_period = B * n * (3 + 2 + m * (4 + len(pl.offsets)) + 1)
+    Kblk = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
+    tab = _Tables(0, Kblk, reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
+    buf = metrics.buffer(Kblk)
 
     def retire(mask, t, reason):
-        nonlocal all_active
-        for b in np.flatnonzero(mask):
-            div_time[b] = t
-            div_reason[b] = reason
-            if rec is not None and cases[b].record:
-                rec_frozen[int(b)] = stored
+        for b in np.flatnonzero(mask & active):
+            div_time[b], div_reason[b] = t, reason
+            rec.freeze(int(b))
         active[mask] = False
-        all_active = False
 
-    def flush():
-        nonlocal n_buf, block_masked
-        if n_buf:
-            acc_metrics.update_block(np.arange(chunk0, chunk0 + n_buf) * Tc, E_buf[:n_buf], TAU_buf[:n_buf],
-                                     ACT_buf[:n_buf] if block_masked else None,
-                                     KH_buf[:n_buf] if KH_buf is not None else None)
-        n_buf, block_masked = 0, False
-
-    all_active = True
-    same_t = m == 1 and Tc == dt    # control and plant times coincide: k · Tc == k · dt
-    fd = plant._forward_dynamics_kernel(B)
-    n_stages = len(offsets)
     with plant.batch_threads(threads), controller.arm.batch_threads(threads), np.errstate(all="ignore"):
-        (RQ, RV, RA), NZ, D = tables(0, K)
-        chunk0, chunk1 = 0, K
-        if NZ is None:
-            Qm, Vm = Q, V
-        else:
-            Qm, Vm = Q + NZ[0][0], V + NZ[1][0]
-        state = controller.initial_state(Qm, Vm, Tc)
-        q, v = (Q[0], V[0]) if single else (Q, V)
+        q, v = pl.joints(Q, V)
+        s_state, qm, vm = sensors.initial_state(q, v, None if tab.noise is None else (tab.noise[0][0], tab.noise[1][0]))
+        c_state = controller.initial_state(qm, vm, Tc)
+        a_state = actuators.initial_state()
         for k in range(N):
-            if k >= chunk1:
-                flush()
-                chunk0, chunk1 = k, min(N, k + K)
-                (RQ, RV, RA), NZ, D = tables(chunk0, chunk1)
-            kk = k - chunk0
+            kk = k - tab.k0
+            if kk == Kblk:                                            # next block of tables
+                metrics.update_buffer(buf, active)
+                tab = _Tables(k, min(N, k + Kblk), reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
+                kk = 0
             t = k * Tc
-            if NZ is None:
-                Qm, Vm = Q, V
-            else:
-                Qm, Vm = Q + NZ[0][kk], V + NZ[1][kk]
-            qd = RQ[kk]
-            tau, state, diag = controller.step(state, t, Qm, Vm, (qd, RV[kk], RA[kk]))
-            tf = tau.ravel()
-            if not tf @ tf < inf:   # some torque is not finite (or merely huge): test exactly
-                bad_tau = active & ~np.isfinite(tau).all(axis=1)
-                if bad_tau.any():
-                    retire(bad_tau, t, "controller produced a non-finite torque")
-            if not all_active:
-                tau = np.where(active[:, None], tau, 0.0)
-            E_buf[kk] = Q - qd
-            TAU_buf[kk] = tau
-            if KH_buf is not None:
-                KH_buf[kk] = diag[k_hat_key]
-            if not all_active:
-                if not block_masked:
-                    ACT_buf[:kk] = True
-                    block_masked = True
-                ACT_buf[kk] = active
-            n_buf = kk + 1
-            UF = bank.apply(t, tau) if same_t else None   # t == (k·m + 0)·dt: one evaluation
-            if rec is not None and k % re == 0:
-                rec.store(k // re, Q, V, tau, UF if same_t else bank.apply(t, tau),
-                          bank.flags(t) if has_faults else None, diag)
-                stored = k // re + 1
+            ref = (tab.ref[0][kk], tab.ref[1][kk], tab.ref[2][kk])
+            # sensors
+            q, v = pl.joints(Q, V)
+            if k > 0:
+                noise = None if tab.noise is None else (tab.noise[0][kk], tab.noise[1][kk])
+                qm, vm, s_state = sensors.measure(s_state, q, v, noise)
+            # controller
+            tau, c_state, diag = controller.step(c_state, t, qm, vm, ref)
+            _check_torque(controller, tau, B, n)
+            # actuators, faults, disturbance, plant
+            u_sat, a_state = actuators.command(a_state, tau)
             for j in range(m):
-                if not same_t:
-                    UF = bank.apply((k * m + j) * dt, tau)
-                if single:
-                    UF = UF[0]
+                u_act, a_state = actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
-                inputs = (UF,) * n_stages if zero_dist else [UF + d[jj] for d in D]
-                q, v = step_plant(fd, q, v, inputs)
-            if single:
-                Q, V = q[None], v[None]
-                ok = q @ q < q2 and v @ v < v2
-            else:
-                Q, V = q, v
-                qf, vf = Q.ravel(), V.ravel()
-                ok = qf @ qf < q2 and vf @ vf < v2
-            if not ok or not all_active:
-                t_end = (k + 1) * Tc
-                bad = active & ~(np.isfinite(Q).all(axis=1) & np.isfinite(V).all(axis=1))
-                if bad.any():
-                    retire(bad, t_end, "non-finite state")
-                over_q = active & (np.abs(Q) > opts.q_max).any(axis=1)
-                if over_q.any():
-                    retire(over_q, t_end, f"|q| exceeded q_max = {opts.q_max:g} rad")
-                over_v = active & (np.abs(V) > opts.v_max).any(axis=1)
-                if over_v.any():
-                    retire(over_v, t_end, f"|dq| exceeded v_max = {opts.v_max:g} rad/s")
-                if not all_active:
-                    # Retired scenarios are parked at a finite state with zero torque so that
-                    # they cannot disturb the batch; their numbers are no longer read.
-                    dead = ~active
-                    Q[dead], V[dead] = Q0[dead], 0.0
-                    if not active.any():
-                        break
-        flush()
+                u_f = u_act if tab.faults is None else FaultBank.apply_effect(tab.faults, jj, u_act)
+                if j == 0:
+                    u_applied = u_f
+                Q, V = pl.step(Q, V, [u_f + d[jj] for d in tab.dist])
+            # record, measure, watch
+            buf.store(kk, t, q - ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
+                      None if tab.faults is None else tab.faults.gain[kk * m], active)
+            if rec.due(k):
+                rec.store(k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
+                          None if tab.faults is None else tab.faults.flags[kk * m], diag)
+            bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
+            if bad is not None:
+                for mask, reason, after_step in bad:
+                    retire(mask, (k + 1) * Tc if after_step else t, reason)
+                if not active.any():
+                    buf.count = kk + 1
+                    break
+                dead = ~active
+                Q[dead], V[dead] = Q_park[dead], V_park[dead]
+            if progress is not None and (k + 1) % 1000 == 0:
+                progress(k + 1, N)
+            buf.count = kk + 1
+        metrics.update_buffer(buf, active)
+    if progress is not None:
+        progress(N, N)
     wall = _time.perf_counter() - t_wall
 
     outcomes = []
-    rec_pos = {b: r for r, b in enumerate(rec_idx)}
     for b, c in enumerate(cases):
         diverged = not np.isnan(div_time[b])
         run_time = float(div_time[b]) if diverged else N * Tc
-        metrics = acc_metrics.finish(b, run_time)
-        metrics.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
-                       diverged_reason=div_reason[b], wall_time_s=wall / B,
-                       steps=int(round(run_time / dt)))
+        mt = metrics.finish(b, run_time, plant.joint_names)
+        mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
+                  diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
         result = None
-        if rec is not None and c.record:
-            meta = _meta(plant, c, opts, metrics, run_time, wall / B)
-            result = rec.result(rec_pos[b], rec_frozen.get(b, stored), bank, b, meta, Tc, re)
-        outcomes.append(CaseOutcome(metrics, diverged, metrics["diverged_time"], div_reason[b], result))
+        if c.record:
+            meta = _meta(plant, c, opts, mt, run_time, wall / B)
+            result = rec.result(b, bank, meta, Tc, plant.joint_names)
+        outcomes.append(CaseOutcome(mt, diverged, mt["diverged_time"], div_reason[b], result))
     return outcomes
 
 
-#: Floats of tabulated signals (references, disturbances, noise) per block of control
-#: periods: 2**20 floats = 8 MiB.  A single scenario tabulates its whole run at once.
-_TABLE_BUDGET = 1 << 20
+def _check_torque(controller, tau, B, n):
+    """The controller's output at the boundary: an array of shape (B, n)."""
+    if not isinstance(tau, np.ndarray) or tau.shape != (B, n):
+        shape = getattr(tau, "shape", type(tau).__name__)
+        raise DimensionError(f"controller {controller.name!r} returned a torque of shape {shape}; "
+                             f"it must return shape (B, n) = ({B}, {n}), one row per scenario, even for one run")
+
+
+def _check_state(pl: Plant, Q, V, qm, vm, tau, u, opts: SimOptions):
+    """None while every scenario is fine, else [(mask (B,), reason, after_step), ...].
+
+    One sum of squares per array decides; the exact per-scenario tests run only when it
+    is out of bounds or not finite (the common case costs a few dot products).  The
+    first reason that applies to a scenario is the one recorded: a stage that produced
+    non-finite values is named before the state it then corrupted.
+    """
+    q, v = pl.joints(Q, V)
+    qf, vf, mf, wf, uf = q.ravel(), v.ravel(), qm.ravel(), vm.ravel(), u.ravel()
+    if qf @ qf < opts.q_max ** 2 and vf @ vf < opts.v_max ** 2 and np.isfinite(mf @ mf + wf @ wf + uf @ uf) \
+            and (not pl.floating or np.isfinite(Q.ravel() @ Q.ravel() + V.ravel() @ V.ravel())):
+        return None
+    fin = lambda x: np.isfinite(x).all(axis=1)  # noqa: E731
+    out = [
+        (~(fin(qm) & fin(vm)), "sensor stage produced non-finite values", False),
+        (~fin(tau), "controller produced a non-finite torque", False),
+        (~fin(u), "actuator or fault stage produced a non-finite torque", False),
+        (~(fin(Q) & fin(V)), "non-finite state", True),
+        (fin(q) & (np.abs(q) > opts.q_max).any(axis=1), f"|q| exceeded q_max = {opts.q_max:g} rad", True),
+        (fin(v) & (np.abs(v) > opts.v_max).any(axis=1), f"|dq| exceeded v_max = {opts.v_max:g} rad/s", True),
+    ]
+    out = [x for x in out if x[0].any()]
+    return out or None
 
 
 def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, wall: float) -> dict:
@@ -406,84 +453,14 @@ def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, w
         "controller_arm": ctrl.arm.source.to_dict(),
         "reference": case.reference.to_dict() if hasattr(case.reference, "to_dict") else repr(case.reference),
         "disturbance": case.disturbance.to_dict() if hasattr(case.disturbance, "to_dict") else repr(case.disturbance),
-        "sensor_noise": None if case.sensor_noise is None else case.sensor_noise.to_dict(),
+        "sensors": None if case.sensors is None else case.sensors.to_dict(),
+        "actuators": None if case.actuators is None else case.actuators.to_dict(),
         "faults": [f.to_dict() for f in case.faults],
         "q0": case.q0.tolist(), "v0": case.v0.tolist(),
         "duration": opts.duration, "duration_run": run_time, "dt": opts.dt, "control_dt": opts.control_dt,
         "integrator": opts.integrator, "record_every": opts.record_every,
+        "metrics_threshold": opts.metrics.threshold,
         "diverged": metrics["diverged"], "diverged_time": metrics["diverged_time"],
         "diverged_reason": metrics["diverged_reason"], "wall_time_s": wall,
         "metrics": metrics,
     }
-
-
-class _Recorder:
-    """Preallocated histories (samples, R, n) of the R recorded scenarios.
-
-    The state, torques, fault flags and diagnostics are written once per recorded
-    control period; references and disturbances, which do not depend on the state,
-    are copied a block of periods at a time from the simulator's tables.
-    """
-
-    def __init__(self, idx, n_samples, n, n_faults, B):
-        R = len(idx)
-        self.idx = np.asarray(idx)
-        self.all = R == B          # every scenario recorded: no gather needed
-        shape = (n_samples, R, n)
-        self.arrays = {k: np.zeros(shape) for k in ("q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")}
-        self._q, self._v = self.arrays["q"], self.arrays["v"]
-        self._tau, self._tau_f = self.arrays["tau_cmd"], self.arrays["tau_applied"]
-        self.flags = np.zeros((n_samples, n_faults), dtype=bool)
-        self.diag: dict[str, np.ndarray] = {}
-        self.shape = shape
-
-    def store(self, i, Q, V, tau, tau_f, flags, diag):
-        if self.all:
-            self._q[i], self._v[i], self._tau[i], self._tau_f[i] = Q, V, tau, tau_f
-            for k, x in diag.items():
-                d = self.diag.get(k)
-                if d is None:
-                    d = self.diag[k] = np.zeros(self.shape)
-                d[i] = x
-        else:
-            ix = self.idx
-            self._q[i], self._v[i], self._tau[i], self._tau_f[i] = Q[ix], V[ix], tau[ix], tau_f[ix]
-            for k, x in diag.items():
-                d = self.diag.get(k)
-                if d is None:
-                    d = self.diag[k] = np.zeros(self.shape)
-                d[i] = x[ix]
-        if flags is not None:
-            self.flags[i] = flags
-
-    def _rows(self, table, rows):
-        x = table[rows]
-        if x.ndim == 2:          # one signal for the whole batch: (k, n) -> (k, 1, n)
-            return x[:, None]
-        if not self.all and x.shape[1] != 1:
-            return x[:, self.idx]
-        return x
-
-    def store_signals(self, k0, k1, every, q_ref, v_ref, dist):
-        """References and disturbance of the recorded periods in [k0, k1) from tables (k1 − k0, ...)."""
-        i0, i1 = -(-k0 // every), -(-k1 // every)
-        if i1 <= i0:
-            return
-        rows = np.arange(i0, i1) * every - k0
-        a = self.arrays
-        a["q_ref"][i0:i1] = self._rows(q_ref, rows)
-        a["v_ref"][i0:i1] = self._rows(v_ref, rows)
-        a["disturbance"][i0:i1] = self._rows(dist, rows)
-
-    def result(self, r, count, bank: FaultBank, b, meta, Tc, every) -> SimulationResult:
-        sl = slice(0, count)
-        fidx = [i for i, (bb, _) in enumerate(bank.flat) if bb == b]
-        est_keys = set(meta["controller"].get("estimate_keys", ())) or {"k_hat", "d_hat"}
-        est = {k: v[sl, r].copy() for k, v in self.diag.items() if k in est_keys}
-        sliding = {k: v[sl, r].copy() for k, v in self.diag.items() if k not in est_keys}
-        a = {k: v[sl, r].copy() for k, v in self.arrays.items()}
-        t = (np.arange(count) * every) * Tc         # k · Tc with k = i · record_every
-        return SimulationResult(
-            t=t, fault_active=self.flags[sl][:, fidx].copy(),
-            fault_joints=np.array([bank.flat[i][1].joint for i in fidx], dtype=int),
-            fault_labels=[bank.flat[i][1].label() for i in fidx], estimates=est, sliding=sliding, meta=meta, **a)

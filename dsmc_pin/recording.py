@@ -1,0 +1,94 @@
+"""Recording a run: preallocated histories of the recorded scenarios, one sample every
+``record_every`` control periods, turned into :class:`~dsmc_pin.results.SimulationResult`
+objects when the run ends.  Separate from simulating (Drake's logger idea): the loop
+hands the recorder what each stage produced; the recorder only copies."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .faults import FaultBank
+from .results import SimulationResult
+
+__all__ = ["Recorder"]
+
+#: Per-joint signals recorded every sample: name -> what it is.
+SIGNALS = {
+    "q": "true joint angles, rad", "v": "true joint rates, rad/s",
+    "q_meas": "what the sensors output, rad", "v_meas": "what the sensors output, rad/s",
+    "q_ref": "reference, rad", "v_ref": "reference rate, rad/s",
+    "tau_cmd": "controller command, N·m", "tau_sat": "after saturation and rate limit, N·m",
+    "tau_applied": "delivered by the (faulty) actuator, N·m", "disturbance": "u_d, N·m",
+}
+
+
+class Recorder:
+    """Histories (samples, R, ·) of the R recorded scenarios ``idx`` of a batch of B."""
+
+    def __init__(self, idx, periods: int, every: int, n: int, n_faults: int, B: int, base: bool = False):
+        self.idx = np.asarray(idx, dtype=np.intp)
+        self.pos = {int(b): r for r, b in enumerate(idx)}
+        self.every = every
+        self.on = bool(every) and self.idx.size > 0
+        self.all = self.idx.size == B
+        S = -(-periods // every) if self.on else 0
+        R = self.idx.size
+        self.arrays = {k: np.zeros((S, R, n)) for k in SIGNALS}
+        self.base = np.zeros((S, R, 7)) if base and self.on else None
+        self.flags = np.zeros((S, n_faults), dtype=bool)
+        self.diag: dict[str, np.ndarray] = {}
+        self.shape = (S, R, n)
+        self.stored = 0
+        self.frozen: dict[int, int] = {}
+
+    def due(self, k: int) -> bool:
+        return self.on and k % self.every == 0
+
+    def _rows(self, x):
+        return x if self.all else x[self.idx]
+
+    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag) -> None:
+        i = k // self.every
+        a = self.arrays
+        for name, x in (("q", q), ("v", v), ("q_meas", qm), ("v_meas", vm), ("q_ref", ref[0]),
+                        ("v_ref", ref[1]), ("tau_cmd", tau), ("tau_sat", u_sat), ("tau_applied", u_applied),
+                        ("disturbance", dist)):
+            a[name][i] = self._rows(x)
+        if self.base is not None:
+            self.base[i] = self._rows(Q[:, :7])
+        if flags is not None:
+            self.flags[i] = flags
+        for name, x in diag.items():
+            d = self.diag.get(name)
+            if d is None:
+                d = self.diag[name] = np.zeros(self.shape)
+            d[i] = self._rows(x)
+        self.stored = i + 1
+
+    def freeze(self, b: int) -> None:
+        """Scenario b retired: its history ends with the samples stored so far."""
+        self.frozen.setdefault(b, self.stored)
+
+    def result(self, b: int, bank: FaultBank, meta: dict, Tc: float, joint_names) -> SimulationResult:
+        r = self.pos.get(b)
+        count = self.frozen.get(b, self.stored) if r is not None else 0
+        n = self.shape[2]
+        sl = slice(0, count)
+        fidx = [i for i, (bb, _) in enumerate(bank.flat) if bb == b]
+        est_keys = set(meta["controller"].get("estimate_keys", ())) or {"k_hat", "d_hat"}
+
+        def take(x):
+            return x[sl, r].copy() if r is not None else np.zeros((0,) + x.shape[2:])
+
+        est = {k: take(v) for k, v in self.diag.items() if k in est_keys}
+        sliding = {k: take(v) for k, v in self.diag.items() if k not in est_keys}
+        arrays = {k: take(v) if v.shape[0] else np.zeros((0, n)) for k, v in self.arrays.items()}
+        extra = {"q_meas": arrays.pop("q_meas"), "v_meas": arrays.pop("v_meas"), "tau_sat": arrays.pop("tau_sat")}
+        if self.base is not None:
+            extra["base_pose"] = take(self.base)
+        t = (np.arange(count) * self.every) * Tc          # k · Tc with k = i · record_every
+        return SimulationResult(
+            t=t, fault_active=self.flags[sl][:, fidx].copy() if r is not None else np.zeros((0, len(fidx)), bool),
+            fault_joints=np.array([bank.flat[i][1].joint for i in fidx], dtype=int),
+            fault_labels=[bank.flat[i][1].label(joint_names) for i in fidx], estimates=est, sliding=sliding,
+            meta=meta, signals=extra, **arrays)
