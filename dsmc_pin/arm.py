@@ -34,18 +34,25 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from .errors import DimensionError, ModelError, ModelFileError, ParameterError, UnknownNameError
+from .errors import (
+    DimensionError,
+    ModelError,
+    ModelFileError,
+    ParameterError,
+    UnknownNameError,
+)
 from .friction import JointFriction
 from .urdf import paper_urdf_path, validate_urdf
 
-__all__ = ["Arm", "ArmSource", "BASE_KINDS", "PAPER_GRAVITY", "default_threads", "example_robot_names"]
+__all__ = ["BASE_KINDS", "PAPER_GRAVITY", "Arm", "ArmSource", "default_threads", "example_robot_names"]
 
 #: The paper's gravitational acceleration (Section 4), m/s², along -z of the world.
 PAPER_GRAVITY = np.array([0.0, 0.0, -9.8])
@@ -83,17 +90,17 @@ class ArmSource:
     name: str = ""
     package_dirs: tuple[str, ...] = ()
     locked_joints: tuple[tuple[str, float | None], ...] = ()
-    gravity: tuple[float, float, float] | None = None
+    gravity: tuple[float, ...] | None = None
     mass_scale: tuple[float, ...] | None = None
     friction: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
     ee_frame: str | None = None
     base: str = "fixed"
     base_mass: float | None = None
-    base_inertia: tuple[tuple[float, float, float], ...] | tuple[float, float, float] | None = None
-    base_com: tuple[float, float, float] | None = None
+    base_inertia: tuple[tuple[float, ...], ...] | tuple[float, ...] | None = None
+    base_com: tuple[float, ...] | None = None
 
     def to_dict(self) -> dict:
-        d = {
+        d: dict[str, Any] = {
             "kind": self.kind,
             "name": self.name,
             "package_dirs": list(self.package_dirs),
@@ -112,7 +119,7 @@ class ArmSource:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "ArmSource":
+    def from_dict(cls, d: Mapping) -> ArmSource:
         fr = d.get("friction")
         bi = d.get("base_inertia")
         return cls(
@@ -133,7 +140,7 @@ class ArmSource:
             base_com=None if d.get("base_com") is None else tuple(float(x) for x in d["base_com"]),
         )
 
-    def with_changes(self, **changes) -> "ArmSource":
+    def with_changes(self, **changes) -> ArmSource:
         """A copy with some fields replaced (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
@@ -229,7 +236,7 @@ class Arm:
     @classmethod
     def paper(cls, *, gravity: Sequence[float] | None = None,
               friction: JointFriction | None = None, base: str = "fixed",
-              base_mass: float | None = None, base_inertia=None, base_com=None) -> "Arm":
+              base_mass: float | None = None, base_inertia=None, base_com=None) -> Arm:
         """The paper's two-link arm (``urdf/two_link.urdf``).
 
         Fixed base: g = 9.8 m/s² by default (the paper's Section 4).  With
@@ -238,9 +245,8 @@ class Arm:
         zero by default.  :func:`dsmc_pin.floating.space_paper` builds the 50 kg, 1 m
         cube base of the ``space-paper`` arm.
         """
-        if gravity is None and _check_base(base) == "fixed":
-            gravity = PAPER_GRAVITY
-        return cls._from_urdf_file(paper_urdf_path(), (), None, gravity, friction, kind="paper",
+        g = PAPER_GRAVITY if gravity is None and _check_base(base) == "fixed" else gravity
+        return cls._from_urdf_file(paper_urdf_path(), (), None, g, friction, kind="paper",
                                    base=base, base_mass=base_mass, base_inertia=base_inertia,
                                    base_com=base_com)
 
@@ -250,7 +256,7 @@ class Arm:
                   gravity: Sequence[float] | None = None,
                   friction: JointFriction | None = None, ee_frame: str | None = None,
                   base: str = "fixed", base_mass: float | None = None, base_inertia=None,
-                  base_com=None) -> "Arm":
+                  base_com=None) -> Arm:
         """Load an arm from a URDF file.
 
         Parameters
@@ -282,7 +288,7 @@ class Arm:
                                 friction: JointFriction | None = None,
                                 ee_frame: str | None = None, base: str = "fixed",
                                 base_mass: float | None = None, base_inertia=None,
-                                base_com=None) -> "Arm":
+                                base_com=None) -> Arm:
         """Load an example-robot-data robot by name (``"ur5"``, ``"panda"``, ...).
 
         Joints listed in ``locked_joints`` without a value (or with None) are locked at
@@ -309,7 +315,7 @@ class Arm:
                                    base_inertia=base_inertia, base_com=base_com)
 
     @classmethod
-    def from_source(cls, source: ArmSource | Mapping) -> "Arm":
+    def from_source(cls, source: ArmSource | Mapping) -> Arm:
         """Rebuild an arm from :attr:`source` (or its ``to_dict()``)."""
         if not isinstance(source, ArmSource):
             source = ArmSource.from_dict(source)
@@ -317,8 +323,8 @@ class Arm:
         if source.friction is not None:
             friction = JointFriction(np.array(source.friction[0]), np.array(source.friction[1]), source.friction[2])
         locked = dict(source.locked_joints) or None
-        base = dict(base=source.base, base_mass=source.base_mass, base_inertia=source.base_inertia,
-                    base_com=source.base_com)
+        base: dict[str, Any] = {"base": source.base, "base_mass": source.base_mass,
+                                "base_inertia": source.base_inertia, "base_com": source.base_com}
         arm: Arm
         if source.kind == "paper":
             if locked:
@@ -342,7 +348,7 @@ class Arm:
     def _from_urdf_file(cls, path: Path, package_dirs, locked_joints, gravity, friction, *,
                         kind: str, name: str | None = None, ee_frame: str | None = None,
                         reference: Mapping[str, float] | None = None, base: str = "fixed",
-                        base_mass=None, base_inertia=None, base_com=None) -> "Arm":
+                        base_mass=None, base_inertia=None, base_com=None) -> Arm:
         base = _check_base(base)
         floating = base == "free-floating"
         if not floating:
@@ -360,14 +366,14 @@ class Arm:
                 model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
             else:
                 model = pin.buildModelFromUrdf(str(path))
-        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with C++ text
+        except Exception as exc:  # noqa: BLE001 - Pinocchio raises ValueError/RuntimeError with C++ text
             raise ModelError(f"Pinocchio could not build a model from {str(path)!r}: {exc}") from None
         visual = collision = None
         geometry_error = None
         try:
             visual = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, package_dirs=pkg)
             collision = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.COLLISION, package_dirs=pkg)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - see below
             # Geometry is only for viewers; a URDF whose meshes cannot be found still
             # has valid dynamics.  Viewers report `geometry_error` themselves.
             visual = collision = None
@@ -402,7 +408,7 @@ class Arm:
             name=name if name is not None else ("" if kind == "paper" else str(path)),
             package_dirs=tuple(pkg) if kind == "urdf" else (),
             locked_joints=tuple(locked),
-            gravity=None if gravity is None else tuple(float(x) for x in g),
+            gravity=None if gravity is None or g is None else tuple(float(x) for x in g),
             friction=None if fr is None else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity),
             ee_frame=ee_frame,
             base=base,
@@ -424,7 +430,7 @@ class Arm:
     def __reduce__(self):
         return (Arm.from_source, (self.source,))
 
-    def with_scaled_masses(self, scale: float | Sequence[float]) -> "Arm":
+    def with_scaled_masses(self, scale: float | Sequence[float]) -> Arm:
         """A copy whose moving bodies have mass and rotational inertia times ``scale``.
 
         ``scale`` is one factor or one per joint (body j is the one joint j moves).
@@ -450,7 +456,7 @@ class Arm:
         arm.geometry_error = self.geometry_error
         return arm
 
-    def with_friction(self, friction: JointFriction) -> "Arm":
+    def with_friction(self, friction: JointFriction) -> Arm:
         """A copy with another friction model."""
         src = ArmSource(**{**self.source.__dict__, "friction": (
             tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity)})

@@ -55,7 +55,7 @@ from .arm import _PARALLEL_MIN_BATCH, Arm, ArmSource, _check_scalar_joints
 from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
 from .friction import JointFriction
 
-__all__ = ["FloatingBaseArm", "QUATERNION_TOL", "SPACE_PAPER_BASE_MASS", "set_base_inertia", "space_paper"]
+__all__ = ["QUATERNION_TOL", "SPACE_PAPER_BASE_MASS", "FloatingBaseArm", "set_base_inertia", "space_paper"]
 
 #: A quaternion whose norm differs from 1 by more than this is refused (a typed
 #: ``0.7071`` is 5e-6 off: write more digits); closer ones are normalised exactly.
@@ -66,7 +66,7 @@ SPACE_PAPER_BASE_MASS = 50.0
 
 
 def space_paper(base_mass: float = SPACE_PAPER_BASE_MASS, side: float = 1.0, *,
-                friction: JointFriction | None = None, gravity=None) -> "FloatingBaseArm":
+                friction: JointFriction | None = None, gravity=None) -> FloatingBaseArm:
     """The paper's two-link arm on a free-floating uniform cube (the ``space-paper`` arm).
 
     ``base_mass`` in kg (50 by default), ``side`` in m (1 by default); a uniform cube has
@@ -279,7 +279,7 @@ class FloatingBaseArm(Arm):
                 f"base_mass={self.base_mass:g} kg, gravity={self.gravity.tolist()})")
 
     # ------------------------------------------------------------------ copies
-    def with_scaled_masses(self, scale) -> "FloatingBaseArm":
+    def with_scaled_masses(self, scale) -> FloatingBaseArm:
         """A copy whose arm bodies (not the base) have mass and rotational inertia times ``scale``."""
         s = np.asarray(scale, dtype=float)
         if s.ndim == 0 or s.shape == (1,):
@@ -296,13 +296,13 @@ class FloatingBaseArm(Arm):
         src = self.source.with_changes(mass_scale=tuple((prev * s).tolist()))
         return self._copy(model, src, self.friction)
 
-    def with_friction(self, friction: JointFriction) -> "FloatingBaseArm":
+    def with_friction(self, friction: JointFriction) -> FloatingBaseArm:
         """A copy with another friction model."""
         src = self.source.with_changes(friction=(
             tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity))
         return self._copy(pin.Model(self.model), src, friction)
 
-    def _copy(self, model, src: ArmSource, friction: JointFriction) -> "FloatingBaseArm":
+    def _copy(self, model, src: ArmSource, friction: JointFriction) -> FloatingBaseArm:
         arm = FloatingBaseArm(model, self.visual_model, self.collision_model, source=src,
                               urdf_path=self.urdf_path, package_dirs=self.package_dirs,
                               friction=friction, ee_frame=self.ee_frame)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -81,7 +81,7 @@ def validate_urdf(path: str | os.PathLike) -> Path:
         raise ModelError(f"URDF file {str(p)!r} has root element <{root.tag}>, expected <robot>")
     try:
         urdf = _load_yourdfpy(p)
-    except Exception as exc:  # yourdfpy raises assorted types for schema problems
+    except Exception as exc:  # noqa: BLE001 - yourdfpy raises assorted types for schema problems
         raise ModelError(f"URDF file {str(p)!r} could not be read: {exc}") from None
     for link in urdf.robot.links:
         inertial = link.inertial

@@ -20,7 +20,6 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from test_fdiff import fd_jacobian
 
 import dsmc_pin
@@ -191,7 +190,7 @@ def test_mdot_minus_2c_is_skew_symmetric(which, paper_arm, ur5_arm):
         q = rng.uniform(-np.pi, np.pi, a.n)
         v = rng.uniform(-3.0, 3.0, a.n)
         # Ṁ = d/dt M(q(t)) = derivative of M along the direction q̇.
-        Mdot = fd_jacobian(lambda t: a.mass_matrix(q + t[0] * v).ravel(), np.zeros(1), h=2e-4)[:, 0]
+        Mdot = fd_jacobian(lambda t, q=q, v=v: a.mass_matrix(q + t[0] * v).ravel(), np.zeros(1), h=2e-4)[:, 0]
         N = Mdot.reshape(a.n, a.n) - 2 * a.coriolis_matrix(q, v)
         np.testing.assert_allclose(N + N.T, np.zeros((a.n, a.n)), rtol=0, atol=TOL)
         assert np.abs(N).max() > 1e-3  # N itself is not trivially zero
@@ -213,9 +212,9 @@ def test_inverse_mass_matrix(paper_arm):
 def test_forward_dynamics_derivatives_match_finite_differences(arm):
     for q, v, _, tau in states(9, count=15):
         dq, dv, dtau = arm.forward_dynamics_derivatives(q, v, tau)
-        Jq = fd_jacobian(lambda x: arm.forward_dynamics(x, v, tau), q)
-        Jv = fd_jacobian(lambda x: arm.forward_dynamics(q, x, tau), v)
-        Jt = fd_jacobian(lambda x: arm.forward_dynamics(q, v, x), tau)
+        Jq = fd_jacobian(lambda x, v=v, tau=tau: arm.forward_dynamics(x, v, tau), q)
+        Jv = fd_jacobian(lambda x, q=q, tau=tau: arm.forward_dynamics(q, x, tau), v)
+        Jt = fd_jacobian(lambda x, q=q, v=v: arm.forward_dynamics(q, v, x), tau)
         np.testing.assert_allclose(dq, Jq, rtol=0, atol=TOL)
         np.testing.assert_allclose(dv, Jv, rtol=0, atol=TOL)
         np.testing.assert_allclose(dtau, Jt, rtol=0, atol=TOL)
@@ -348,3 +347,53 @@ def test_pickle_rebuilds_an_identical_arm(paper_arm, variant):
     if variant == "scaled":
         assert b.source.mass_scale == (2.6, 1.4)
         np.testing.assert_allclose(b.mass_matrix([0.0, 0.0])[1, 1], 0.76 * 1.4, rtol=0, atol=TOL)
+
+
+# ---------------------------------------------------------------- housekeeping (issues 11, 12)
+def test_gravity_torque_of_a_batch(paper_arm):
+    """(B, n) in, (B, n) out, each row the paper's closed form G(q)."""
+    rng = np.random.default_rng(21)
+    Q = rng.uniform(-np.pi, np.pi, (6, 2))
+    G = paper_arm.gravity_torque(Q)
+    assert G.shape == (6, 2)
+    for q, g in zip(Q, G):
+        np.testing.assert_allclose(g, G_paper(q), rtol=0, atol=TOL)
+
+
+def test_default_threads_one_rule(monkeypatch):
+    """DSMC_PIN_THREADS wins; otherwise the caller's default; otherwise all cores."""
+    import os
+
+    from dsmc_pin.arm import default_threads
+
+    monkeypatch.delenv("DSMC_PIN_THREADS", raising=False)
+    assert default_threads() == max(1, os.cpu_count() or 1) == Arm.default_threads()
+    assert default_threads(default=1) == 1
+    monkeypatch.setenv("DSMC_PIN_THREADS", " 3 ")
+    assert default_threads() == 3 and default_threads(default=1) == 3
+
+
+def test_bundled_urdf_is_read_with_importlib_resources():
+    from importlib.resources import files
+
+    from dsmc_pin.urdf import paper_urdf_path
+
+    assert paper_urdf_path() == dsmc_pin.PAPER_URDF
+    assert str(files("dsmc_pin.urdf_data") / "two_link.urdf") == str(dsmc_pin.PAPER_URDF)
+
+
+def test_locked_joint_without_a_value_is_locked_at_neutral():
+    """A list (or a None value, as scenario files produce) locks at the neutral angle 0:
+    the remaining 1-joint arm has M = M_paper([q1, 0])[0, 0] and G = G_paper([q1, 0])[0]."""
+    import json
+
+    src = ArmSource(kind="urdf", name=str(dsmc_pin.PAPER_URDF), locked_joints=(("joint2", None),),
+                    gravity=tuple(PAPER_GRAVITY))
+    arm = Arm.from_source(json.loads(json.dumps(src.to_dict())))
+    assert arm.n == 1 and arm.joint_names == ["joint1"]
+    assert arm.source.locked_joints == (("joint2", 0.0),)
+    for q1 in (-0.7, 0.0, 1.3):
+        np.testing.assert_allclose(arm.mass_matrix([q1]), [[M_paper([q1, 0.0])[0, 0]]], rtol=0, atol=TOL)
+        np.testing.assert_allclose(arm.gravity_torque([q1]), [G_paper([q1, 0.0])[0]], rtol=0, atol=TOL)
+    same = Arm.from_urdf(dsmc_pin.PAPER_URDF, locked_joints=["joint2"], gravity=PAPER_GRAVITY)
+    assert same.source == arm.source

@@ -320,3 +320,36 @@ def test_error_hierarchy():
         assert issubclass(cls, DsmcError) and issubclass(cls, base), (cls, base)
     # UnknownNameError prints its message, not KeyError's quoted repr.
     assert str(UnknownNameError("unknown joint 'x'; valid joints: ['a']")) == "unknown joint 'x'; valid joints: ['a']"
+
+
+# ---------------------------------------------------------------- threads, locked values, base
+@pytest.mark.parametrize("value", ["0", "-2", "abc", "1.5"])
+def test_bad_thread_count(monkeypatch, value):
+    from dsmc_pin.arm import default_threads
+
+    monkeypatch.setenv("DSMC_PIN_THREADS", value)
+    with pytest.raises(ParameterError) as ei:
+        default_threads()
+    msg = raised(ei, ValueError)
+    assert "DSMC_PIN_THREADS" in msg and repr(value) in msg and ">= 1" in msg
+
+
+def test_locked_joint_value_must_be_a_number():
+    with pytest.raises(ModelError) as ei:
+        Arm.from_urdf(dsmc_pin.PAPER_URDF, locked_joints={"joint2": "straight"})
+    msg = raised(ei, ValueError)
+    assert "'joint2'" in msg and "'straight'" in msg and "None" in msg
+
+
+def test_paper_arm_refuses_locked_joints():
+    with pytest.raises(ParameterError) as ei:
+        Arm.from_source({"kind": "paper", "locked_joints": {"joint2": 0.0}})
+    msg = raised(ei, ValueError)
+    assert "locked_joints" in msg and "'urdf'" in msg
+
+
+def test_unknown_base_kind():
+    with pytest.raises(UnknownNameError) as ei:
+        Arm.from_urdf(dsmc_pin.PAPER_URDF, base="orbit")
+    msg = raised(ei, KeyError)
+    assert "'orbit'" in msg and "['fixed', 'free-floating']" in msg

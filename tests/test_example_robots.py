@@ -10,7 +10,6 @@ import pickle
 
 import numpy as np
 import pytest
-
 from test_fdiff import fd_jacobian
 
 from dsmc_pin import Arm, JointFriction, example_robot_names
@@ -114,10 +113,10 @@ def test_derivatives_match_finite_differences(robot, with_friction):
         # scaled by the size of the accelerations, never below TOL.
         tol = TOL * max(1.0, np.abs(acc).max())
         # A smaller step in q: the Panda's light wrist makes q̈(q) vary on short scales.
-        Jq = fd_jacobian(lambda x: arm.forward_dynamics(x, v, tau), q, h=3e-4)
+        Jq = fd_jacobian(lambda x, v=v, tau=tau: arm.forward_dynamics(x, v, tau), q, h=3e-4)
         np.testing.assert_allclose(dq, Jq, rtol=0, atol=tol)
-        np.testing.assert_allclose(dv, fd_jacobian(lambda x: arm.forward_dynamics(q, x, tau), v), rtol=0, atol=tol)
-        np.testing.assert_allclose(dtau, fd_jacobian(lambda x: arm.forward_dynamics(q, v, x), tau), rtol=0, atol=tol)
+        np.testing.assert_allclose(dv, fd_jacobian(lambda x, q=q, tau=tau: arm.forward_dynamics(q, x, tau), v), rtol=0, atol=tol)
+        np.testing.assert_allclose(dtau, fd_jacobian(lambda x, q=q, v=v: arm.forward_dynamics(q, v, x), tau), rtol=0, atol=tol)
 
 
 def test_pickled_panda_keeps_locked_joints(panda_arm):
@@ -127,3 +126,37 @@ def test_pickled_panda_keeps_locked_joints(panda_arm):
     for q, v, _, _ in random_states(panda_arm, 5, 10):
         np.testing.assert_allclose(other.mass_matrix(q), panda_arm.mass_matrix(q), rtol=0, atol=1e-12)
         np.testing.assert_allclose(other.bias(q, v), panda_arm.bias(q, v), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("locked, value", [(["wrist_3_joint"], 0.0), ({"elbow_joint": 0.4}, 0.4),
+                                           ({"elbow_joint": None}, 0.0)],
+                         ids=["list", "mapping", "mapping-none"])
+def test_locked_joints_through_a_scenario_arm_table(ur5_arm, locked, value):
+    """Issue 11 item 10: ``locked_joints = ["wrist_3_joint"]`` (the list form: lock at the
+    robot's reference posture, UR5's q0 = 0) used to fail with "float() argument must be ...
+    not 'NoneType'".  Reference: the full UR5's M with the locked row and column removed."""
+    from dsmc_pin.scenarios import build_arm
+
+    arm = build_arm({"kind": "example-robot-data", "name": "ur5", "locked_joints": locked})
+    name = next(iter(locked))
+    k = ur5_arm.joint_names.index(name)
+    assert arm.n == 5 and name not in arm.joint_names
+    assert arm.source.locked_joints == ((name, value),)
+    keep = [i for i in range(6) if i != k]
+    for q, _, _, _ in random_states(arm, 7, 5):
+        q_full = np.insert(q, k, value)
+        np.testing.assert_allclose(arm.mass_matrix(q), ur5_arm.mass_matrix(q_full)[np.ix_(keep, keep)],
+                                   rtol=0, atol=TOL)
+    # it travels: the source (with the resolved value) rebuilds the same arm
+    other = pickle.loads(pickle.dumps(arm))
+    assert other.source == arm.source and other.joint_names == arm.joint_names
+
+
+def test_floating_base_ur5_reduces_to_the_fixed_one_under_a_heavy_base(ur5_arm):
+    """The same robot by name on a free-floating base: H* → M as the base mass grows."""
+    heavy = Arm.from_example_robot_data("ur5", base="free-floating", base_mass=1e12, base_inertia=[1e12] * 3)
+    fixed0 = Arm.from_example_robot_data("ur5", gravity=[0.0, 0.0, 0.0])
+    assert heavy.joint_names == ur5_arm.joint_names and heavy.name == "space-ur5"
+    for q, v, _, _ in random_states(ur5_arm, 8, 5):
+        np.testing.assert_allclose(heavy.mass_matrix(q), fixed0.mass_matrix(q), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(heavy.bias(q, v), fixed0.bias(q, v), rtol=0, atol=1e-9)

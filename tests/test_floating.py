@@ -30,7 +30,14 @@ import pinocchio as pin
 import pytest
 
 import dsmc_pin
-from dsmc_pin import Arm, ArmSource, DsmcError, JointFriction, ModelError, ParameterError
+from dsmc_pin import (
+    Arm,
+    ArmSource,
+    DsmcError,
+    JointFriction,
+    ModelError,
+    ParameterError,
+)
 from dsmc_pin.errors import DimensionError, UnknownNameError
 from dsmc_pin.floating import FloatingBaseArm, space_paper
 
@@ -326,7 +333,7 @@ def test_momentum_and_com_conserved_at_fourth_order(which, amplitude, space_arm,
         Q, V = arm.full_state(q0, v0, np.r_[1.0, 2.0, 3.0, 0.0, 0.0, np.sin(0.3), np.cos(0.3)])
         c0 = arm.com(Q)
         worst_p = worst_c = 0.0
-        for k in range(int(round(1.0 / dt))):
+        for k in range(round(1.0 / dt)):
             Q, V = rk4_chart(arm, Q, V, torques(k * dt, arm.n, amplitude), dt)
             worst_p = max(worst_p, np.abs(arm.momentum(Q, V)).max())
             worst_c = max(worst_c, np.abs(arm.com(Q) - c0).max())
@@ -518,3 +525,18 @@ def test_what_a_floating_arm_does_not_offer(space_arm):
         with pytest.raises(ModelError) as ei:
             call()
         assert "floating-base" in _err(ei, ValueError)
+
+
+@pytest.mark.parametrize("method, nargs", [("mass_matrix", 1), ("inverse_mass_matrix", 1), ("gravity_torque", 1),
+                                           ("g", 1), ("end_effector_position", 1), ("bias", 2), ("f", 2),
+                                           ("inverse_dynamics", 3), ("forward_dynamics", 3)])
+def test_joint_space_arguments_are_checked(space_arm, method, nargs):
+    names = {1: ("q",), 2: ("q", "v"), 3: ("q", "v", "a" if method == "inverse_dynamics" else "tau")}[nargs]
+    for i, name in enumerate(names):
+        for bad, words in (([0.1, 0.2, 0.3], "shape (2,)"), ([0.1, np.nan], "finite")):
+            args = [np.array([0.1, -0.2]) for _ in names]
+            args[i] = bad
+            with pytest.raises(DimensionError) as ei:
+                getattr(space_arm, method)(*args)
+            msg = _err(ei, ValueError)
+            assert msg.startswith(f"{name} must") and words in msg, msg
