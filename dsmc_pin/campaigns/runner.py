@@ -558,11 +558,10 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
     print(f"campaign {campaign.name!r}: {campaign.describe()}", file=stdout, flush=True)
     planned = campaign.scenarios()
     print(f"validated {len(planned)} scenarios in {time.perf_counter() - t0:.2f} s", file=stdout, flush=True)
-    for w in campaign.startup_warnings():
-        print(f"dsmc-pin: warning: {w}", file=stderr, flush=True)
-
     store = ResultStore(out_dir)
     store.lock()
+    for w in campaign.startup_warnings():
+        print(f"dsmc-pin: warning: {w}", file=stderr, flush=True)
     try:
         return _run_locked(campaign, planned, store, workers, scheduler, client, restart, progress, summary,
                            source_text, stdout, stderr)

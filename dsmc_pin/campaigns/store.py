@@ -86,6 +86,7 @@ class ResultStore:
                "plots", "worst", "trajectories")
 
     def __init__(self, out_dir: str | os.PathLike):
+        self._given = out_dir          # checked as given: Path("") would be the current folder
         self.dir = Path(out_dir)
         self.log_path = self.dir / "results.jsonl"
         self.meta_path = self.dir / "campaign.json"
@@ -103,7 +104,7 @@ class ResultStore:
         The lock goes with the process (a killed run leaves no stale lock).  On
         systems without ``fcntl`` (Windows) the folder is not locked.
         """
-        check_output_dir(self.dir, "--out")
+        check_output_dir(self._given, "--out")
         try:
             import fcntl
         except ImportError:   # pragma: no cover - Windows
