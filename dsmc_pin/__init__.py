@@ -1,4 +1,13 @@
-"""dsmc-pin: fault-tolerant adaptive dynamic sliding-mode control of robot arms on Pinocchio."""
+"""dsmc-pin: fault-tolerant adaptive dynamic sliding-mode control of robot arms on Pinocchio.
+
+The package face: the arm, the error hierarchy, the bundled paper URDF and the
+version.  Controllers, faults, references, disturbances, the simulator, results,
+scenarios, plots, replays and campaigns live in their own modules
+(``dsmc_pin.controllers``, ``dsmc_pin.simulation``, ...).
+"""
+
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
 
 from .arm import Arm, ArmSource, example_robot_names
 from .errors import (
@@ -6,6 +15,7 @@ from .errors import (
     DsmcError,
     ModelError,
     ModelFileError,
+    OutputError,
     ParameterError,
     ResultFileError,
     ScenarioError,
@@ -16,4 +26,27 @@ from .errors import (
 from .friction import JointFriction
 from .urdf import PAPER_URDF
 
-__version__ = "0.1.0"
+try:
+    __version__ = _version("dsmc-pin")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+__all__ = [
+    "Arm",
+    "ArmSource",
+    "example_robot_names",
+    "JointFriction",
+    "PAPER_URDF",
+    "DsmcError",
+    "ModelError",
+    "ModelFileError",
+    "DimensionError",
+    "ParameterError",
+    "UnknownNameError",
+    "ScenarioError",
+    "ResultFileError",
+    "OutputError",
+    "ViewerError",
+    "SimulationDiverged",
+    "__version__",
+]

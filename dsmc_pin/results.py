@@ -9,16 +9,19 @@ controller and gains, scenario, time steps, outcome, metrics).
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write, atomic_write_text
 from .errors import ResultFileError
 
-__all__ = ["SimulationResult", "load_result"]
+__all__ = ["SimulationResult", "load_result", "json_safe", "metrics_json", "write_metrics_json"]
 
 _ARRAYS = ("t", "q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")
 FORMAT_VERSION = 1
@@ -53,6 +56,10 @@ class SimulationResult:
     estimates: dict[str, np.ndarray] = field(default_factory=dict)
     sliding: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    #: Further per-sample signals: ``q_meas``, ``v_meas`` (what the sensors output),
+    #: ``tau_sat`` (the command after saturation and rate limit), ``base_pose`` (T, 7)
+    #: for a free-floating base.  Saved as ``sig_<name>``.
+    signals: dict[str, np.ndarray] = field(default_factory=dict)
 
     # ---------------------------------------------------------------- accessors
     @property
@@ -89,11 +96,14 @@ class SimulationResult:
 
     # ---------------------------------------------------------------- files
     def save(self, path: str | os.PathLike) -> Path:
-        """Write a compressed ``.npz`` atomically (temp file, then rename)."""
+        """Write a compressed ``.npz`` atomically (:func:`dsmc_pin.atomic.atomic_write`: a
+        uniquely named temporary file, fsync, rename), so concurrent writers never mix.
+
+        Raises :class:`~dsmc_pin.errors.OutputError` if the file cannot be written.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {k: getattr(self, k) for k in _ARRAYS}
         arrays["fault_active"] = self.fault_active.astype(bool)
         arrays["fault_joints"] = np.asarray(self.fault_joints, dtype=np.int64)
@@ -102,29 +112,90 @@ class SimulationResult:
             arrays[f"est_{k}"] = a
         for k, a in self.sliding.items():
             arrays[f"sl_{k}"] = a
+        for k, a in self.signals.items():
+            arrays[f"sig_{k}"] = a
         meta = dict(self.meta, format_version=FORMAT_VERSION)
-        arrays["meta"] = np.array(json.dumps(meta, default=_json_default))
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        return path
+        arrays["meta"] = np.array(json.dumps(json_safe(meta), allow_nan=False))
+        return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+
+    def to_pandas(self):
+        """The time histories as a :class:`pandas.DataFrame` indexed by ``t`` (s).
+
+        Columns are a two-level index (quantity, joint name): ``q``, ``v``, ``q_ref``,
+        ``v_ref``, ``error`` (rad, rad/s), ``tau_cmd``, ``tau_applied``, ``disturbance``
+        (N·m), each estimate and sliding variable by its name, and ``fault_active``
+        (bool) by fault label.  ``df["q"]["joint2"]`` is joint2's angle; write Parquet
+        with ``df.to_parquet(path)`` (pyarrow).  Needs pandas (``pip install
+        "dsmc-pin[tables]"``).
+        """
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError(f"SimulationResult.to_pandas needs pandas ({exc}); install it with "
+                              "`pip install \"dsmc-pin[tables]\"`") from None
+        names = self.joint_names
+        blocks = {k: getattr(self, k) for k in ("q", "v", "q_ref", "v_ref")}
+        blocks["error"] = self.error
+        blocks.update({k: getattr(self, k) for k in ("tau_cmd", "tau_applied", "disturbance")})
+        blocks.update(self.estimates)
+        blocks.update(self.sliding)
+        cols, data = [], []
+        for k, a in blocks.items():
+            for i, name in enumerate(names):
+                cols.append((k, name))
+                data.append(np.asarray(a)[:, i])
+        frame = pd.DataFrame(dict(zip(range(len(cols)), data)), index=pd.Index(np.asarray(self.t), name="t"))
+        frame.columns = pd.MultiIndex.from_tuples(cols, names=["quantity", "joint"])
+        if len(self.fault_labels):
+            fa = pd.DataFrame(np.asarray(self.fault_active, dtype=bool), index=frame.index,
+                              columns=pd.MultiIndex.from_tuples([("fault_active", lab) for lab in self.fault_labels],
+                                                                names=["quantity", "joint"]))
+            frame = pd.concat([frame, fa], axis=1)
+        return frame
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
         return load_result(path)
 
 
-def _json_default(x):
+def json_safe(x):
+    """``x`` with numpy scalars and arrays as Python values and NaN / ±inf as None.
+
+    JSON has no NaN: ``json.dumps`` would write the invalid token ``NaN``.  A metric
+    or diagnostic that is not a finite number is written as ``null`` instead.
+    """
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
     if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
+        return json_safe(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
     if isinstance(x, Path):
         return str(x)
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+    return x
+
+
+def metrics_json(metrics: dict, joint_names=None) -> str:
+    """``metrics.json`` text: valid JSON (non-finite numbers as null), and every fault
+    with ``joint`` (0-based index) and ``joint_name`` (its URDF joint name)."""
+    m = json_safe(metrics)
+    if joint_names is not None:
+        for f in m.get("faults", []):
+            j = f.get("joint")
+            if isinstance(j, int) and 0 <= j < len(joint_names):
+                f["joint_name"] = str(joint_names[j])
+    return json.dumps(m, indent=2, allow_nan=False) + "\n"
+
+
+def write_metrics_json(path: str | os.PathLike, metrics: dict, joint_names=None) -> Path:
+    """Write :func:`metrics_json` to ``path`` atomically."""
+    return atomic_write_text(path, metrics_json(metrics, joint_names))
 
 
 def load_result(path: str | os.PathLike) -> SimulationResult:
@@ -136,17 +207,33 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
     if not path.is_file():
         raise ResultFileError(f"result file not found: {str(path)!r}")
     try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError as exc:
+        raise ResultFileError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    if not head.startswith(b"PK"):
+        looks = " (it looks like JSON: metrics.json? give the result.npz beside it)" \
+            if head.lstrip()[:1] in (b"{", b"[") else ""
+        raise ResultFileError(f"{path.name} is not a dsmc-pin result file (a .npz written by `dsmc-pin "
+                              f"simulate` or SimulationResult.save){looks}")
+    try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise ResultFileError(f"{path.name} is not a readable result file (truncated or corrupt?): {exc}") from None
+    except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError, RuntimeError) as exc:
+        raise ResultFileError(f"{path.name} is not a readable result file (truncated or corrupt?): "
+                              f"{type(exc).__name__}: {exc}") from None
     missing = [k for k in (*_ARRAYS, "fault_active", "fault_joints", "fault_labels", "meta") if k not in data]
     if missing:
         raise ResultFileError(f"{path.name} lacks the arrays {missing}; is it a dsmc-pin result?")
     try:
         meta = json.loads(str(data["meta"]))
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise ResultFileError(f"{path.name}: metadata is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ResultFileError(f"{path.name}: metadata is not a JSON object")
+    if data["t"].ndim != 1 or data["q"].ndim != 2:
+        raise ResultFileError(f"{path.name}: t has shape {data['t'].shape} and q {data['q'].shape}; "
+                              "expected (T,) and (T, n)")
     T = data["t"].shape[0]
     n = data["q"].shape[1] if data["q"].ndim == 2 else -1
     for k in _ARRAYS[1:]:
@@ -156,6 +243,10 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
         raise ResultFileError(f"{path.name}: fault_active has {data['fault_active'].shape[0]} samples, expected {T}")
     est = {k[4:]: v for k, v in data.items() if k.startswith("est_")}
     sl = {k[3:]: v for k, v in data.items() if k.startswith("sl_")}
+    sig = {k[4:]: v for k, v in data.items() if k.startswith("sig_")}
+    for k, a in sig.items():
+        if a.shape[0] != T:
+            raise ResultFileError(f"{path.name}: signal {k!r} has {a.shape[0]} samples, expected {T}")
     for k, a in list(est.items()) + list(sl.items()):
         if a.shape != (T, n):
             raise ResultFileError(f"{path.name}: array {k!r} has shape {a.shape}, expected {(T, n)}")
@@ -169,4 +260,4 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
         t=data["t"], q=data["q"], v=data["v"], q_ref=data["q_ref"], v_ref=data["v_ref"],
         tau_cmd=data["tau_cmd"], tau_applied=data["tau_applied"], disturbance=data["disturbance"],
         fault_active=data["fault_active"].astype(bool), fault_joints=data["fault_joints"],
-        fault_labels=[str(s) for s in data["fault_labels"]], estimates=est, sliding=sl, meta=meta)
+        fault_labels=[str(s) for s in data["fault_labels"]], estimates=est, sliding=sl, meta=meta, signals=sig)

@@ -2,7 +2,10 @@
 
 A scenario is validated completely when it is created (unknown keys, wrong types,
 impossible values are refused with the key named), so a bad file fails before any
-simulation starts.  The schema (README, "Scenario files"):
+simulation starts.  The schema is the tables below (``_TOP``, ``_ARM``, ...); each key
+carries its type and its meaning, and :func:`schema_markdown` renders them as the
+reference in the README ("Scenario files"), so the documentation cannot drift from
+the checks.  An example:
 
 .. code-block:: toml
 
@@ -12,113 +15,206 @@ simulation starts.  The schema (README, "Scenario files"):
     control_dt = 0.001         # controller period, s (multiple of dt; default dt)
     integrator = "rk4"         # or "euler"
     q0 = [0.5, 0.0]            # rad (default: zeros)
-    v0 = [0.0, 0.0]            # rad/s (default: zeros)
     seed = 0                   # seeds random disturbances and sensor noise
 
-    [arm]                      # the plant
+    [arm]
     kind = "paper"             # "paper" | "urdf" | "example-robot-data"
-    name = "ur5"               # robot name, or URDF path (relative to the file)
-    locked_joints = ["panda_finger_joint1"]   # or a table {name = value}
-    gravity = [0, 0, -9.8]
-    mass_scale = 1.0           # or one factor per joint
-    friction = { viscous = [0.1, 0.1], coulomb = [0.0, 0.0] }
-
-    [controller_arm]           # optional, the controller's model (model mismatch); same keys
-    mass_scale = 1.05          # keys not given are taken from [arm]
 
     [controller]
-    name = "dsmc"              # see dsmc_pin.controllers.CONTROLLERS
-    gains = { lam_e = 8.0 }    # overrides of the controller's defaults
+    name = "dsmc"
+    gains = { lam_e = 8.0 }
 
-    [reference]                # "paper" | "sinusoid" | "constant"
-    type = "sinusoid"
-    amplitude = [1.0, 1.0]     # rad
-    frequency = 3.141592653589793   # rad/s
-    phase = [1.5707963267948966, 0.0]
-    offset = [0.0, 0.0]
-
-    [disturbance]              # "none" | "paper" | "sinusoid" | "constant" | "random"
+    [reference]                # the selector key is `type`
     type = "paper"
-    scale = 1.0                # amplitude multiplier
-    # sinusoid: amplitude, frequency, phase, offset;  constant: torque;  random: std, hold
 
-    [sensor_noise]             # optional
-    q_std = 1e-4               # rad
-    v_std = 1e-3               # rad/s
+    [disturbance]
+    type = "paper"
+    scale = 1.0
 
-    [[faults]]                 # any number; types: loss, stuck, bias, intermittent, drift
+    [[faults]]
     type = "loss"
-    joint = 1                  # index or joint name
+    joint = "joint2"           # URDF joint name, or 0-based index (1 here)
     onset = 25.0
     factor = 0.5
 
-    [bounds]
-    q_max = 1000.0
-    v_max = 10000.0
+Joints: wherever a joint is given (``[[faults]] joint``), it is a URDF joint name or
+a 0-based index into the arm's joints.
 
-    [metrics]
-    steady_from = 2.0
-    threshold = 0.01
+To add a table (say ``[sensors]``): describe its keys in a dict of :class:`Key`, add
+it to ``_TOP`` and to ``_TABLES`` (checked by :func:`check_table`) and, if it has a
+selector, to ``_TYPED``; the README reference follows from :func:`schema_markdown`.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import hashlib
 import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from . import paper
 from .arm import Arm, ArmSource
 from .controllers import CONTROLLERS, make_controller
-from .disturbances import (ConstantDisturbance, NoDisturbance, RandomDisturbance, SensorNoise,
-                           SinusoidDisturbance, paper_disturbance)
+from .disturbances import (
+    ConstantDisturbance,
+    NoDisturbance,
+    RandomDisturbance,
+    SinusoidDisturbance,
+    paper_disturbance,
+)
 from .errors import DsmcError, ScenarioError, UnknownNameError
 from .faults import FAULT_TYPES, fault_from_dict, paper_faults
-from .friction import JointFriction
 from .metrics import MetricsConfig
 from .references import ConstantReference, SinusoidReference, paper_reference
+from .sensors import SensorNoise
 from .simulation import Case, SimOptions, simulate_batch
 
-__all__ = ["Scenario", "BUILTIN_SCENARIOS", "builtin_scenario", "load_scenario", "load_toml", "build_arm"]
+__all__ = ["Scenario", "BUILTIN_SCENARIOS", "builtin_scenario", "load_scenario", "load_toml", "build_arm",
+           "check_table", "schema_markdown", "Key", "MEMORY_FRACTION"]
+
+
+class Key(NamedTuple):
+    """One key of a scenario table: the accepted TOML types and what it means (with units)."""
+
+    types: Any
+    doc: str = ""
+    required: bool = False
+
 
 _NUM = (int, float)
-_TOP = {"name": str, "duration": _NUM, "dt": _NUM, "control_dt": _NUM, "integrator": str, "q0": list,
-        "v0": list, "seed": int, "arm": dict, "controller_arm": dict, "controller": dict, "reference": dict,
-        "disturbance": dict, "sensor_noise": dict, "faults": list, "bounds": dict, "metrics": dict,
-        "record_every": int}
-_ARM = {"kind": str, "name": str, "package_dirs": list, "locked_joints": (list, dict), "gravity": list,
-        "mass_scale": (int, float, list), "friction": dict}
-_FRICTION = {"viscous": (int, float, list), "coulomb": (int, float, list), "coulomb_velocity": _NUM}
-_CONTROLLER = {"name": str, "gains": dict}
-_REFERENCE = {"paper": {}, "sinusoid": {"amplitude": (int, float, list), "frequency": (int, float, list),
-                                         "phase": (int, float, list), "offset": (int, float, list)},
-              "constant": {"q": list}}
-_DISTURBANCE = {"none": {}, "paper": {"scale": _NUM},
-                "sinusoid": {"amplitude": (int, float, list), "frequency": (int, float, list),
-                             "phase": (int, float, list), "offset": (int, float, list), "scale": _NUM},
-                "constant": {"torque": list, "scale": _NUM},
-                "random": {"std": (int, float, list), "hold": _NUM, "seed": int, "scale": _NUM}}
-_NOISE = {"q_std": (int, float, list), "v_std": (int, float, list), "seed": int}
-_BOUNDS = {"q_max": _NUM, "v_max": _NUM}
-_METRICS = {"steady_from": _NUM, "threshold": _NUM}
+_NUMS = (int, float, list)      # a number for every joint, or one number per joint
+_TOP = {
+    "name": Key(str, "name of the run (default: the file name without `.toml`)"),
+    "duration": Key(_NUM, "simulated time, s (default 40); an integer multiple of `control_dt`"),
+    "dt": Key(_NUM, "plant integration step, s (default 0.001)"),
+    "control_dt": Key(_NUM, "controller period, s, an integer multiple of `dt` (default `dt`)"),
+    "integrator": Key(str, "`rk4` (default) or `euler` (semi-implicit)"),
+    "q0": Key(list, "initial joint positions, rad, one per joint (default zeros)"),
+    "v0": Key(list, "initial joint velocities, rad/s, one per joint (default zeros)"),
+    "seed": Key(int, "integer >= 0 seeding random disturbances and sensor noise (default 0)"),
+    "record_every": Key(int, "record one sample every this many control periods (default 1); "
+                             "0 records nothing: only `metrics.json` is written"),
+    "arm": Key(dict, "the plant (table below; default the paper's two-link arm)"),
+    "controller_arm": Key(dict, "the controller's model of the arm (model mismatch): keys of `[arm]`; "
+                                "keys not given are taken from `[arm]`"),
+    "controller": Key(dict, "the control law and its gains"),
+    "reference": Key(dict, "the desired trajectory q_d(t) (default `type = \"paper\"`)"),
+    "disturbance": Key(dict, "the external torque u_d(t) (default `type = \"none\"`)"),
+    "sensor_noise": Key(dict, "Gaussian noise on the measured q and q̇ (default none)"),
+    "faults": Key(list, "actuator faults, `[[faults]]`, any number"),
+    "bounds": Key(dict, "divergence bounds"),
+    "metrics": Key(dict, "metric settings"),
+}
+_ARM = {
+    "kind": Key(str, "`paper` (default) | `urdf` | `example-robot-data`"),
+    "name": Key(str, "robot name (`example-robot-data`, e.g. `ur5`) or URDF path relative to the "
+                     "scenario file (`urdf`)"),
+    "package_dirs": Key(list, "folders (strings) searched for `package://` meshes, relative to the scenario file"),
+    "locked_joints": Key((list, dict), "joints fixed in place: a list of names (locked at the neutral "
+                                       "position) or a table `{name = angle in rad}`"),
+    "gravity": Key(list, "gravity vector, m/s² (default the model's, [0, 0, −9.8] for the paper's arm)"),
+    "mass_scale": Key(_NUMS, "factor on every link's mass and inertia: one number, or one per joint"),
+    "friction": Key(dict, "joint friction `{viscous, coulomb, coulomb_velocity}` (table below)"),
+}
+_FRICTION = {
+    "viscous": Key(_NUMS, "viscous coefficient, N·m·s/rad, one number or one per joint"),
+    "coulomb": Key(_NUMS, "Coulomb torque, N·m, one number or one per joint"),
+    "coulomb_velocity": Key(_NUM, "velocity below which Coulomb friction is smoothed (tanh), rad/s (default 0.01)"),
+}
+_CONTROLLER = {
+    "name": Key(str, "a registered controller (`dsmc-pin list`; default `dsmc`)"),
+    "gains": Key(dict, "overrides of the controller's default gains, `{name = value}`"),
+}
+_SIN = {
+    "amplitude": Key(_NUMS, "amplitude a, one number or one per joint"),
+    "frequency": Key(_NUMS, "angular frequency ω, rad/s"),
+    "phase": Key(_NUMS, "phase φ, rad"),
+    "offset": Key(_NUMS, "offset c"),
+}
+_SCALE = Key(_NUM, "amplitude multiplier >= 0 (default 1; 0 switches the disturbance off)")
+#: Tables with a selector key ``type``: type -> that type's own keys.
+_REFERENCE = {
+    "paper": {},
+    "sinusoid": {k: Key(v.types, v.doc.replace("offset c", "offset c, rad").replace("amplitude a", "amplitude a, rad"))
+                 for k, v in _SIN.items()},
+    "constant": {"q": Key(list, "the constant desired position, rad, one per joint", required=True)},
+}
+_DISTURBANCE = {
+    "none": {},
+    "paper": {"scale": _SCALE},
+    "sinusoid": {**{k: Key(v.types, v.doc.replace("offset c", "offset c, N·m").replace("amplitude a", "amplitude a, N·m"))
+                    for k, v in _SIN.items()}, "scale": _SCALE},
+    "constant": {"torque": Key(list, "the constant torque, N·m, one per joint", required=True), "scale": _SCALE},
+    "random": {"std": Key(_NUMS, "standard deviation, N·m, one number or one per joint"),
+               "hold": Key(_NUM, "each sample is held this long, s (default 0.001)"),
+               "seed": Key(int, "integer >= 0 (default the top-level `seed`)"), "scale": _SCALE},
+}
+_TYPED = {"reference": (_REFERENCE, "paper"), "disturbance": (_DISTURBANCE, "none")}
+_TYPED_DOC = {
+    "reference": {"paper": "the paper's q_d = [cos πt, sin πt] (two-joint arms only)",
+                  "sinusoid": "q_d,i = c_i + a_i sin(ω_i t + φ_i)", "constant": "q_d = q"},
+    "disturbance": {"none": "no disturbance", "paper": "the paper's u_d = [0.5 cos πt, 0.5 sin πt], N·m",
+                    "sinusoid": "u_d,i = c_i + a_i sin(ω_i t + φ_i)", "constant": "u_d = torque",
+                    "random": "seeded Gaussian torque noise"},
+}
+_NOISE = {
+    "q_std": Key(_NUMS, "standard deviation on q, rad, one number or one per joint"),
+    "v_std": Key(_NUMS, "standard deviation on q̇, rad/s, one number or one per joint"),
+    "seed": Key(int, "integer >= 0 (default the top-level `seed` + 1)"),
+}
+_BOUNDS = {
+    "q_max": Key(_NUM, "the run is stopped as diverged when some |q_i| exceeds this, rad (default 1000)"),
+    "v_max": Key(_NUM, "… or some |q̇_i| exceeds this, rad/s (default 10000)"),
+}
+_METRICS = {
+    "steady_from": Key(_NUM, "start of the steady-state window, s, >= 0 (default 2)"),
+    "threshold": Key(_NUM, "error band for `recovery_time`, rad, > 0 (default 0.01)"),
+}
+#: Plain (untyped) tables of the top level, checked by ``check_table``.
+_TABLES = {"arm": _ARM, "controller_arm": _ARM, "controller": _CONTROLLER, "sensor_noise": _NOISE,
+           "bounds": _BOUNDS, "metrics": _METRICS}
+#: Meaning of the fault fields (dsmc_pin.faults), for the reference.
+_FAULT_DOCS = {
+    "joint": "URDF joint name (e.g. `\"joint2\"`) or 0-based joint index",
+    "onset": "time the fault starts, s",
+    "end": "time the fault ends, s (default: never)",
+    "factor": "effectiveness k in [0, 1] (0 total loss, 1 healthy)",
+    "torque": "the torque the stuck actuator delivers, N·m",
+    "bias": "torque added to the command, N·m",
+    "period": "period of the on/off cycle, s",
+    "duty": "fraction of each period during which the loss acts, in (0, 1]",
+    "rate": "decrease of k per second, 1/s",
+    "floor": "k never drifts below this, in [0, 1]",
+}
+#: The largest share of the machine's available memory that a run's recorded arrays may take.
+MEMORY_FRACTION = 0.5
+#: Diagnostics recorded per joint and sample beyond the 7 state/torque arrays (k̂, û_d, s, σ, z: upper bound).
+_DIAG_ARRAYS = 5
+
+
+def _types(expected):
+    return expected.types if isinstance(expected, Key) else expected
 
 
 def _tname(t) -> str:
-    ts = t if isinstance(t, tuple) else (t,)
+    ts = _types(t)
+    ts = ts if isinstance(ts, tuple) else (ts,)
+    if int in ts and float in ts:       # integers are numbers
+        ts = tuple(x for x in ts if x is not int)
     names = {int: "an integer", float: "a number", str: "a string", list: "an array", dict: "a table",
              bool: "a boolean"}
     return " or ".join(dict.fromkeys(names.get(x, x.__name__) for x in ts))
 
 
 def check_table(where: str, table: Any, schema: Mapping[str, Any], numeric_lists: bool = True) -> None:
-    """Check a TOML table against ``{key: type or tuple of types}``.
+    """Check a TOML table against ``{key: type, tuple of types or Key}``.
 
     Unknown keys, wrong types, booleans where numbers are expected and non-finite
     numbers raise :class:`ScenarioError` naming the dotted key.  With
@@ -131,26 +227,37 @@ def check_table(where: str, table: Any, schema: Mapping[str, Any], numeric_lists
 def _check_table(where: str, table: Any, schema: Mapping[str, Any], numeric_lists: bool = True) -> None:
     if not isinstance(table, dict):
         raise ScenarioError(f"{where} must be a table, got {type(table).__name__}")
+    pre = f"{where}." if where else ""
     for key, value in table.items():
         if key not in schema:
-            name = f"{where}.{key}" if where else key
-            raise ScenarioError(f"unknown key {name!r}; allowed keys here: {sorted(schema)}")
-        expected = schema[key]
+            raise ScenarioError(f"unknown key {pre + key!r}; allowed keys here: {sorted(schema)}")
+        expected = _types(schema[key])
         if isinstance(value, bool) and expected is not bool:
-            raise ScenarioError(f"{where + '.' if where else ''}{key} must be {_tname(expected)}, got a boolean")
+            raise ScenarioError(f"{pre}{key} must be {_tname(expected)}, got a boolean")
         if not isinstance(value, expected):
-            raise ScenarioError(f"{where + '.' if where else ''}{key} must be {_tname(expected)}, "
-                                f"got {type(value).__name__} {value!r}")
+            raise ScenarioError(f"{pre}{key} must be {_tname(expected)}, got {type(value).__name__} {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
-            raise ScenarioError(f"{where + '.' if where else ''}{key} must be finite, got {value!r}")
-        if numeric_lists and isinstance(value, list) and key not in ("faults", "locked_joints", "package_dirs"):
+            raise ScenarioError(f"{pre}{key} must be finite, got {value!r}")
+        if isinstance(value, list) and key in ("package_dirs", "locked_joints"):
+            for x in value:
+                if not isinstance(x, str):
+                    what = "folder names" if key == "package_dirs" else "joint names"
+                    raise ScenarioError(f"{pre}{key} must hold strings ({what}), got {x!r}")
+        elif numeric_lists and isinstance(value, list) and key != "faults":
             for x in value:
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                    raise ScenarioError(f"{where + '.' if where else ''}{key} must hold finite numbers, got {x!r}")
+                    raise ScenarioError(f"{pre}{key} must hold finite numbers, got {x!r}")
+    for key, expected in schema.items():
+        if isinstance(expected, Key) and expected.required and key not in table:
+            raise ScenarioError(f"{pre}{key} is required here ({expected.doc})")
 
 
 def load_toml(path: str | os.PathLike) -> dict:
-    """Parse a TOML file into a dict; errors name the file and line."""
+    """Parse a TOML file into a dict; errors name the file and line.
+
+    Refuses a file that is not UTF-8 (TOML files are), that nests arrays or tables
+    too deeply to parse, or that holds no key at all.
+    """
     try:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
@@ -159,10 +266,25 @@ def load_toml(path: str | os.PathLike) -> dict:
     if not p.is_file():
         raise ScenarioError(f"file not found: {str(p)!r}")
     try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {str(p)!r}: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ScenarioError(f"{p.name} is not UTF-8 text (TOML files are): undecodable byte "
+                            f"0x{raw[exc.start]:02x} on line {line}") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p.name} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{p.name}: arrays or tables are nested too deeply to parse") from None
+    if not data:
+        raise ScenarioError(f"{p.name} holds no keys (an empty file); give at least the keys that differ "
+                            f"from the defaults, or use a built-in scenario ({sorted(BUILTIN_SCENARIOS)})")
+    return data
 
 
 @functools.lru_cache(maxsize=256)
@@ -184,6 +306,8 @@ def _arm_source(spec: Mapping, base_dir: Path | None) -> ArmSource:
         raise ScenarioError(f"arm.name is required for arm.kind = {kind!r} (a robot name or URDF path)")
     if kind == "urdf" and base_dir is not None and not os.path.isabs(name):
         name = str((base_dir / name).resolve())
+    pkg = [str(x) if base_dir is None or os.path.isabs(x) else str((base_dir / x).resolve())
+           for x in spec.get("package_dirs", ())]
     locked = spec.get("locked_joints") or {}
     fr = spec.get("friction")
     friction = None
@@ -192,12 +316,46 @@ def _arm_source(spec: Mapping, base_dir: Path | None) -> ArmSource:
         friction = (tuple(np.atleast_1d(fr.get("viscous", 0.0)).tolist()),
                     tuple(np.atleast_1d(fr.get("coulomb", 0.0)).tolist()), float(fr.get("coulomb_velocity", 1e-2)))
     ms = spec.get("mass_scale")
-    return ArmSource(kind=kind, name=name, package_dirs=tuple(spec.get("package_dirs", ())),
+    return ArmSource(kind=kind, name=name, package_dirs=tuple(pkg),
                      locked_joints=tuple((locked if isinstance(locked, dict) else {k: None for k in locked}).items())
                      if locked else (),
                      gravity=None if spec.get("gravity") is None else tuple(float(x) for x in spec["gravity"]),
                      mass_scale=None if ms is None else tuple(np.atleast_1d(ms).astype(float).tolist()),
                      friction=friction)
+
+
+def _per_joint(where: str, value, n: int) -> np.ndarray:
+    """A TOML number or per-joint array as an (n,) array, or a ScenarioError naming ``where``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ScenarioError(f"{where} has {arr.size} values; this arm has {n} joints: give one number "
+                            f"or {n} (one per joint)")
+    return arr
+
+
+def _format_bytes(b: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"):
+        if b < 1024 or unit == "EiB":
+            return f"{b:.3g} {unit}"
+        b /= 1024
+    return f"{b:.3g} EiB"
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 class Scenario:
@@ -235,32 +393,40 @@ class Scenario:
     def _validate(self) -> None:
         s = self.spec
         _check_table("", s, _TOP)
-        try:
-            self.options()
-        except DsmcError as exc:
-            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
-        arm_spec = s.get("arm", {"kind": "paper"})
-        _check_table("arm", arm_spec, _ARM)
-        if "controller_arm" in s:
-            _check_table("controller_arm", s["controller_arm"], _ARM)
+        for name, schema in _TABLES.items():
+            if name in s:
+                _check_table(name, s[name], schema)
+        for name, (schemas, default) in _TYPED.items():
+            self._check_typed(name, s.get(name, {"type": default}), schemas)
         ctrl = s.get("controller", {})
-        _check_table("controller", ctrl, _CONTROLLER)
         if ctrl.get("name", "dsmc") not in CONTROLLERS:
             raise ScenarioError(f"controller.name {ctrl.get('name')!r} is unknown; valid: {sorted(CONTROLLERS)}")
-        ref = s.get("reference", {"type": "paper"})
-        self._check_typed("reference", ref, _REFERENCE)
-        dist = s.get("disturbance", {"type": "none"})
-        self._check_typed("disturbance", dist, _DISTURBANCE)
-        if "sensor_noise" in s:
-            _check_table("sensor_noise", s["sensor_noise"], _NOISE)
-        for k in ("bounds", "metrics"):
-            if k in s:
-                _check_table(k, s[k], _BOUNDS if k == "bounds" else _METRICS)
+        for where, table in (("", s), ("disturbance", s.get("disturbance", {})), ("sensor_noise", s.get("sensor_noise", {}))):
+            if "seed" in table and table["seed"] < 0:
+                raise ScenarioError(f"{where + '.' if where else ''}seed must be an integer >= 0, got {table['seed']}")
+        m = s.get("metrics", {})
+        if m.get("steady_from", 0.0) < 0:
+            raise ScenarioError(f"metrics.steady_from must be >= 0 s, got {m['steady_from']!r}")
+        if "threshold" in m and not m["threshold"] > 0:
+            raise ScenarioError(f"metrics.threshold must be > 0 rad, got {m['threshold']!r}")
+        scale = s.get("disturbance", {}).get("scale", 1.0)
+        if scale < 0:
+            raise ScenarioError(f"disturbance.scale must be >= 0 (an amplitude multiplier; flip a sign with "
+                                f"the amplitude or phase), got {scale!r}")
         for i, f in enumerate(s.get("faults", [])):
             if not isinstance(f, dict):
                 raise ScenarioError(f"faults[{i}] must be a table, got {type(f).__name__}")
             if f.get("type") not in FAULT_TYPES:
                 raise ScenarioError(f"faults[{i}].type {f.get('type')!r} is unknown; valid: {sorted(FAULT_TYPES)}")
+        try:
+            opts = self.options()
+        except DsmcError as exc:
+            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
+        steps = opts.periods * opts.substeps
+        if steps > 2 ** 53:
+            raise ScenarioError(f"scenario {self.name!r}: duration = {opts.duration:g} s at dt = {opts.dt:g} s is "
+                                f"{steps:.3g} plant steps, more than 2**53 (times k·dt would no longer be exact); "
+                                f"raise dt or shorten the run")
         try:
             self.build()  # builds the arm (cached), controller, faults: every value checked
         except ScenarioError:
@@ -274,10 +440,59 @@ class Scenario:
     def _check_typed(where, table, schemas):
         if not isinstance(table, dict):
             raise ScenarioError(f"{where} must be a table, got {type(table).__name__}")
-        kind = table.get("type")
+        valid = " | ".join(repr(k) for k in schemas)
+        if "type" not in table:
+            if "kind" in table:
+                raise ScenarioError(f"[{where}] has the key 'kind'; the selector key of [{where}] is 'type' "
+                                    f"(type = {valid})")
+            raise ScenarioError(f"[{where}] needs its selector key 'type' (type = {valid})")
+        kind = table["type"]
         if kind not in schemas:
-            raise ScenarioError(f"{where}.type {kind!r} is unknown; valid: {sorted(schemas)}")
-        _check_table(where, {k: v for k, v in table.items() if k != "type"}, schemas[kind])
+            raise ScenarioError(f"{where}.type {kind!r} is unknown; valid: {valid}")
+        rest = {k: v for k, v in table.items() if k != "type"}
+        allowed = schemas[kind]
+        for k in rest:
+            if k not in allowed:
+                hint = " (the selector key is 'type', which is given)" if k == "kind" else ""
+                raise ScenarioError(f"unknown key '{where}.{k}' for {where}.type = {kind!r}{hint}; "
+                                    f"allowed keys: {['type', *sorted(allowed)]}")
+        _check_table(where, rest, allowed)
+
+    # ---------------------------------------------------------------- resources
+    def recorded_bytes(self) -> int:
+        """An upper estimate of the memory the recorded arrays of one run take, bytes.
+
+        The simulator's :meth:`SimOptions.record_bytes` when it has one; else T samples
+        = ⌈periods / record_every⌉ (0 if record_every = 0) of (7 + 5) · n float64
+        (state, references, torques, disturbance, diagnostics) and one bool per fault.
+        """
+        opts = self.options()
+        if not opts.record_every:
+            return 0
+        n = self.plant().n
+        if hasattr(opts, "record_bytes"):      # the simulator's own estimate, when it has one
+            return int(opts.record_bytes(n, 1))
+        T = -(-opts.periods // opts.record_every)
+        return T * (8 * n * (7 + _DIAG_ARRAYS) + len(self.spec.get("faults", [])))
+
+    def check_resources(self, available: int | None = None) -> None:
+        """Refuse a run whose recorded arrays cannot fit in memory, before it starts.
+
+        ``available`` (bytes) defaults to the machine's available memory; the run may
+        use at most :data:`MEMORY_FRACTION` of it.  Raises :class:`ScenarioError`
+        with the estimate and what to change.
+        """
+        need = self.recorded_bytes()
+        avail = available_memory() if available is None else available
+        if avail is None or need <= MEMORY_FRACTION * avail:
+            return
+        opts = self.options()
+        T = -(-opts.periods // opts.record_every)
+        raise ScenarioError(
+            f"scenario {self.name!r}: recording {T:.3g} samples (duration {opts.duration:g} s / control_dt "
+            f"{opts.control_dt:g} s / record_every {opts.record_every}) needs about {_format_bytes(need)}, more "
+            f"than {MEMORY_FRACTION:.0%} of the {_format_bytes(avail)} of memory available; raise record_every "
+            f"(0 records nothing), raise dt or shorten the run")
 
     # ---------------------------------------------------------------- building
     def options(self) -> SimOptions:
@@ -313,7 +528,8 @@ class Scenario:
         noise = None
         if "sensor_noise" in s:
             ns = s["sensor_noise"]
-            noise = SensorNoise(np.broadcast_to(ns.get("q_std", 0.0), (n,)), np.broadcast_to(ns.get("v_std", 0.0), (n,)),
+            noise = SensorNoise(_per_joint("sensor_noise.q_std", ns.get("q_std", 0.0), n),
+                                _per_joint("sensor_noise.v_std", ns.get("v_std", 0.0), n),
                                 int(ns.get("seed", seed + 1)))
         faults = [fault_from_dict(f) for f in s.get("faults", [])]
         opts = self.options()
@@ -332,9 +548,9 @@ class Scenario:
                 raise ScenarioError(f"reference.type 'paper' is for 2 joints; this arm has {n}: use 'sinusoid'")
             return paper_reference()
         if kind == "constant":
-            return ConstantReference(np.asarray(r["q"], dtype=float))
-        return SinusoidReference.make(r.get("amplitude", 0.0), r.get("frequency", 0.0), r.get("phase", 0.0),
-                                      r.get("offset", 0.0), n=n)
+            return ConstantReference(_per_joint("reference.q", r["q"], n))
+        return SinusoidReference.make(*(_per_joint(f"reference.{k}", r.get(k, 0.0), n)
+                                        for k in ("amplitude", "frequency", "phase", "offset")), n=n)
 
     @staticmethod
     def _disturbance(d, n, seed):
@@ -347,24 +563,115 @@ class Scenario:
                 raise ScenarioError(f"disturbance.type 'paper' is for 2 joints; this arm has {n}")
             out = paper_disturbance()
         elif kind == "sinusoid":
-            out = SinusoidDisturbance.make(d.get("amplitude", 0.0), d.get("frequency", 0.0), d.get("phase", 0.0),
-                                           d.get("offset", 0.0), n=n)
+            out = SinusoidDisturbance.make(*(_per_joint(f"disturbance.{k}", d.get(k, 0.0), n)
+                                             for k in ("amplitude", "frequency", "phase", "offset")), n=n)
         elif kind == "constant":
-            out = ConstantDisturbance(np.asarray(d["torque"], dtype=float))
+            out = ConstantDisturbance(_per_joint("disturbance.torque", d["torque"], n))
         else:
-            out = RandomDisturbance(np.broadcast_to(d.get("std", 0.0), (n,)), int(d.get("seed", seed)),
+            out = RandomDisturbance(_per_joint("disturbance.std", d.get("std", 0.0), n), int(d.get("seed", seed)),
                                     float(d.get("hold", 1e-3)))
         return out if scale == 1.0 else out.scaled(scale)
 
+    def run_outcome(self, progress=None):
+        """Simulate this scenario; returns the engine's
+        :class:`~dsmc_pin.simulation.CaseOutcome` (metrics, divergence, result).
+
+        Checks first that the recorded arrays fit in memory (:meth:`check_resources`).
+        ``progress``, if given, is passed to the simulator as ``progress=`` (a callable
+        receiving the simulated time; see :func:`dsmc_pin.simulation.simulate_batch`).
+        """
+        self.check_resources()
+        plant, case, opts = self.build()
+        kw = {} if progress is None else {"progress": progress}
+        out = simulate_batch(plant, [case], opts, **kw)[0]
+        if out.result is None:   # record_every = 0: nothing recorded, the metrics are all there is
+            out.result = _empty_result(plant, case, opts, out)
+        return out
+
     def run(self, raise_on_divergence: bool = False):
-        """Simulate this scenario; returns its :class:`~dsmc_pin.results.SimulationResult`."""
+        """Simulate this scenario; returns its :class:`~dsmc_pin.results.SimulationResult`.
+
+        With ``record_every = 0`` the result holds no samples, only the metrics
+        (``result.metrics``) and the outcome.
+        """
         from .errors import SimulationDiverged
 
-        plant, case, opts = self.build()
-        out = simulate_batch(plant, [case], opts)[0]
+        out = self.run_outcome()
         if out.diverged and raise_on_divergence:
             raise SimulationDiverged(out.diverged_time, out.diverged_reason)
         return out.result
+
+
+def _empty_result(plant, case, opts, out):
+    """A result with no samples (record_every = 0) that still carries the run's metrics and outcome."""
+    from .results import SimulationResult
+
+    n = plant.n
+    z = np.zeros((0, n))
+    meta = {**case.meta, "arm": plant.source.to_dict(), "arm_name": plant.name,
+            "joint_names": list(plant.joint_names), "controller": case.controller.describe(),
+            "faults": [f.to_dict() for f in case.faults], "duration": opts.duration, "dt": opts.dt,
+            "control_dt": opts.control_dt, "integrator": opts.integrator, "record_every": opts.record_every,
+            "diverged": out.diverged, "diverged_time": out.diverged_time, "diverged_reason": out.diverged_reason,
+            "metrics": out.metrics}
+    F = len(case.faults)
+    return SimulationResult(t=np.zeros(0), q=z, v=z.copy(), q_ref=z.copy(), v_ref=z.copy(), tau_cmd=z.copy(),
+                            tau_applied=z.copy(), disturbance=z.copy(), fault_active=np.zeros((0, F), dtype=bool),
+                            fault_joints=np.array([int(f.joint) for f in case.faults], dtype=int),
+                            fault_labels=[f.label() for f in case.faults], meta=meta)
+
+
+# ----------------------------------------------------------------------------- reference
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _key_rows(schema: Mapping[str, Key], prefix: str = "") -> list[str]:
+    return [f"| `{prefix}{k}` | {_tname(v)} | {_cell(v.doc)}{' **(required)**' if v.required else ''} |"
+            for k, v in schema.items()]
+
+
+def _fault_field_rows(cls) -> list[str]:
+    rows = []
+    for f in dataclasses.fields(cls):
+        if f.name in ("joint", "onset", "end"):
+            continue
+        default = "" if f.default is dataclasses.MISSING else f" (default {f.default!r})"
+        rows.append(f"`{f.name}`: {_FAULT_DOCS.get(f.name, 'see `dsmc_pin.faults`')}{default}")
+    return rows
+
+
+def schema_markdown() -> str:
+    """The scenario-file reference (markdown) rendered from the schema tables of this module.
+
+    The README's "Scenario files" section holds exactly this text (a test checks it).
+    """
+    head = "| key | type | meaning |\n|---|---|---|"
+    out = ["Top level:", "", head, *_key_rows(_TOP), ""]
+    out += ["`[arm]` and `[controller_arm]`:", "", head, *_key_rows(_ARM), *_key_rows(_FRICTION, "friction."), ""]
+    out += ["`[controller]`:", "", head, *_key_rows(_CONTROLLER), ""]
+    for where, (schemas, default) in _TYPED.items():
+        out += [f"`[{where}]`: the selector key is `type` (default `{default}`); the keys of each type:", "",
+                "| `type` | meaning | keys |", "|---|---|---|"]
+        for kind, keys in schemas.items():
+            ks = "; ".join(f"`{k}`{' (required)' if v.required else ''}: {_cell(v.doc)}" for k, v in keys.items())
+            out.append(f"| `{kind}` | {_cell(_TYPED_DOC[where][kind])} | {ks or '–'} |")
+        out.append("")
+    out += ["`[sensor_noise]`:", "", head, *_key_rows(_NOISE), ""]
+    out += [("`[[faults]]` (any number; on one joint they combine as documented in `dsmc_pin/faults.py`): "
+             "every fault has `type`, `joint`, `onset` (required) and `end`:"), "", head,
+            f"| `type` | a string | {_cell(' | '.join(f'`{k}`' for k in FAULT_TYPES))} |",
+            f"| `joint` | an integer or a string | {_FAULT_DOCS['joint']} **(required)** |",
+            f"| `onset` | a number | {_FAULT_DOCS['onset']} **(required)** |",
+            f"| `end` | a number | {_FAULT_DOCS['end']} |", "",
+            "| `type` | model | its own keys |", "|---|---|---|"]
+    for kind, cls in FAULT_TYPES.items():
+        doc = " ".join(x.strip() for x in (cls.__doc__ or "").strip().split("\n\n")[0].splitlines())
+        doc = doc.replace("``", "`")
+        out.append(f"| `{kind}` | {_cell(doc)} | {_cell('; '.join(_fault_field_rows(cls))) or '–'} |")
+    out += ["", "`[bounds]`:", "", head, *_key_rows(_BOUNDS), ""]
+    out += ["`[metrics]`:", "", head, *_key_rows(_METRICS)]
+    return "\n".join(out) + "\n"
 
 
 def _paper_spec(name: str, faulty: bool, controller: str = "dsmc") -> dict:

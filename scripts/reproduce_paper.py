@@ -35,11 +35,12 @@ def _run(job):
     if duration is not None:
         spec["duration"] = duration
         spec["faults"] = [f for f in spec.get("faults", []) if f["onset"] < duration]
+    from dsmc_pin.results import write_metrics_json
+
     result = Scenario(spec).run()
     d = Path(out) / scenario / controller
-    d.mkdir(parents=True, exist_ok=True)
     result.save(d / "result.npz")
-    (d / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
+    write_metrics_json(d / "metrics.json", result.metrics, result.joint_names)
     return scenario, controller, str(d / "result.npz")
 
 
@@ -104,8 +105,10 @@ def extras(out: Path) -> None:
           f"t = {results_time_over(out, 150.0):.3f} s (paper-fault run)")
     ur5 = builtin_scenario("ur5-fault").run()
     m = ur5.metrics
+    names = ur5.joint_names
     print("ur5-fault (dsmc, 6 joints, 10 s): fault peaks " +
-          ", ".join(f"{f['type']} joint {f['joint']} at {f['onset']:g} s: {f['peak_error']:.3g} rad" for f in m["faults"]) +
+          ", ".join(f"{f['type']} on {names[f['joint']]} at {f['onset']:g} s: {f['peak_error']:.3g} rad"
+                    for f in m["faults"]) +
           f"; k_hat final {_fmt(m['k_hat_final'], '.3f')}; diverged {m['diverged']}")
     try:
         from dsmc_pin import viz
@@ -136,10 +139,11 @@ def main(argv=None):
                     help="skip the printed law with perfect knowledge, the UR5 run and the HTML replay")
     args = ap.parse_args(argv)
 
-    from dsmc_pin.results import load_result
+    from dsmc_pin.atomic import atomic_write_text, check_output_dir
+    from dsmc_pin.results import json_safe, load_result
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_output_dir(out)
     jobs = [(s, c, str(out), args.duration) for s in SCENARIOS for c in args.controllers]
     print(f"running {len(jobs)} simulations ({len(SCENARIOS)} scenarios x {len(args.controllers)} controllers) "
           f"on {args.workers} processes ...", flush=True)
@@ -183,12 +187,14 @@ def main(argv=None):
         readme.append(f"| {c} | {_fmt(steady) if steady else 'n/a'} | {_fmt(peaks)} | {_fmt(recs, '.3f')} | "
                       f"{_fmt(settle, '.2f') if settle else '–'} | {_fmt(pre, '.4f') if pre is not None else '–'} | "
                       f"{_fmt(m['torque_total_variation'], '.3g')} | {outcome} |")
-    (out / "readme_table.md").write_text("\n".join(readme) + "\n")
-    (out / "table.md").write_text(table + "\n")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / "readme_table.md", "\n".join(readme) + "\n")
+    atomic_write_text(out / "table.md", table + "\n")
+    atomic_write_text(out / "summary.json", json.dumps(json_safe(summary), indent=2, allow_nan=False))
     print(table)
-    print("(per-joint values are joint1 / joint2; faults in onset order as listed in the scenario: "
-          "joint 2 at 25 s, joint 1 at 30 s)")
+    names = results[("paper-fault", args.controllers[0])].joint_names
+    order = ", ".join(f"{names[f['joint']]} at {f['onset']:g} s"
+                      for f in results[("paper-fault", args.controllers[0])].meta["faults"])
+    print(f"(per-joint values are {' / '.join(names)}; faults in onset order as listed in the scenario: {order})")
 
     if "dsmc" in args.controllers and "smc-sign" in args.controllers:
         for s in SCENARIOS:

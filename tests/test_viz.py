@@ -169,7 +169,7 @@ def test_export_html_is_self_contained_with_fps_frames_and_a_fault_colour(tmp_pa
         assert p in paths
     assert any(p.startswith("/meshcat/dsmc/ghost/j2_joint2/") for p in paths)
     assert overlay["runs"][0]["faults"] == [{"label": "k1 = 0.5 from 1 s", "joint": 1, "joint_name": "joint2",
-                                             "intervals": [[1.0, None]]}]
+                                             "text": "joint2: k1 = 0.5 from 1 s", "intervals": [[1.0, None]]}]
 
 
 def test_export_html_40s_paper_run_stays_small(tmp_path, paper_arm):

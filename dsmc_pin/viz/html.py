@@ -29,8 +29,16 @@ import umsgpack
 from meshcat.servers.tree import SceneTree, find_node, walk
 from meshcat.visualizer import Visualizer
 
-from ..errors import ParameterError
-from .replay import Replay, build_replay, frame_camera, place_side_by_side, resolve_arm, resolve_result
+from ..atomic import atomic_write_text
+from ..errors import OutputError, ParameterError
+from .replay import (
+    Replay,
+    build_replay,
+    frame_camera,
+    place_side_by_side,
+    resolve_arm,
+    resolve_result,
+)
 from .scene import set_background
 
 __all__ = ["RecordingWindow", "export_html", "scene_html", "read_html_scene", "recording_visualizer"]
@@ -177,11 +185,9 @@ def export_html(result, path, *, fps: float = 30, arm=None, labels=None, prefixe
     path = Path(path)
     if path.suffix.lower() not in (".html", ".htm"):
         path = path.with_suffix(".html")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    if path.is_dir():
+        raise OutputError(f"--html {str(path)!r} is a folder; give a file name")
+    return atomic_write_text(path, page)
 
 
 def read_html_scene(path: str | os.PathLike) -> tuple[list[dict], dict]:
@@ -261,8 +267,7 @@ _OVERLAY_JS = r"""
             esc(run.diverged_time) + ' s: ' + esc(run.diverged_reason) + ')</span>' : '') + '</div>';
     if (!run.faults.length) html += '<div class="fault">no faults</div>';
     run.faults.forEach(function (f, i) {
-      html += '<div class="fault" id="dsmc-f' + r + '-' + i + '">&#9679; ' + esc(f.joint_name) + ': ' +
-              esc(f.label) + '</div>';
+      html += '<div class="fault" id="dsmc-f' + r + '-' + i + '">&#9679; ' + esc(f.text || f.label) + '</div>';
     });
   });
   hud.innerHTML = html;

@@ -38,7 +38,7 @@ from ..errors import DimensionError, ParameterError, ResultFileError
 from ..results import SimulationResult, load_result
 from .scene import MeshcatArm, TextSprite, material, node_name, set_background, set_view
 
-__all__ = ["Replay", "FaultTrack", "build_replay", "check_result_for_arm", "resolve_result", "resolve_arm",
+__all__ = ["Replay", "FaultTrack", "fault_text", "build_replay", "check_result_for_arm", "resolve_result", "resolve_arm",
            "frame_indices", "fault_tracks", "replay_live", "Style", "place_side_by_side", "frame_camera",
            "send_animation"]
 
@@ -155,6 +155,12 @@ class FaultTrack:
     labels: tuple[str, ...]
     intervals: tuple[tuple[float, float | None], ...]
     switches: tuple[tuple[float, bool], ...]   # (time, active) at t0 and at every change
+
+
+def fault_text(joint_name: str, label: str) -> str:
+    """What a person reads about a fault: its URDF joint name, then its label (the name once)."""
+    return label if label.startswith(f"{joint_name}:") or label.startswith(f"{joint_name} ") \
+        else f"{joint_name}: {label}"
 
 
 def _track_of(t: np.ndarray, active: np.ndarray, joint: int, name: str, labels) -> FaultTrack:
@@ -344,7 +350,8 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
     per_fault = fault_tracks(result, per="fault")
     for i, ft in enumerate(per_fault):
         node = labels[f"fault{i}"]
-        node.set_object(TextSprite(f"FAULT {ft.joint_name}: {ft.labels[0]}", size=1.6 * size, font_size=36))
+        node.set_object(TextSprite(f"FAULT {fault_text(ft.joint_name, ft.labels[0])}", size=1.6 * size,
+                                   font_size=36))
         T = np.eye(4)
         T[:3, 3] = [center[0], center[1], z_top + (i + 1) * 0.12 * radius]
         node.set_transform(T)
@@ -359,6 +366,7 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
         "diverged_reason": result.meta.get("diverged_reason"),
         "stick_figure": marm.stick_figure, "geometry_error": getattr(arm, "geometry_error", None),
         "faults": [{"label": ft.labels[0], "joint": ft.joint, "joint_name": ft.joint_name,
+                    "text": fault_text(ft.joint_name, ft.labels[0]),
                     "intervals": [list(iv) for iv in ft.intervals]} for ft in per_fault],
     }
     return Replay(prefix=prefix, offset=offset, fps=float(fps), clips=clips, center=center + offset,

@@ -25,6 +25,8 @@ Example
 from __future__ import annotations
 
 import atexit
+import contextlib
+import io
 import os
 import select
 import signal
@@ -285,6 +287,8 @@ def connect_visualizer(zmq_url: str, *, server: LoopbackMeshcatServer | None = N
     import meshcat
 
     probe_zmq_url(zmq_url)
-    vis = meshcat.Visualizer(zmq_url=zmq_url)
+    # meshcat prints the URL itself; replay_live prints it once, with what it replays.
+    with contextlib.redirect_stdout(io.StringIO()):
+        vis = meshcat.Visualizer(zmq_url=zmq_url)
     vis.window.server = server
     return vis
