@@ -181,8 +181,9 @@ class FloatingBaseArm(Arm):
 
     Full state (the plant): :attr:`nq` = 7 + n, :attr:`nv` = 6 + n, :meth:`full_state`,
     :meth:`forward_dynamics_full` (and ``_batch``), :meth:`integrate` (and ``_batch``),
-    :meth:`difference`, :meth:`joint_part`, :meth:`momentum`, :meth:`com`,
-    :meth:`base_pose`, :meth:`kinetic_energy`.
+    :meth:`difference`, :meth:`tangent_rate_batch`, :meth:`rk4_step_batch` (a fourth-order
+    step on the manifold), :meth:`joint_part`, :meth:`momentum`, :meth:`com`,
+    :meth:`base_pose`, :meth:`base_attitude_angle`, :meth:`kinetic_energy`.
 
     Attributes (beyond :class:`~dsmc_pin.arm.Arm`'s): ``model`` is the full free-flyer
     model; ``base_link`` the URDF root link's name.
@@ -217,6 +218,7 @@ class FloatingBaseArm(Arm):
                                    f"{[f.name for f in model.frames]}")
         self._ee_id = model.getFrameId(self.ee_frame)
         self._q_base0 = np.array(pin.neutral(model)[:7])
+        self._crba_fills_both = self._crba_symmetric()
         self._pool = None
         self._pool_threads = 0
         self.geometry_error: str | None = None
@@ -323,8 +325,17 @@ class FloatingBaseArm(Arm):
         m, d = self.model, self.data
         for i in range(Qf.shape[0]):
             H[i] = pin.crba(m, d, Qf[i])
-        # Pinocchio fills (at least) the upper triangle.
+        if self._crba_fills_both:
+            return H
         return np.triu(H) + np.swapaxes(np.triu(H, 1), -1, -2)
+
+    def _crba_symmetric(self) -> bool:
+        """Whether this Pinocchio's CRBA fills both triangles (some versions fill only the
+        upper one); checked once on a configuration with non-zero couplings."""
+        q = np.array(pin.neutral(self.model))
+        q[7:] = np.linspace(0.3, 1.1, self.n)
+        H = np.array(pin.crba(self.model, self.data, q))
+        return bool(np.array_equal(H, H.T))
 
     @staticmethod
     def _solve_bb(H: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -340,6 +351,13 @@ class FloatingBaseArm(Arm):
 
     def _reduced_rnea(self, Q, V, A, threads=None) -> np.ndarray:
         """τ_m of eq. (3) without friction: full RNEA with v̇_b solved from the base rows."""
+        if Q.shape[0] == 1:                                # one state: 2-D algebra, less overhead
+            Qf = np.concatenate([self._q_base0, Q[0]])
+            H = self._crba(Qf[None])[0]
+            Hbb_inv = np.linalg.inv(H[:6, :6])
+            Vf = np.concatenate([-Hbb_inv @ (H[:6, 6:] @ V[0]), V[0]])
+            r = pin.rnea(self.model, self.data, Qf, Vf, np.concatenate([np.zeros(6), A[0]]))
+            return (r[6:] - H[6:, :6] @ (Hbb_inv @ r[:6]))[None]
         Qf = self._full_q(Q)
         H = self._crba(Qf)
         Vf = self._zero_momentum_velocity(H, V)
@@ -360,6 +378,11 @@ class FloatingBaseArm(Arm):
         """q̈ = H*⁻¹(τ − F − h*) for B states: the full ABA with zero base wrench, joint rows."""
         if not self.friction.is_zero:
             TAU = TAU - self.friction.torque(V)
+        if Q.shape[0] == 1:
+            Qf = np.concatenate([self._q_base0, Q[0]])
+            H = self._crba(Qf[None])[0]
+            Vf = np.concatenate([-np.linalg.solve(H[:6, :6], H[:6, 6:] @ V[0]), V[0]])
+            return pin.aba(self.model, self.data, Qf, Vf, np.concatenate([np.zeros(6), TAU[0]]))[6:][None]
         Qf = self._full_q(Q)
         Vf = self._zero_momentum_velocity(self._crba(Qf), V)
         Tf = np.zeros_like(Vf)
@@ -545,6 +568,42 @@ class FloatingBaseArm(Arm):
         for i in range(Qf.shape[0]):
             out[i] = pin.integrate(m, Qf[i], dV[i])
         return out
+
+    def tangent_rate_batch(self, Q0: np.ndarray, U: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """U̇ = (∂(Q0 ⊕ U)/∂U)⁻¹ Vf: the rate of the chart coordinates U of Q = Q0 ⊕ U moving
+        with velocity Vf, (B, nq), (B, nv), (B, nv) → (B, nv) (``pinocchio.dIntegrate``).
+
+        In the chart U ↦ Q0 ⊕ U the equations of motion are an ODE on a vector space, so a
+        Runge–Kutta method keeps its order there; stages Q0 ⊕ h·k_i that skip this map
+        (U̇ ≈ Vf) lose it on SE(3) (:meth:`rk4_step_batch`, docs/floating_base.md).
+        """
+        B = Q0.shape[0]
+        J = np.empty((B, self.nv, self.nv))
+        m = self.model
+        for i in range(B):
+            J[i] = pin.dIntegrate(m, Q0[i], U[i], pin.ARG1)
+        return np.linalg.solve(J, V[..., None])[..., 0]
+
+    def rk4_step_batch(self, Qf: np.ndarray, Vf: np.ndarray, TAU: np.ndarray, h: float,
+                       threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One classical RK4 step of the full dynamics (1), torques held over the step.
+
+        Runs in the chart U ↦ Qf ⊕ U around the step's start (:meth:`tangent_rate_batch`),
+        so it is fourth order on SE(3) × Rⁿ, and the quaternion stays unit to round-off.
+        (B, nq), (B, nv), (B, n), h in s → (Qf', Vf').
+        """
+        def rates(U, V):
+            Q = self.integrate_batch(Qf, U)
+            return self.tangent_rate_batch(Qf, U, V), self.forward_dynamics_full_batch(Q, V, TAU, threads)
+
+        U0 = np.zeros_like(Vf)
+        k1u, k1v = rates(U0, Vf)
+        k2u, k2v = rates(0.5 * h * k1u, Vf + 0.5 * h * k1v)
+        k3u, k3v = rates(0.5 * h * k2u, Vf + 0.5 * h * k2v)
+        k4u, k4v = rates(h * k3u, Vf + h * k3v)
+        U = (h / 6.0) * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
+        V = Vf + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        return self.integrate_batch(Qf, U), V
 
     def difference(self, Q0, Q1) -> np.ndarray:
         """The tangent vector dV with Q0 ⊕ dV = Q1 (``pinocchio.difference``); (nq,) or (B, nq)."""

@@ -18,8 +18,8 @@ References, none of them the package's own output:
 The full-state integrator used here is classical RK4 in the chart u ↦ Q0 ⊕ u (Pinocchio's
 ``integrate``), with u̇ = (∂(Q0 ⊕ u)/∂u)⁻¹ Vf from ``dIntegrate``: an ODE on a vector space,
 so RK4 keeps its fourth order on SE(3).  (Stages written as Q0 ⊕ h·k_i without that
-correction are only second order in the base position: 2.8e-8 m off MuJoCo after the 3 s
-run below, against 7e-13 m with it.)
+correction are only second order in the base position: 1.8e-8 m off a converged solution
+after 3 s of the space-paper arm at 1 ms, against 4.6e-13 m with it; docs/floating_base.md.)
 """
 
 import json
@@ -282,13 +282,15 @@ def mujoco_free(path, base_mass=None, base_inertia=None):
     return mujoco, m
 
 
-@pytest.mark.parametrize("which", ["space-paper", "arm3d"])
-def test_open_loop_agrees_with_mujoco(which, space_arm, arm3d, arm3d_path):
-    """3 s of sinusoidal joint torques, zero gravity, from a moving zero-momentum state at a
-    tilted base pose: base position, attitude and joint angles agree with MuJoCo to 1e-8.
-    (Measured: 7e-13 m / 3e-14 rad for the space-paper arm, 1.4e-11 m / 2e-12 rad for
-    the 3-D arm; the RK4 truncation error itself is ~2e-9 there, which MuJoCo's RK4
-    shares because both integrate in the same exponential chart.)"""
+@pytest.mark.parametrize("which, amplitude", [("space-paper", 6.0), ("arm3d", 0.6)])
+def test_open_loop_agrees_with_mujoco(which, amplitude, space_arm, arm3d, arm3d_path):
+    """3 s of sinusoidal joint torques (held over each 1 ms step), zero gravity, from a moving
+    zero-momentum state at a tilted base pose: base position, attitude and joint angles agree
+    with MuJoCo to 1e-8.  MuJoCo runs its RK4 at a quarter of the step, so that its answer
+    is a reference with a 256× smaller truncation error, not a copy of ours.  (Measured:
+    6e-12 m, 5e-15, 3.2e-11 rad for the space-paper arm, whose joints reach 8.2 rad/s;
+    3.9e-13 m, 1.6e-12, 6.9e-12 rad for the 3-D arm at 8.1 rad/s.  At the same step the two
+    engines agree to 1e-13: they integrate in the same exponential chart.)"""
     if which == "space-paper":
         arm = space_arm
         mujoco, m = mujoco_free(dsmc_pin.PAPER_URDF, 50.0, [50.0 / 6] * 3)
@@ -299,21 +301,23 @@ def test_open_loop_agrees_with_mujoco(which, space_arm, arm3d, arm3d_path):
         mujoco, m = mujoco_free(arm3d_path)
         q0, v0 = np.array([0.3, -0.5, 0.2]), np.array([0.4, 1.1, -0.7])
         pose = np.r_[0.1, -0.2, 0.3, pin.Quaternion(pin.rpy.rpyToMatrix(0.2, -0.3, 0.5)).coeffs()]
-    dt, steps = 1e-3, 3000
-    m.opt.timestep = dt
+    dt, steps, sub = 1e-3, 3000, 4
+    m.opt.timestep = dt / sub
     d = mujoco.MjData(m)
     Q, V = arm.full_state(q0, v0, pose)
     R = pin.XYZQUATToSE3(Q[:7]).rotation
     d.qpos[:] = np.r_[Q[:3], Q[6], Q[3:6], Q[7:]]             # MuJoCo: quaternion (w, x, y, z)
     d.qvel[:] = np.r_[R @ V[:3], V[3:]]                        # MuJoCo: world-frame linear velocity
     for k in range(steps):
-        tau = torques(k * dt, arm.n)
+        tau = torques(k * dt, arm.n, amplitude)
         Q, V = rk4_chart(arm, Q, V, tau, dt)
         d.qfrc_applied[6:] = tau
-        mujoco.mj_step(m, d)
+        for _ in range(sub):
+            mujoco.mj_step(m, d)
     quat_mj = np.r_[d.qpos[4:7], d.qpos[3]]
     quat_mj *= np.sign(quat_mj @ Q[3:7])
-    assert np.abs(Q[7:]).max() > 1.0                          # the joints did move a lot
+    assert np.abs(Q[7:]).max() > 3.0                          # the joints did move a lot
+    assert np.linalg.norm(Q[:3] - pose[:3]) > 1e-3            # and so did the base
     np.testing.assert_allclose(Q[:3], d.qpos[:3], rtol=0, atol=1e-8)
     np.testing.assert_allclose(Q[3:7], quat_mj, rtol=0, atol=1e-8)
     np.testing.assert_allclose(Q[7:], d.qpos[7:], rtol=0, atol=1e-8)
@@ -323,8 +327,8 @@ def test_open_loop_agrees_with_mujoco(which, space_arm, arm3d, arm3d_path):
 def test_momentum_and_com_conserved_at_fourth_order(which, amplitude, space_arm, arm3d):
     """1 s open loop from a moving state: |momentum| ≤ 1e-8 (N·s, N·m·s) and the COM moves
     ≤ 1e-8 m; the drift is RK4's truncation error, so it shrinks ~16× when the step is
-    halved.  (Measured at 1 ms: 1e-11 and 5e-14 m for the space-paper arm, 1.6e-11 and
-    8e-14 m for the 3-D arm, whose joints reach 8 rad/s.  With 10× the 3-D torques the
+    halved.  (Measured at 1 ms: 1.6e-12 and 7e-15 m for the space-paper arm, 1.1e-11 and
+    3.4e-14 m for the 3-D arm, whose joints reach 7.3 rad/s.  With 10× the 3-D torques the
     joints spin at 76 rad/s and the drift at 1 ms is 6e-6: the step, not the model.)"""
     arm = space_arm if which == "space-paper" else arm3d
     q0, v0 = np.linspace(0.3, -0.5, arm.n), np.linspace(0.4, -0.7, arm.n)
@@ -540,3 +544,28 @@ def test_joint_space_arguments_are_checked(space_arm, method, nargs):
                 getattr(space_arm, method)(*args)
             msg = _err(ei, ValueError)
             assert msg.startswith(f"{name} must") and words in msg, msg
+
+
+def test_rk4_step_batch_is_the_chart_rk4(arm3d):
+    """The package's manifold RK4 step equals this file's independent one, batched."""
+    rng = np.random.default_rng(9)
+    B = 3
+    states = [arm3d.full_state(rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), random_pose(rng)) for _ in range(B)]
+    Q = np.stack([s[0] for s in states])
+    V = np.stack([s[1] for s in states])
+    T = rng.uniform(-1, 1, (B, 3))
+    Q1, V1 = arm3d.rk4_step_batch(Q, V, T, 1e-2)
+    for i in range(B):
+        Qr, Vr = rk4_chart(arm3d, Q[i], V[i], T[i], 1e-2)
+        np.testing.assert_allclose(Q1[i], Qr, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(V1[i], Vr, rtol=0, atol=1e-12)
+    # the chart rate: moving U along U̇ moves the configuration with velocity Vf
+    U = rng.normal(size=(B, arm3d.nv)) * 0.5
+    Ud = arm3d.tangent_rate_batch(Q, U, V)
+    h = 1e-7
+    for i in range(B):
+        a = pin.integrate(arm3d.model, Q[i], U[i] - h * Ud[i])
+        b = pin.integrate(arm3d.model, Q[i], U[i] + h * Ud[i])
+        mid = pin.integrate(arm3d.model, Q[i], U[i])
+        vel = (pin.difference(arm3d.model, mid, b) - pin.difference(arm3d.model, mid, a)) / (2 * h)
+        np.testing.assert_allclose(vel, V[i], rtol=0, atol=1e-6)
