@@ -1,30 +1,75 @@
 """Controllers: the paper's law as printed, the corrected adaptive DSMC, and baselines.
 
-``make_controller(name, arm, **gains)`` builds one by name; :data:`CONTROLLERS` lists them.
+``make_controller(name, arm, **gains)`` builds one by name; :data:`CONTROLLERS` maps
+every name (built-in, registered with :func:`register_controller` or
+:func:`register_preset`, or declared by an installed package in the entry-point group
+``dsmc_pin.controllers``) to its class or preset.
+
+=============== =================================================================
+name            what
+=============== =================================================================
+dsmc            corrected adaptive dynamic sliding mode (the default)
+dsmc-noadapt    the same with adaptation off
+paper-printed   the paper's law as printed (it does not track)
+ctc-pd          computed torque PD, poles (−8, −8)
+ctc-pid         computed torque PID, poles (−8, −8, −60)
+tde             time-delay estimation control (Hsia and Youcef-Toumi)
+adrc            computed torque with an extended-state observer, poles (−8, −8, −60, −60)
+smc-sign        classical sliding mode, sign switching
+smc-sat         preset of smc-sign with the boundary layer sat(s/δ)
+=============== =================================================================
 """
 
 from __future__ import annotations
 
-from ..errors import UnknownNameError
-from .base import Controller, ControllerParams, StepOutput, sat
+# dsmc first, so that the registry lists the default first.
+from .dsmc import AdaptiveDSMC, DSMCParams, DSMCState  # isort: skip
+from .registry import (CONTROLLERS, ENTRY_POINT_GROUP, ControllerRegistry, Preset, make_controller,  # isort: skip
+                       register_controller, register_preset)
+
+# Registering the same class, or an equal preset, again is a no-op: these two lines stay
+# correct if dsmc.py registers its controller and preset itself.
+register_controller(AdaptiveDSMC)
+#: :class:`AdaptiveDSMC` with adaptation off (K̂ = I, b̂ = 0): a named parameter set.
+NonAdaptiveDSMC = register_preset("dsmc-noadapt", AdaptiveDSMC, adapt=False,
+                                  doc="AdaptiveDSMC with adaptation off (K̂ = I, b̂ = 0)")
+
+from .adrc import ADRCParams, ModelADRC
+from .base import Controller, ControllerParams, StepOutput, gain, gravity_batch, sat
 from .baselines import ClassicalSMC, ComputedTorquePD, CTCParams, SaturatedSMC, SMCParams
-from .dsmc import AdaptiveDSMC, DSMCParams, DSMCState, NonAdaptiveDSMC
+from .pid import ComputedTorquePID, PIDParams
 from .printed import PaperPrintedDSMC, PrintedParams
+from .tde import TDEParams, TimeDelayEstimation
 
-#: Controller classes by name; "dsmc" is the default.
-CONTROLLERS: dict[str, type[Controller]] = {
-    c.name: c for c in (AdaptiveDSMC, NonAdaptiveDSMC, PaperPrintedDSMC, ComputedTorquePD, ClassicalSMC, SaturatedSMC)
-}
-
-
-def make_controller(name: str, arm, **gains) -> Controller:
-    """Build the controller ``name`` for ``arm`` with gains overriding its defaults."""
-    if name not in CONTROLLERS:
-        raise UnknownNameError(f"unknown controller {name!r}; valid controllers: {sorted(CONTROLLERS)}")
-    cls = CONTROLLERS[name]
-    return cls(arm, cls.Params.from_dict(gains) if gains else None)
-
-
-__all__ = ["CONTROLLERS", "make_controller", "Controller", "ControllerParams", "StepOutput", "sat",
-           "AdaptiveDSMC", "NonAdaptiveDSMC", "DSMCParams", "DSMCState", "PaperPrintedDSMC", "PrintedParams",
-           "ComputedTorquePD", "CTCParams", "ClassicalSMC", "SaturatedSMC", "SMCParams"]
+__all__ = [
+                       "CONTROLLERS",
+                       "ENTRY_POINT_GROUP",
+                       "ADRCParams",
+                       "AdaptiveDSMC",
+                       "CTCParams",
+                       "ClassicalSMC",
+                       "ComputedTorquePD",
+                       "ComputedTorquePID",
+                       "Controller",
+                       "ControllerParams",
+                       "ControllerRegistry",
+                       "DSMCParams",
+                       "DSMCState",
+                       "ModelADRC",
+                       "NonAdaptiveDSMC",
+                       "PIDParams",
+                       "PaperPrintedDSMC",
+                       "Preset",
+                       "PrintedParams",
+                       "SMCParams",
+                       "SaturatedSMC",
+                       "StepOutput",
+                       "TDEParams",
+                       "TimeDelayEstimation",
+                       "gain",
+                       "gravity_batch",
+                       "make_controller",
+                       "register_controller",
+                       "register_preset",
+                       "sat",
+]

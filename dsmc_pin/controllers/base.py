@@ -2,27 +2,44 @@
 
 A controller object holds its arm model (which may differ from the plant's: model
 mismatch) and its validated parameters, and nothing that changes.  Its evolving state
-(integrated torque, estimates, the previous measurement) lives in an immutable state
-object that the simulator owns and passes back in at every control period.
+(integrated torque, estimates, the previous measurement) *and its per-run constants*
+(gains broadcast to (B, n), exp(−ωT) factors, an inertia taken at q0) live in an
+immutable state object that :meth:`Controller.initial_state` builds and that the
+simulator owns and passes back in at every control period.
 
 All arrays carry a leading batch axis B (B = 1 for a single simulation), so the same
-mathematics serves the single-scenario simulator and the batched engine.  The
-controller sees only the measured q, q̇, the time and its reference; anything else
-(the acceleration, the fault factors, the disturbance) it estimates.
+mathematics serves the single-scenario simulator and the batched engine: ``q``, ``q̇``,
+``q_d``, ``q̇_d``, ``q̈_d`` and the returned torque are (B, n) even for one run.  The
+controller sees only the measured q, q̇, the time and its reference; anything else (the
+acceleration, the fault factors, the disturbance) it estimates.
+
+Gains are declared once, with their range, by :func:`gain`::
+
+    @dataclass(frozen=True)
+    class MyParams(ControllerParams):
+        kp: float = gain(100.0, ">0")     # 1/s², validated, per joint, batchable
+        kd: float = gain(20.0, ">0")      # 1/s
+
+A gain is a scalar (all joints) or one value per joint; :meth:`ControllerParams.stack`
+turns the gains of a batch of scenarios into (B, n) arrays.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import math
+import re
+import warnings
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import DimensionError, ParameterError, UnknownNameError
 from ..signals import as_joint_array
 
-__all__ = ["Controller", "ControllerParams", "StepOutput", "sat", "joint_constant"]
+__all__ = ["Controller", "ControllerParams", "StepOutput", "gain", "gravity_batch", "joint_constant", "sat"]
 
 
 _MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
@@ -36,12 +53,88 @@ def sat(x: np.ndarray, width: np.ndarray) -> np.ndarray:
 
 
 def joint_constant(value, B: int, n: int) -> np.ndarray:
-    """A gain (scalar, (n,) or (B, n)) as a contiguous (B, n) array.
-
-    Operating on arrays of one shape skips numpy's broadcasting set-up, which on
-    small batches costs as much as the arithmetic; the values are unchanged.
-    """
+    """A gain (scalar, (n,) or (B, n)) as a contiguous (B, n) float array."""
     return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (B, n)))
+
+
+def gravity_batch(arm, q: np.ndarray) -> np.ndarray:
+    """G(q) of eq. (1) for B configurations: q of shape (B, n) -> (B, n), N·m.
+
+    RNEA with zero velocity and acceleration is the gravity torque (friction is zero at
+    rest).  ``arm.gravity_torque`` takes one configuration; this takes a batch.
+    """
+    z = np.zeros_like(q, dtype=float)
+    return arm.rnea_batch(q, z, z)
+
+
+# ----------------------------------------------------------------------------- gains
+class _Rule(NamedTuple):
+    """A closed or open interval lo (<, <=) x (<, <=) hi, with its text for messages."""
+
+    lo: float
+    lo_closed: bool
+    hi: float
+    hi_closed: bool
+    text: str
+
+    def holds(self, x: np.ndarray) -> bool:
+        ok_lo = (x >= self.lo) if self.lo_closed else (x > self.lo)
+        ok_hi = (x <= self.hi) if self.hi_closed else (x < self.hi)
+        return bool(np.all(ok_lo & ok_hi))
+
+
+_CMP = re.compile(r"^\s*(>=|<=|>|<)\s*([-+]?[0-9.eE+-]+|[-+]?inf)\s*$")
+_INTERVAL = re.compile(r"^\s*([\[(])\s*([-+]?[0-9.eE+-]+|[-+]?inf)\s*,\s*([-+]?[0-9.eE+-]+|[-+]?inf)\s*([\])])\s*$")
+
+
+def _parse_rule(rule: str) -> _Rule:
+    """``">0"``, ``">=0"``, ``"<0"``, ``"<=1"``, ``"finite"`` or an interval ``"(0, 1]"``."""
+    if not isinstance(rule, str):
+        raise ParameterError(f"a gain rule must be a string such as '>0' or '(0, 1]', got {rule!r}")
+    if rule.strip() == "finite":
+        return _Rule(-math.inf, True, math.inf, True, "a finite number")
+    m = _CMP.match(rule)
+    try:
+        if m:
+            op, b = m.group(1), float(m.group(2))
+            text = f"{op} {m.group(2)}"
+            if op[0] == ">":
+                return _Rule(b, op == ">=", math.inf, True, text)
+            return _Rule(-math.inf, True, b, op == "<=", text)
+        m = _INTERVAL.match(rule)
+        if m:
+            lo, hi = float(m.group(2)), float(m.group(3))
+            if lo < hi:
+                return _Rule(lo, m.group(1) == "[", hi, m.group(4) == "]",
+                             f"in {m.group(1)}{m.group(2)}, {m.group(3)}{m.group(4)}")
+    except ValueError:
+        pass
+    raise ParameterError(f"gain rule {rule!r} is not understood; use '>0', '>=0', '<0', '<=0', 'finite' "
+                         f"or an interval such as '(0, 1]'")
+
+
+_RULES_OF_TUPLES = {"_positive": ">0", "_nonnegative": ">=0", "_negative": "<0"}
+
+
+def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool = False, doc: str = "") -> Any:
+    """Declare a per-joint gain field of a :class:`ControllerParams` dataclass.
+
+    ``default``: a number or one number per joint (lists become tuples: dataclass
+    defaults must be immutable).  ``rule``: the allowed range, ``">0"``, ``">=0"``,
+    ``"<0"``, ``"<=0"``, ``"finite"`` or an interval such as ``"(0, 1]"``.  ``finite``:
+    refuse ±inf (False admits it where the rule does, e.g. a filter bandwidth of inf
+    meaning "no filter").  ``optional``: None is allowed and means "derived by the
+    controller" (e.g. an inertia taken from M(q0)).  NaN is always refused.
+
+    The field is validated at construction, broadcast to n joints by
+    :meth:`ControllerParams.for_joints` and stacked to (B, n) by
+    :meth:`ControllerParams.stack`, without being listed anywhere else.
+    """
+    parsed = _parse_rule(rule)
+    if isinstance(default, (list, np.ndarray)):
+        default = tuple(np.asarray(default, dtype=float).tolist())
+    return dataclasses.field(default=default, metadata={"gain": parsed, "finite": bool(finite),
+                                                        "optional": bool(optional), "doc": doc})
 
 
 class StepOutput(NamedTuple):
@@ -56,10 +149,11 @@ class StepOutput(NamedTuple):
 class ControllerParams:
     """Base of the frozen, validated parameter sets.
 
-    Subclasses declare fields and the class attributes ``_positive`` (fields that must
-    be > 0 per joint), ``_nonnegative`` (>= 0) and ``_negative`` (< 0).  Scalars
-    broadcast to all joints; :meth:`for_joints` returns a copy whose joint fields are
-    arrays of shape (n,) (or (B, n) after :meth:`stack`).
+    Per-joint gains are declared with :func:`gain` (the range next to the default).  The
+    older class attributes ``_positive`` (> 0), ``_nonnegative`` (>= 0) and ``_negative``
+    (< 0), tuples of field names, keep working.  Scalars broadcast to all joints;
+    :meth:`for_joints` returns a copy whose gains are arrays of shape (n,) (or (B, n)
+    after :meth:`stack`).
     """
 
     _positive: ClassVar[tuple[str, ...]] = ()
@@ -67,32 +161,61 @@ class ControllerParams:
     _negative: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self):
-        for name in self._positive + self._nonnegative + self._negative:
+        for name, (rule, finite, optional) in self._gain_rules().items():
             raw = getattr(self, name)
+            if raw is None and optional:
+                continue
             try:
-                if isinstance(raw, bool) or (isinstance(raw, (list, tuple)) and any(isinstance(x, bool) for x in raw)):
+                if isinstance(raw, (bool, str)) or (isinstance(raw, (list, tuple))
+                                                    and any(isinstance(x, (bool, str)) for x in raw)):
                     raise TypeError
                 value = np.asarray(raw, dtype=float)
             except (TypeError, ValueError):
                 raise ParameterError(f"{type(self).__name__}.{name} must be a number or one number per joint, "
                                      f"got {raw!r}") from None
-            if not np.all(np.isfinite(value)):
-                raise ParameterError(f"{type(self).__name__}.{name} must be finite, got {getattr(self, name)!r}")
-            if name in self._positive and np.any(value <= 0):
-                raise ParameterError(f"{type(self).__name__}.{name} must be > 0, got {getattr(self, name)!r}")
-            if name in self._nonnegative and np.any(value < 0):
-                raise ParameterError(f"{type(self).__name__}.{name} must be >= 0, got {getattr(self, name)!r}")
-            if name in self._negative and np.any(value >= 0):
-                raise ParameterError(f"{type(self).__name__}.{name} must be < 0, got {getattr(self, name)!r}")
+            if value.ndim > 2:
+                raise DimensionError(f"{type(self).__name__}.{name} must be a number, one per joint, or (B, n) "
+                                     f"for a batch; got shape {value.shape}")
+            bad = np.isnan(value) if not finite else ~np.isfinite(value)
+            if np.any(bad):
+                raise ParameterError(f"{type(self).__name__}.{name} must be finite, got {raw!r}")
+            if not rule.holds(value):
+                raise ParameterError(f"{type(self).__name__}.{name} must be {rule.text}, got {raw!r}")
+
+    @classmethod
+    def _gain_rules(cls) -> dict[str, tuple[_Rule, bool, bool]]:
+        """Every per-joint gain with (rule, finite, optional): declared by :func:`gain` or
+        listed in the legacy tuples."""
+        rules: dict[str, tuple[_Rule, bool, bool]] = {}
+        for f in dataclasses.fields(cls):
+            if "gain" in f.metadata:
+                rules[f.name] = (f.metadata["gain"], f.metadata["finite"], f.metadata["optional"])
+        for attr, text in _RULES_OF_TUPLES.items():
+            for name in getattr(cls, attr):
+                rules.setdefault(name, (_parse_rule(text), True, False))
+        return rules
 
     @classmethod
     def joint_fields(cls) -> tuple[str, ...]:
-        return cls._positive + cls._nonnegative + cls._negative
+        """Names of the per-joint gains (the fields that may differ across a batch)."""
+        return tuple(cls._gain_rules())
 
-    def for_joints(self, n: int) -> "ControllerParams":
+    def for_joints(self, n: int) -> ControllerParams:
         """A copy with every per-joint gain an array of n entries (checked)."""
-        changes = {name: as_joint_array(f"{type(self).__name__}.{name}", getattr(self, name), n)
-                   for name in self.joint_fields()}
+        changes = {}
+        for name, (_, finite, _) in self._gain_rules().items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            where = f"{type(self).__name__}.{name}"
+            if finite:
+                changes[name] = as_joint_array(where, value, n)
+            else:   # ±inf allowed (validated in __post_init__): only the shape to check
+                arr = np.asarray(value, dtype=float)
+                if arr.ndim and arr.shape[-1:] != (n,):
+                    raise DimensionError(f"{where} must be a scalar or have {n} entries (one per joint), "
+                                         f"got shape {arr.shape}")
+                changes[name] = np.full(n, float(arr)) if arr.ndim == 0 else arr
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
@@ -103,34 +226,49 @@ class ControllerParams:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ControllerParams":
-        names = {f.name for f in dataclasses.fields(cls)}
+    def from_dict(cls, d: dict) -> ControllerParams:
+        """Build from a plain dict (TOML ``[controller] gains``); unknown keys are refused.
+
+        Init-only variables (``dataclasses.InitVar``, e.g. ``poles``) are accepted too.
+        """
+        names = {f.name for f in dataclasses.fields(cls)} | set(cls._init_only())
         unknown = sorted(set(d) - names)
         if unknown:
-            from ..errors import UnknownNameError
-
             raise UnknownNameError(f"unknown parameter(s) {unknown} for {cls.__name__}; valid: {sorted(names)}")
         return cls(**d)
 
+    @classmethod
+    def _init_only(cls) -> tuple[str, ...]:
+        """Constructor arguments that are not fields (``dataclasses.InitVar``)."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        return tuple(k for k in inspect.signature(cls).parameters if k not in fields)
+
     @staticmethod
-    def stack(items: list["ControllerParams"]) -> "ControllerParams":
+    def stack(items: list[ControllerParams]) -> ControllerParams:
         """One parameter set holding per-scenario gains, shape (B, n), for a batch.
 
-        Non-gain fields (flags, times) must be equal across the batch.
+        Non-gain fields (flags, times) must be equal across the batch; an optional gain
+        must be given for every scenario of the batch or for none.
         """
         first = items[0]
         if all(p is first for p in items):   # one controller shared by the whole batch
             return first
+        joint = first.joint_fields()
         for other in items[1:]:
             if type(other) is not type(first):
                 raise ParameterError("a batch must use one controller type")
             for f in dataclasses.fields(first):
-                if f.name not in first.joint_fields() and not _same(getattr(other, f.name), getattr(first, f.name)):
+                if f.name not in joint and not _same(getattr(other, f.name), getattr(first, f.name)):
                     raise ParameterError(f"batched scenarios must share {f.name!r} "
                                          f"({getattr(first, f.name)!r} vs {getattr(other, f.name)!r})")
         changes = {}
-        for name in first.joint_fields():
-            arrays = [np.asarray(getattr(p, name), dtype=float) for p in items]
+        for name in joint:
+            values = [getattr(p, name) for p in items]
+            if any(v is None for v in values):
+                if all(v is None for v in values):
+                    continue
+                raise ParameterError(f"batched scenarios must all give {name!r} or all leave it unset")
+            arrays = [np.asarray(v, dtype=float) for v in values]
             if all(np.array_equal(a, arrays[0]) for a in arrays):
                 continue
             changes[name] = np.stack(arrays)
@@ -138,7 +276,14 @@ class ControllerParams:
 
 
 class Controller(ABC):
-    """Base class.  Subclasses set ``name`` and ``Params`` and implement the two methods."""
+    """Base class.  Subclasses set ``name`` and ``Params`` and implement the two methods.
+
+    ``initial_state(q0, v0, period)`` returns the state before the first control period,
+    including every per-run constant (gains as (B, n) arrays, factors depending on the
+    period T, anything taken from q0); ``step(state, t, q, v, ref)`` returns a
+    :class:`StepOutput`.  Every array is (B, n).  The controller object itself never
+    changes after construction.
+    """
 
     name: ClassVar[str] = "controller"
     Params: ClassVar[type[ControllerParams]] = ControllerParams
@@ -158,22 +303,26 @@ class Controller(ABC):
 
     @abstractmethod
     def initial_state(self, q0: np.ndarray, v0: np.ndarray, period: float) -> Any:
-        """The state before the first control period; q0, v0 of shape (B, n) (measured)."""
+        """The state before the first control period; q0, v0 of shape (B, n) (measured), period in s."""
 
     @abstractmethod
     def step(self, state, t: float, q: np.ndarray, v: np.ndarray, ref: tuple) -> StepOutput:
         """One control period at time t (s): measured q, q̇ (B, n) and reference (q_d, q̇_d, q̈_d)."""
 
-    def _constants(self, T: float, B: int, build):
-        """``build(params, T, B, n)``, computed once per (params, T, B), kept on the controller.
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """The controller model's G(q) for q of shape (B, n), N·m (see :func:`gravity_batch`)."""
+        return gravity_batch(self.arm, q)
 
-        The controllers precompute per-run constants this way (sums and products of
-        gains, exp(−T/τ) factors, gains broadcast to (B, n)): the parameters are
-        frozen, so the memo is a pure function of them, and every number equals the
-        one the inline expression would give.
+    def _constants(self, T: float, B: int, build):
+        """Deprecated: compute per-run constants in :meth:`initial_state` and carry them in the state.
+
+        Kept, working, until ``dsmc.py`` stops calling it: ``build(params, T, B, n)``
+        computed once per (params, T, B) and memoised on the controller.
         """
-        memo = self.__dict__.get("_memo")
+        memo: tuple[Any, dict[Any, Any]] | None = self.__dict__.get("_memo")
         if memo is None or memo[0] is not self.params:
+            warnings.warn(f"{type(self).__name__}: Controller._constants is deprecated; compute the constants "
+                          "in initial_state and carry them in the state", DeprecationWarning, stacklevel=2)
             memo = self.__dict__["_memo"] = (self.params, {})
         key = (T, B)
         c = memo[1].get(key)
@@ -182,14 +331,18 @@ class Controller(ABC):
         return c
 
     def describe(self) -> dict:
-        return {"name": self.name, "params": self.params.to_dict()}
+        """``{"name", "params"}``; the name is that of the registered preset whose defaults
+        these parameters match (e.g. ``smc-sat``), else the class's ``name``."""
+        from .registry import describe_name
+
+        return {"name": describe_name(self), "params": self.params.to_dict()}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.arm.name!r}, {self.params})"
 
 
 def _same(a, b) -> bool:
-    # Non-gain fields may be arrays (PrintedParams.d_hat0): ``!=`` would be ambiguous.
+    # Non-gain fields may be arrays: ``!=`` would be ambiguous.
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.array_equal(a, b)
     return a == b

@@ -1,0 +1,128 @@
+"""Model-based active disturbance rejection (``adrc``): computed torque plus an
+extended-state observer of the lumped disturbance.
+
+The plant with every unknown lumped into f (N·m: disturbance, fault, model error),
+
+    M(q) q̈ + h(q, q̇) = u + f,
+
+is, in the controller model's acceleration coordinates,
+
+    q̈ = ABA(q, q̇, u) + d,        d = M(q)⁻¹ f      (rad/s²),
+
+one double integrator per joint with a known input ABA(q, q̇, u) (the model's coupled
+dynamics) and an unknown extended state d.  Per joint, an extended-state observer on the
+measured velocity y = q̇ estimates (q̇, d) as (z1, z2), with d modelled as constant
+(ḋ = 0 between updates):
+
+    ż1 = ABA(q, q̇, u) + z2 + l1 (y − z1),     ż2 = l2 (y − z1),
+    l1 = 2 ω_o,  l2 = ω_o²          (observer poles at −ω_o, −ω_o),
+
+so that d̂ = z2 = ω_o² / (s + ω_o)² · d.  Like the generalized-momentum observer of
+De Luca, it never differentiates a measurement: d enters through the integrated
+velocity residual.  The control cancels the estimate and imposes the tracking poles:
+
+    u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − d̂),
+
+giving, with an exact estimate, ë + K_d ė + K_p e = 0 and, in general,
+
+    (s² + K_d s + K_p) E = (1 − d̂/d) D = s (s + 2 ω_o) / (s + ω_o)² · D.
+
+Defaults: K_d = 16 s⁻¹, K_p = 64 s⁻² (the double pole at −8 rad/s shared with the
+corrected DSMC and ``ctc-pd``) and ω_o = 60 rad/s (the DSMC's third pole): closed-loop
+poles (−8, −8, −60, −60).  At low frequency E/D ≈ 2s/(K_p ω_o), twice ``ctc-pid``'s
+s/(64·60); ω_o = 120 rad/s matches it.
+
+Discrete form (period T, measurements at t_k): predict with the acceleration the model
+expected over the last period, a_{k−1} + z2 (a_{k−1} = q̈_d − K_d ė − K_p e − d̂ at k−1,
+which is ABA(q, q̇, u_{k−1}) exactly), then correct with the velocity innovation:
+
+    z1⁻ = z1 + T (a_{k−1} + z2),   ν = q̇_k − z1⁻,   z1 ← z1⁻ + L1 ν,   z2 ← z2 + L2 ν,
+    L1 = 1 − β²,  L2 = (1 − β)² / T,  β = exp(−ω_o T)
+
+(the error (q̇ − z1, d − z2) then has the double discrete pole β, the image of −ω_o).
+|d̂| is clamped to d_max (anti-windup: on a dead actuator d̂ would otherwise grow
+without bound, and with it the coupling torques reaching the healthy joints).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .registry import register_controller
+
+__all__ = ["ADRCParams", "ADRCState", "ModelADRC", "observer_gains"]
+
+
+def observer_gains(omega_o, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """(L1, L2) placing the discrete observer's double pole at exp(−ω_o T)."""
+    beta = np.exp(-np.asarray(omega_o, dtype=float) * T)
+    return 1.0 - beta ** 2, (1.0 - beta) ** 2 / T
+
+
+@dataclass(frozen=True)
+class ADRCParams(ControllerParams):
+    """Gains of :class:`ModelADRC` (per joint).
+
+    kp : K_p, 1/s², > 0.   kd : K_d, 1/s, > 0 (defaults: double pole at −8 rad/s).
+    omega_o : observer bandwidth ω_o, rad/s, > 0 (double pole at −ω_o).
+    d_max : bound on |d̂|, rad/s², > 0 (inf: none).
+    """
+
+    kp: Any = gain(64.0, ">0")
+    kd: Any = gain(16.0, ">0")
+    omega_o: Any = gain(60.0, ">0")
+    d_max: Any = gain(200.0, ">0", finite=False)
+
+
+class ADRCState(NamedTuple):
+    """State of :class:`ModelADRC` (arrays (B, n)) and its per-run constants."""
+
+    started: bool            # False before the first measurement
+    z1: np.ndarray           # velocity estimate, rad/s
+    z2: np.ndarray           # d̂, rad/s²
+    a_prev: np.ndarray       # model acceleration commanded over the last period, rad/s²
+    T: float                 # control period, s
+    kp: np.ndarray
+    kd: np.ndarray
+    L1: np.ndarray
+    L2: np.ndarray           # 1/s
+    d_max: np.ndarray
+    s_gain: np.ndarray       # K_p / K_d
+
+
+@register_controller
+class ModelADRC(Controller):
+    """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − d̂), d̂ from an extended-state observer (module doc)."""
+
+    name = "adrc"
+    Params = ADRCParams
+    params: ADRCParams
+    estimate_keys = ("d_hat",)
+
+    def initial_state(self, q0, v0, period):
+        B, p, T = q0.shape[0], self.params, float(period)
+        j = partial(joint_constant, B=B, n=self.n)
+        L1, L2 = observer_gains(p.omega_o, T)
+        zeros = np.zeros((B, self.n))
+        return ADRCState(False, zeros, zeros, zeros, T, j(p.kp), j(p.kd), j(L1), j(L2), j(p.d_max),
+                         j(np.asarray(p.kp) / np.asarray(p.kd)))
+
+    def step(self, state: ADRCState, t, q, v, ref):
+        qd, vd, ad = ref
+        e, ed = q - qd, v - vd
+        if state.started:
+            z1 = state.z1 + state.T * (state.a_prev + state.z2)          # predict
+            nu = v - z1                                                   # velocity innovation
+            z1 = z1 + state.L1 * nu
+            z2 = np.minimum(np.maximum(state.z2 + state.L2 * nu, -state.d_max), state.d_max)
+        else:
+            z1, z2 = np.array(v, dtype=float), state.z2
+        a = ad - state.kd * ed - state.kp * e - z2
+        tau = self.arm.rnea_batch(q, v, a)
+        return StepOutput(tau, state._replace(started=True, z1=z1, z2=z2, a_prev=a),
+                          {"s": ed + state.s_gain * e, "d_hat": z2})

@@ -1,0 +1,140 @@
+"""Time-delay estimation control (``tde``), after Hsia and Youcef-Toumi (1990).
+
+The plant M(q) q̈ + N(q, q̇, t) = u (N lumps C q̇, G, F, disturbances, faults) is
+rewritten with a constant diagonal inertia estimate M̄:
+
+    M̄ q̈ + H = u,        H = (M(q) − M̄) q̈ + N         (N·m)
+
+and H, unknown, is estimated by its value one control period ago, from the torque that
+was applied and the acceleration it produced:
+
+    Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1},      q̈̂_{k−1} = (q̇_k − q̇_{k−1}) / T,
+
+q̈̂_{k−1} being the mean acceleration over the last period (during which u_{k−1} acted).
+The control is then
+
+    u_k = M̄ (q̈_d − K_d ė − K_p e) + Ĥ_k,
+
+so that, while Ĥ ≈ H, the error obeys ë + K_d ė + K_p e = ε with ε = M̄⁻¹(H_k − Ĥ_k) the
+time-delay estimation error.  Gains: K_d = 16 s⁻¹, K_p = 64 s⁻² (the double pole at
+−8 rad/s of the corrected DSMC and of ``ctc-pd``).  TDE has no integral pole: its
+estimation loop plays that role, much faster (one period).  An optional first-order
+low-pass of bandwidth ω_f on Ĥ (``estimate_bandwidth``) trades speed for noise (the
+velocity difference amplifies sensor noise by 1/T).  Only in the limit M̄ = M does it give
+``ctc-pid``'s disturbance transfer, (s + 8)²(s + ω_f) E = s W (W = M⁻¹Δ); with a diagonal
+M̄ on a coupled arm the filter sits in series with the slow estimation mode below: on the
+paper arm ω_f = 60 rad/s leaves a mode of about 0.5 s, so the default is no filter
+(``inf``).  The filter acts on Ĥ, not on q̈̂ alone: filtering only q̈̂ at 60 rad/s with
+T = 1 ms leaves, even for M̄ = M, a lightly damped pair near −30 ± 243j rad/s.
+
+Stability of the estimation loop (Hsia's condition): with M and N frozen over a few
+periods, Ĥ_{k+1} − H = (I − M⁻¹M̄)(Ĥ_k − H), so the spectral radius of I − M(q)⁻¹M̄ must
+stay below 1 along the motion (0 < eig(M⁻¹M̄) < 2).  The plain diagonal of M(q0) fails
+it on strongly coupled arms: on the paper arm at q2 = 0, eig(M⁻¹ diag M) = (0.55, 5.12)
+and the loop diverges.  The default M̄ is therefore the diagonal of the controller arm's
+M(q0) scaled so that the largest eigenvalue of M(q0)⁻¹M̄ is 1:
+
+    M̄ = α diag M(q0),   α = 1 / λ_max(M(q0)⁻¹ diag M(q0))   (per scenario of a batch),
+
+which makes the fastest estimation mode dead-beat at q0 and leaves a factor-2 margin for
+configurations of larger inertia ratio.  A user value (``m_bar``, kg·m²) overrides it.
+Until the first velocity difference exists (the first period), Ĥ = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .registry import register_controller
+
+__all__ = ["TDEParams", "TDEState", "TimeDelayEstimation", "default_m_bar", "mass_matrix_batch"]
+
+
+@dataclass(frozen=True)
+class TDEParams(ControllerParams):
+    """Gains of :class:`TimeDelayEstimation` (per joint).
+
+    kp : K_p, 1/s², > 0.   kd : K_d, 1/s, > 0 (defaults: double pole at −8 rad/s).
+    m_bar : M̄, the constant diagonal inertia, kg·m², > 0; None: α diag M(q0) (module doc).
+    estimate_bandwidth : ω_f of the low-pass on Ĥ, rad/s, > 0 (inf: no filter, classic TDE).
+    """
+
+    kp: Any = gain(64.0, ">0")
+    kd: Any = gain(16.0, ">0")
+    m_bar: Any = gain(None, ">0", optional=True)
+    estimate_bandwidth: Any = gain(np.inf, ">0", finite=False)
+
+
+class TDEState(NamedTuple):
+    """State of :class:`TimeDelayEstimation` (arrays (B, n)) and its per-run constants."""
+
+    k: int                   # control periods done
+    v_prev: np.ndarray       # q̇ measured one period ago, rad/s
+    u_prev: np.ndarray       # torque commanded over the last period, N·m
+    h_hat: np.ndarray        # Ĥ, N·m
+    T: float                 # control period, s
+    kp: np.ndarray
+    kd: np.ndarray
+    m_bar: np.ndarray        # M̄, kg·m²
+    alpha: np.ndarray        # 1 − exp(−ω_f T) (1 without the filter)
+    s_gain: np.ndarray       # K_p / K_d
+
+
+def mass_matrix_batch(arm, q: np.ndarray) -> np.ndarray:
+    """M(q) for q of shape (B, n): (B, n, n), kg·m², column j = RNEA(q, 0, e_j) − G(q)."""
+    B, n = q.shape
+    z = np.zeros((B, n))
+    g = arm.rnea_batch(q, z, z)
+    M = np.empty((B, n, n))
+    for j in range(n):
+        a = np.zeros((B, n))
+        a[:, j] = 1.0
+        M[:, :, j] = arm.rnea_batch(q, z, a) - g
+    return 0.5 * (M + np.swapaxes(M, 1, 2))
+
+
+def default_m_bar(arm, q0: np.ndarray) -> np.ndarray:
+    """α diag M(q0), α = 1/λ_max(M(q0)⁻¹ diag M(q0)), per row of q0 (B, n) -> (B, n)."""
+    M = mass_matrix_batch(arm, q0)
+    d = np.diagonal(M, axis1=1, axis2=2)
+    r = 1.0 / np.sqrt(d)
+    # eig(M⁻¹D) = eig(D^½ M⁻¹ D^½) = 1 / eig(D^-½ M D^-½): symmetric, positive.
+    lam_min = np.linalg.eigvalsh(r[:, :, None] * M * r[:, None, :])[:, 0]
+    return lam_min[:, None] * d
+
+
+@register_controller
+class TimeDelayEstimation(Controller):
+    """u_k = M̄(q̈_d − K_d ė − K_p e) + u_{k−1} − M̄ q̈̂_{k−1} (see the module doc)."""
+
+    name = "tde"
+    Params = TDEParams
+    params: TDEParams
+    estimate_keys = ("h_hat",)
+
+    def initial_state(self, q0, v0, period):
+        B, p, T = q0.shape[0], self.params, float(period)
+        j = partial(joint_constant, B=B, n=self.n)
+        m_bar = default_m_bar(self.arm, np.asarray(q0, dtype=float)) if p.m_bar is None else j(p.m_bar)
+        w = np.asarray(p.estimate_bandwidth, dtype=float)
+        alpha = j(np.where(np.isfinite(w), -np.expm1(-np.where(np.isfinite(w), w, 0.0) * T), 1.0))
+        zeros = np.zeros((B, self.n))
+        return TDEState(0, np.array(v0, dtype=float), zeros, zeros, T, j(p.kp), j(p.kd), m_bar, alpha,
+                        j(np.asarray(p.kp) / np.asarray(p.kd)))
+
+    def step(self, state: TDEState, t, q, v, ref):
+        qd, vd, ad = ref
+        e, ed = q - qd, v - vd
+        h = state.h_hat
+        if state.k >= 1:
+            h_raw = state.u_prev - state.m_bar * ((v - state.v_prev) / state.T)   # Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1}
+            # the low-pass starts at its first sample, not at 0 (no start-up lag of 1/ω_f)
+            h = h + state.alpha * (h_raw - h) if state.k >= 2 else h_raw
+        tau = state.m_bar * (ad - state.kd * ed - state.kp * e) + h
+        return StepOutput(tau, state._replace(k=state.k + 1, v_prev=v, u_prev=tau, h_hat=h),
+                          {"s": ed + state.s_gain * e, "h_hat": h})
