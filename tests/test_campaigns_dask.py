@@ -2,10 +2,12 @@
 
 Each test starts ``dask scheduler`` and ``dask worker`` (one process, one thread each,
 ``DSMC_PIN_THREADS=1``, no nanny so that a killed worker stays dead) and stops them all
-in the fixture's teardown.
+in the fixture's teardown.  One test runs the TLS set-up of docs/campaigns.md, with
+certificates made by ``openssl`` for the test.
 """
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -48,15 +50,24 @@ def _dask(*args):
 
 
 class Cluster:
-    def __init__(self, tmp: Path, n_workers: int = 2):
+    def __init__(self, tmp: Path, n_workers: int = 2, tls: Path | None = None):
         self.procs: list[subprocess.Popen] = []
         self.workers: dict[str, subprocess.Popen] = {}
         port = _free_port()
-        self.address = f"tcp://127.0.0.1:{port}"
+        self.address = f"{'tls' if tls else 'tcp'}://127.0.0.1:{port}"
         self.logs = tmp
-        self._start("scheduler", _dask("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"))
+        self.tls = tls
+        extra = ["--protocol", "tls", *self._tls_args("scheduler")] if tls else []
+        self._start("scheduler", _dask("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+                                       *extra))
         for i in range(n_workers):
             self.add_worker(f"w{i}")
+
+    def _tls_args(self, who):
+        if self.tls is None:
+            return []
+        return ["--tls-ca-file", str(self.tls / "ca.pem"), "--tls-cert", str(self.tls / f"{who}.pem"),
+                "--tls-key", str(self.tls / f"{who}-key.pem")]
 
     def _start(self, name, cmd):
         log = open(self.logs / f"{name}.log", "w")
@@ -68,13 +79,17 @@ class Cluster:
         port = _free_port()
         p = self._start(name, _dask("worker", self.address, "--host", "127.0.0.1", "--worker-port", str(port),
                                     "--nworkers", "1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                                    "--name", name))
-        self.workers[f"tcp://127.0.0.1:{port}"] = p
+                                    "--name", name, *self._tls_args("worker")))
+        self.workers[f"{'tls' if self.tls else 'tcp'}://127.0.0.1:{port}"] = p
 
     def wait(self, n: int, timeout: float = 60.0):
         from distributed import Client
+        from distributed.security import Security
 
-        with Client(self.address, timeout=timeout) as c:
+        security = None if self.tls is None else Security(
+            tls_ca_file=str(self.tls / "ca.pem"), tls_client_cert=str(self.tls / "client.pem"),
+            tls_client_key=str(self.tls / "client-key.pem"), require_encryption=True)
+        with Client(self.address, timeout=timeout, security=security) as c:
             c.wait_for_workers(n, timeout=timeout)
 
     def stop(self):
@@ -99,10 +114,10 @@ class Cluster:
         return "\n".join(f"--- {f.name}\n{f.read_text()[-3000:]}" for f in sorted(self.logs.glob("*.log")))
 
 
-def _cluster(tmp: Path):
-    c = Cluster(tmp)
+def _cluster(tmp: Path, n_workers: int = 2, tls: Path | None = None):
+    c = Cluster(tmp, n_workers, tls)
     try:
-        c.wait(2)
+        c.wait(n_workers)
         yield c
     finally:
         c.stop()
@@ -182,3 +197,57 @@ def test_killed_dask_worker_loses_nothing(fresh_cluster, local_table, tmp_path):
     rows = read_table(out / "results.csv")
     assert len(rows) == 14 and {r["outcome"] for r in rows} == {"ok"}
     assert deterministic_view(rows) == local_table
+
+
+def _certificates(folder: Path) -> Path:
+    """A CA and certificates for scheduler, worker and client (127.0.0.1), by openssl."""
+    def ssl(*args):
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True)
+
+    ssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "1",
+        "-subj", "/CN=dsmc-pin test CA")
+    (folder / "ext.cnf").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    for who in ("scheduler", "worker", "client"):
+        ssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{who}-key.pem", "-out", f"{who}.csr",
+            "-subj", f"/CN={who}")
+        ssl("x509", "-req", "-in", f"{who}.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial",
+            "-out", f"{who}.pem", "-days", "1", "-extfile", "ext.cnf")
+    return folder
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make test certificates")
+def test_tls_cluster_as_documented(tmp_path):
+    """docs/campaigns.md: a tls:// scheduler, the client's certificate in the Dask
+    configuration (environment variables); without it, a clear refusal."""
+    small = tmp_path / "small.toml"
+    small.write_text('name = "small"\n[base]\nscenario = "paper-fault-free"\nduration = 3.0\ndt = 0.002\n'
+                     '[fault]\ntype = ["stuck", "bias"]\njoint = 1\nonset = 2.5\nbias = 5.0\n'
+                     '[run]\nchunk_size = 1\n[output]\nplots = false\n')
+    assert run_campaign(load_campaign(small), tmp_path / "local", workers=0, progress=False, summary=False).complete
+    local = deterministic_view(read_table(tmp_path / "local" / "results.csv"))
+    assert len(local) == 2
+    certs = tmp_path / "certs"
+    certs.mkdir()
+    _certificates(certs)
+    (tmp_path / "logs").mkdir()
+    gen = _cluster(tmp_path / "logs", n_workers=1, tls=certs)
+    cluster = next(gen)
+    try:
+        cmd = [sys.executable, "-m", "dsmc_pin.cli", "campaign", str(small), "--scheduler", cluster.address,
+               "--no-progress"]
+        plain = subprocess.run(cmd + ["--out", str(tmp_path / "plain")], env=_env(), capture_output=True,
+                               text=True, timeout=120)
+        assert plain.returncode == 2 and "a tls:// scheduler needs the client's certificate" in plain.stderr, \
+            plain.stderr
+        assert "Traceback" not in plain.stderr
+        env = {**_env(), "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True",
+               "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": str(certs / "ca.pem"),
+               "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": str(certs / "client.pem"),
+               "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": str(certs / "client-key.pem")}
+        out = tmp_path / "tls"
+        done = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, timeout=180)
+        assert done.returncode == 0, done.stderr + cluster.log_text()
+        assert f"Dask cluster {cluster.address}" in done.stdout
+        assert deterministic_view(read_table(out / "results.csv")) == local
+    finally:
+        gen.close()

@@ -339,6 +339,10 @@ class DaskBackend:
                 client = Client(client, timeout=connect_timeout)
             except (OSError, TimeoutError) as exc:
                 raise DsmcError(f"cannot reach the Dask scheduler at {client!r}: {exc}") from None
+            except (TypeError, ValueError) as exc:   # e.g. tls:// without the TLS configuration
+                raise DsmcError(f"cannot connect to the Dask scheduler at {client!r}: {exc}; a tls:// scheduler "
+                                "needs the client's certificate in the Dask configuration "
+                                "(DASK_DISTRIBUTED__COMM__TLS__CA_FILE, ..., see docs/campaigns.md)") from None
         self.client = client
         self.retries = retries
         self.worker_timeout = worker_timeout
