@@ -51,7 +51,14 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .arm import _PARALLEL_MIN_BATCH, Arm, ArmSource, _check_scalar_joints
+from .arm import _PARALLEL_MIN_BATCH, Arm
+from .arm_loading import (
+    ArmSource,
+    _check_rotational_inertia,
+    _check_scalar_joints,
+    _root_link_name,
+    set_base_inertia,
+)
 from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
 from .friction import JointFriction
 
@@ -81,86 +88,6 @@ def space_paper(base_mass: float = SPACE_PAPER_BASE_MASS, side: float = 1.0, *,
                     friction=friction, gravity=gravity)
     assert isinstance(arm, FloatingBaseArm)
     return arm
-
-
-# ---------------------------------------------------------------------------- loading
-def _root_link_name(model) -> str:
-    for f in model.frames:
-        if f.parentJoint == 1 and f.type == pin.FrameType.BODY:
-            return f.name
-    return model.names[1]
-
-
-def _inertia_matrix(value) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"base_inertia must be 3 numbers (the diagonal) or a 3×3 matrix in kg·m², "
-                             f"got {value!r}") from None
-    if a.shape == (3,):
-        a = np.diag(a)
-    if a.shape != (3, 3):
-        raise ParameterError(f"base_inertia must be 3 numbers (the diagonal) or a 3×3 matrix in kg·m², "
-                             f"got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(f"base_inertia must be finite, got {a.tolist()}")
-    if not np.allclose(a, a.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(a).max()))):
-        raise ParameterError(f"base_inertia must be symmetric, got {a.tolist()}")
-    return 0.5 * (a + a.T)
-
-
-def _check_rotational_inertia(I: np.ndarray, where: str) -> None:
-    eig = np.linalg.eigvalsh(I)
-    scale = max(1.0, float(np.abs(eig).max()))
-    if eig.min() <= 1e-12 * scale:
-        raise ParameterError(
-            f"base_inertia {where} is not positive definite (principal moments {eig.tolist()} kg·m²); "
-            "a floating base needs three principal moments > 0")
-    a, b, c = np.sort(eig)
-    if a + b < c * (1 - 1e-12):
-        raise ParameterError(
-            f"base_inertia {where} has principal moments {eig.tolist()} kg·m² that violate the triangle "
-            "inequality (I1 + I2 >= I3) that every rigid body satisfies")
-
-
-def set_base_inertia(model, base_mass, base_inertia, base_com, file_name: str = "the URDF") -> None:
-    """Give the free-flyer body of ``model`` (joint 1) its mass, COM and inertia, in place.
-
-    The base body is the URDF's root link together with every link fixed to it (Pinocchio
-    merges them).  Each of ``base_mass`` (kg), ``base_inertia`` (kg·m², about the COM, 3×3
-    or its diagonal) and ``base_com`` (m, root link frame) that is given replaces that part
-    of the base body's inertia; the others are the URDF's.  Raises
-    :class:`~dsmc_pin.errors.ParameterError` for a bad given value and
-    :class:`~dsmc_pin.errors.ModelError` when the URDF's root has no mass and no
-    ``base_mass`` is given; both name the key.
-    """
-    root = _root_link_name(model)
-    current = model.inertias[1]
-    mass, lever, rot = float(current.mass), np.array(current.lever), np.array(current.inertia)
-    if base_mass is not None:
-        try:
-            mass = float(base_mass)
-        except (TypeError, ValueError):
-            raise ParameterError(f"base_mass must be a number in kg, got {base_mass!r}") from None
-        if not (np.isfinite(mass) and mass > 0):
-            raise ParameterError(f"base_mass must be finite and > 0 (kg), got {base_mass!r}")
-    elif not (np.isfinite(mass) and mass > 0):
-        raise ModelError(
-            f"{file_name}: the root link {root!r} of this floating-base arm has no inertia (mass {mass!r}); "
-            "give base_mass (kg) and base_inertia (kg·m²), or add an <inertial> to the root link")
-    if base_com is not None:
-        try:
-            lever = np.asarray(base_com, dtype=float)
-        except (TypeError, ValueError):
-            raise ParameterError(f"base_com must be 3 numbers in m, got {base_com!r}") from None
-        if lever.shape != (3,) or not np.all(np.isfinite(lever)):
-            raise ParameterError(f"base_com must be 3 finite numbers in m (root link frame), got {base_com!r}")
-    if base_inertia is not None:
-        rot = _inertia_matrix(base_inertia)
-        _check_rotational_inertia(rot, "(given)")
-    else:
-        _check_rotational_inertia(rot, f"of the root link {root!r} in {file_name} (give base_inertia to replace it)")
-    model.inertias[1] = pin.Inertia(mass, lever, rot)
 
 
 # ---------------------------------------------------------------------------- the arm
