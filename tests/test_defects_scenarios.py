@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 
 from dsmc_pin.errors import ScenarioError
-from dsmc_pin.scenarios import (
-    Scenario,
-    builtin_scenario,
-    check_table,
-    load_scenario,
-    load_toml,
-    schema_markdown,
-)
+from dsmc_pin import scenarios
+from dsmc_pin.scenarios import Scenario, builtin_scenario, check_table, load_scenario, load_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -159,7 +153,7 @@ def test_readme_scenario_reference_is_the_rendered_schema():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     m = re.search(r"<!-- scenario-reference:begin[^>]*-->\n(.*?)<!-- scenario-reference:end -->", text, re.S)
     assert m, "README lacks the generated scenario reference block"
-    assert m.group(1) == schema_markdown(), (
+    assert m.group(1) == scenarios.schema_markdown(), (
         "README's scenario reference is stale: paste the output of "
         "`python -c 'from dsmc_pin.scenarios import schema_markdown; print(schema_markdown())'`")
 
@@ -168,7 +162,7 @@ def test_reference_names_every_key_selector_and_fault_key():
     from dsmc_pin.faults import FAULT_TYPES
     from dsmc_pin.scenarios import _ARM, _BOUNDS, _DISTURBANCE, _METRICS, _NOISE, _REFERENCE, _TOP
 
-    md = schema_markdown()
+    md = scenarios.schema_markdown()
     for schema in (_TOP, _ARM, _NOISE, _BOUNDS, _METRICS):
         for k in schema:
             assert f"`{k}`" in md, k
@@ -192,7 +186,6 @@ def test_reference_names_every_key_selector_and_fault_key():
 
 def test_a_new_table_is_a_few_lines(monkeypatch):
     """The schema stays a dict of tables checked by check_table (the lead adds [sensors])."""
-    from dsmc_pin import scenarios
     from dsmc_pin.scenarios import Key
 
     demo = {"delay": Key((int, float), "measurement delay, s")}

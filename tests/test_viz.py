@@ -342,11 +342,13 @@ def _scene_paths(static_html: str) -> list[str]:
     return out
 
 
-def test_replay_live_starts_its_own_loopback_server(paper_arm):
+def test_replay_live_starts_its_own_loopback_server(paper_arm, capsys):
     vis = replay_live(synthetic_result(paper_arm, duration=0.5))
     server = vis.window.server
     try:
         assert server.running and vis.url() == server.web_url
+        out = capsys.readouterr().out
+        assert out.count(server.web_url) == 1, out      # the URL once (meshcat's own print is silenced)
         assert all(addr == "0100007F" for _, addr, _ in _listen_entries_for_ports(set(server.ports)))
     finally:
         server.close()
