@@ -236,7 +236,7 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
                 raise ParameterError(f"{where}actuators must be a dsmc_pin.actuators.Actuators, "
                                      f"got {type(c.actuators).__name__}")
             c.actuators = c.actuators.resolve(plant.effort_limits)
-            c.controller = _told_limits(c.controller, c.actuators)
+        c.controller = _told_hardware(c.controller, c.sensors, c.actuators)
         resolved = []
         for f in c.faults:
             if not isinstance(f, Fault):
@@ -256,15 +256,37 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
     return list(cases)
 
 
-def _told_limits(controller: Controller, act: Actuators) -> Controller:
-    """The controller, with its ``u_max`` parameter set to the actuator limit if it has
-    one and it was left unset (inf): a controller knows its own limits."""
+def _told_hardware(controller: Controller, sensors: Sensors | None, act: Actuators | None) -> Controller:
+    """The controller, told what a control engineer reads off the datasheets.
+
+    A controller whose parameters have these fields, left at their "unknown" defaults,
+    gets them from the stages: ``u_max`` (inf) from the actuator limit; ``q_noise`` and
+    ``v_noise`` (both 0) from the sensors' noise and quantisation (q: √(σ_q² + Δ²/12);
+    q̇: σ_v for a measured velocity, inf for one differentiated from the positions);
+    ``latency`` (0) from the sensors' latency.  Never the faults or the disturbance.
+    """
     params = controller.params
-    if act.limit is None or not hasattr(params, "u_max"):
+    changes: dict = {}
+    if act is not None and act.limit is not None and hasattr(params, "u_max") \
+            and not np.all(np.isfinite(np.asarray(params.u_max, dtype=float))):
+        changes["u_max"] = np.asarray(act.limit, dtype=float)
+    if sensors is not None and not sensors.ideal:
+        if hasattr(params, "q_noise") and hasattr(params, "v_noise") \
+                and not np.any(np.asarray(params.q_noise)) and not np.any(np.asarray(params.v_noise)):
+            step2 = 0.0 if sensors.counts_per_rev is None else (2.0 * np.pi / np.asarray(sensors.counts_per_rev)) ** 2
+            q_noise = np.sqrt(np.asarray(sensors.q_std) ** 2 + step2 / 12.0)
+            if sensors.velocity == "differentiated":
+                v_noise = np.inf
+            else:
+                v_noise = np.maximum(np.asarray(sensors.v_std, dtype=float), 1e-9)
+            if np.any(q_noise > 0) or np.any(np.asarray(sensors.v_std) > 0):
+                changes["q_noise"] = np.maximum(q_noise, 1e-9)
+                changes["v_noise"] = v_noise
+        if hasattr(params, "latency") and params.latency == 0 and sensors.latency > 0:
+            changes["latency"] = sensors.latency
+    if not changes:
         return controller
-    if np.all(np.isfinite(np.asarray(params.u_max, dtype=float))):
-        return controller
-    return type(controller)(controller.arm, dataclasses.replace(params, u_max=np.asarray(act.limit, dtype=float)))
+    return type(controller)(controller.arm, dataclasses.replace(params, **changes))
 
 
 def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:

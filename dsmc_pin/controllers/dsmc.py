@@ -1,45 +1,59 @@
 """The corrected adaptive dynamic sliding-mode fault-tolerant controller (the default).
 
-Derivation, stability argument and the differences from the paper: docs/corrections.md
-(section "The corrected controller").  In short, for the plant (2)
-
-    M(q) q̈ + C q̇ + G + F = K u + u_d,
-
-with e = q − q_d:
+Derivation, stability argument and every difference from the paper:
+docs/corrections.md.  For the plant (2), M(q) q̈ + C q̇ + G + F = K u + u_d, with
+e = q − q_d:
 
 * first-order surface      s = ė + Λ e                                  (replaces eq. 4)
-* dynamic sliding variable σ = ṡ + λ s = q̈ − a_r,
-                            a_r = q̈_d − (Λ + λ) ė − λ Λ e
+* dynamic sliding variable σ = ṡ + λ s = ë + (Λ + λ) ė + λΛ e
 * reaching law             σ̇ = −ρ1 σ − ρ2 sat(σ/δ)                      (eqs. 6, 14)
-* control, integral form   u = K̂⁻¹ [ M(q)(a_r + z) + h(q, q̇) + F(q̇) − û_d ],
-                            ż = −ρ1 σ̂ − ρ2 sat(σ̂/δ)                      (cf. eqs. 8, 15)
+* control, integral form   u = K̂⁻¹ [ M(q)(a_r + z) + h(q, q̇) − b̂ ],
+                            a_r = q̈_d − (Λ + λ) ė − λΛ e,   z = ∫(−ρ1 σ − ρ2 sat(σ/δ)) dt
 
-With exact estimates the torque makes q̈ = a_r + z, so σ = z and z obeys the reaching
-law exactly; with estimation errors Δ = M⁻¹(K̃ u + ũ_d), σ = z + Δ and the integrator
-z converges to −Δ, so σ is driven into a ball of radius ~|Δ̇|/ρ1: the dynamic sliding
-mode rejects matched uncertainty through its *derivative*, not its size.  z is an
-integral and a_r, K̂, û_d are continuous, so the torque u is continuous (u̇ is the
-designed quantity; u is its integral, computed in closed form as the paper's
-Remark 3.3 intends).
+No acceleration is measured or differenced.  The ρ1 part of z is an exact integral,
+    ∫σ dt = ė + (Λ + λ) e + λΛ ∫e dt,
+so z = −ρ1 (ė − ė(0) + (Λ + λ)(e − e(0))) − I with the integral state
+I = ∫(ρ1 λΛ e + ρ2 sat(σ̂/δ)) dt; σ̂ (inside sat only, a term bounded by ρ2) is the
+change of ∫σ over one period.  Inside the boundary layer this is a computed-torque PID
+with closed-loop poles −Λ, −λ, −ρ1 (docs/corrections.md says so plainly).
 
-The fault factors and the disturbance are estimated from inverse dynamics, the
-observation y = RNEA(q, q̇, q̈̂) = K u + u_d (q̈̂ from the measured velocity), by a
-per-joint two-state Kalman filter on y_i = k_i u_i + b_i: k_i a random walk projected
-onto [k_min, 1], b_i = û_d,i a bounded (Ornstein–Uhlenbeck) disturbance.  The bound on
-b is what tells a fault (a persistent change of the gain on u) from a disturbance.
-z is clamped to |z| <= z_max (anti-windup: a joint that cannot follow, e.g. a stuck
-actuator, must not wind up the integrator whose coupling torques reach the others).
+Estimation (K̂, b̂) rests on the generalized-momentum residual (De Luca and Mattone,
+2003): with p = M(q) q̇ and ṗ = τ − h + Ṁ q̇ (from Ṁ = C + Cᵀ),
+
+    r_k = (1 − K_O T) r_{k−1} + K_O T ρ_k,    ρ_k = (p_k − p_{k−1})/T − u_{k−1} − ½(β_k + β_{k−1}),
+    β = Ṁ q̇ − h,
+
+the discrete form of r = K_O (p − ∫(u + β + r)), a first-order filter (bandwidth K_O)
+of the torque discrepancy (K − I) u + b; Ṁ q̇ is the derivative of the *model* M(q)
+along q̇ (a central difference in configuration space, not of the measurements).
+Both sides of y = k u + b pass through the observer's filter F (pole a = 1 − K_O T):
+r = F[(k − 1) u_c] + F[b], so with the filtered regressor φ = F[u_c] (the same
+recursion, φ_k = a φ_{k−1} + (1 − a) u_{k−1}), per joint
+
+    r_k + φ_k = k φ_k + b_k + v_r,      k⁺ = k + w_k,   b⁺ = b + T ḃ,   ḃ⁺ = ḃ + w_b,
+
+a 3-state Kalman filter on x = (k, b, ḃ) (b is the disturbance seen through F, a lag of
+1/K_O).  u_c is the command after saturation (what the actuator was actually asked
+for: the estimator does not read saturation as a fault).  b is an integrated random walk, so a
+lasting offset stays a disturbance (a bias is not a gain change); k is updated only
+while |u_c| > u_gate (otherwise K and b cannot be told apart); a CUSUM on the
+normalised innovation inflates k's variance when the residual stops fitting (a fault),
+so k̂ re-converges in tens of milliseconds.  k̂ is projected onto [k_min, 1].
+
+k̂ is the actuator gain *relative to the controller's model*: a plant whose masses are
+all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Controller, ControllerParams, StepOutput, joint_constant, sat
+from .base import Controller, ControllerParams, StepOutput, gain, joint_constant, sat
+from .registry import register_controller, register_preset
 
 __all__ = ["AdaptiveDSMC", "DSMCParams", "DSMCState", "NonAdaptiveDSMC"]
 
@@ -48,187 +62,336 @@ __all__ = ["AdaptiveDSMC", "DSMCParams", "DSMCState", "NonAdaptiveDSMC"]
 class DSMCParams(ControllerParams):
     """Gains of :class:`AdaptiveDSMC` (per joint unless said otherwise).
 
-    lam_e : Λ, 1/s, > 0. Bandwidth of s = ė + Λe.
-    lam_s : λ, 1/s, > 0. Bandwidth of σ = ṡ + λs.
-    rho1, rho2 : reaching-law gains, 1/s and rad/s³, rho1 > 0, rho2 >= 0.
+    lam_e, lam_s : Λ, λ, 1/s, > 0: bandwidths of s = ė + Λe and σ = ṡ + λs.
+    rho1, rho2 : reaching-law gains, 1/s (> 0) and rad/s³ (>= 0).
     delta : boundary-layer width δ of sat(σ/δ), rad/s², > 0.
-    adapt : estimate K and u_d online (False: K̂ = I, û_d = 0, only the sliding integrator acts).
-    k_min : lower bound of the projection of k̂ (0 < k_min <= 1).
+    adapt : estimate K and b online (False: K̂ = I, b̂ = 0).
+    k_min : lower bound of the projection of k̂, in (0, 1].
     z_max : bound on |z|, rad/s², > 0 (anti-windup).
-    k_rate : random-walk intensity of k in the Kalman filter, 1/√s, > 0 (how fast k may change).
-    sigma_b : prior standard deviation of the disturbance b, N·m, > 0.
-    tau_b : correlation time of the disturbance b, s, > 0.
-    sigma_y : standard deviation of the torque observation, N·m, > 0.
-    p_k0, p_k_max : initial and largest variance of k̂, > 0.
-    accel_bandwidth : low-pass on the acceleration estimate, rad/s (inf: raw backward difference).
+    u_max : the actuator limits the controller knows, N·m (inf: none; the simulator
+        fills it in from the actuator stage when left at inf).
+    observer_gain : K_O, bandwidth of the momentum residual, 1/s, > 0 (K_O T < 1).
+    sigma_r : smallest standard deviation of the residual's noise, N·m, > 0; the filter
+        estimates the actual noise online from its innovations (time constant r_tau, s)
+        and never assumes less than sigma_r.
+    k_rate : random-walk intensity of k, 1/√s, > 0.
+    b_jerk : random-walk intensity of ḃ, N·m/s^1.5, > 0 (how fast b may bend).
+    u_gate : k is updated only while |u_c| > u_gate, N·m, >= 0.
+    p_k0 : initial variance of k̂ (k = 1 assumed), > 0.
+    p_k_jump : variance added to k̂'s when the CUSUM alarms, > 0.
+    cusum_drift, cusum_threshold : CUSUM of |innovation|/σ: drift (σ) and alarm level.
+    k_rate_alarm, alarm_hold : after an alarm, k's random-walk intensity is k_rate_alarm
+        (1/√s) for alarm_hold seconds, so k̂ keeps re-converging while b̂ settles.
+    q_noise, v_noise : the sensors' noise the controller assumes (datasheet values), rad
+        and rad/s, >= 0; v_noise = inf: the measured velocity is not used (it is itself
+        made from the positions).  Both 0: the measurements are fed back as they are.
+        The simulator fills them in from the sensor stage when both are left at 0.
+    accel_noise : acceleration the model does not predict, rad/s² per period, > 0: sets
+        the kinematic observer's bandwidth (a steady-state Kalman filter).
+    latency : the sensors' latency in control periods (integer >= 0) that the
+        controller compensates: the observer estimates the state at the measurement's
+        time and predicts it forward with the accelerations it commanded since, and the
+        estimator pairs each measurement with the command of its own time.  Filled in
+        from the sensor stage by the simulator when left at 0.
     """
 
-    lam_e: float | np.ndarray = 8.0
-    lam_s: float | np.ndarray = 8.0
-    rho1: float | np.ndarray = 60.0
-    rho2: float | np.ndarray = 2.0
-    delta: float | np.ndarray = 1.0
+    lam_e: float = gain(8.0, ">0")
+    lam_s: float = gain(8.0, ">0")
+    rho1: float = gain(60.0, ">0")
+    rho2: float = gain(2.0, ">=0")
+    delta: float = gain(1.0, ">0")
+    u_max: float = gain(np.inf, ">0", finite=False)
     adapt: bool = True
     k_min: float = 0.05
     z_max: float = 200.0
-    k_rate: float = 0.05
-    sigma_b: float = 2.0
-    tau_b: float = 0.05
-    sigma_y: float = 0.05
-    p_k0: float = 0.01
-    p_k_max: float = 0.25
-    accel_bandwidth: float = np.inf
-
-    _positive = ("lam_e", "lam_s", "rho1", "delta")
-    _nonnegative = ("rho2",)
+    observer_gain: float = 150.0
+    sigma_r: float = 0.3
+    k_rate: float = 0.02
+    b_jerk: float = 3.0
+    u_gate: float = 1.0
+    p_k0: float = 1e-4
+    p_k_jump: float = 0.1
+    cusum_drift: float = 2.0
+    cusum_threshold: float = 12.0
+    r_tau: float = 1.0
+    k_rate_alarm: float = 1.0  # noqa: E501
+    alarm_hold: float = 0.3
+    q_noise: float = gain(0.0, ">=0")
+    v_noise: float = gain(0.0, ">=0", finite=False)
+    accel_noise: float = 0.5
+    latency: int = 0
 
     def __post_init__(self):
         super().__post_init__()
         if not isinstance(self.adapt, (bool, np.bool_)):
             raise ParameterError(f"DSMCParams.adapt must be true or false, got {self.adapt!r}")
-        if isinstance(self.k_min, bool) or not isinstance(self.k_min, (int, float, np.number)) \
-                or not (0 < self.k_min <= 1):
-            raise ParameterError(f"DSMCParams.k_min must be in (0, 1], got {self.k_min!r}")
-        for name in ("z_max", "k_rate", "sigma_b", "tau_b", "sigma_y", "p_k0", "p_k_max"):
+        checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
+                  "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "cusum_drift": ">=0",
+                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0"}
+        for name, rule in checks.items():
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (np.isfinite(v) and v > 0):
-                raise ParameterError(f"DSMCParams.{name} must be finite and > 0, got {v!r}")
-        if not (self.accel_bandwidth > 0):
-            raise ParameterError(f"DSMCParams.accel_bandwidth must be > 0 (inf = no filter), got {self.accel_bandwidth!r}")
+            ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
+            if ok:
+                ok = (0 < v <= 1) if rule == "(0, 1]" else (v >= 0 if rule == ">=0" else v > 0)
+            if not ok:
+                raise ParameterError(f"DSMCParams.{name} must be finite and {rule}, got {v!r}")
+        if isinstance(self.latency, bool) or not isinstance(self.latency, (int, np.integer)) or self.latency < 0:
+            raise ParameterError(f"DSMCParams.latency must be a whole number of control periods >= 0, "
+                                 f"got {self.latency!r}")
+        w = self.accel_noise
+        if isinstance(w, bool) or not isinstance(w, (int, float, np.number)) or not (np.isfinite(w) and w > 0):
+            raise ParameterError(f"DSMCParams.accel_noise must be finite and > 0 rad/s², got {w!r}")
+
+
+class _Constants(NamedTuple):
+    """Per-run constants, computed once in :meth:`AdaptiveDSMC.initial_state`."""
+
+    T: float
+    lam_sum: np.ndarray       # Λ + λ, (B, n)
+    lam_prod: np.ndarray      # λΛ
+    lam_e: np.ndarray
+    rho1: np.ndarray
+    rho2: np.ndarray
+    delta: np.ndarray
+    i_gain: np.ndarray        # ρ1 λΛ
+    u_max: np.ndarray
+    a: float                  # observer pole 1 − K_O T
+    F: np.ndarray             # (3, 3) KF transition
+    Qn: np.ndarray            # (3, 3) process noise
+    r_var: float
+    Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
+    observe: bool             # False: measurements fed back as they are
 
 
 class DSMCState(NamedTuple):
-    """Evolving state of :class:`AdaptiveDSMC`; every array is (B, n)."""
+    """Evolving state of :class:`AdaptiveDSMC`; arrays are (B, n) unless said otherwise."""
 
-    period: float        # control period T, s
-    started: bool        # False before the first measurement
-    z: np.ndarray        # sliding integrator, rad/s²
-    q_prev: np.ndarray
-    v_prev: np.ndarray
-    a_est: np.ndarray    # filtered acceleration estimate, rad/s²
-    a_r_prev: np.ndarray
-    u_prev: np.ndarray   # torque commanded over the last period, N·m
-    k_hat: np.ndarray    # fault-factor estimate
-    b_hat: np.ndarray    # Kalman estimate of the disturbance b, N·m
-    d_hat: np.ndarray    # disturbance estimate used by the control law (= b̂), N·m
-    p11: np.ndarray      # Kalman covariance of (k, b)
-    p12: np.ndarray
-    p22: np.ndarray
+    c: _Constants
+    started: bool
+    e0: np.ndarray            # e(0), ė(0): z(0) = 0
+    ed0: np.ndarray
+    I: np.ndarray             # integral part of z, rad/s²
+    z: np.ndarray             # sliding integrator, rad/s²
+    Sigma_prev: np.ndarray    # ∫σ at the last period (for σ̂ in sat)
+    q_hat: np.ndarray         # kinematic observer: position and velocity fed back
+    v_hat: np.ndarray
+    a_hist: np.ndarray        # (L + 1, B, n) accelerations a_r + z commanded, newest last
+    u_hist: np.ndarray        # (L + 1, B, n) commands after saturation, N·m, newest last
+    p_prev: np.ndarray        # generalized momentum at the last period, N·m·s
+    beta_prev: np.ndarray     # Ṁq̇ − h at the last period, N·m
+    r: np.ndarray             # momentum residual, N·m
+    phi: np.ndarray           # filtered regressor F[u_c], N·m
+    x: np.ndarray             # (B, n, 3) Kalman state (k, b, ḃ)
+    P: np.ndarray             # (B, n, 3, 3) its covariance
+    cusum: np.ndarray         # CUSUM statistic
+    hold: np.ndarray          # periods left of the post-alarm re-learning window
+    r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
 
 
+@register_controller
 class AdaptiveDSMC(Controller):
     """Corrected adaptive dynamic sliding-mode fault-tolerant controller (see module doc)."""
 
     name = "dsmc"
     Params = DSMCParams
-    estimate_keys = ("k_hat", "d_hat")
+    estimate_keys = ("k_hat", "d_hat", "k_var")
 
     def initial_state(self, q0, v0, period):
-        B = q0.shape[0]
-        zeros = np.zeros((B, self.n))
-        p0k, p0b = self.params.p_k0, self.params.sigma_b ** 2
-        return DSMCState(float(period), False, zeros, q0.copy(), v0.copy(), zeros, zeros, zeros,
-                         np.ones((B, self.n)), zeros, zeros,
-                         np.full((B, self.n), p0k), zeros, np.full((B, self.n), p0b))
+        p, B, n, T = self.params, q0.shape[0], self.n, float(period)
+        if p.observer_gain * T >= 1.0:
+            raise ParameterError(f"DSMCParams.observer_gain · control period = {p.observer_gain * T:g} must be < 1 "
+                                 f"(observer_gain < {1.0 / T:g} 1/s at T = {T:g} s)")
+        j = lambda x: joint_constant(x, B, n)  # noqa: E731
+        a = 1.0 - p.observer_gain * T
+        F = np.array([[1.0, 0.0, 0.0],
+                      [0.0, 1.0, T],
+                      [0.0, 0.0, 1.0]])
+        Qn = np.diag([p.k_rate ** 2 * T, 0.0, p.b_jerk ** 2 * T])
+        c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
+                       j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
+                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.accel_noise, T))
+        zeros = np.zeros((B, n))
+        x = np.zeros((B, n, 3))
+        x[..., 0] = 1.0
+        P = np.zeros((B, n, 3, 3))
+        P[..., 0, 0] = p.p_k0
+        P[..., 1, 1] = 4.0            # b: a few N·m a priori
+        P[..., 2, 2] = 4.0
+        p0, beta0 = self._momentum_terms(q0, v0)
+        hist = np.zeros((p.latency + 1, B, n))
+        return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
+                         zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2))
+
+    def _momentum_terms(self, q, v):
+        """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
+
+        M(q') q̇ = RNEA(q', 0, q̇) − RNEA(q', 0, 0) at q' = q ± ε q̇/|q̇|: their mean is
+        M(q) q̇ + O(ε²) and their difference / (2ε/|q̇|) is Ṁ q̇ + O(ε²) (Ṁ q̇ = Σ_i ∂M/∂q_i q̇_i q̇).
+        """
+        arm = self.arm
+        speed = np.sqrt((v * v).sum(axis=1, keepdims=True))
+        eps = 1e-5
+        d = np.where(speed > 0, eps * v / np.where(speed > 0, speed, 1.0), 0.0)
+        zero = np.zeros_like(q)
+        qp, qm = q + d, q - d
+        mp = arm.rnea_batch(qp, zero, v) - arm.rnea_batch(qp, zero, zero)
+        mm = arm.rnea_batch(qm, zero, v) - arm.rnea_batch(qm, zero, zero)
+        p = 0.5 * (mp + mm)
+        mdot_v = (mp - mm) * (speed / (2.0 * eps))
+        h = arm.rnea_batch(q, v, zero)
+        return p, mdot_v - h
 
     def step(self, state: DSMCState, t, q, v, ref):
-        T = state.period
-        c = self._constants(T, q.shape[0], _DSMCConstants.make)
+        c, prm = state.c, self.params
         qd, vd, ad = ref
-        e, ed = q - qd, v - vd
-        a_r = ad - c.lam_sum * ed - c.lam_prod * e        # a_r = q̈_d − (Λ + λ) ė − λΛ e
-        s = ed + c.lam_e * e
-        z, k_hat, b_hat, d_hat = state.z, state.k_hat, state.b_hat, state.d_hat
-        p11, p12, p22, a_est = state.p11, state.p12, state.p22, state.a_est
-        if state.started:
-            a_raw = (v - state.v_prev) / c.T
-            if c.alpha_acc is not None:
-                a_est = a_est + c.alpha_acc * (a_raw - a_est)
-            else:
-                a_est = a_raw
-            # a_est is the mean acceleration over the last period: compare it with the
-            # mid-period a_r, and evaluate inverse dynamics at the mid-period state.
-            sigma = a_est - c.half * (a_r + state.a_r_prev)
-            if c.adapt:
-                y = self.arm.rnea_batch(c.half * (q + state.q_prev), c.half * (v + state.v_prev), a_est)
-                k_hat, b_hat, d_hat, p11, p12, p22 = self._estimate(state, y, T, c)
-            z = z + c.T * (c.neg_rho1 * sigma - c.rho2 * sat(sigma, c.delta))
-            z = np.minimum(np.maximum(z, c.neg_z_max), c.z_max)          # anti-windup
+        T = c.T
+        # The measurement (q, v) is of time t − L T; u_del is the command of its period.
+        a_hist, u_hist = state.a_hist, state.u_hist
+        u_del = u_hist[0]
+        if state.started and c.observe:
+            # Kinematic observer at the measurement's time: predict with the acceleration
+            # commanded then, correct with the measured position and velocity.
+            a_del = a_hist[0]
+            qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
+            vp = state.v_hat + T * a_del
+            iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
+            q_hat = qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv
+            v_hat = vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv
         else:
-            sigma = np.zeros_like(q)
-        tau = (self.arm.rnea_batch(q, v, a_r + z) - d_hat) / k_hat
-        new = DSMCState(T, True, z, q, v, a_est, a_r, tau, k_hat, b_hat, d_hat, p11, p12, p22)
-        return StepOutput(tau, new, {"s": s, "sigma": sigma, "z": z, "k_hat": k_hat, "d_hat": d_hat})
-
-    def _estimate(self, st: DSMCState, y, T, c=None):
-        """One Kalman step per joint on y = k u + b (see the module doc).
-
-        Predict: k random walk (variance + k_rate² T, capped), b ← ρ b with
-        ρ = exp(−T/τ_b) and variance ρ² P_bb + σ_b²(1 − ρ²).  Update with H = [u, 1]
-        and observation variance σ_y²; project k̂ onto [k_min, 1].
-        """
-        if c is None:
-            c = self._constants(T, y.shape[0], _DSMCConstants.make)
-        u = st.u_prev
-        b = c.rho_b * st.b_hat
-        p11 = np.minimum(st.p11 + c.q_k, c.p_k_max)
-        p12 = c.rho_b * st.p12
-        p22 = c.rho_b2 * st.p22 + c.q_b
-        err = y - (st.k_hat * u + b)
-        pu1 = p11 * u + p12
-        pu2 = p12 * u + p22
-        den = c.r_y + u * pu1 + pu2
-        g1, g2 = pu1 / den, pu2 / den
-        k_hat = np.minimum(np.maximum(st.k_hat + g1 * err, c.k_min), c.one)   # projection onto [k_min, 1]
-        b_hat = b + g2 * err
-        p11, p12, p22 = p11 - g1 * pu1, p12 - g1 * pu2, p22 - g2 * pu2
-        return k_hat, b_hat, b_hat, p11, p12, p22
-
-
-class _DSMCConstants(NamedTuple):
-    """Per-run constants of :class:`AdaptiveDSMC` (see ``Controller._constants``)."""
-
-    T: np.ndarray            # 0-d arrays: numpy multiplies them faster than Python floats
-    half: np.ndarray
-    one: np.ndarray
-    lam_e: np.ndarray        # (B, n) gains and their combinations
-    lam_sum: np.ndarray      # Λ + λ
-    lam_prod: np.ndarray     # λ Λ
-    neg_rho1: np.ndarray
-    rho2: np.ndarray
-    delta: np.ndarray
-    alpha_acc: np.ndarray | None   # 1 − exp(−ω_a T), None without the filter
-    z_max: np.ndarray
-    neg_z_max: np.ndarray
-    rho_b: np.ndarray        # exp(−T / τ_b)
-    rho_b2: np.ndarray
-    q_b: np.ndarray          # σ_b² (1 − ρ_b²)
-    q_k: np.ndarray          # k_rate² T
-    r_y: np.ndarray          # σ_y²
-    k_min: np.ndarray
-    p_k_max: np.ndarray
-    adapt: bool
+            q_hat, v_hat = q, v
+        # ... and forward over the latency with the accelerations commanded since.
+        q_now, v_now = q_hat, v_hat
+        for i in range(1, a_hist.shape[0]):
+            q_now = q_now + T * v_now + (0.5 * T * T) * a_hist[i]
+            v_now = v_now + T * a_hist[i]
+        e, ed = q_now - qd, v_now - vd
+        if not state.started:
+            e0, ed0 = e, ed
+        else:
+            e0, ed0 = state.e0, state.ed0
+        a_r = ad - c.lam_sum * ed - c.lam_prod * e
+        s = ed + c.lam_e * e
+        # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
+        Sigma_pd = (ed - ed0) + c.lam_sum * (e - e0)
+        x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
+                                            state.r_var)
+        I = state.I
+        if state.started:
+            sigma_hat = (Sigma_pd - state.Sigma_prev) / c.T + c.lam_prod * e
+            # Anti-windup: integrate only where the last command was not saturated, or
+            # where integrating moves the command back from the limit.
+            dI = c.T * (c.i_gain * e + c.rho2 * sat(sigma_hat, c.delta))
+            u_last = u_hist[-1]
+            pushing = (np.abs(u_last) >= c.u_max) & (np.sign(dI) == -np.sign(u_last))
+            I = np.where(pushing, I, I + dI)
+            if prm.adapt:
+                # The momentum is taken of the observer's (q̂, q̂̇) at the measurement's time:
+                # with raw sensors (ideal, or no observer) these are the measurements.
+                pk, beta = self._momentum_terms(q_hat, v_hat)
+                rho = (pk - state.p_prev) / c.T - u_del - 0.5 * (beta + state.beta_prev)
+                r = c.a * r + (1.0 - c.a) * rho
+                phi = c.a * phi + (1.0 - c.a) * u_del
+                x, P, cusum, hold, r_var = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm)
+            else:
+                pk, beta = state.p_prev, state.beta_prev
+        else:
+            sigma_hat = np.zeros_like(q)
+            pk, beta = state.p_prev, state.beta_prev
+        z = -c.rho1 * Sigma_pd - I
+        # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
+        z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
+        I = I + (z - z_cl)
+        z = z_cl
+        k_hat = np.minimum(np.maximum(x[..., 0], prm.k_min), 1.0) if prm.adapt else np.ones_like(q)
+        b_hat = x[..., 1] if prm.adapt else np.zeros_like(q)
+        tau = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat
+        u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
+        # The observer predicts with the acceleration the *saturated* command gives in the
+        # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
+        a_pred = a_r + z
+        if c.observe and np.any(u_c != tau):
+            a_pred = a_pred + self.arm.minv_batch(q_now, k_hat * (u_c - tau))
+        a_hist = np.concatenate([a_hist[1:], a_pred[None]])
+        u_hist = np.concatenate([u_hist[1:], u_c[None]])
+        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var)
+        return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
+                                     "k_var": P[..., 0, 0].copy(), "residual": r})
 
     @staticmethod
-    def make(p: DSMCParams, T: float, B: int, n: int) -> "_DSMCConstants":
-        j = lambda x: joint_constant(x, B, n)  # noqa: E731
-        return _DSMCConstants(
-            T=np.array(T), half=np.array(0.5), one=np.array(1.0),
-            lam_e=j(p.lam_e), lam_sum=j(p.lam_e + p.lam_s), lam_prod=j(p.lam_s * p.lam_e),
-            neg_rho1=j(-p.rho1), rho2=j(p.rho2), delta=j(p.delta),
-            alpha_acc=np.array(1.0 - np.exp(-p.accel_bandwidth * T)) if np.isfinite(p.accel_bandwidth) else None,
-            z_max=np.array(p.z_max), neg_z_max=np.array(-p.z_max),
-            rho_b=np.array(np.exp(-T / p.tau_b)), rho_b2=np.array(np.exp(-2.0 * T / p.tau_b)),
-            q_b=np.array(p.sigma_b ** 2 * (1.0 - np.exp(-2.0 * T / p.tau_b))),
-            q_k=np.array(p.k_rate ** 2 * T), r_y=np.array(p.sigma_y ** 2),
-            k_min=np.array(p.k_min), p_k_max=np.array(p.p_k_max), adapt=bool(p.adapt))
+    def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams):
+        """One predict/update of the per-joint filter on y = k φ + b (module doc)."""
+        F = c.F
+        xp = x @ F.T
+        Pp = F @ P @ F.T + c.Qn
+        relearn = hold > 0
+        if relearn.any():
+            Pp[..., 0, 0] = Pp[..., 0, 0] + np.where(relearn, prm.k_rate_alarm ** 2 * c.T, 0.0)
+            hold = np.maximum(hold - 1.0, 0.0)
+        # k is not updated while it is not excited (|φ| small): its column of H is zero.
+        excited = np.abs(phi) > prm.u_gate
+        H = np.stack([np.where(excited, phi, 0.0), np.ones_like(phi), np.zeros_like(phi)], axis=-1)
+        PH = np.einsum("...ij,...j->...i", Pp, H)
+        R = np.maximum(r_var, c.r_var)
+        S = np.einsum("...i,...i->...", H, PH) + R
+        innov = y - np.einsum("...i,...i->...", H, xp) - np.where(excited, 0.0, phi * xp[..., 0])
+        Kg = PH / S[..., None]
+        x_new = xp + Kg * innov[..., None]
+        P_new = Pp - Kg[..., :, None] * PH[..., None, :]
+        # CUSUM on the normalised innovation: a fault makes the residual stop fitting;
+        # then k's variance is inflated so that k̂ re-converges quickly.
+        zn = np.abs(innov) / np.sqrt(S)
+        cusum = np.maximum(0.0, cusum + zn - prm.cusum_drift)
+        # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
+        w = c.T / prm.r_tau
+        r_var = np.where(zn < 3.0, (1.0 - w) * r_var + w * (innov * innov - (S - R)).clip(min=0.0), r_var)
+        alarm = (cusum > prm.cusum_threshold) & excited
+        if alarm.any():
+            P_new[..., 0, 0] = np.where(alarm, P_new[..., 0, 0] + prm.p_k_jump, P_new[..., 0, 0])
+            cusum = np.where(alarm, 0.0, cusum)
+            hold = np.where(alarm, np.round(prm.alarm_hold / c.T), hold)
+        x_new[..., 0] = np.minimum(np.maximum(x_new[..., 0], prm.k_min), 1.0)
+        return x_new, P_new, cusum, hold, r_var
 
 
-class NonAdaptiveDSMC(AdaptiveDSMC):
-    """The corrected DSMC with adaptation off (K̂ = I, û_d = 0): a baseline."""
+def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, accel_noise: float, T: float):
+    """Steady-state Kalman gain (B, n, 2, 2) of the per-joint kinematic observer.
 
-    name = "dsmc-noadapt"
+    State (q, q̇), q⁺ = q + T q̇ + ½T²(a_cmd + w), q̇⁺ = q̇ + T (a_cmd + w), w ~ N(0, accel_noise²);
+    measured q (std q_noise) and q̇ (std v_noise; inf: not measured).  The Riccati
+    recursion is iterated to its fixed point.  Returns (gain, observe); observe is False
+    when every joint has q_noise = v_noise = 0 (ideal sensors: nothing to filter).
+    """
+    B, n = q_noise.shape
+    observe = bool(np.any(q_noise > 0) or np.any((v_noise > 0) & np.isfinite(v_noise)))
+    K = np.zeros((B, n, 2, 2))
+    K[..., 0, 0] = K[..., 1, 1] = 1.0
+    if not observe:
+        return K, False
+    A = np.array([[1.0, T], [0.0, 1.0]])
+    G = np.array([0.5 * T * T, T])
+    Qw = accel_noise ** 2 * np.outer(G, G)
+    for b in range(B):
+        for i in range(n):
+            rq = max(float(q_noise[b, i]), 1e-12) ** 2
+            use_v = np.isfinite(v_noise[b, i])
+            H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
+            R = np.diag([rq, max(float(v_noise[b, i]), 1e-12) ** 2]) if use_v else np.array([[rq]])
+            P = np.eye(2)
+            for _ in range(5000):
+                Pp = A @ P @ A.T + Qw
+                S = H @ Pp @ H.T + R
+                Kg = Pp @ H.T @ np.linalg.inv(S)
+                P_new = (np.eye(2) - Kg @ H) @ Pp
+                if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
+                    break
+                P = P_new
+            K[b, i][:, :Kg.shape[1]] = Kg
+            if not use_v:
+                K[b, i][:, 1] = 0.0
+    return K, True
 
-    def __init__(self, arm, params: DSMCParams | None = None, **overrides):
-        overrides.setdefault("adapt", False)
-        super().__init__(arm, params, **overrides)
+
+#: ``dsmc-noadapt``: the corrected DSMC with adaptation off (K̂ = I, b̂ = 0), a named
+#: parameter set of :class:`AdaptiveDSMC`, not a subclass.
+NonAdaptiveDSMC = register_preset("dsmc-noadapt", AdaptiveDSMC, adapt=False,
+                                  doc="the corrected DSMC with adaptation off (K̂ = I, b̂ = 0)")
