@@ -326,3 +326,12 @@ def test_baselines_are_registered_and_batch_like_single_runs(paper_arm, name):
         single = simulate(paper_arm, c, paper_reference(), Q0, duration=0.3)
         np.testing.assert_allclose(out.result.q, single.q, rtol=0, atol=1e-12)
         assert out.result.meta["controller"]["name"] == name
+
+
+@pytest.mark.parametrize("name,estimate", [("tde", "h_hat"), ("adrc", "d_hat"), ("ctc-pid", None)])
+def test_estimates_are_recorded_as_estimates(paper_arm, name, estimate):
+    r = run(paper_arm, name, duration=0.05)
+    assert r.meta["controller"]["estimate_keys"] == ([estimate] if estimate else [])
+    if estimate:
+        assert estimate in r.estimates and estimate not in r.sliding
+    assert "s" in r.sliding

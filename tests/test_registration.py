@@ -323,3 +323,39 @@ def test_the_example_is_about_fifteen_lines():
 def test_dataclass_replace_keeps_declared_gains_valid():
     with pytest.raises(ParameterError, match="a must be > 0"):
         dataclasses.replace(_Gains(), a=-1.0)
+
+
+def test_a_loose_file_named_in_the_environment_registers_its_controller(paper_arm, monkeypatch, tmp_path,
+                                                                        registry_cleanup):
+    """$DSMC_PIN_CONTROLLER_MODULES: what the CLI and campaign workers use for a file that
+    is not an installed package.  A file that fails to import is named in the error."""
+    from dsmc_pin.controllers.registry import MODULES_ENV
+
+    registry_cleanup.append("pd-gravity")
+    bad = tmp_path / "broken_controller.py"
+    bad.write_text("raise RuntimeError('boom')\n")
+    example = ROOT / "examples" / "my_controller.py"
+    monkeypatch.setenv(MODULES_ENV, f"{bad}{__import__('os').pathsep}{example}")
+    monkeypatch.delitem(sys.modules, "dsmc_pin_user_my_controller", raising=False)
+    CONTROLLERS.rescan()
+    try:
+        with pytest.warns(RuntimeWarning, match="broken_controller.py.*RuntimeError: boom"):
+            assert "pd-gravity" in CONTROLLERS
+        assert type(make_controller("pd-gravity", paper_arm)).__module__ == "dsmc_pin_user_my_controller"
+        with pytest.raises(UnknownNameError, match="broken_controller.py' failed to import"):
+            CONTROLLERS["still-unknown"]
+    finally:
+        sys.modules.pop("dsmc_pin_user_my_controller", None)
+        monkeypatch.delenv(MODULES_ENV)
+        CONTROLLERS.unregister("pd-gravity")
+        CONTROLLERS.rescan()
+
+
+def test_presets_and_controllers_pickle_for_process_pools(paper_arm):
+    import pickle
+
+    p = pickle.loads(pickle.dumps(SaturatedSMC))
+    assert p.name == "smc-sat" and p.base is ClassicalSMC and dict(p.defaults) == {"switching": "sat"}
+    for name in ("smc-sat", "ctc-pid", "tde", "adrc"):
+        c = pickle.loads(pickle.dumps(make_controller(name, paper_arm)))
+        assert c.describe() == make_controller(name, paper_arm).describe()

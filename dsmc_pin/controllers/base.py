@@ -331,11 +331,13 @@ class Controller(ABC):
         return c
 
     def describe(self) -> dict:
-        """``{"name", "params"}``; the name is that of the registered preset whose defaults
-        these parameters match (e.g. ``smc-sat``), else the class's ``name``."""
+        """``{"name", "params", "estimate_keys"}`` (what results record); the name is that of
+        the registered preset whose defaults these parameters match (e.g. ``smc-sat``),
+        else the class's ``name``."""
         from .registry import describe_name
 
-        return {"name": describe_name(self), "params": self.params.to_dict()}
+        return {"name": describe_name(self), "params": self.params.to_dict(),
+                "estimate_keys": list(self.estimate_keys)}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.arm.name!r}, {self.params})"

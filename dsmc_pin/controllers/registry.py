@@ -16,7 +16,12 @@ campaigns is one of:
   Entry points are read lazily: a lookup of an unknown name loads only the entry
   points of that name; iterating :data:`CONTROLLERS` loads them all.  An entry point
   that fails to load is reported (warning) and its name stays unknown, with the
-  reason in the error, so one broken plug-in cannot break the others.
+  reason in the error, so one broken plug-in cannot break the others;
+* a class registered by a module (or a ``.py`` file) named in the environment variable
+  ``DSMC_PIN_CONTROLLER_MODULES`` (``os.pathsep``-separated), imported at the first
+  lookup: a loose file works from the CLI and in campaign worker processes without
+  packaging it, e.g. ``DSMC_PIN_CONTROLLER_MODULES=examples/my_controller.py
+  dsmc-pin simulate paper-fault-free --controller pd-gravity --out out/pd``.
 
 :data:`CONTROLLERS` is a read-only mapping name -> class or preset; both have
 ``.Params``, and :func:`make_controller` builds either.
@@ -25,11 +30,16 @@ campaigns is one of:
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import importlib.util
+import os
 import re
+import sys
 import types
 import warnings
 from collections.abc import Iterator, Mapping
 from importlib import metadata
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
@@ -40,6 +50,7 @@ from .base import Controller, ControllerParams
 __all__ = [
     "CONTROLLERS",
     "ENTRY_POINT_GROUP",
+    "MODULES_ENV",
     "ControllerRegistry",
     "Preset",
     "describe_name",
@@ -50,6 +61,8 @@ __all__ = [
 
 #: The entry-point group read by :data:`CONTROLLERS`.
 ENTRY_POINT_GROUP = "dsmc_pin.controllers"
+#: Environment variable naming modules (or .py files) to import for their controllers.
+MODULES_ENV = "DSMC_PIN_CONTROLLER_MODULES"
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 
@@ -70,6 +83,13 @@ class Preset:
     base: type[Controller]
     defaults: Mapping[str, Any]
     doc: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "defaults", types.MappingProxyType(dict(self.defaults)))
+
+    def __reduce__(self):
+        # a mapping proxy does not pickle: rebuild from a plain dict (process pools)
+        return (Preset, (self.name, self.base, dict(self.defaults), self.doc))
 
     @property
     def Params(self) -> type[ControllerParams]:   # the same attribute as Controller.Params
@@ -117,6 +137,8 @@ class ControllerRegistry(Mapping[str, Factory]):
         self._tried: set[str] = set()
         self._failed: dict[str, str] = {}
         self._from_entry_point: set[str] = set()    # names this registry loaded from an entry point
+        self._modules_done = False
+        self._module_errors: list[str] = []
 
     # ------------------------------------------------------------ registration
     def register(self, obj: Factory, name: str | None = None, *, replace: bool = False) -> Factory:
@@ -162,6 +184,8 @@ class ControllerRegistry(Mapping[str, Factory]):
         self._scanned = False
         self._tried.clear()
         self._failed.clear()
+        self._modules_done = False
+        self._module_errors.clear()
 
     # ------------------------------------------------------------ entry points
     def _entry_points(self, name: str | None = None):
@@ -190,7 +214,39 @@ class ControllerRegistry(Mapping[str, Factory]):
             self._failed[ep.name] = f"entry point {ep.name!r} = {ep.value!r} failed to load ({reason})"
             warnings.warn(self._failed[ep.name], RuntimeWarning, stacklevel=4)
 
+    def _import_modules(self) -> None:
+        """Import the modules named in ``$DSMC_PIN_CONTROLLER_MODULES`` (once): module
+        names or ``.py`` files, separated by ``os.pathsep``; their decorators register."""
+        if self._modules_done:
+            return
+        self._modules_done = True
+        for item in filter(None, (x.strip() for x in os.environ.get(MODULES_ENV, "").split(os.pathsep))):
+            try:
+                if item.endswith(".py"):
+                    path = Path(item).expanduser().resolve()
+                    mod_name = f"dsmc_pin_user_{path.stem}"
+                    if mod_name not in sys.modules:
+                        spec = importlib.util.spec_from_file_location(mod_name, path)
+                        if spec is None or spec.loader is None or not path.is_file():
+                            raise FileNotFoundError(f"no such file: {str(path)!r}")
+                        module = importlib.util.module_from_spec(spec)
+                        sys.modules[mod_name] = module
+                        try:
+                            spec.loader.exec_module(module)
+                        except BaseException:
+                            del sys.modules[mod_name]
+                            raise
+                else:
+                    importlib.import_module(item)
+            except Exception as exc:  # noqa: BLE001 - reported, the other modules still load
+                msg = f"{MODULES_ENV} entry {item!r} failed to import ({type(exc).__name__}: {exc})"
+                self._module_errors.append(msg)
+                warnings.warn(msg, RuntimeWarning, stacklevel=4)
+
     def _scan(self, name: str | None = None) -> None:
+        self._import_modules()
+        if name is not None and name in self._items:
+            return
         if self._scanned or (name is not None and name in self._tried):
             return
         for ep in self._entry_points(name):
@@ -211,7 +267,8 @@ class ControllerRegistry(Mapping[str, Factory]):
                 return self._items[name]
             if name in self._failed:
                 raise UnknownNameError(f"controller {name!r} is unavailable: {self._failed[name]}")
-        raise UnknownNameError(f"unknown controller {name!r}; valid controllers: {sorted(self)}")
+        extra = "".join(f"; {m}" for m in self._module_errors)
+        raise UnknownNameError(f"unknown controller {name!r}; valid controllers: {sorted(self)}{extra}")
 
     def __contains__(self, name: object) -> bool:
         if name in self._items:
@@ -292,7 +349,7 @@ def register_preset(name: str, base_class: type[Controller], *, doc: str = "", r
         base_class.Params.from_dict(dict(defaults))
     except DsmcError as exc:
         raise type(exc)(f"preset {name!r}: {exc}") from None
-    preset = Preset(name, base_class, types.MappingProxyType(dict(defaults)), doc)
+    preset = Preset(name, base_class, dict(defaults), doc)
     return CONTROLLERS.register(preset, replace=replace)  # type: ignore[return-value]
 
 
