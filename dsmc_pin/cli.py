@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import inspect
 import json
 import os
 import shutil
@@ -80,9 +79,7 @@ def output_lock(out: Path):
 
 def _progress_bar(sc, enabled: bool):
     """A tqdm bar over simulated seconds and its ``progress(k, N)`` callback, or (None, None)."""
-    from . import simulation
-
-    if not enabled or "progress" not in inspect.signature(simulation.simulate_batch).parameters:
+    if not enabled:
         return None, None
     opts = sc.options()
     n = sc.plant().n

@@ -44,10 +44,13 @@ def true_effectiveness(result) -> np.ndarray:
 
 
 def error_threshold(result) -> float:
-    """The error band (rad) of the run's metrics: ``[metrics] threshold`` of its scenario, else 0.01."""
+    """The error band (rad) of the run's metrics: ``meta['metrics_threshold']`` (written by the
+    simulator), else ``[metrics] threshold`` of its scenario, else the default 0.01."""
     from .metrics import MetricsConfig
 
     meta = result.meta
+    if isinstance(meta.get("metrics_threshold"), (int, float)):
+        return float(meta["metrics_threshold"])
     for cfg in (meta.get("metrics_config"), (meta.get("scenario") or {}).get("metrics")):
         if isinstance(cfg, dict) and isinstance(cfg.get("threshold"), (int, float)):
             return float(cfg["threshold"])

@@ -195,8 +195,6 @@ _FAULT_DOCS = {
 }
 #: The largest share of the machine's available memory that a run's recorded arrays may take.
 MEMORY_FRACTION = 0.5
-#: Diagnostics recorded per joint and sample beyond the 7 state/torque arrays (k̂, û_d, s, σ, z: upper bound).
-_DIAG_ARRAYS = 5
 
 
 def _types(expected):
@@ -419,14 +417,9 @@ class Scenario:
             if f.get("type") not in FAULT_TYPES:
                 raise ScenarioError(f"faults[{i}].type {f.get('type')!r} is unknown; valid: {sorted(FAULT_TYPES)}")
         try:
-            opts = self.options()
+            self.options()          # time steps, durations (and the simulator's bound on plant steps)
         except DsmcError as exc:
             raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
-        steps = opts.periods * opts.substeps
-        if steps > 2 ** 53:
-            raise ScenarioError(f"scenario {self.name!r}: duration = {opts.duration:g} s at dt = {opts.dt:g} s is "
-                                f"{steps:.3g} plant steps, more than 2**53 (times k·dt would no longer be exact); "
-                                f"raise dt or shorten the run")
         try:
             self.build()  # builds the arm (cached), controller, faults: every value checked
         except ScenarioError:
@@ -460,20 +453,9 @@ class Scenario:
 
     # ---------------------------------------------------------------- resources
     def recorded_bytes(self) -> int:
-        """An upper estimate of the memory the recorded arrays of one run take, bytes.
-
-        The simulator's :meth:`SimOptions.record_bytes` when it has one; else T samples
-        = ⌈periods / record_every⌉ (0 if record_every = 0) of (7 + 5) · n float64
-        (state, references, torques, disturbance, diagnostics) and one bool per fault.
-        """
-        opts = self.options()
-        if not opts.record_every:
-            return 0
-        n = self.plant().n
-        if hasattr(opts, "record_bytes"):      # the simulator's own estimate, when it has one
-            return int(opts.record_bytes(n, 1))
-        T = -(-opts.periods // opts.record_every)
-        return T * (8 * n * (7 + _DIAG_ARRAYS) + len(self.spec.get("faults", [])))
+        """The memory the recorded arrays of one run take, bytes (the simulator's estimate,
+        :meth:`~dsmc_pin.simulation.SimOptions.record_bytes`; 0 with record_every = 0)."""
+        return int(self.options().record_bytes(self.plant().n, 1))
 
     def check_resources(self, available: int | None = None) -> None:
         """Refuse a run whose recorded arrays cannot fit in memory, before it starts.
@@ -577,16 +559,12 @@ class Scenario:
         :class:`~dsmc_pin.simulation.CaseOutcome` (metrics, divergence, result).
 
         Checks first that the recorded arrays fit in memory (:meth:`check_resources`).
-        ``progress``, if given, is passed to the simulator as ``progress=`` (a callable
-        receiving the simulated time; see :func:`dsmc_pin.simulation.simulate_batch`).
+        ``progress(k, N)``, if given, is called by the simulator with the control
+        periods done and in all (see :func:`dsmc_pin.simulation.simulate_batch`).
         """
         self.check_resources()
         plant, case, opts = self.build()
-        kw = {} if progress is None else {"progress": progress}
-        out = simulate_batch(plant, [case], opts, **kw)[0]
-        if out.result is None:   # record_every = 0: nothing recorded, the metrics are all there is
-            out.result = _empty_result(plant, case, opts, out)
-        return out
+        return simulate_batch(plant, [case], opts, progress=progress)[0]
 
     def run(self, raise_on_divergence: bool = False):
         """Simulate this scenario; returns its :class:`~dsmc_pin.results.SimulationResult`.
@@ -600,25 +578,6 @@ class Scenario:
         if out.diverged and raise_on_divergence:
             raise SimulationDiverged(out.diverged_time, out.diverged_reason)
         return out.result
-
-
-def _empty_result(plant, case, opts, out):
-    """A result with no samples (record_every = 0) that still carries the run's metrics and outcome."""
-    from .results import SimulationResult
-
-    n = plant.n
-    z = np.zeros((0, n))
-    meta = {**case.meta, "arm": plant.source.to_dict(), "arm_name": plant.name,
-            "joint_names": list(plant.joint_names), "controller": case.controller.describe(),
-            "faults": [f.to_dict() for f in case.faults], "duration": opts.duration, "dt": opts.dt,
-            "control_dt": opts.control_dt, "integrator": opts.integrator, "record_every": opts.record_every,
-            "diverged": out.diverged, "diverged_time": out.diverged_time, "diverged_reason": out.diverged_reason,
-            "metrics": out.metrics}
-    F = len(case.faults)
-    return SimulationResult(t=np.zeros(0), q=z, v=z.copy(), q_ref=z.copy(), v_ref=z.copy(), tau_cmd=z.copy(),
-                            tau_applied=z.copy(), disturbance=z.copy(), fault_active=np.zeros((0, F), dtype=bool),
-                            fault_joints=np.array([int(f.joint) for f in case.faults], dtype=int),
-                            fault_labels=[f.label() for f in case.faults], meta=meta)
 
 
 # ----------------------------------------------------------------------------- reference

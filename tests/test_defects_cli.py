@@ -271,12 +271,6 @@ def test_memory_error_is_reported_as_memory_not_as_a_urdf_problem(tmp_path, caps
 
 
 def test_long_single_runs_get_a_progress_bar():
-    import inspect
-
-    from dsmc_pin import simulation
-
-    if "progress" not in inspect.signature(simulation.simulate_batch).parameters:
-        pytest.skip("simulate_batch has no progress= yet")
     short = builtin_scenario("paper-fault-free", duration=1.0)
     assert cli._progress_bar(short, True) == (None, None)
     long = builtin_scenario("paper-fault-free", duration=400.0)   # 400 000 RK4 steps: ~20 s
