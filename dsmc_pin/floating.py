@@ -423,6 +423,15 @@ class FloatingBaseArm(Arm):
         return self.data.oMf[self._ee_id].translation.copy()
 
     # ------------------------------------------------------------------ the full state (plant)
+    def end_effector_position_full(self, Qf) -> np.ndarray:
+        """World position (m) of :attr:`ee_frame` for full configurations: (3,) or (B, 3)."""
+        Qf = np.asarray(Qf, dtype=float)
+        out = np.empty((Qf.reshape(-1, self.nq).shape[0], 3))
+        for i, q in enumerate(Qf.reshape(-1, self.nq)):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            out[i] = self.data.oMf[self._ee_id].translation
+        return out[0] if Qf.ndim == 1 else out
+
     def check_configuration(self, Qf, key: str = "q") -> np.ndarray:
         """``Qf`` as a float (nq,) array with a unit quaternion; errors name ``key``.
 

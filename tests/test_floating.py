@@ -569,3 +569,13 @@ def test_rk4_step_batch_is_the_chart_rk4(arm3d):
         mid = pin.integrate(arm3d.model, Q[i], U[i])
         vel = (pin.difference(arm3d.model, mid, b) - pin.difference(arm3d.model, mid, a)) / (2 * h)
         np.testing.assert_allclose(vel, V[i], rtol=0, atol=1e-6)
+
+
+def test_end_effector_in_base_and_world_frames(space_arm):
+    """The paper arm's tool at q = 0 lies 2 m along the base's +x; the world position follows
+    the base pose (a quarter turn about z sends it to +y, plus the base's translation)."""
+    np.testing.assert_allclose(space_arm.end_effector_position([0.0, 0.0]), [2.0, 0.0, 0.0], rtol=0, atol=1e-12)
+    pose = np.r_[0.5, -1.0, 2.0, 0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]
+    Qf, _ = space_arm.full_state([0.0, 0.0], [0.0, 0.0], pose)
+    np.testing.assert_allclose(space_arm.end_effector_position_full(Qf), [0.5, 1.0, 2.0], rtol=0, atol=1e-12)
+    assert space_arm.end_effector_position_full(np.stack([Qf, Qf])).shape == (2, 3)
