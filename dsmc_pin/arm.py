@@ -92,6 +92,9 @@ class Arm:
         Frame used as the end effector (the last body frame unless set).
     """
 
+    #: False: a fixed base (:class:`~dsmc_pin.floating.FloatingBaseArm` says True).
+    floating = False
+
     def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
                  urdf_path: Path | None, package_dirs: Sequence[str] = (),
                  friction: JointFriction | None = None, ee_frame: str | None = None):

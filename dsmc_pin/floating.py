@@ -116,6 +116,9 @@ class FloatingBaseArm(Arm):
     model; ``base_link`` the URDF root link's name.
     """
 
+    #: The plant stage tells the two kinds of arm apart by this flag.
+    floating = True
+
     def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
                  urdf_path, package_dirs=(), friction: JointFriction | None = None,
                  ee_frame: str | None = None):
@@ -520,23 +523,27 @@ class FloatingBaseArm(Arm):
             J[i] = pin.dIntegrate(m, Q0[i], U[i], pin.ARG1)
         return np.linalg.solve(J, V[..., None])[..., 0]
 
-    def rk4_step_batch(self, Qf: np.ndarray, Vf: np.ndarray, TAU: np.ndarray, h: float,
+    def rk4_step_batch(self, Qf: np.ndarray, Vf: np.ndarray, TAU, h: float,
                        threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """One classical RK4 step of the full dynamics (1), torques held over the step.
+        """One classical RK4 step of the full dynamics (1).
 
         Runs in the chart U ↦ Qf ⊕ U around the step's start (:meth:`tangent_rate_batch`),
         so it is fourth order on SE(3) × Rⁿ, and the quaternion stays unit to round-off.
-        (B, nq), (B, nv), (B, n), h in s → (Qf', Vf').
+        ``TAU`` is the joint torque (B, n) held over the step, or a tuple ``(u1, u2, u4)``
+        of the torques at t, t + h/2 (stages 2 and 3) and t + h (the plant stage's
+        convention).  (B, nq), (B, nv), h in s → (Qf', Vf').
         """
-        def rates(U, V):
+        u1, u2, u4 = TAU if isinstance(TAU, tuple) else (TAU, TAU, TAU)
+
+        def rates(U, V, u):
             Q = self.integrate_batch(Qf, U)
-            return self.tangent_rate_batch(Qf, U, V), self.forward_dynamics_full_batch(Q, V, TAU, threads)
+            return self.tangent_rate_batch(Qf, U, V), self.forward_dynamics_full_batch(Q, V, u, threads)
 
         U0 = np.zeros_like(Vf)
-        k1u, k1v = rates(U0, Vf)
-        k2u, k2v = rates(0.5 * h * k1u, Vf + 0.5 * h * k1v)
-        k3u, k3v = rates(0.5 * h * k2u, Vf + 0.5 * h * k2v)
-        k4u, k4v = rates(h * k3u, Vf + h * k3v)
+        k1u, k1v = rates(U0, Vf, u1)
+        k2u, k2v = rates(0.5 * h * k1u, Vf + 0.5 * h * k1v, u2)
+        k3u, k3v = rates(0.5 * h * k2u, Vf + 0.5 * h * k2v, u2)
+        k4u, k4v = rates(h * k3u, Vf + h * k3v, u4)
         U = (h / 6.0) * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
         V = Vf + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
         return self.integrate_batch(Qf, U), V

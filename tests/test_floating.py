@@ -579,3 +579,18 @@ def test_end_effector_in_base_and_world_frames(space_arm):
     Qf, _ = space_arm.full_state([0.0, 0.0], [0.0, 0.0], pose)
     np.testing.assert_allclose(space_arm.end_effector_position_full(Qf), [0.5, 1.0, 2.0], rtol=0, atol=1e-12)
     assert space_arm.end_effector_position_full(np.stack([Qf, Qf])).shape == (2, 3)
+
+
+def test_rk4_step_with_stage_inputs_and_the_plant_flag(space_arm):
+    """(u1, u2, u4) stage torques equal a held torque when all three are the same, and
+    differ when they differ; the plant stage tells the arms apart by ``floating``."""
+    assert space_arm.floating is True and Arm.paper().floating is False
+    Q, V = space_arm.full_state([0.2, -0.3], [0.5, 0.1])
+    Q, V = Q[None], V[None]
+    u = np.array([[2.0, -1.0]])
+    held = space_arm.rk4_step_batch(Q, V, u, 1e-2)
+    staged = space_arm.rk4_step_batch(Q, V, (u, u, u), 1e-2)
+    np.testing.assert_array_equal(held[0], staged[0])
+    np.testing.assert_array_equal(held[1], staged[1])
+    ramp = space_arm.rk4_step_batch(Q, V, (u, 2 * u, 3 * u), 1e-2)
+    assert np.abs(ramp[1] - held[1]).max() > 1e-3
