@@ -335,3 +335,17 @@ def test_estimates_are_recorded_as_estimates(paper_arm, name, estimate):
     if estimate:
         assert estimate in r.estimates and estimate not in r.sliding
     assert "s" in r.sliding
+
+
+@pytest.mark.parametrize("name", ["ctc-pid", "tde", "adrc"])
+def test_baselines_work_on_any_urdf_arm(ur5_arm, name):
+    """Smoke test on UR5 (6 joints, M̄ of tde from its own M(q0)): starting on the
+    reference, the error stays below 1 mrad (the paper-arm tests above derive the bounds)."""
+    from dsmc_pin.references import SinusoidReference
+
+    q0 = np.array([0.0, -1.0, 1.0, 0.0, 1.0, 0.0])
+    ref = SinusoidReference.make([0.3] * 6, np.pi / 2, 0.0, q0)
+    v0 = np.full(6, 0.3 * np.pi / 2)                      # q̇_d(0): the start is on the reference
+    r = simulate(ur5_arm, make_controller(name, ur5_arm), ref, q0, v0, duration=1.0)
+    assert not r.diverged
+    assert np.abs(r.error).max() < 1e-3

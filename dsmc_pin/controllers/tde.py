@@ -38,7 +38,10 @@ M(q0) scaled so that the largest eigenvalue of M(q0)⁻¹M̄ is 1:
 
 which makes the fastest estimation mode dead-beat at q0 and leaves a factor-2 margin for
 configurations of larger inertia ratio.  A user value (``m_bar``, kg·m²) overrides it.
-Until the first velocity difference exists (the first period), Ĥ = 0.
+Until the first velocity difference exists (the first period), Ĥ_0 = h(q0, q̇0) =
+RNEA(q0, q̇0, 0) of the controller's model (a warm start: with Ĥ_0 = 0, UR5's shoulder
+sags by 4 mrad while the slow estimation mode absorbs its 50 N·m of gravity); TDE uses
+no model afterwards.
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ class TDEParams(ControllerParams):
 class TDEState(NamedTuple):
     """State of :class:`TimeDelayEstimation` (arrays (B, n)) and its per-run constants."""
 
-    k: int                   # control periods done
+    k: int                   # control periods done (0: warm start of Ĥ)
     v_prev: np.ndarray       # q̇ measured one period ago, rad/s
     u_prev: np.ndarray       # torque commanded over the last period, N·m
     h_hat: np.ndarray        # Ĥ, N·m
@@ -131,10 +134,13 @@ class TimeDelayEstimation(Controller):
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         h = state.h_hat
-        if state.k >= 1:
+        if state.k == 0:
+            # warm start: no velocity difference exists yet, so Ĥ_0 = h(q, q̇) of the model
+            # (gravity, Coriolis); without it a heavy arm sags while the estimate converges
+            h = self.arm.rnea_batch(q, v, np.zeros_like(q))
+        else:
             h_raw = state.u_prev - state.m_bar * ((v - state.v_prev) / state.T)   # Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1}
-            # the low-pass starts at its first sample, not at 0 (no start-up lag of 1/ω_f)
-            h = h + state.alpha * (h_raw - h) if state.k >= 2 else h_raw
+            h = h + state.alpha * (h_raw - h)              # low-pass from the warm start (α = 1: none)
         tau = state.m_bar * (ad - state.kd * ed - state.kp * e) + h
         return StepOutput(tau, state._replace(k=state.k + 1, v_prev=v, u_prev=tau, h_hat=h),
                           {"s": ed + state.s_gain * e, "h_hat": h})
