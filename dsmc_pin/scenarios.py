@@ -420,14 +420,23 @@ class Scenario:
             self.options()          # time steps, durations (and the simulator's bound on plant steps)
         except DsmcError as exc:
             raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
-        try:
-            self.build()  # builds the arm (cached), controller, faults: every value checked
-        except ScenarioError:
-            raise
-        except DsmcError as exc:
-            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
+        for where in ("arm", "controller_arm"):
+            locked = s.get(where, {}).get("locked_joints")
+            for name, angle in (locked.items() if isinstance(locked, dict) else ()):
+                if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not math.isfinite(angle):
+                    raise ScenarioError(f"{where}.locked_joints.{name} must be a finite angle in rad, got {angle!r}")
+        # Each part is built on its own first, so that an error names the table it comes from.
+        parts = [("[arm]", self.plant), ("[controller_arm]", self.controller_arm)]
+        parts += [(f"faults[{i}]", functools.partial(lambda f: fault_from_dict(f).resolve(self.plant().joint_names), f))
+                  for i, f in enumerate(s.get("faults", []))]
+        parts.append(("", self.build))   # the controller, signals and the engine's checks: every value
+        for where, make in parts:
+            try:
+                make()
+            except ScenarioError:
+                raise
+            except (DsmcError, TypeError, ValueError) as exc:
+                raise ScenarioError(f"scenario {self.name!r}: {where + ': ' if where else ''}{exc}") from None
 
     @staticmethod
     def _check_typed(where, table, schemas):

@@ -64,6 +64,19 @@ def test_bad_values_name_the_key(patch, match):
         Scenario(_spec(**patch))
 
 
+@pytest.mark.parametrize("patch,match", [
+    ({"faults": [{"type": "loss", "joint": 1, "onset": 0.5}, {"type": "loss", "joint": "j9", "onset": 0.5}]},
+     r"faults\[1\]: .*'j9'.*joint1"),
+    ({"faults": [{"type": "loss", "joint": 1.5, "onset": 0.5}]}, r"faults\[0\]: .*1\.5"),
+    ({"arm": {"kind": "paper", "gravity": [0.0, -9.8]}}, r"\[arm\]: gravity"),
+    ({"controller_arm": {"mass_scale": [1.0, 1.0, 1.0]}}, r"\[controller_arm\]: mass scale"),
+    ({"arm": {"kind": "paper", "locked_joints": {"joint1": "up"}}}, r"arm\.locked_joints\.joint1 must be a finite angle"),
+])
+def test_errors_say_which_table_they_come_from(patch, match):
+    with pytest.raises(ScenarioError, match=match):
+        Scenario(_spec(**patch))
+
+
 def test_zero_disturbance_scale_is_allowed_and_switches_it_off():
     r = Scenario(_spec(disturbance={"type": "paper", "scale": 0.0}, duration=0.1)).run()
     assert np.all(r.disturbance == 0.0)
