@@ -162,7 +162,9 @@ def cmd_simulate(args) -> int:
             print(f"wrote {len(paths)} plots to {plots}")
         elif plots.exists():
             shutil.rmtree(plots, ignore_errors=True)       # an older run's plots
-        if args.view and recorded:
+        if args.view and not recorded:
+            print("--view: nothing to replay (record_every = 0 recorded no samples)", file=sys.stderr)
+        elif args.view:
             from . import viz
 
             _live(viz, result, args)
