@@ -86,8 +86,10 @@ class DSMCParams(ControllerParams):
         and rad/s, >= 0; v_noise = inf: the measured velocity is not used (it is itself
         made from the positions).  Both 0: the measurements are fed back as they are.
         The simulator fills them in from the sensor stage when both are left at 0.
-    accel_noise : acceleration the model does not predict, rad/s² per period, > 0: sets
-        the kinematic observer's bandwidth (a steady-state Kalman filter).
+    observer_bandwidth : ω_o, rad/s, > 0: bandwidth of the kinematic observer's velocity
+        (a steady-state Kalman filter whose acceleration noise σ_a is chosen for it:
+        σ_a = ω_o² σ_q from positions alone, ω_o σ_v with a measured velocity).  The
+        default, 5 × ρ1, keeps its lag out of the loop's bandwidth.
     latency : the sensors' latency in control periods (integer >= 0) that the
         controller compensates: the observer estimates the state at the measurement's
         time and predicts it forward with the accelerations it commanded since, and the
@@ -97,7 +99,7 @@ class DSMCParams(ControllerParams):
 
     lam_e: float = gain(8.0, ">0")
     lam_s: float = gain(8.0, ">0")
-    rho1: float = gain(60.0, ">0")
+    rho1: float = gain(30.0, ">0")
     rho2: float = gain(2.0, ">=0")
     delta: float = gain(1.0, ">0")
     u_max: float = gain(np.inf, ">0", finite=False)
@@ -118,7 +120,7 @@ class DSMCParams(ControllerParams):
     alarm_hold: float = 0.3
     q_noise: float = gain(0.0, ">=0")
     v_noise: float = gain(0.0, ">=0", finite=False)
-    accel_noise: float = 0.5
+    observer_bandwidth: float = 150.0
     latency: int = 0
 
     def __post_init__(self):
@@ -138,9 +140,9 @@ class DSMCParams(ControllerParams):
         if isinstance(self.latency, bool) or not isinstance(self.latency, (int, np.integer)) or self.latency < 0:
             raise ParameterError(f"DSMCParams.latency must be a whole number of control periods >= 0, "
                                  f"got {self.latency!r}")
-        w = self.accel_noise
+        w = self.observer_bandwidth
         if isinstance(w, bool) or not isinstance(w, (int, float, np.number)) or not (np.isfinite(w) and w > 0):
-            raise ParameterError(f"DSMCParams.accel_noise must be finite and > 0 rad/s², got {w!r}")
+            raise ParameterError(f"DSMCParams.observer_bandwidth must be finite and > 0 rad/s, got {w!r}")
 
 
 class _Constants(NamedTuple):
@@ -209,7 +211,7 @@ class AdaptiveDSMC(Controller):
         Qn = np.diag([p.k_rate ** 2 * T, 0.0, p.b_jerk ** 2 * T])
         c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
                        j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
-                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.accel_noise, T))
+                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
         zeros = np.zeros((B, n))
         x = np.zeros((B, n, 3))
         x[..., 0] = 1.0
@@ -353,10 +355,12 @@ class AdaptiveDSMC(Controller):
         return x_new, P_new, cusum, hold, r_var
 
 
-def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, accel_noise: float, T: float):
+def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):
     """Steady-state Kalman gain (B, n, 2, 2) of the per-joint kinematic observer.
 
-    State (q, q̇), q⁺ = q + T q̇ + ½T²(a_cmd + w), q̇⁺ = q̇ + T (a_cmd + w), w ~ N(0, accel_noise²);
+    State (q, q̇), q⁺ = q + T q̇ + ½T²(a_cmd + w), q̇⁺ = q̇ + T (a_cmd + w), w ~ N(0, σ_a²) with
+    σ_a = ω_o σ_v (velocity measured) or ω_o² σ_q (positions only), so that the velocity
+    estimate's bandwidth is about ω_o whatever the sensors' noise;
     measured q (std q_noise) and q̇ (std v_noise; inf: not measured).  The Riccati
     recursion is iterated to its fixed point.  Returns (gain, observe); observe is False
     when every joint has q_noise = v_noise = 0 (ideal sensors: nothing to filter).
@@ -369,11 +373,12 @@ def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, accel_noise: float
         return K, False
     A = np.array([[1.0, T], [0.0, 1.0]])
     G = np.array([0.5 * T * T, T])
-    Qw = accel_noise ** 2 * np.outer(G, G)
     for b in range(B):
         for i in range(n):
             rq = max(float(q_noise[b, i]), 1e-12) ** 2
             use_v = np.isfinite(v_noise[b, i])
+            sigma_a = bandwidth * max(float(v_noise[b, i]), 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
+            Qw = sigma_a ** 2 * np.outer(G, G)
             H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
             R = np.diag([rq, max(float(v_noise[b, i]), 1e-12) ** 2]) if use_v else np.array([[rq]])
             P = np.eye(2)
