@@ -124,6 +124,16 @@ def cmd_simulate(args) -> int:
     for key in ("duration", "dt", "control_dt", "integrator"):
         if getattr(args, key) is not None:
             changes[key] = getattr(args, key)
+    if args.duration is not None and sc.spec.get("faults"):
+        # A shorter run than the scenario's: its later faults cannot happen; say so and drop them.
+        keep = [f for f in sc.spec["faults"] if not (isinstance(f.get("onset"), (int, float))
+                                                    and f["onset"] >= args.duration)]
+        for f in sc.spec["faults"]:
+            if f not in keep:
+                print(f"note: --duration {args.duration:g} s ends before the {f.get('type')} fault at "
+                      f"{f['onset']:g} s; that fault is dropped", file=sys.stderr)
+        if len(keep) != len(sc.spec["faults"]):
+            changes["faults"] = keep
     if changes:
         sc = sc.with_changes(changes)
     sc.check_resources()                       # before touching the output folder

@@ -66,6 +66,15 @@ def test_short_run_with_an_empty_steady_window_writes_everything(tmp_path, capsy
     assert (out / "result.npz").is_file() and (out / "plots" / "tracking.png").is_file()
 
 
+def test_a_shorter_duration_drops_the_faults_after_it_with_a_note(tmp_path, capsys):
+    rc, _, err = _main(capsys, "simulate", "paper-fault", "--duration", "25.5", "--dt", "0.005",
+                       "--out", tmp_path / "p", "--no-plots")
+    assert rc == 0, err
+    assert "fault at 30 s; that fault is dropped" in err
+    faults = json.loads((tmp_path / "p" / "metrics.json").read_text())["faults"]
+    assert [(f["joint_name"], f["onset"]) for f in faults] == [("joint2", 25.0)]
+
+
 def test_summary_tolerates_null_everywhere():
     m = {"rms_error": [0.1, None], "steady_max_error": None, "max_abs_torque": None,
          "torque_total_variation": [1.0, 2.0], "k_hat_final": None, "diverged": True, "diverged_time": None,
