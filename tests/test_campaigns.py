@@ -21,7 +21,13 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from dsmc_pin.campaigns import Campaign, load_campaign, read_results, read_table, run_campaign
+from dsmc_pin.campaigns import (
+    Campaign,
+    load_campaign,
+    read_results,
+    read_table,
+    run_campaign,
+)
 from dsmc_pin.campaigns.runner import make_chunks, make_executor, run_chunk
 from dsmc_pin.campaigns.spec import batch_group_key, scenario_seed
 from dsmc_pin.campaigns.store import NONDETERMINISTIC_COLUMNS, deterministic_view
@@ -78,7 +84,7 @@ def smoke_reference(tmp_path_factory):
 def test_every_builtin_scenario_round_trips_through_toml():
     from dsmc_pin.scenarios import BUILTIN_SCENARIOS
 
-    for name, make in BUILTIN_SCENARIOS.items():
+    for make in BUILTIN_SCENARIOS.values():
         spec = make()
         assert tomllib.loads(tomli_w.dumps(spec)) == spec
 
@@ -227,6 +233,7 @@ def test_bad_campaign_cli_exits_2_before_any_work(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- running
+@pytest.mark.slow
 def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main(["campaign", str(SMOKE), "--out", str(out), "--workers", "2", "--no-progress"]) == 0
@@ -269,6 +276,29 @@ def test_table_is_readable_by_pandas(smoke_reference):
     assert df["fault_peak_error"].dtype.kind == "f" and df.loc[df["fault.type"] == "stuck", "fault.factor"].isna().all()
 
 
+def test_success_means_recovered_and_stuck_faults_fail(smoke_reference):
+    out = smoke_reference
+    summary = (out / "summary.txt").read_text()
+    rows = read_table(out / "results.csv")
+    log = read_results(out)
+    for r in rows:   # the definition, from the raw metrics of every fault
+        raw = log[r["key"]]
+        recovered = raw["outcome"] == "ok" and all(f["recovery_time"] is not None for f in raw["metrics"]["faults"])
+        assert r["success"] == str(recovered), r["key"]
+    stuck = [r for r in rows if r["fault.type"] == "stuck"]
+    assert stuck and all(r["outcome"] == "ok" and r["success"] == "False" and r["fault_recovery_time"] == ""
+                         for r in stuck)
+    loss = [r for r in rows if r["fault.type"] == "loss"]
+    assert all(r["success"] == "True" for r in loss)
+    line = next(ln for ln in summary.splitlines() if ln.startswith("fault.type = stuck"))
+    assert line.split()[3:8] == ["2", "2", "0", "0", "0%"]   # scenarios, ok, diverged, error, success
+    share = sum(r["success"] == "True" for r in rows) / len(rows)
+    total = next(ln for ln in summary.splitlines() if ln.startswith("all "))
+    assert f"{100 * share:.0f}%" in total.split()
+    assert "warning" not in summary and not load_campaign(SMOKE).startup_warnings()   # onsets after start-up
+
+
+@pytest.mark.slow
 def test_same_table_for_one_and_two_workers(smoke_reference, tmp_path):
     out = tmp_path / "w1"
     assert main(["campaign", str(SMOKE), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
@@ -285,7 +315,7 @@ def test_rerun_skips_finished_scenarios(smoke_reference, capsys):
 
 
 def test_diverging_and_raising_scenarios_are_recorded_and_the_rest_completes(tmp_path, monkeypatch):
-    import dsmc_pin.simulation as simulation
+    from dsmc_pin import simulation
 
     camp = Campaign({"scenario": "paper-fault-free", "duration": 1.0, "dt": 0.002},
                     vary={"disturbance.scale": [1.0, 1e7, 0.5, 2.0]}, run={"chunk_size": 4}, name="div")
@@ -397,6 +427,7 @@ def _wait_for_lines(path: Path, proc, at_least: int, timeout: float = 60.0) -> i
     pytest.fail(f"no {at_least} results in {path} after {timeout} s")
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_gives_the_uninterrupted_table(smoke_reference, smoke_no_plots, tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen(_campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress"), env=_env(),
@@ -427,6 +458,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to find the pool workers")
 def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, tmp_path):
     out = tmp_path / "interrupted"
@@ -491,6 +523,7 @@ def _pool_workers(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to find the pool workers")
 def test_killed_local_worker_is_replaced_and_nothing_is_lost(smoke_reference, smoke_no_plots, tmp_path):
     out = tmp_path / "worker-killed"
@@ -501,7 +534,7 @@ def test_killed_local_worker_is_replaced_and_nothing_is_lost(smoke_reference, sm
         victims = _pool_workers(proc.pid)
         assert victims, "no pool worker found"
         os.kill(victims[0], signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=120)
+        _, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -531,6 +564,7 @@ def _task_crashing_on_3(payload):
     return run_chunk(payload)
 
 
+@pytest.mark.slow
 def test_a_scenario_that_kills_its_worker_is_isolated_and_recorded(capfd):
     camp = Campaign({"scenario": "paper-fault-free", "duration": 0.2, "dt": 0.002},
                     vary={"disturbance.scale": [0.5, 1.0, 1.5, 2.0, 2.5, 3.0]}, name="crash")

@@ -19,9 +19,9 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from dsmc_pin.campaigns import load_campaign, read_results, read_table, run_campaign  # noqa: E402
-from dsmc_pin.campaigns.store import deterministic_view  # noqa: E402
-from dsmc_pin.cli import main  # noqa: E402
+from dsmc_pin.campaigns import load_campaign, read_results, read_table, run_campaign
+from dsmc_pin.campaigns.store import deterministic_view
+from dsmc_pin.cli import main
 
 pytestmark = pytest.mark.cluster
 
@@ -187,7 +187,7 @@ def test_killed_dask_worker_loses_nothing(fresh_cluster, local_table, tmp_path):
                     killed = busy[0]
                     os.kill(fresh_cluster.workers[killed].pid, signal.SIGKILL)   # mid-chunk, no goodbye
                 time.sleep(0.02)
-        stdout, stderr = proc.communicate(timeout=180)
+        _, stderr = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -236,7 +236,7 @@ def test_tls_cluster_as_documented(tmp_path):
         cmd = [sys.executable, "-m", "dsmc_pin.cli", "campaign", str(small), "--scheduler", cluster.address,
                "--no-progress"]
         plain = subprocess.run(cmd + ["--out", str(tmp_path / "plain")], env=_env(), capture_output=True,
-                               text=True, timeout=120)
+                               text=True, timeout=120, check=False)
         assert plain.returncode == 2 and "a tls:// scheduler needs the client's certificate" in plain.stderr, \
             plain.stderr
         assert "Traceback" not in plain.stderr
@@ -245,7 +245,8 @@ def test_tls_cluster_as_documented(tmp_path):
                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": str(certs / "client.pem"),
                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": str(certs / "client-key.pem")}
         out = tmp_path / "tls"
-        done = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, timeout=180)
+        done = subprocess.run(cmd + ["--out", str(out)], env=env, capture_output=True, text=True, timeout=180,
+                              check=False)
         assert done.returncode == 0, done.stderr + cluster.log_text()
         assert f"Dask cluster {cluster.address}" in done.stdout
         assert deterministic_view(read_table(out / "results.csv")) == local

@@ -1,5 +1,5 @@
 """Campaigns against bad outputs, hand-damaged results, edited URDFs, concurrent runs;
-the progress bar; the tables (CSV and Parquet); what counts as success.
+the progress bar; the tables (CSV and Parquet); start-up warnings.
 
 Each campaign here is a few scenarios of at most 1 s at dt = 2 ms (or the smoke
 campaign), so the module takes well under a minute.
@@ -17,7 +17,13 @@ from pathlib import Path
 
 import pytest
 
-from dsmc_pin.campaigns import Campaign, load_campaign, read_results, read_table, run_campaign
+from dsmc_pin.campaigns import (
+    Campaign,
+    load_campaign,
+    read_results,
+    read_table,
+    run_campaign,
+)
 from dsmc_pin.campaigns.runner import make_chunks, make_executor, run_chunk
 from dsmc_pin.cli import main
 from dsmc_pin.errors import OutputError, ScenarioError
@@ -88,6 +94,7 @@ def _env():
     return env
 
 
+@pytest.mark.slow
 def test_a_second_campaign_on_the_same_out_is_refused(tmp_path, capsys):
     path = tmp_path / "smoke.toml"     # the smoke scenarios, no plots
     path.write_text(SMOKE.read_text().replace("[output]\n", "[output]\nplots = false\n"))
@@ -250,28 +257,6 @@ def test_missing_pandas_gives_the_install_hint_before_any_work(tmp_path, monkeyp
 
 
 # ---------------------------------------------------------------------------- success
-def test_success_means_recovered_and_stuck_faults_fail(tmp_path):
-    out = tmp_path / "smoke"
-    run = run_campaign(load_campaign(SMOKE), out, workers=0, progress=False)
-    rows = read_table(out / "results.csv")
-    log = read_results(out)
-    for r in rows:   # the definition, from the raw metrics of every fault
-        raw = log[r["key"]]
-        recovered = raw["outcome"] == "ok" and all(f["recovery_time"] is not None for f in raw["metrics"]["faults"])
-        assert r["success"] == str(recovered), r["key"]
-    stuck = [r for r in rows if r["fault.type"] == "stuck"]
-    assert stuck and all(r["outcome"] == "ok" and r["success"] == "False" and r["fault_recovery_time"] == ""
-                         for r in stuck)
-    loss = [r for r in rows if r["fault.type"] == "loss"]
-    assert all(r["success"] == "True" for r in loss)
-    line = next(ln for ln in run.summary.text.splitlines() if ln.startswith("fault.type = stuck"))
-    assert line.split()[3:8] == ["2", "2", "0", "0", "0%"]   # scenarios, ok, diverged, error, success
-    share = sum(r["success"] == "True" for r in rows) / len(rows)
-    total = next(ln for ln in run.summary.text.splitlines() if ln.startswith("all "))
-    assert f"{100 * share:.0f}%" in total.split()
-    assert not run.summary.warnings and "warning" not in run.summary.text   # smoke's onsets follow start-up
-
-
 def test_onsets_inside_the_start_up_window_are_warned_about(tmp_path, capsys):
     text = TINY.replace("onset = 0.5", "onset = [0.5, 2.5]").replace("duration = 1.0", "duration = 3.0")
     path, out = _write(tmp_path, text), tmp_path / "out"

@@ -14,7 +14,23 @@ depends on the core (scenarios, simulation); the core never imports it.
 
 from .runner import CampaignRun, run_campaign
 from .spec import Campaign, PlannedScenario, load_campaign
-from .store import NONDETERMINISTIC_COLUMNS, CampaignChangedError, read_results, read_table, table_frame
+from .store import (
+           NONDETERMINISTIC_COLUMNS,
+           CampaignChangedError,
+           read_results,
+           read_table,
+           table_frame,
+)
 
-__all__ = ["Campaign", "PlannedScenario", "load_campaign", "run_campaign", "CampaignRun",
-           "CampaignChangedError", "read_results", "read_table", "table_frame", "NONDETERMINISTIC_COLUMNS"]
+__all__ = [
+           "NONDETERMINISTIC_COLUMNS",
+           "Campaign",
+           "CampaignChangedError",
+           "CampaignRun",
+           "PlannedScenario",
+           "load_campaign",
+           "read_results",
+           "read_table",
+           "run_campaign",
+           "table_frame",
+]

@@ -22,6 +22,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
 import signal
@@ -30,17 +32,28 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Protocol
 
 from ..errors import DsmcError
 from .spec import Campaign, PlannedScenario
 
-__all__ = ["Chunk", "make_chunks", "run_chunk", "run_campaign", "CampaignRun", "ChunkExecutor", "make_executor",
-           "InlineBackend", "ProcessPoolBackend", "DaskBackend"]
+__all__ = [
+    "CampaignRun",
+    "Chunk",
+    "ChunkExecutor",
+    "DaskBackend",
+    "InlineBackend",
+    "ProcessPoolBackend",
+    "make_chunks",
+    "make_executor",
+    "run_campaign",
+    "run_chunk",
+]
 
 
 # ---------------------------------------------------------------------------- chunks
@@ -58,7 +71,7 @@ class Chunk:
         return {"id": self.id, "base_dir": self.base_dir,
                 "scenarios": [(p.index, p.key, p.spec) for p in self.items]}
 
-    def split(self) -> list["Chunk"]:
+    def split(self) -> list[Chunk]:
         return [Chunk(f"{self.id}.{p.index}", [p], self.base_dir) for p in self.items]
 
     def __len__(self) -> int:
@@ -169,13 +182,28 @@ class Finished:
     started: bool = True        # False: it never reached a worker (the pool was already broken)
 
 
+class Backend(Protocol):
+    """What :class:`ChunkExecutor` needs from a way of running chunks."""
+
+    capacity: float       # chunks in flight at once
+    broken: bool          # the pool died (every chunk in flight was reported lost): start() again
+
+    def describe(self) -> str: ...
+    def start(self) -> None: ...
+    def submit(self, chunk: Chunk) -> None: ...
+    def busy(self) -> int: ...
+    def wait(self) -> list[Finished]: ...   # blocks until at least one chunk has ended
+    def abort(self) -> None: ...            # stop now: Ctrl-C, an error
+    def close(self) -> None: ...
+
+
 class InlineBackend:
     """Runs each chunk at once in this process (``workers=0``: debugging, tests)."""
 
-    capacity = 1
+    capacity: float = 1
     broken = False
 
-    def __init__(self, task: Task = None):
+    def __init__(self, task: Task | None = None):
         self.task = task or run_chunk
         self._done: list[Finished] = []
 
@@ -214,10 +242,8 @@ def _init_local_worker(lifeline) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch():
-        try:
+        with contextlib.suppress(EOFError, OSError):
             lifeline.recv_bytes()    # EOF when the parent's end closes: it said stop, or it died
-        except BaseException:  # noqa: BLE001
-            pass
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="dsmc-pin-lifeline").start()
@@ -234,15 +260,15 @@ class ProcessPoolBackend:
     once, which ``ProcessPoolExecutor.shutdown`` (it waits for running tasks) cannot.
     """
 
-    def __init__(self, workers: int | None = None, task: Task = None):
+    def __init__(self, workers: int | None = None, task: Task | None = None):
         if workers is None:
             workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         self.workers = max(1, int(workers))
-        self.capacity = self.workers + 1      # one queued chunk, so a worker never waits for the next
+        self.capacity: float = self.workers + 1      # one queued chunk, so a worker never waits for the next
         self.task = task or run_chunk
         self.broken = False
         self._pool: ProcessPoolExecutor | None = None
-        self._lifeline = None        # (reading end, writing end); the workers inherit the reading end
+        self._lifeline: tuple[Any, Any] | None = None   # (reading end, writing end); workers get the first
         self._in_flight: dict = {}
         self._early: list[Finished] = []
 
@@ -254,13 +280,15 @@ class ProcessPoolBackend:
 
         self._stop(now=True)     # after a break its workers are gone already
         ctx = mp.get_context("spawn")                  # clean interpreters
-        self._lifeline = ctx.Pipe(duplex=False)
+        reader, writer = ctx.Pipe(duplex=False)
+        self._lifeline = (reader, writer)
         # Workers are spawned on demand by submit(); each gets a copy of the reading end.
         self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                         initializer=_init_local_worker, initargs=(self._lifeline[0],))
+                                         initializer=functools.partial(_init_local_worker, reader))
         self.broken = False
 
     def submit(self, chunk: Chunk) -> None:
+        assert self._pool is not None, "start() first"
         try:
             fut = self._pool.submit(self.task, chunk.payload())
         except BrokenProcessPool:   # it broke before any of its futures said so
@@ -330,7 +358,7 @@ class DaskBackend:
     broken = False
 
     def __init__(self, client: Any, retries: int = 3, connect_timeout: float = 30.0,
-                 worker_timeout: float = 120.0, task: Task = None):
+                 worker_timeout: float = 120.0, task: Task | None = None):
         from distributed import Client
 
         self.owns_client = not isinstance(client, Client)
@@ -349,7 +377,7 @@ class DaskBackend:
         self.task = task or run_chunk
         self.token = uuid.uuid4().hex[:8]
         self._in_flight: dict = {}
-        self._ac = None
+        self._ac: Any = None        # distributed.as_completed, made by start()
 
     def describe(self) -> str:
         info = self.client.scheduler_info()
@@ -429,7 +457,7 @@ class ChunkExecutor:
 
     def execute(self, chunks: Sequence[Chunk], commit: Commit) -> None:
         backend = self.backend
-        queue, suspects = list(chunks), []
+        queue, suspects = list(chunks), list[Chunk]()
         alone: Chunk | None = None
         backend.start()
         try:
@@ -490,9 +518,10 @@ class ChunkExecutor:
 
 
 def make_executor(workers: int | None = None, scheduler: str | None = None, client: Any = None, *,
-                  max_attempts: int = 3, task: Task = None) -> ChunkExecutor:
+                  max_attempts: int = 3, task: Task | None = None) -> ChunkExecutor:
     """The executor for ``workers`` local processes (0: this process), or a Dask
     ``scheduler`` address / ``client``.  ``task`` stands in for :func:`run_chunk` (tests)."""
+    backend: Backend
     if client is not None or scheduler is not None:
         backend = DaskBackend(client if client is not None else scheduler, task=task)
     elif workers == 0:
@@ -531,7 +560,7 @@ class CampaignRun:
 def _progress_bar(total: int, start: int, enabled: bool, stream):
     """A tqdm bar on ``stream``: done / total, rate, ETA, and failures as its postfix.
     On a terminal it redraws up to 10 times a second; in a log, every 10 s."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # type: ignore[import-untyped, unused-ignore]
 
     tty = bool(getattr(stream, "isatty", lambda: False)())
     return tqdm(total=total, initial=start, file=stream, disable=not enabled, unit="scenario",

@@ -42,18 +42,33 @@ import itertools
 import json
 import math
 import os
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
 from ..errors import DsmcError, ScenarioError
 from ..metrics import MetricsConfig
-from ..scenarios import BUILTIN_SCENARIOS, Scenario, check_table, load_scenario, load_toml
+from ..scenarios import (
+    BUILTIN_SCENARIOS,
+    Scenario,
+    check_table,
+    load_scenario,
+    load_toml,
+)
 
-__all__ = ["Campaign", "PlannedScenario", "load_campaign", "batch_group_key", "scenario_seed",
-           "MODES", "DISTRIBUTIONS", "EXPANSION_VERSION"]
+__all__ = [
+    "DISTRIBUTIONS",
+    "EXPANSION_VERSION",
+    "MODES",
+    "Campaign",
+    "PlannedScenario",
+    "batch_group_key",
+    "load_campaign",
+    "scenario_seed",
+]
 
 #: Bumped whenever the expansion (order, seeding, sampling) changes, so results of an
 #: older expansion are never mixed with a newer one (it is part of the identity hash).
@@ -198,6 +213,12 @@ def _parse_axis(where: str, key: str, value: Any, mode: str, allow_scalar: bool)
     return None
 
 
+def _vary_axis(key: str, value: Any, mode: str) -> Axis:
+    axis = _parse_axis("[vary]", key, value, mode, allow_scalar=False)
+    assert axis is not None   # allow_scalar=False raises for a single value
+    return axis
+
+
 # ---------------------------------------------------------------------------- planned scenarios
 @dataclass(frozen=True)
 class PlannedScenario:
@@ -293,14 +314,14 @@ class Campaign:
         self._validate_structure()
         self.base = self._resolve_base(base)
         self.fault_axes, self.fault_fixed = self._fault_axes()
-        self.vary_axes = [_parse_axis("[vary]", k, v, self.mode, allow_scalar=False) for k, v in self.vary.items()]
+        self.vary_axes = [_vary_axis(k, v, self.mode) for k, v in self.vary.items()]
         for k in self.vary:
             _check_dotted_path(self.base, k)
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_dict(cls, data: Mapping, base_dir: str | os.PathLike | None = None,
-                  default_name: str = "campaign") -> "Campaign":
+                  default_name: str = "campaign") -> Campaign:
         """A campaign from the TOML layout (a dict as :mod:`tomllib` returns it)."""
         if not isinstance(data, Mapping):
             raise ScenarioError(f"a campaign is a table, got {type(data).__name__}")
@@ -524,15 +545,15 @@ class Campaign:
     def count(self) -> int:
         """The number of scenarios, computed from the axes alone (nothing is built)."""
         if self.mode == "random":
-            return int(self.samples)
-        n_vary = math.prod(len(a.values) for a in self.vary_axes)
+            return int(self.samples or 0)
+        n_vary = math.prod([len(a.values) for a in self.vary_axes])
         if self.fault is None:
             return n_vary
         type_axis, others = self.fault_axes[0], self.fault_axes[1:]
         total = 0
         for kind in type_axis.values:
             fields = _fault_fields(kind)
-            total += math.prod(len(a.values) for a in others if a.key in fields)
+            total += math.prod([len(a.values) for a in others if a.key in fields])
         return total * n_vary
 
     def _assignments(self) -> Iterator[dict]:
@@ -548,12 +569,12 @@ class Campaign:
                 fields = _fault_fields(kind)
                 mine = [a for a in others if a.key in fields]
                 for combo in itertools.product(*[a.values for a in mine], *vary_vals):
-                    out = {"fault.type": kind}
+                    out: dict[str, Any] = {"fault.type": kind}
                     out.update({"fault." + a.key: v for a, v in zip(mine, combo[:len(mine)])})
                     out.update({a.key: v for a, v in zip(self.vary_axes, combo[len(mine):])})
                     yield out
             return
-        for i in range(self.samples):
+        for i in range(self.samples or 0):
             rng = np.random.default_rng([self.seed, i])
             out = {}
             if self.fault is not None:
@@ -612,7 +633,7 @@ class Campaign:
             group = batch_group_key(sc.spec)
             planned.append(PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
                                            group, fault_index))
-        keys = {}
+        keys: dict[str, int] = {}
         for p in planned:
             if p.key in keys:  # cannot happen (names hold the index), but resume relies on it
                 raise ScenarioError(f"scenarios {keys[p.key]} and {p.index} have the same key {p.key}")
@@ -631,7 +652,7 @@ class Campaign:
             per_type = []
             for kind in type_axis.values:
                 fields = _fault_fields(kind)
-                n = math.prod(len(a.values) for a in others if a.key in fields)
+                n = math.prod([len(a.values) for a in others if a.key in fields])
                 per_type.append(f"{kind} {n}")
             parts.append("faults (" + " + ".join(per_type) + ")")
         parts += [f"{a.key} {len(a.values)}" for a in self.vary_axes]

@@ -31,14 +31,25 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, TextIO
 
 from ..atomic import atomic_write, atomic_write_text, check_output_dir
 from ..errors import OutputError, ResultFileError, ScenarioError
 
-__all__ = ["ResultStore", "CampaignChangedError", "table_frame", "table_records", "read_results", "read_table",
-           "NONDETERMINISTIC_COLUMNS", "PER_JOINT_METRICS", "OUTCOMES", "require_pandas"]
+__all__ = [
+    "NONDETERMINISTIC_COLUMNS",
+    "OUTCOMES",
+    "PER_JOINT_METRICS",
+    "CampaignChangedError",
+    "ResultStore",
+    "read_results",
+    "read_table",
+    "require_pandas",
+    "table_frame",
+    "table_records",
+]
 
 FORMAT_VERSION = 1
 #: Columns that differ between two runs of the same campaign (timings).
@@ -57,8 +68,8 @@ class CampaignChangedError(ScenarioError):
 def require_pandas():
     """``(pandas, pyarrow)``, or a clear error with the install command."""
     try:
-        import pandas
-        import pyarrow
+        import pandas  # type: ignore[import-untyped, unused-ignore]
+        import pyarrow  # type: ignore[import-untyped, unused-ignore]
     except ImportError as exc:
         raise OutputError(f"campaign tables need pandas and pyarrow ({exc}); install them with "
                           "`pip install \"dsmc-pin[cluster]\"` or `pip install pandas pyarrow`") from None
@@ -92,8 +103,8 @@ class ResultStore:
         self.meta_path = self.dir / "campaign.json"
         self.csv_path = self.dir / "results.csv"
         self.parquet_path = self.dir / "results.parquet"
-        self._fh = None
-        self._lock = None
+        self._fh: TextIO | None = None
+        self._lock: TextIO | None = None
 
     # ------------------------------------------------------------------ the lock
     def lock(self) -> None:
@@ -111,7 +122,7 @@ class ResultStore:
             return
         path = self.dir / ".lock"
         try:
-            fh = open(path, "a+", encoding="utf-8")
+            fh = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - held open: the lock lives with it
         except OSError as exc:
             raise OutputError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
         try:
@@ -178,7 +189,7 @@ class ResultStore:
                 atomic_write_text(self.dir / "campaign.toml", source_text)
         done = read_results(self.dir, repair=True)
         try:
-            self._fh = open(self.log_path, "a", encoding="utf-8")
+            self._fh = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 - the append log, closed by close()
         except OSError as exc:
             raise OutputError(f"cannot write {str(self.log_path)!r}: {exc.strerror or exc}") from None
         return done
@@ -192,7 +203,7 @@ class ResultStore:
                                   allow_nan=True) + "\n" for r in rows)
         try:
             if self._fh is None:
-                self._fh = open(self.log_path, "a", encoding="utf-8")
+                self._fh = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
             self._fh.write(text)
             self._fh.flush()
             os.fsync(self._fh.fileno())
@@ -213,7 +224,7 @@ class ResultStore:
         csv_text = df.assign(**text_cols).to_csv(index=False, lineterminator="\n")
         atomic_write_text(self.csv_path, csv_text)
         table = _arrow_table(df)
-        import pyarrow.parquet as pq
+        import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
 
         atomic_write(self.parquet_path, lambda fh: pq.write_table(table, fh))
         return self.csv_path
@@ -251,6 +262,7 @@ def read_results(out_dir: str | os.PathLike, repair: bool = False) -> dict[str, 
     for lineno, line in enumerate(data[:cut].split(b"\n")[:-1], start=1):
         if not line.strip():
             continue
+        problem: str | None
         try:
             row = json.loads(line)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -293,7 +305,7 @@ def succeeded(row: Mapping) -> bool:
     return all(f.get("recovery_time") is not None for f in (row.get("metrics") or {}).get("faults") or [])
 
 
-def _series(pd, values: list, dtype_hint: str | None = None):
+def _series(pd, values: list, dtype_hint: Any = None):
     """A column with the narrowest honest dtype: nullable integers, booleans, floats,
     strings, or objects (lists, tables, mixed values)."""
     present = [v for v in values if v is not None]

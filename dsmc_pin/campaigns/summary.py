@@ -28,9 +28,9 @@ import os
 import shlex
 import statistics
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import tomli_w
 
@@ -135,7 +135,7 @@ def _save_figure(fig, path: Path) -> Path:
 
 
 def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
-    from matplotlib.figure import Figure   # no pyplot: no global state, any backend
+    from matplotlib.figure import Figure  # no pyplot: no global state, any backend
 
     paths = []
     cols = set(campaign.columns)
@@ -229,9 +229,9 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
     lines.append(_line("all", rows))
     parts = [f"warning: {w}" for w in warnings]
     parts += [f"campaign {campaign.name!r}: {len(rows)} of {len(planned)} scenarios", _table(lines),
-              "success: did not diverge and every fault recovered (its error back below metrics.threshold "
-              "for good); peak: the varied fault's peak |e| (rad); recov: its recovery time (s); "
-              "peak and recov over ok scenarios"]
+              ("success: did not diverge and every fault recovered (its error back below metrics.threshold "
+               "for good); peak: the varied fault's peak |e| (rad); recov: its recovery time (s); "
+               "peak and recov over ok scenarios")]
 
     by = campaign.output.get("worst_by") or ("fault_peak_error" if campaign.fault is not None else "rms_error_max")
     n_worst = int(campaign.output.get("worst", 5))
