@@ -21,11 +21,8 @@ from .errors import DsmcError, OutputError
 
 __all__ = ["main", "build_parser", "output_lock"]
 
-#: A single run is shown a progress bar when it is expected to take longer than this (s).
+#: A single run shows a progress bar once it has taken longer than this (s).
 PROGRESS_AFTER_S = 5.0
-#: Rough wall time of one RK4 plant step of the paper's two-link arm (docs/performance.md:
-#: 2.12 s for 40 000 steps), s; scaled by the number of joints / 2 for larger arms.
-_STEP_COST_S = 5e-5
 
 
 def _version() -> str:
@@ -78,22 +75,21 @@ def output_lock(out: Path):
 
 
 def _progress_bar(sc, enabled: bool):
-    """A tqdm bar over simulated seconds and its ``progress(k, N)`` callback, or (None, None)."""
+    """A tqdm bar over simulated seconds and its ``progress(k, N)`` callback, or (None, None).
+
+    The bar appears only once the run has lasted :data:`PROGRESS_AFTER_S` (tqdm's
+    ``delay``), so short runs print nothing and long ones are never silent.
+    """
     if not enabled:
-        return None, None
-    opts = sc.options()
-    n = sc.plant().n
-    estimate = opts.periods * opts.substeps * _STEP_COST_S * max(1.0, n / 2)
-    if estimate < PROGRESS_AFTER_S:
         return None, None
     from tqdm import tqdm
 
-    bar = tqdm(total=opts.duration, unit="s", unit_scale=False, desc="simulated", file=sys.stderr,
-               bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} s simulated [{elapsed}<{remaining}]")
+    duration = sc.options().duration
+    bar = tqdm(total=duration, unit="s", desc="simulated", file=sys.stderr, delay=PROGRESS_AFTER_S,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.4g}/{total:.4g} s [{elapsed}<{remaining}]")
 
     def progress(k: int, N: int) -> None:
-        bar.n = opts.duration * k / max(N, 1)
-        bar.refresh()
+        bar.update(duration * k / max(N, 1) - bar.n)
 
     return bar, progress
 

@@ -280,14 +280,15 @@ def test_memory_error_is_reported_as_memory_not_as_a_urdf_problem(tmp_path, caps
 
 
 def test_long_single_runs_get_a_progress_bar():
-    short = builtin_scenario("paper-fault-free", duration=1.0)
-    assert cli._progress_bar(short, True) == (None, None)
-    long = builtin_scenario("paper-fault-free", duration=400.0)   # 400 000 RK4 steps: ~20 s
-    assert cli._progress_bar(long, False) == (None, None)          # --no-progress
-    bar, progress = cli._progress_bar(long, True)
+    sc = builtin_scenario("paper-fault-free", duration=400.0)
+    assert cli._progress_bar(sc, False) == (None, None)            # --no-progress
+    bar, progress = cli._progress_bar(sc, True)
     try:
+        assert bar.delay == cli.PROGRESS_AFTER_S == 5.0            # shown once the run has taken 5 s
         progress(100_000, 400_000)
         assert bar.n == pytest.approx(100.0) and bar.total == 400.0
+        progress(400_000, 400_000)
+        assert bar.n == pytest.approx(400.0)
     finally:
         bar.close()
     calls = []
