@@ -156,7 +156,7 @@ def cmd_simulate(args) -> int:
         written.append(write_metrics_json(out / "metrics.json", outcome.metrics, names))
         print("wrote " + " and ".join(str(p) for p in written)
               + ("" if recorded else " (record_every = 0: nothing recorded, no result.npz or plots)"))
-        print(_summary(outcome.metrics, names))
+        print(_summary(outcome.metrics, names, steady_from=opts.metrics.steady_from))
         plots = out / "plots"
         if recorded and not args.no_plots:
             tmp = Path(tempfile.mkdtemp(prefix=".plots-new.", dir=out))
@@ -189,7 +189,7 @@ def _fmt(xs, spec: str = ".3g") -> str:
     return "[" + ", ".join("n/a" if x is None else format(x, spec) for x in xs) + "]"
 
 
-def _summary(m: dict, joint_names=None) -> str:
+def _summary(m: dict, joint_names=None, steady_from: float = 2.0) -> str:
     """The metrics as the lines printed after a run; every value may be null."""
     def g(key, spec=".3g", unit=""):
         v = m.get(key)
@@ -201,8 +201,10 @@ def _summary(m: dict, joint_names=None) -> str:
     steady = m.get("steady_max_error")
     lines = [f"  joints             {', '.join(names)}" if names else None,
              f"  rms error          {_fmt(m.get('rms_error'))} rad",
-             f"  steady max error   {_fmt(steady)}" + (" rad (from 2 s to the first fault)" if steady is not None
-                                                       else " (the window from 2 s to the first fault is empty)"),
+             f"  steady max error   {_fmt(steady)}" + (f" rad (from {steady_from:g} s to the first fault)"
+                                                       if steady is not None else
+                                                       f" (the window from {steady_from:g} s to the first fault "
+                                                       "is empty)"),
              f"  max |u|            {_fmt(m.get('max_abs_torque'))} N·m",
              f"  torque TV          {_fmt(m.get('torque_total_variation'))} N·m/s"]
     for f in m.get("faults") or []:

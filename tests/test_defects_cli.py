@@ -82,6 +82,7 @@ def test_summary_tolerates_null_everywhere():
          "faults": [{"joint": 1, "type": "loss", "onset": 1.0, "peak_error": None, "recovery_time": None}]}
     text = cli._summary(m, ["joint1", "joint2"])
     assert "[0.1, n/a]" in text and "loss on joint2 at 1 s" in text and "n/a" in text
+    assert "window from 2 s" in text and "window from 5 s" in cli._summary(m, ["joint1", "joint2"], steady_from=5.0)
 
 
 def test_divergence_before_2_s_prints_the_diverged_line(tmp_path, capsys):
