@@ -184,7 +184,7 @@ def test_an_edited_urdf_changes_the_campaign(tmp_path, capsys):
     assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-progress", "--restart"]) == 0
     after = read_table(out / "results.csv")
     assert [r["key"] for r in after] == [r["key"] for r in before]
-    assert all(a["rms_error_0"] != b["rms_error_0"] for a, b in zip(after, before))
+    assert all(a["rms_error_0"] != b["rms_error_0"] for a, b in zip(after, before, strict=True))
     # the bundled arm's file is part of the identity too
     assert set(load_campaign(SMOKE).urdf_digests()) == {"paper"}
 

@@ -15,22 +15,22 @@ depends on the core (scenarios, simulation); the core never imports it.
 from .runner import CampaignRun, run_campaign
 from .spec import Campaign, PlannedScenario, load_campaign
 from .store import (
-           NONDETERMINISTIC_COLUMNS,
-           CampaignChangedError,
-           read_results,
-           read_table,
-           table_frame,
+    NONDETERMINISTIC_COLUMNS,
+    CampaignChangedError,
+    read_results,
+    read_table,
+    table_frame,
 )
 
 __all__ = [
-           "NONDETERMINISTIC_COLUMNS",
-           "Campaign",
-           "CampaignChangedError",
-           "CampaignRun",
-           "PlannedScenario",
-           "load_campaign",
-           "read_results",
-           "read_table",
-           "run_campaign",
-           "table_frame",
+    "NONDETERMINISTIC_COLUMNS",
+    "Campaign",
+    "CampaignChangedError",
+    "CampaignRun",
+    "PlannedScenario",
+    "load_campaign",
+    "read_results",
+    "read_table",
+    "run_campaign",
+    "table_frame",
 ]

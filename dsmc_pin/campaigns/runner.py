@@ -123,7 +123,7 @@ def _simulate(built: list[tuple[int, str, Any, Any, Any]], threads: int) -> list
 
     plant, opts = built[0][2], built[0][4]
     outs = simulate_batch(plant, [b[3] for b in built], opts, threads=threads)
-    return [_outcome_row(i, k, o) for (i, k, *_), o in zip(built, outs)]
+    return [_outcome_row(i, k, o) for (i, k, *_), o in zip(built, outs, strict=True)]
 
 
 def run_chunk(payload: dict) -> dict:

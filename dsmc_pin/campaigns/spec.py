@@ -366,6 +366,10 @@ class Campaign:
             raise ScenarioError('samples is only for mode = "random"; a grid runs every combination')
         if self.fault is not None and not isinstance(self.fault, dict):
             raise ScenarioError(f"fault must be a table, got {type(self.fault).__name__}")
+        self._validate_vary_keys()
+        self._validate_output_and_run()
+
+    def _validate_vary_keys(self) -> None:
         for k in self.vary:
             if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
                 raise ScenarioError(f"[vary] key {k!r} must be a dotted scenario key like 'disturbance.scale'")
@@ -374,6 +378,8 @@ class Campaign:
             if k == "fault" or k.startswith("fault."):
                 raise ScenarioError(f"[vary] key {k!r}: vary the fault in the [fault] table "
                                     "(e.g. factor = [0.2, 0.5])")
+
+    def _validate_output_and_run(self) -> None:
         _check_keys("output", self.output, _OUTPUT)
         _check_keys("run", self.run, _RUN)
         cs = self.run.get("chunk_size", self.DEFAULT_CHUNK)
@@ -562,7 +568,7 @@ class Campaign:
             vary_vals = [a.values for a in self.vary_axes]
             if self.fault is None:
                 for combo in itertools.product(*vary_vals):
-                    yield {a.key: v for a, v in zip(self.vary_axes, combo)}
+                    yield {a.key: v for a, v in zip(self.vary_axes, combo, strict=True)}
                 return
             type_axis, others = self.fault_axes[0], self.fault_axes[1:]
             for kind in type_axis.values:
@@ -570,8 +576,8 @@ class Campaign:
                 mine = [a for a in others if a.key in fields]
                 for combo in itertools.product(*[a.values for a in mine], *vary_vals):
                     out: dict[str, Any] = {"fault.type": kind}
-                    out.update({"fault." + a.key: v for a, v in zip(mine, combo[:len(mine)])})
-                    out.update({a.key: v for a, v in zip(self.vary_axes, combo[len(mine):])})
+                    out.update({"fault." + a.key: v for a, v in zip(mine, combo[:len(mine)], strict=True)})
+                    out.update({a.key: v for a, v in zip(self.vary_axes, combo[len(mine):], strict=True)})
                     yield out
             return
         for i in range(self.samples or 0):

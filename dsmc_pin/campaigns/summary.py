@@ -82,7 +82,10 @@ def _table(lines: list[list[str]]) -> str:
     head = ["", "scenarios", "ok", "diverged", "error", "success", "peak med", "peak max",
             "recov med", "recov max", "never rec."]
     widths = [max(len(r[i]) for r in [head] + lines) for i in range(len(head))]
-    fmt = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+
+    def fmt(r: list[str]) -> str:
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
+
     return "\n".join([fmt(head)] + [fmt(r) for r in lines])
 
 
@@ -154,7 +157,7 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
                            and isinstance(r.get(xcol), (int, float))]
                     good = [(x, y) for x, y in pts if y is not None]
                     if good:
-                        ax.scatter(*zip(*good), s=14, alpha=0.7, label=str(kind))
+                        ax.scatter(*zip(*good, strict=True), s=14, alpha=0.7, label=str(kind))
                     if ycol == "fault_recovery_time":
                         never = [x for x, y in pts if y is None]
                         if never:
@@ -178,7 +181,7 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
             sel = [r for r in rows if group is None or str(r.get(group)) == lab]
             share.append(sum(r["outcome"] == outcome for r in sel) / len(sel) if sel else 0.0)
         ax.bar(labels, share, bottom=bottom, color=color, label=outcome)
-        bottom = [b + s for b, s in zip(bottom, share)]
+        bottom = [b + s for b, s in zip(bottom, share, strict=True)]
     ax.set_ylabel("share of scenarios")
     ax.set_ylim(0, 1)
     ax.set_title(f"{campaign.name}: outcome per fault type" if group else f"{campaign.name}: outcomes")
@@ -247,8 +250,8 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
             path = out / "worst" / f"{p.key}.toml"
             cmd = f"dsmc-pin simulate {shlex.quote(str(path))} --out {shlex.quote(str(out / 'worst' / p.key))}"
             shown = ", ".join(f"{k} = {v}" for k, v in p.params.items())
-            what = r["message"] if r["outcome"] == "diverged" else (
-                f"{by} = {_fmt(_num(r.get(by)))}" + ("" if r.get("fault_recovered") is not False else ", never recovered"))
+            never = ", never recovered" if r.get("fault_recovered") is False else ""
+            what = r["message"] if r["outcome"] == "diverged" else f"{by} = {_fmt(_num(r.get(by)))}{never}"
             write_scenario_file(p, campaign, path, header=f"scenario {p.index} of campaign {campaign.name!r} "
                                 f"({shown})\n{what}\nre-run alone: {cmd}")
             worst.append((p, r, path, cmd))
