@@ -307,3 +307,18 @@ def test_a_chunk_that_raises_is_split_and_only_its_culprit_is_an_error():
     assert [results[i]["outcome"] for i in range(6)] == ["ok", "ok", "ok", "error", "ok", "ok"]
     assert results[3]["message"] == "MemoryError: no room for scenario 3"
     assert len(commits) == 4            # [0 1 2], then [3], [4], [5] alone
+
+
+def test_numpy_values_in_a_python_campaign_are_plain_numbers(tmp_path):
+    np = pytest.importorskip("numpy")
+    camp = Campaign({"scenario": "paper-fault-free", "duration": np.float64(1.0), "dt": 0.002},
+                    fault={"type": "bias", "joint": np.int64(1), "onset": 0.5, "bias": np.array([1.0, 2.0])},
+                    vary={"controller_arm.mass_scale": [np.array([1.0, 1.0])]}, name="np", output={"worst": 2})
+    plain = Campaign({"scenario": "paper-fault-free", "duration": 1.0, "dt": 0.002},
+                     fault={"type": "bias", "joint": 1, "onset": 0.5, "bias": [1.0, 2.0]},
+                     vary={"controller_arm.mass_scale": [[1.0, 1.0]]}, name="np", output={"worst": 2})
+    assert camp.identity_hash() == plain.identity_hash()
+    assert [p.key for p in camp.scenarios()] == [p.key for p in plain.scenarios()]
+    run = run_campaign(camp, tmp_path / "np", workers=0, progress=False, stdout=io.StringIO())
+    assert run.complete and len(run.summary.worst) == 2     # worst cases written as TOML
+    assert all(path.is_file() for _, _, path, _ in run.summary.worst)

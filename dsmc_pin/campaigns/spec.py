@@ -213,6 +213,20 @@ def _parse_axis(where: str, key: str, value: Any, mode: str, allow_scalar: bool)
     return None
 
 
+def _plain(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays (a campaign built in Python) as plain
+    Python numbers and lists, which scenarios, JSON and TOML take; a deep copy."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return copy.deepcopy(value)
+
+
 def _vary_axis(key: str, value: Any, mode: str) -> Axis:
     axis = _parse_axis("[vary]", key, value, mode, allow_scalar=False)
     assert axis is not None   # allow_scalar=False raises for a single value
@@ -303,8 +317,8 @@ class Campaign:
         self.mode = mode
         self.samples = samples
         self.seed = seed
-        self.fault = copy.deepcopy(dict(fault)) if fault is not None else None
-        self.vary = copy.deepcopy(dict(vary or {}))
+        self.fault = _plain(dict(fault)) if isinstance(fault, Mapping) else copy.deepcopy(fault)
+        self.vary = _plain(dict(vary or {}))
         self.output = copy.deepcopy(dict(output or {}))
         self.run = copy.deepcopy(dict(run or {}))
         self._base_input = base
@@ -312,7 +326,7 @@ class Campaign:
         self._urdf: dict[str, str] | None = None
         self.source: Path | None = None     # the TOML file, when loaded from one
         self._validate_structure()
-        self.base = self._resolve_base(base)
+        self.base = _plain(self._resolve_base(base))
         self.fault_axes, self.fault_fixed = self._fault_axes()
         self.vary_axes = [_vary_axis(k, v, self.mode) for k, v in self.vary.items()]
         for k in self.vary:
