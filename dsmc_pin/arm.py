@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+
 from .arm_loading import (
     BASE_KINDS,
     ArmSource,
@@ -58,6 +59,10 @@ from .arm_loading import (
 from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
 from .friction import JointFriction
 from .urdf import paper_urdf_path
+
+#: ABA in the WORLD convention, the one Pinocchio's abaInParallel uses: single states and
+#: batches then give bit-identical accelerations (the default LOCAL differs by ~1e-14).
+_WORLD = pin.Convention.WORLD
 
 __all__ = ["BASE_KINDS", "PAPER_GRAVITY", "Arm", "ArmSource", "default_threads", "example_robot_names"]
 
@@ -259,11 +264,13 @@ class Arm:
             package_dirs=tuple(pkg) if kind == "urdf" else (),
             locked_joints=tuple(locked),
             gravity=None if gravity is None or g is None else tuple(float(x) for x in g),
-            friction=None if fr is None else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity),
+            friction=(None if fr is None
+                      else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity)),
             ee_frame=ee_frame,
             base=base,
             base_mass=None if base_mass is None else float(base_mass),
-            base_inertia=None if base_inertia is None else _nested_tuple(np.asarray(base_inertia, dtype=float).tolist()),
+            base_inertia=(None if base_inertia is None
+                          else _nested_tuple(np.asarray(base_inertia, dtype=float).tolist())),
             base_com=None if base_com is None else tuple(float(x) for x in np.asarray(base_com, dtype=float)),
         )
         if floating:
@@ -443,7 +450,7 @@ class Arm:
     def forward_dynamics(self, q, v, tau) -> np.ndarray:
         """q̈ = M⁻¹(τ − C q̇ − G − F) by ABA (friction moved to the torque side)."""
         q, v, tau = self._vec("q", q), self._vec("v", v), self._vec("tau", tau)
-        return pin.aba(self.model, self.data, q, v, tau - self.friction.torque(v)).copy()
+        return pin.aba(self.model, self.data, q, v, tau - self.friction.torque(v), _WORLD).copy()
 
     def forward_dynamics_derivatives(self, q, v, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(∂q̈/∂q, ∂q̈/∂q̇, ∂q̈/∂τ = M⁻¹) by ``computeABADerivatives``, friction included."""
@@ -458,7 +465,7 @@ class Arm:
     def f(self, q, v) -> np.ndarray:
         """f(x) = −M⁻¹(q) [C(q, q̇) q̇ + G(q) + F(q̇)], eq. (3): the drift (ABA with τ = 0)."""
         q, v = self._vec("q", q), self._vec("v", v)
-        return pin.aba(self.model, self.data, q, v, -self.friction.torque(v)).copy()
+        return pin.aba(self.model, self.data, q, v, -self.friction.torque(v), _WORLD).copy()
 
     def g(self, q) -> np.ndarray:
         """g(x) = M⁻¹(q), eq. (3)."""
@@ -536,7 +543,7 @@ class Arm:
             TAU = TAU - self.friction.torque(V)
         B = Q.shape[0]
         if B == 1:
-            return pin.aba(self.model, self.data, Q[0], V[0], TAU[0])[None]
+            return pin.aba(self.model, self.data, Q[0], V[0], TAU[0], _WORLD)[None]
         if B >= _PARALLEL_MIN_BATCH:
             t = self._parallel(B, threads)
             out = np.empty((self.n, B), order="F")
@@ -546,7 +553,7 @@ class Arm:
         acc = np.empty((B, self.n))
         m, d = self.model, self.data
         for i in range(B):
-            acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i])
+            acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i], _WORLD)
         return acc
 
     def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
@@ -562,7 +569,7 @@ class Arm:
             return lambda Q, V, TAU: self.aba_batch(Q, V, TAU, threads)
         aba, m, d, fr = pin.aba, self.model, self.data, self.friction
         if fr.is_zero:
-            return lambda q, v, tau: aba(m, d, q, v, tau)
-        return lambda q, v, tau: aba(m, d, q, v, tau - fr.torque(v))
+            return lambda q, v, tau: aba(m, d, q, v, tau, _WORLD)
+        return lambda q, v, tau: aba(m, d, q, v, tau - fr.torque(v), _WORLD)
 
 

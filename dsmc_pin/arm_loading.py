@@ -76,7 +76,8 @@ class ArmSource:
             "locked_joints": {k: v for k, v in self.locked_joints},
             "gravity": None if self.gravity is None else list(self.gravity),
             "mass_scale": None if self.mass_scale is None else list(self.mass_scale),
-            "friction": None if self.friction is None else [list(self.friction[0]), list(self.friction[1]), self.friction[2]],
+            "friction": (None if self.friction is None
+                         else [list(self.friction[0]), list(self.friction[1]), self.friction[2]]),
             "ee_frame": self.ee_frame,
         }
         if self.base != "fixed" or self.base_mass is not None or self.base_inertia is not None \

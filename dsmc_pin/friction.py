@@ -53,7 +53,7 @@ class JointFriction:
         object.__setattr__(self, "_zero", bool(np.all(visc == 0) and np.all(coul == 0)))
 
     @classmethod
-    def none(cls, n: int) -> "JointFriction":
+    def none(cls, n: int) -> JointFriction:
         """No friction on any of ``n`` joints (the paper's experiment)."""
         return cls(np.zeros(n), np.zeros(n))
 

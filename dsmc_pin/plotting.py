@@ -11,8 +11,8 @@ URDF joint names.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -60,7 +60,7 @@ def error_threshold(result) -> float:
 def _mark_faults(ax, result, legend: bool = True):
     """Dashed red onset lines, each with a legend entry ("fault joint2 at 25 s: ...")."""
     names = result.joint_names
-    for joint, onset, label in result.fault_onsets():
+    for joint, onset, _label in result.fault_onsets():
         who = names[joint] if 0 <= joint < len(names) else f"joint index {joint}"
         ax.axvline(onset, color="tab:red", lw=0.8, ls="--", alpha=0.7,
                    label=f"fault {who} at {onset:g} s" if legend else None)
@@ -148,7 +148,7 @@ def _sliding_figure(plt, result, keys, title, settle: float = 2.0):
     printed = (result.meta.get("controller") or {}).get("name") == "paper-printed"
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.2 * len(keys) + 1), sharex=True, squeeze=False)
     clipped = False
-    for ax, k in zip(axes[:, 0], keys):
+    for ax, k in zip(axes[:, 0], keys, strict=True):
         data = result.sliding[k]
         for i in range(result.n):
             ax.plot(t, data[:, i], lw=0.8, label=names[i])
@@ -198,7 +198,8 @@ def plot_paper_figures(fault_free: Mapping[str, object], faulty: Mapping[str, ob
     plt = _plt()
     figs = {}
     for fig_no, (label, runs, joint) in enumerate(
-            [("fault-free", fault_free, 0), ("fault-free", fault_free, 1), ("faulty", faulty, 0), ("faulty", faulty, 1)],
+            [("fault-free", fault_free, 0), ("fault-free", fault_free, 1),
+             ("faulty", faulty, 0), ("faulty", faulty, 1)],
             start=2):
         fig, ax = plt.subplots(figsize=(8, 3.4))
         ref_drawn = False

@@ -7,8 +7,9 @@ A reference is any object with ``sample(t) -> (q_d, q̇_d, q̈_d)``, arrays of s
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -32,7 +33,7 @@ class SinusoidReference:
     signal: Sinusoid
 
     @classmethod
-    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> "SinusoidReference":
+    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> SinusoidReference:
         return cls(Sinusoid.make(amplitude, frequency, phase, offset, n))
 
     @property

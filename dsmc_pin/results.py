@@ -86,7 +86,7 @@ class SimulationResult:
     def fault_onsets(self) -> list[tuple[int, float, str]]:
         """(joint, onset s, label) of every fault, for plots and viewers."""
         return [(int(f["joint"]), float(f["onset"]), lab)
-                for f, lab in zip(self.meta.get("faults", []), self.fault_labels)]
+                for f, lab in zip(self.meta.get("faults", []), self.fault_labels, strict=False)]
 
     def plot(self, out_dir=None, **kwargs):
         """Figures of this result (delegates to :mod:`dsmc_pin.plotting`)."""
@@ -144,7 +144,8 @@ class SimulationResult:
             for i, name in enumerate(names):
                 cols.append((k, name))
                 data.append(np.asarray(a)[:, i])
-        frame = pd.DataFrame(dict(zip(range(len(cols)), data)), index=pd.Index(np.asarray(self.t), name="t"))
+        frame = pd.DataFrame(dict(zip(range(len(cols)), data, strict=True)),
+                             index=pd.Index(np.asarray(self.t), name="t"))
         frame.columns = pd.MultiIndex.from_tuples(cols, names=["quantity", "joint"])
         if len(self.fault_labels):
             fa = pd.DataFrame(np.asarray(self.fault_active, dtype=bool), index=frame.index,
@@ -154,7 +155,7 @@ class SimulationResult:
         return frame
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "SimulationResult":
+    def load(cls, path: str | os.PathLike) -> SimulationResult:
         return load_result(path)
 
 
@@ -204,6 +205,18 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
     Raises :class:`ResultFileError` naming the file and the problem.
     """
     path = Path(path)
+    data = _read_npz(path)
+    meta = _read_meta(path, data)
+    est, sl, sig = _check_arrays(path, data, meta)
+    return SimulationResult(
+        t=data["t"], q=data["q"], v=data["v"], q_ref=data["q_ref"], v_ref=data["v_ref"],
+        tau_cmd=data["tau_cmd"], tau_applied=data["tau_applied"], disturbance=data["disturbance"],
+        fault_active=data["fault_active"].astype(bool), fault_joints=data["fault_joints"],
+        fault_labels=[str(s) for s in data["fault_labels"]], estimates=est, sliding=sl, meta=meta, signals=sig)
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of the result file ``path``: a readable .npz holding every required array."""
     if not path.is_file():
         raise ResultFileError(f"result file not found: {str(path)!r}")
     try:
@@ -225,12 +238,24 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
     missing = [k for k in (*_ARRAYS, "fault_active", "fault_joints", "fault_labels", "meta") if k not in data]
     if missing:
         raise ResultFileError(f"{path.name} lacks the arrays {missing}; is it a dsmc-pin result?")
+    return data
+
+
+def _read_meta(path: Path, data: dict[str, np.ndarray]) -> dict:
+    """The JSON metadata object stored in ``data['meta']``."""
     try:
         meta = json.loads(str(data["meta"]))
     except (json.JSONDecodeError, RecursionError) as exc:
         raise ResultFileError(f"{path.name}: metadata is not valid JSON: {exc}") from None
     if not isinstance(meta, dict):
         raise ResultFileError(f"{path.name}: metadata is not a JSON object")
+    return meta
+
+
+def _check_arrays(path: Path, data: dict[str, np.ndarray], meta: dict
+                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Check the shapes and finiteness of the arrays; return the estimates, sliding variables
+    and further signals (``est_*``, ``sl_*``, ``sig_*``) by name."""
     if data["t"].ndim != 1 or data["q"].ndim != 2:
         raise ResultFileError(f"{path.name}: t has shape {data['t'].shape} and q {data['q'].shape}; "
                               "expected (T,) and (T, n)")
@@ -256,8 +281,4 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
             raise ResultFileError(f"{path.name}: array {k!r} holds non-finite values (first at sample {bad})")
     if "joint_names" in meta and len(meta["joint_names"]) != n:
         raise ResultFileError(f"{path.name}: {len(meta['joint_names'])} joint names for {n} joints")
-    return SimulationResult(
-        t=data["t"], q=data["q"], v=data["v"], q_ref=data["q_ref"], v_ref=data["v_ref"],
-        tau_cmd=data["tau_cmd"], tau_applied=data["tau_applied"], disturbance=data["disturbance"],
-        fault_active=data["fault_active"].astype(bool), fault_joints=data["fault_joints"],
-        fault_labels=[str(s) for s in data["fault_labels"]], estimates=est, sliding=sl, meta=meta, signals=sig)
+    return est, sl, sig

@@ -49,7 +49,7 @@ class Sinusoid:
     offset: np.ndarray
 
     @classmethod
-    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n: int | None = None) -> "Sinusoid":
+    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n: int | None = None) -> Sinusoid:
         a = np.asarray(amplitude, dtype=float)
         n = n if n is not None else (a.shape[-1] if a.ndim else None)
         if n is None:
@@ -92,9 +92,10 @@ class Sinusoid:
         return self.offset + self.amplitude * s, self.amplitude * w * c, -self.amplitude * w * w * s
 
     @staticmethod
-    def stack(items: list["Sinusoid"]) -> "Sinusoid":
+    def stack(items: list[Sinusoid]) -> Sinusoid:
         """One signal evaluating all ``items`` at once, shape (B, n)."""
-        return Sinusoid(*(np.stack([getattr(s, f) for s in items]) for f in ("amplitude", "frequency", "phase", "offset")))
+        return Sinusoid(*(np.stack([getattr(s, f) for s in items])
+                          for f in ("amplitude", "frequency", "phase", "offset")))
 
     def to_dict(self) -> dict:
         return {k: np.asarray(getattr(self, k)).tolist() for k in ("amplitude", "frequency", "phase", "offset")}

@@ -20,7 +20,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 import pytest
-from test_fdiff import fd_jacobian
+from helpers import fd_jacobian
 
 import dsmc_pin
 from dsmc_pin import Arm, ArmSource, JointFriction
@@ -356,7 +356,7 @@ def test_gravity_torque_of_a_batch(paper_arm):
     Q = rng.uniform(-np.pi, np.pi, (6, 2))
     G = paper_arm.gravity_torque(Q)
     assert G.shape == (6, 2)
-    for q, g in zip(Q, G):
+    for q, g in zip(Q, G, strict=True):
         np.testing.assert_allclose(g, G_paper(q), rtol=0, atol=TOL)
 
 

@@ -322,7 +322,7 @@ def test_baselines_are_registered_and_batch_like_single_runs(paper_arm, name):
     ctrls = [make_controller(name, paper_arm, **g) for g in gains]
     opts = SimOptions(duration=0.3)
     batch = simulate_batch(paper_arm, [Case(c, paper_reference(), Q0) for c in ctrls], opts)
-    for c, out in zip(ctrls, batch):
+    for c, out in zip(ctrls, batch, strict=True):
         single = simulate(paper_arm, c, paper_reference(), Q0, duration=0.3)
         np.testing.assert_allclose(out.result.q, single.q, rtol=0, atol=1e-12)
         assert out.result.meta["controller"]["name"] == name

@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsmc_pin import cli
+from dsmc_pin import cli, results
 from dsmc_pin.errors import OutputError, ResultFileError
-from dsmc_pin import results
 from dsmc_pin.results import SimulationResult, load_result
 from dsmc_pin.scenarios import Scenario, builtin_scenario
 
@@ -393,7 +392,7 @@ def test_plots_draw_the_runs_threshold_onset_legend_and_sliding_units():
 
 
 def test_chattering_torques_get_their_own_panel():
-    from dsmc_pin.plotting import _torque_comparison, _plt
+    from dsmc_pin.plotting import _plt, _torque_comparison
 
     runs = {c: builtin_scenario("paper-fault-free", duration=1.0, dt=0.002, controller={"name": c}).run()
             for c in ("dsmc", "smc-sign")}

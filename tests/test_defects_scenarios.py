@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsmc_pin.errors import ScenarioError
 from dsmc_pin import scenarios
+from dsmc_pin.errors import ScenarioError
 from dsmc_pin.scenarios import Scenario, builtin_scenario, check_table, load_scenario, load_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,8 @@ def test_bad_values_name_the_key(patch, match):
     ({"faults": [{"type": "loss", "joint": 1.5, "onset": 0.5}]}, r"faults\[0\]: .*1\.5"),
     ({"arm": {"kind": "paper", "gravity": [0.0, -9.8]}}, r"\[arm\]: gravity"),
     ({"controller_arm": {"mass_scale": [1.0, 1.0, 1.0]}}, r"\[controller_arm\]: mass scale"),
-    ({"arm": {"kind": "paper", "locked_joints": {"joint1": "up"}}}, r"arm\.locked_joints\.joint1 must be a finite angle"),
+    ({"arm": {"kind": "paper", "locked_joints": {"joint1": "up"}}},
+     r"arm\.locked_joints\.joint1 must be a finite angle"),
 ])
 def test_errors_say_which_table_they_come_from(patch, match):
     with pytest.raises(ScenarioError, match=match):

@@ -10,7 +10,7 @@ import pickle
 
 import numpy as np
 import pytest
-from test_fdiff import fd_jacobian
+from helpers import fd_jacobian
 
 from dsmc_pin import Arm, JointFriction, example_robot_names
 
@@ -115,8 +115,10 @@ def test_derivatives_match_finite_differences(robot, with_friction):
         # A smaller step in q: the Panda's light wrist makes q̈(q) vary on short scales.
         Jq = fd_jacobian(lambda x, v=v, tau=tau: arm.forward_dynamics(x, v, tau), q, h=3e-4)
         np.testing.assert_allclose(dq, Jq, rtol=0, atol=tol)
-        np.testing.assert_allclose(dv, fd_jacobian(lambda x, q=q, tau=tau: arm.forward_dynamics(q, x, tau), v), rtol=0, atol=tol)
-        np.testing.assert_allclose(dtau, fd_jacobian(lambda x, q=q, v=v: arm.forward_dynamics(q, v, x), tau), rtol=0, atol=tol)
+        np.testing.assert_allclose(dv, fd_jacobian(lambda x, q=q, tau=tau: arm.forward_dynamics(q, x, tau), v),
+                                   rtol=0, atol=tol)
+        np.testing.assert_allclose(dtau, fd_jacobian(lambda x, q=q, v=v: arm.forward_dynamics(q, v, x), tau),
+                                   rtol=0, atol=tol)
 
 
 def test_pickled_panda_keeps_locked_joints(panda_arm):

@@ -1,16 +1,7 @@
-"""Finite differences shared by the dynamics tests (an independent reference for derivatives)."""
+"""The finite-difference reference shared by the dynamics tests (``helpers.fd_jacobian``), itself checked."""
 
 import numpy as np
-
-
-def fd_jacobian(fun, x, h=1e-3):
-    """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
-    cols = []
-    for i in range(x.size):
-        e = np.zeros_like(x)
-        e[i] = h
-        cols.append((-fun(x + 2 * e) + 8 * fun(x + e) - 8 * fun(x - e) + fun(x - 2 * e)) / (12 * h))
-    return np.array(cols).T
+from helpers import fd_jacobian
 
 
 def test_stencil_is_fourth_order_on_a_known_jacobian():

@@ -56,11 +56,13 @@ ARM3D_URDF = """<?xml version="1.0"?>
   <link name="l1"><inertial><origin xyz="0 0 0.2"/><mass value="3"/>
     <inertia ixx="0.05" ixy="0" ixz="0" iyy="0.05" iyz="0" izz="0.01"/></inertial></link>
   <joint name="pitch" type="revolute"><parent link="l1"/><child link="l2"/>
-    <origin xyz="0 0 0.4" rpy="0.3 0 0"/><axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+    <origin xyz="0 0 0.4" rpy="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
   <link name="l2"><inertial><origin xyz="0.3 0 0"/><mass value="2"/>
     <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.06" iyz="0" izz="0.06"/></inertial></link>
   <joint name="roll" type="revolute"><parent link="l2"/><child link="l3"/>
-    <origin xyz="0.6 0 0" rpy="0 0 0.2"/><axis xyz="1 0 0"/><limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
+    <origin xyz="0.6 0 0" rpy="0 0 0.2"/><axis xyz="1 0 0"/>
+    <limit lower="-3" upper="3" effort="50" velocity="5"/></joint>
   <link name="l3"><inertial><origin xyz="0.1 0.05 0"/><mass value="1"/>
     <inertia ixx="0.01" ixy="0.001" ixz="0" iyy="0.02" iyz="0" izz="0.02"/></inertial></link>
 </robot>
@@ -94,7 +96,8 @@ def space_ur5() -> FloatingBaseArm:
 
 @pytest.fixture(params=["space-paper", "arm3d", "space-ur5"])
 def farm(request):
-    return request.getfixturevalue({"space-paper": "space_arm", "arm3d": "arm3d", "space-ur5": "space_ur5"}[request.param])
+    fixture = {"space-paper": "space_arm", "arm3d": "arm3d", "space-ur5": "space_ur5"}[request.param]
+    return request.getfixturevalue(fixture)
 
 
 def random_pose(rng) -> np.ndarray:

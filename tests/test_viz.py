@@ -18,40 +18,17 @@ import numpy as np
 import pytest
 
 from dsmc_pin import Arm, DimensionError, ParameterError, ResultFileError
-from dsmc_pin.results import SimulationResult
 
 pytest.importorskip("meshcat")
+
+from helpers import UR5_POSE, synthetic_result  # noqa: E402
 
 from dsmc_pin.viz import LoopbackMeshcatServer, MeshcatServerError, export_html, replay_live  # noqa: E402
 from dsmc_pin.viz.html import read_html_scene, recording_visualizer  # noqa: E402
 from dsmc_pin.viz.replay import fault_tracks, frame_indices  # noqa: E402
 
-UR5_POSE = np.array([0.0, -1.2, 1.4, -1.0, -1.5, 0.0])
-
 
 # ----------------------------------------------------------------------------- helpers
-def synthetic_result(arm: Arm, *, duration=3.0, dt=0.01, faults=((1, 1.0, None),), pose=None) -> SimulationResult:
-    """q_d = pose + 0.6 sin(w t), q = q_d + 0.05 sin(3 w t); fault i active on [onset, end)."""
-    n = arm.n
-    t = np.arange(int(round(duration / dt)) + 1) * dt
-    w = 1.0 + 0.3 * np.arange(n)
-    base = np.zeros(n) if pose is None else np.asarray(pose, dtype=float)
-    q_ref = base + 0.6 * np.sin(np.outer(t, w))
-    q = q_ref + 0.05 * np.sin(3 * np.outer(t, w))
-    v, v_ref = np.gradient(q, dt, axis=0), np.gradient(q_ref, dt, axis=0)
-    zeros = np.zeros_like(q)
-    active = np.stack([(t >= on) & (t < (np.inf if end is None else end)) for _, on, end in faults], axis=1) \
-        if faults else np.zeros((t.size, 0), dtype=bool)
-    labels = [f"k{j} = 0.5 from {on:g} s" for j, on, _ in faults]
-    meta = {"arm": arm.source.to_dict(), "arm_name": arm.name, "joint_names": list(arm.joint_names),
-            "controller": {"name": "synthetic"},
-            "faults": [{"type": "loss", "joint": j, "onset": on, "factor": 0.5} for j, on, _ in faults]}
-    return SimulationResult(t=t, q=q, v=v, q_ref=q_ref, v_ref=v_ref, tau_cmd=zeros, tau_applied=zeros,
-                            disturbance=zeros, fault_active=active,
-                            fault_joints=np.array([j for j, _, _ in faults], dtype=int),
-                            fault_labels=labels, meta=meta)
-
-
 def _proc_listen(kind: str) -> dict[int, tuple[str, int]]:
     """inode -> (hex local address, port) of LISTEN sockets in /proc/net/<kind>."""
     out = {}

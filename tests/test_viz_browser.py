@@ -107,9 +107,9 @@ def _red(img: np.ndarray) -> int:
 
 @pytest.fixture()
 def paper_page(browser, tmp_path, paper_arm):
-    from dsmc_pin.viz import export_html
+    from helpers import synthetic_result
 
-    from test_viz import synthetic_result
+    from dsmc_pin.viz import export_html
 
     r = synthetic_result(paper_arm, duration=3.0, dt=0.001, faults=((1, 1.0, None),))
     page = Page(browser, export_html(r, tmp_path / "paper.html", fps=30))
@@ -160,9 +160,9 @@ def test_play_advances_the_clock(paper_page):
 
 
 def test_ur5_meshes_render(browser, tmp_path, ur5_arm):
-    from dsmc_pin.viz import export_html
+    from helpers import UR5_POSE, synthetic_result
 
-    from test_viz import UR5_POSE, synthetic_result
+    from dsmc_pin.viz import export_html
 
     r = synthetic_result(ur5_arm, duration=2.0, dt=0.01, faults=((2, 1.0, None),), pose=UR5_POSE)
     page = Page(browser, export_html(r, tmp_path / "ur5.html", fps=30))

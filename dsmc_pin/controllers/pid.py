@@ -169,7 +169,8 @@ class ComputedTorquePID(Controller):
         kp, kd, ki = j(p.kp), j(p.kd), j(p.ki)
         b, c = (j(x) for x in slow_factor(p.kp, p.kd, p.ki))
         # with ``bumpless`` the first step sets ξ(0) from e(0), ė(0) (not known before it)
-        return PIDState(False, np.zeros((B, self.n)), float(period), kp, kd, ki, b, c, j(p.i_max), j(np.asarray(p.kp) / np.asarray(p.kd)))
+        return PIDState(False, np.zeros((B, self.n)), float(period), kp, kd, ki, b, c, j(p.i_max),
+                        j(np.asarray(p.kp) / np.asarray(p.kd)))
 
     def step(self, state: PIDState, t, q, v, ref):
         qd, vd, ad = ref

@@ -298,7 +298,8 @@ def _same_defaults(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
         if isinstance(x, str) or isinstance(y, str) or x is None or y is None:
             if x != y:
                 return False
-        elif type(x) is not type(y) and (isinstance(x, bool) or isinstance(y, bool)) or np.shape(x) != np.shape(y) or not np.all(np.asarray(x) == np.asarray(y)):
+        elif (type(x) is not type(y) and (isinstance(x, bool) or isinstance(y, bool))
+              or np.shape(x) != np.shape(y) or not np.all(np.asarray(x) == np.asarray(y))):
             return False
     return True
 

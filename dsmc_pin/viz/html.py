@@ -162,12 +162,12 @@ def export_html(result, path, *, fps: float = 30, arm=None, labels=None, prefixe
 
     # Validate everything first: a bad input must not leave a half-written page.
     loaded = [resolve_result(r) for r in results]
-    arms = [resolve_arm(r, a) for r, a in zip(loaded, arms)]
+    arms = [resolve_arm(r, a) for r, a in zip(loaded, arms, strict=True)]
 
     vis = recording_visualizer()
     set_background(vis)
     replays: list[Replay] = [build_replay(vis, r, a, prefix=p, fps=fps, label=lab, ghost=ghost)
-                             for r, a, p, lab in zip(loaded, arms, prefixes, labels)]
+                             for r, a, p, lab in zip(loaded, arms, prefixes, labels, strict=True)]
     place_side_by_side(vis, replays)
     frame_camera(vis, replays)
     from .replay import send_animation
@@ -308,7 +308,9 @@ _OVERLAY_JS = r"""
   window.dsmc = { seek: seek, play: play, pause: pause, time: now, info: D, ready: true,
                   activeFaults: function () {
                     var t = now(), out = [];
-                    D.runs.forEach(function (run) { run.faults.forEach(function (f) { if (active(f, t)) out.push(f.label); }); });
+                    D.runs.forEach(function (run) {
+                      run.faults.forEach(function (f) { if (active(f, t)) out.push(f.label); });
+                    });
                     return out;
                   } };
 })();

@@ -38,8 +38,8 @@ from ..errors import DimensionError, ParameterError, ResultFileError
 from ..results import SimulationResult, load_result
 from .scene import MeshcatArm, TextSprite, material, node_name, set_background, set_view
 
-__all__ = ["Replay", "FaultTrack", "fault_text", "build_replay", "check_result_for_arm", "resolve_result", "resolve_arm",
-           "frame_indices", "fault_tracks", "replay_live", "Style", "place_side_by_side", "frame_camera",
+__all__ = ["Replay", "FaultTrack", "fault_text", "build_replay", "check_result_for_arm", "resolve_result",
+           "resolve_arm", "frame_indices", "fault_tracks", "replay_live", "Style", "place_side_by_side", "frame_camera",
            "send_animation"]
 
 
@@ -382,7 +382,7 @@ def _next_to(last: Replay, rep: Replay) -> np.ndarray:
 
 def place_side_by_side(vis, replays) -> None:
     """Move replays 2, 3, ... next to the previous one along +x (for comparisons)."""
-    for prev, rep in zip(replays, replays[1:]):
+    for prev, rep in zip(replays, replays[1:], strict=False):
         _move(vis, rep, _next_to(prev, rep))
 
 
@@ -427,7 +427,7 @@ class _Session:
         self.replays: dict[str, Replay] = {}
 
 
-_SESSIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_SESSIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def send_animation(vis, replays, *, play: bool = True) -> None:

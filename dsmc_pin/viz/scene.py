@@ -42,7 +42,7 @@ def rgba_to_int(rgba) -> int:
     return (r << 16) | (g << 8) | b
 
 
-def material(rgba, *, kind: str = "phong") -> "mg.Material":
+def material(rgba, *, kind: str = "phong") -> mg.Material:
     """A meshcat material of colour ``rgba``; translucent (no depth writes) if alpha < 1."""
     alpha = float(rgba[3]) if len(rgba) > 3 else 1.0
     cls = {"phong": mg.MeshPhongMaterial, "basic": mg.MeshBasicMaterial, "line": mg.LineBasicMaterial}[kind]
@@ -88,7 +88,7 @@ def _mesh_from_file(go):
     return None
 
 
-def geometry_of(go) -> tuple["mg.Geometry | None", np.ndarray]:
+def geometry_of(go) -> tuple[mg.Geometry | None, np.ndarray]:
     """(meshcat geometry, 4×4 scaling to append to the placement) of a Pinocchio GeometryObject.
 
     Returns ``(None, I)`` for a geometry meshcat cannot show (with no error: a viewer
@@ -124,7 +124,7 @@ def geometry_of(go) -> tuple["mg.Geometry | None", np.ndarray]:
     return None, scale
 
 
-def _stick_geometry(model) -> list[tuple[int, str, "mg.Geometry", np.ndarray, Rgba]]:
+def _stick_geometry(model) -> list[tuple[int, str, mg.Geometry, np.ndarray, Rgba]]:
     """Cylinders between successive joints and a sphere per joint: the arm when its URDF
     has no usable visuals (meshes not found)."""
     out = []
@@ -151,7 +151,7 @@ def _stick_geometry(model) -> list[tuple[int, str, "mg.Geometry", np.ndarray, Rg
 class _Visual:
     joint: int                  # Pinocchio joint id (0: the fixed base)
     name: str
-    geometry: "mg.Geometry"
+    geometry: mg.Geometry
     placement: np.ndarray       # 4×4 joint-frame placement of the geometry, scaling included
     rgba: Rgba
 

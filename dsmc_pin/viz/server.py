@@ -135,7 +135,7 @@ class LoopbackMeshcatServer:
         self.web_url: str | None = None
 
     # ------------------------------------------------------------ lifecycle
-    def start(self) -> "LoopbackMeshcatServer":
+    def start(self) -> LoopbackMeshcatServer:
         if self._proc is not None:
             return self
         try:
@@ -214,7 +214,7 @@ class LoopbackMeshcatServer:
 
     stop = close
 
-    def __enter__(self) -> "LoopbackMeshcatServer":
+    def __enter__(self) -> LoopbackMeshcatServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:

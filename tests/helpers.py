@@ -1,0 +1,50 @@
+"""Helpers shared by several test files (tests import this module, never another test file).
+
+* :func:`fd_jacobian`: the finite-difference reference for derivatives (checked to be
+  fourth order in ``test_fdiff.py``);
+* :func:`synthetic_result`: a :class:`~dsmc_pin.results.SimulationResult` whose q(t) and
+  fault schedule are known in closed form (for the replay tests);
+* :data:`UR5_POSE`: a UR5 configuration away from singularities (rad).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dsmc_pin import Arm
+from dsmc_pin.results import SimulationResult
+
+#: A UR5 posture (rad) with the arm clear of the floor and of singularities.
+UR5_POSE = np.array([0.0, -1.2, 1.4, -1.0, -1.5, 0.0])
+
+
+def fd_jacobian(fun, x, h=1e-3):
+    """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
+    cols = []
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        cols.append((-fun(x + 2 * e) + 8 * fun(x + e) - 8 * fun(x - e) + fun(x - 2 * e)) / (12 * h))
+    return np.array(cols).T
+
+
+def synthetic_result(arm: Arm, *, duration=3.0, dt=0.01, faults=((1, 1.0, None),), pose=None) -> SimulationResult:
+    """q_d = pose + 0.6 sin(w t), q = q_d + 0.05 sin(3 w t); fault i active on [onset, end)."""
+    n = arm.n
+    t = np.arange(int(round(duration / dt)) + 1) * dt
+    w = 1.0 + 0.3 * np.arange(n)
+    base = np.zeros(n) if pose is None else np.asarray(pose, dtype=float)
+    q_ref = base + 0.6 * np.sin(np.outer(t, w))
+    q = q_ref + 0.05 * np.sin(3 * np.outer(t, w))
+    v, v_ref = np.gradient(q, dt, axis=0), np.gradient(q_ref, dt, axis=0)
+    zeros = np.zeros_like(q)
+    active = np.stack([(t >= on) & (t < (np.inf if end is None else end)) for _, on, end in faults], axis=1) \
+        if faults else np.zeros((t.size, 0), dtype=bool)
+    labels = [f"k{j} = 0.5 from {on:g} s" for j, on, _ in faults]
+    meta = {"arm": arm.source.to_dict(), "arm_name": arm.name, "joint_names": list(arm.joint_names),
+            "controller": {"name": "synthetic"},
+            "faults": [{"type": "loss", "joint": j, "onset": on, "factor": 0.5} for j, on, _ in faults]}
+    return SimulationResult(t=t, q=q, v=v, q_ref=q_ref, v_ref=v_ref, tau_cmd=zeros, tau_applied=zeros,
+                            disturbance=zeros, fault_active=active,
+                            fault_joints=np.array([j for j, _, _ in faults], dtype=int),
+                            fault_labels=labels, meta=meta)
