@@ -43,7 +43,6 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-
 from .arm_loading import (
     BASE_KINDS,
     ArmSource,

@@ -1,4 +1,4 @@
-"""External disturbance torques u_d(t) of eq. (1) and sensor noise on q, q̇.
+"""External disturbance torques u_d(t) of eq. (1).
 
 A disturbance is any object with ``value(t) -> array (n,)`` (or (B, n) for a batch),
 in N·m, evaluated by the simulator at the integrator's stage times.  The paper's
@@ -7,8 +7,8 @@ Section 4 disturbance is :func:`paper_disturbance`: u_d = [0.5 cos πt, 0.5 sin 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -38,7 +38,7 @@ class SinusoidDisturbance:
     signal: Sinusoid
 
     @classmethod
-    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> "SinusoidDisturbance":
+    def make(cls, amplitude, frequency, phase=0.0, offset=0.0, n=None) -> SinusoidDisturbance:
         return cls(Sinusoid.make(amplitude, frequency, phase, offset, n))
 
     @property
@@ -48,7 +48,7 @@ class SinusoidDisturbance:
     def value(self, t):
         return self.signal.value(t)
 
-    def scaled(self, factor: float) -> "SinusoidDisturbance":
+    def scaled(self, factor: float) -> SinusoidDisturbance:
         s = self.signal
         return SinusoidDisturbance(Sinusoid(s.amplitude * factor, s.frequency, s.phase, s.offset * factor))
 
@@ -72,7 +72,7 @@ class ConstantDisturbance:
     def value(self, t):
         return self.torque
 
-    def scaled(self, factor: float) -> "ConstantDisturbance":
+    def scaled(self, factor: float) -> ConstantDisturbance:
         return ConstantDisturbance(self.torque * factor)
 
     def to_dict(self):
@@ -106,7 +106,7 @@ class RandomDisturbance:
     def value(self, t):
         return self._noise.value(t)
 
-    def scaled(self, factor: float) -> "RandomDisturbance":
+    def scaled(self, factor: float) -> RandomDisturbance:
         return RandomDisturbance(self.std * factor, self.seed, self.hold)
 
     def to_dict(self):
@@ -128,7 +128,7 @@ class SumDisturbance:
             out = out + p.value(t)
         return out
 
-    def scaled(self, factor: float) -> "SumDisturbance":
+    def scaled(self, factor: float) -> SumDisturbance:
         return SumDisturbance([p.scaled(factor) for p in self.parts])
 
     def to_dict(self):
@@ -211,43 +211,6 @@ def is_zero_disturbance(dist) -> bool:
     return type(dist) is NoDisturbance
 
 
-class SensorNoise:
-    """Gaussian noise on the measured q (rad) and q̇ (rad/s), seeded, one sample per control period.
-
-    The controller sees q + n_q and q̇ + n_v; the plant is unaffected.
-    """
-
-    def __init__(self, q_std, v_std, seed: int):
-        self.q_std = as_joint_array("sensor q_std", q_std, nonnegative=True)
-        self.v_std = as_joint_array("sensor v_std", v_std, nonnegative=True)
-        if self.q_std.shape != self.v_std.shape:
-            raise DimensionError(f"sensor q_std {self.q_std.shape} and v_std {self.v_std.shape} differ in shape")
-        self.seed = int(seed)
-        # Scalars apply to every joint (n = None: any arm).
-        self.n = self.q_std.shape[-1] if self.q_std.ndim else None
-
-    def to_dict(self):
-        return {"q_std": self.q_std.tolist(), "v_std": self.v_std.tolist(), "seed": self.seed}
-
-    @staticmethod
-    def sampler(items: Sequence["SensorNoise | None"], n: int, hold: float):
-        """A function t -> (noise_q, noise_v), each (B, n), for a batch (None = noiseless)."""
-        if all(s is None for s in items):
-            return None
-        q_std = np.stack([np.zeros(n) if s is None else np.broadcast_to(s.q_std, (n,)) for s in items])
-        v_std = np.stack([np.zeros(n) if s is None else np.broadcast_to(s.v_std, (n,)) for s in items])
-        seeds = [0 if s is None else s.seed for s in items]
-        noise = BlockNoise(np.concatenate([q_std, v_std], axis=1), seeds, hold)
-
-        def sample(t):
-            x = noise.value(t)
-            return x[:, :n], x[:, n:]
-
-        def table(times):
-            x = noise.table(times)
-            return x[..., :n], x[..., n:]
-
-        # The simulator fills noise tables ahead of the control loop: sample.table(times)
-        # gives (K, B, n) arrays equal row by row to sample(t).
-        sample.table = table
-        return sample
+# Sensor noise is part of the sensor stage (dsmc_pin/sensors.py); the old name stays
+# importable from here.
+from .sensors import SensorNoise  # noqa: E402

@@ -51,6 +51,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+
 from .arm import _PARALLEL_MIN_BATCH, Arm
 from .arm_loading import (
     ArmSource,
@@ -61,6 +62,10 @@ from .arm_loading import (
 )
 from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
 from .friction import JointFriction
+
+#: ABA in the WORLD convention, the one Pinocchio's abaInParallel uses: single states and
+#: batches then give bit-identical accelerations (the default LOCAL differs by ~1e-14).
+_WORLD = pin.Convention.WORLD
 
 __all__ = ["QUATERNION_TOL", "SPACE_PAPER_BASE_MASS", "FloatingBaseArm", "set_base_inertia", "space_paper"]
 
@@ -312,7 +317,7 @@ class FloatingBaseArm(Arm):
             Qf = np.concatenate([self._q_base0, Q[0]])
             H = self._crba(Qf[None])[0]
             Vf = np.concatenate([-np.linalg.solve(H[:6, :6], H[:6, 6:] @ V[0]), V[0]])
-            return pin.aba(self.model, self.data, Qf, Vf, np.concatenate([np.zeros(6), TAU[0]]))[6:][None]
+            return pin.aba(self.model, self.data, Qf, Vf, np.concatenate([np.zeros(6), TAU[0]]), _WORLD)[6:][None]
         Qf = self._full_q(Q)
         Vf = self._zero_momentum_velocity(self._crba(Qf), V)
         Tf = np.zeros_like(Vf)
@@ -361,7 +366,7 @@ class FloatingBaseArm(Arm):
         out = np.empty((B, self.nv))
         m, d = self.model, self.data
         for i in range(B):
-            out[i] = pin.aba(m, d, Qf[i], Vf[i], Tf[i])
+            out[i] = pin.aba(m, d, Qf[i], Vf[i], Tf[i], _WORLD)
         return out
 
     # ------------------------------------------------------------------ the reduced model, one state
@@ -533,20 +538,12 @@ class FloatingBaseArm(Arm):
         of the torques at t, t + h/2 (stages 2 and 3) and t + h (the plant stage's
         convention).  (B, nq), (B, nv), h in s → (Qf', Vf').
         """
-        u1, u2, u4 = TAU if isinstance(TAU, tuple) else (TAU, TAU, TAU)
+        from .integrators import Chart, get_stepper
 
-        def rates(U, V, u):
-            Q = self.integrate_batch(Qf, U)
-            return self.tangent_rate_batch(Qf, U, V), self.forward_dynamics_full_batch(Q, V, u, threads)
-
-        U0 = np.zeros_like(Vf)
-        k1u, k1v = rates(U0, Vf, u1)
-        k2u, k2v = rates(0.5 * h * k1u, Vf + 0.5 * h * k1v, u2)
-        k3u, k3v = rates(0.5 * h * k2u, Vf + 0.5 * h * k2v, u2)
-        k4u, k4v = rates(h * k3u, Vf + h * k3v, u4)
-        U = (h / 6.0) * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
-        V = Vf + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        return self.integrate_batch(Qf, U), V
+        inputs = TAU if isinstance(TAU, tuple) else (TAU, TAU, TAU)
+        chart = Chart(self.integrate_batch, self.tangent_rate_batch)
+        fd = lambda Q, V, u: self.forward_dynamics_full_batch(Q, V, u, threads)  # noqa: E731
+        return get_stepper("rk4").step(fd, chart, Qf, Vf, inputs, h)
 
     def difference(self, Q0, Q1) -> np.ndarray:
         """The tangent vector dV with Q0 ⊕ dV = Q1 (``pinocchio.difference``); (nq,) or (B, nq)."""

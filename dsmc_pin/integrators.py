@@ -2,17 +2,19 @@
 
 The plant is v̇ = FD(q, v, u(t)) with the input torque u known at the stage times in
 advance (the held, faulty actuator torque plus the disturbance), so a step is handed
-its stage inputs; ``fd(Q, V, U) -> A`` is the forward dynamics only.  Positions are
-advanced with ``integrate(Q, dV)``: ``Q + dV`` for a fixed-base arm, Pinocchio's
-``integrate`` (the exponential map of the free-flyer's SE(3) part) for a floating base,
-so a quaternion is never advanced by q + v·dt.
+its stage inputs; ``fd(Q, V, U) -> A`` is the forward dynamics only.
+
+Positions live on a manifold and are handled through a :class:`Chart` around the
+step's start Q0: a point Q0 ⊕ U (``point``) and the rate U̇ of the chart coordinate
+(``rate``).  For a fixed-base arm Q0 ⊕ U = Q0 + U and U̇ = v; for a floating base
+Q0 ⊕ U is Pinocchio's ``integrate`` and U̇ = dexp⁻¹(U)·v (the arm's
+``tangent_rate_batch``), so a quaternion is never advanced by q + v·dt and RK4 keeps
+its fourth order on SE(3) (docs/floating_base.md).
 
 * ``"euler"``: semi-implicit (symplectic) Euler, order 1:
-  v⁺ = v + dt·a(t, q, v), q⁺ = integrate(q, dt·v⁺).
-* ``"rk4"``: classical fourth-order Runge–Kutta on x = (q, v), its stages taken in the
-  chart at the step's start, q_i = integrate(q, c_i dt · v_{i−1}).  On a vector space
-  this is textbook RK4; on SE(3) it drops the dexp correction, an error of order
-  dt²·|ω|·|Δv| per step that vanishes for a fixed base (docs/floating_base.md).
+  v⁺ = v + dt·a(t, q, v), q⁺ = Q0 ⊕ dt·v⁺.
+* ``"rk4"``: classical fourth-order Runge–Kutta on x = (U, v) in the chart; on a
+  vector space this is textbook RK4 on (q, v).
 
 The simulator calls one step per plant time step dt at t = k · dt (never an
 accumulated sum); stage i of a step is evaluated at ``t + offsets[i]``.
@@ -26,18 +28,24 @@ import numpy as np
 
 from .errors import UnknownNameError
 
-__all__ = ["Stepper", "get_stepper", "STEPPERS", "vector_integrate"]
+__all__ = ["Stepper", "get_stepper", "STEPPERS", "Chart", "VECTOR_CHART"]
 
 
-def vector_integrate(Q: np.ndarray, dV: np.ndarray) -> np.ndarray:
-    """q ⊕ dv on a vector space (a fixed-base arm): q + dv."""
-    return Q + dV
+class Chart(NamedTuple):
+    """``point(Q0, U)`` = Q0 ⊕ U and ``rate(Q0, U, V)`` = U̇ of the chart coordinate U."""
+
+    point: Callable
+    rate: Callable
+
+
+#: The chart of a vector space (a fixed-base arm's joint angles).
+VECTOR_CHART = Chart(lambda Q0, U: Q0 + U, lambda Q0, U, V: V)
 
 
 class Stepper(NamedTuple):
     """An integrator: the distinct stage-time offsets and one step.
 
-    ``offsets(dt)`` are the stage-time offsets (s); ``step(fd, integrate, Q, V, inputs, dt)``
+    ``offsets(dt)`` are the stage-time offsets (s); ``step(fd, chart, Q, V, inputs, dt)``
     advances one step given the input torque at each of those offsets.
     """
 
@@ -47,23 +55,24 @@ class Stepper(NamedTuple):
     step: Callable
 
 
-def _rk4_step(fd, integrate, Q, V, inputs, dt):
+def _rk4_step(fd, chart: Chart, Q, V, inputs, dt):
     u1, u2, u4 = inputs           # at t, t + dt/2 (stages 2 and 3) and t + dt
     h2 = 0.5 * dt
-    a1 = fd(Q, V, u1)
-    v2 = V + h2 * a1
-    a2 = fd(integrate(Q, h2 * V), v2, u2)
-    v3 = V + h2 * a2
-    a3 = fd(integrate(Q, h2 * v2), v3, u2)
-    v4 = V + dt * a3
-    a4 = fd(integrate(Q, dt * v3), v4, u4)
+    point, rate = chart
+    k1u, k1v = rate(Q, 0.0 * V, V), fd(Q, V, u1)
+    U, W = h2 * k1u, V + h2 * k1v
+    k2u, k2v = rate(Q, U, W), fd(point(Q, U), W, u2)
+    U, W = h2 * k2u, V + h2 * k2v
+    k3u, k3v = rate(Q, U, W), fd(point(Q, U), W, u2)
+    U, W = dt * k3u, V + dt * k3v
+    k4u, k4v = rate(Q, U, W), fd(point(Q, U), W, u4)
     h6 = dt / 6.0
-    return integrate(Q, h6 * (V + 2.0 * v2 + 2.0 * v3 + v4)), V + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return point(Q, h6 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)), V + h6 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
 
 
-def _euler_step(fd, integrate, Q, V, inputs, dt):
+def _euler_step(fd, chart: Chart, Q, V, inputs, dt):
     V1 = V + dt * fd(Q, V, inputs[0])
-    return integrate(Q, dt * V1), V1
+    return chart.point(Q, dt * V1), V1
 
 
 STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step),

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .integrators import get_stepper, vector_integrate
+from .integrators import VECTOR_CHART, Chart, get_stepper
 
 __all__ = ["Plant"]
 
@@ -27,12 +27,12 @@ class Plant:
         self.floating = getattr(arm, "floating", False)
         if self.floating:
             self.nq, self.nv = arm.nq, arm.nv
-            self._fd = lambda Q, V, U: arm.forward_dynamics_full_batch(Q, V, U)
-            self._integrate = arm.integrate_batch
+            self._fd = lambda Q, V, U: arm.forward_dynamics_full_batch(Q, V, U, threads)
+            self._chart = Chart(arm.integrate_batch, arm.tangent_rate_batch)
         else:
             self.nq = self.nv = arm.n
             self._fd = arm._forward_dynamics_kernel(B, threads) if B != 1 else _single_fd(arm)
-            self._integrate = vector_integrate
+            self._chart = VECTOR_CHART
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
@@ -49,7 +49,7 @@ class Plant:
 
     def step(self, Q: np.ndarray, V: np.ndarray, inputs) -> tuple[np.ndarray, np.ndarray]:
         """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets."""
-        return self.stepper.step(self._fd, self._integrate, Q, V, inputs, self.dt)
+        return self.stepper.step(self._fd, self._chart, Q, V, inputs, self.dt)
 
 
 def _single_fd(arm):

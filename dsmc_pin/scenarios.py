@@ -73,7 +73,8 @@ from .errors import DsmcError, ScenarioError, UnknownNameError
 from .faults import FAULT_TYPES, fault_from_dict, paper_faults
 from .metrics import MetricsConfig
 from .references import ConstantReference, SinusoidReference, paper_reference
-from .sensors import SensorNoise
+from .actuators import Actuators
+from .sensors import SensorNoise, Sensors
 from .simulation import Case, SimOptions, simulate_batch
 
 __all__ = ["Scenario", "BUILTIN_SCENARIOS", "builtin_scenario", "load_scenario", "load_toml", "build_arm",
@@ -107,7 +108,10 @@ _TOP = {
     "controller": Key(dict, "the control law and its gains"),
     "reference": Key(dict, "the desired trajectory q_d(t) (default `type = \"paper\"`)"),
     "disturbance": Key(dict, "the external torque u_d(t) (default `type = \"none\"`)"),
-    "sensor_noise": Key(dict, "Gaussian noise on the measured q and q̇ (default none)"),
+    "sensors": Key(dict, "the sensor stage: encoder, noise, bias, latency, velocity (default ideal)"),
+    "actuators": Key(dict, "the actuator stage: saturation, rate limit, lag (default ideal)"),
+    "sensor_noise": Key(dict, "white noise only on the measured q and q̇ (older form of `[sensors]`; "
+                              "give one of the two)"),
     "faults": Key(list, "actuator faults, `[[faults]]`, any number"),
     "bounds": Key(dict, "divergence bounds"),
     "metrics": Key(dict, "metric settings"),
@@ -122,6 +126,12 @@ _ARM = {
     "gravity": Key(list, "gravity vector, m/s² (default the model's, [0, 0, −9.8] for the paper's arm)"),
     "mass_scale": Key(_NUMS, "factor on every link's mass and inertia: one number, or one per joint"),
     "friction": Key(dict, "joint friction `{viscous, coulomb, coulomb_velocity}` (table below)"),
+    "base": Key(str, "`fixed` (default) or `free-floating`: the arm on a floating spacecraft "
+                     "(Pinocchio free-flyer root; gravity then defaults to zero)"),
+    "base_mass": Key(_NUM, "floating base's mass, kg > 0 (default the URDF root link's)"),
+    "base_inertia": Key(list, "floating base's inertia about its COM, kg·m²: 3 diagonal entries or a 3×3 "
+                              "array (default the URDF root link's)"),
+    "base_com": Key(list, "floating base's COM in the root link frame, m (default the URDF root link's)"),
 }
 _FRICTION = {
     "viscous": Key(_NUMS, "viscous coefficient, N·m·s/rad, one number or one per joint"),
@@ -169,6 +179,25 @@ _NOISE = {
     "v_std": Key(_NUMS, "standard deviation on q̇, rad/s, one number or one per joint"),
     "seed": Key(int, "integer >= 0 (default the top-level `seed` + 1)"),
 }
+_SENSORS = {
+    "counts_per_rev": Key((int, list), "encoder counts per revolution, integer > 0, one or one per joint "
+                                       "(default none: no quantisation)"),
+    "q_std": Key(_NUMS, "white noise on q, rad, >= 0 (default 0)"),
+    "v_std": Key(_NUMS, "white noise on a measured q̇, rad/s, >= 0 (default 0)"),
+    "q_bias": Key(_NUMS, "constant offset on q, rad (default 0)"),
+    "v_bias": Key(_NUMS, "constant offset on a measured q̇, rad/s (default 0)"),
+    "latency": Key(int, "whole control periods between sampling and the controller, >= 0 (default 0)"),
+    "velocity": Key(str, "`measured` (default: q̇ + noise) or `differentiated` (filtered backward "
+                         "difference of the measured q, as a drive does)"),
+    "velocity_bandwidth": Key(_NUM, "bandwidth of that differentiation filter, rad/s > 0 (default 200)"),
+    "seed": Key(int, "integer >= 0 (default the top-level `seed` + 1)"),
+}
+_ACTUATORS = {
+    "limit": Key((str, int, float, list), "saturation torque, N·m > 0, one or one per joint, or `\"urdf\"` "
+                                          "for the URDF's effort limits (default none)"),
+    "rate_limit": Key(_NUMS, "largest rate of the saturated command, N·m/s > 0 (default none)"),
+    "bandwidth": Key(_NUMS, "first-order actuator lag, rad/s > 0 (default none: no lag)"),
+}
 _BOUNDS = {
     "q_max": Key(_NUM, "the run is stopped as diverged when some |q_i| exceeds this, rad (default 1000)"),
     "v_max": Key(_NUM, "… or some |q̇_i| exceeds this, rad/s (default 10000)"),
@@ -179,6 +208,7 @@ _METRICS = {
 }
 #: Plain (untyped) tables of the top level, checked by ``check_table``.
 _TABLES = {"arm": _ARM, "controller_arm": _ARM, "controller": _CONTROLLER, "sensor_noise": _NOISE,
+           "sensors": _SENSORS, "actuators": _ACTUATORS,
            "bounds": _BOUNDS, "metrics": _METRICS}
 #: Meaning of the fault fields (dsmc_pin.faults), for the reference.
 _FAULT_DOCS = {
@@ -319,7 +349,33 @@ def _arm_source(spec: Mapping, base_dir: Path | None) -> ArmSource:
                      if locked else (),
                      gravity=None if spec.get("gravity") is None else tuple(float(x) for x in spec["gravity"]),
                      mass_scale=None if ms is None else tuple(np.atleast_1d(ms).astype(float).tolist()),
-                     friction=friction)
+                     friction=friction, **_base_fields(spec))
+
+
+def _base_fields(spec: Mapping) -> dict:
+    """The floating-base keys of an ``[arm]`` table as ArmSource fields (checked by the arm)."""
+    base = spec.get("base", "fixed")
+    if base not in ("fixed", "free-floating"):
+        raise ScenarioError(f"arm.base must be 'fixed' or 'free-floating', got {base!r}")
+    extra = [k for k in ("base_mass", "base_inertia", "base_com") if k in spec]
+    if base == "fixed":
+        if extra:
+            raise ScenarioError(f"arm.{extra[0]} is for a floating base: set arm.base = 'free-floating'")
+        return {}
+    out: dict = {"base": base}
+    if "base_mass" in spec:
+        out["base_mass"] = float(spec["base_mass"])
+    if "base_inertia" in spec:
+        arr = np.asarray(spec["base_inertia"], dtype=float)
+        if arr.shape not in ((3,), (3, 3)):
+            raise ScenarioError(f"arm.base_inertia must be 3 numbers or a 3×3 array, got shape {arr.shape}")
+        out["base_inertia"] = tuple(arr.tolist()) if arr.ndim == 1 else tuple(tuple(r) for r in arr.tolist())
+    if "base_com" in spec:
+        arr = np.asarray(spec["base_com"], dtype=float)
+        if arr.shape != (3,):
+            raise ScenarioError(f"arm.base_com must be 3 numbers (m), got shape {arr.shape}")
+        out["base_com"] = tuple(arr.tolist())
+    return out
 
 
 def _per_joint(where: str, value, n: int) -> np.ndarray:
@@ -399,7 +455,10 @@ class Scenario:
         ctrl = s.get("controller", {})
         if ctrl.get("name", "dsmc") not in CONTROLLERS:
             raise ScenarioError(f"controller.name {ctrl.get('name')!r} is unknown; valid: {sorted(CONTROLLERS)}")
-        for where, table in (("", s), ("disturbance", s.get("disturbance", {})), ("sensor_noise", s.get("sensor_noise", {}))):
+        if "sensors" in s and "sensor_noise" in s:
+            raise ScenarioError("give [sensors] or [sensor_noise], not both ([sensors] has q_std and v_std too)")
+        for where, table in (("", s), ("disturbance", s.get("disturbance", {})),
+                             ("sensor_noise", s.get("sensor_noise", {})), ("sensors", s.get("sensors", {}))):
             if "seed" in table and table["seed"] < 0:
                 raise ScenarioError(f"{where + '.' if where else ''}seed must be an integer >= 0, got {table['seed']}")
         m = s.get("metrics", {})
@@ -522,14 +581,39 @@ class Scenario:
             noise = SensorNoise(_per_joint("sensor_noise.q_std", ns.get("q_std", 0.0), n),
                                 _per_joint("sensor_noise.v_std", ns.get("v_std", 0.0), n),
                                 int(ns.get("seed", seed + 1)))
+        sensors = self._sensors(s["sensors"], n, seed) if "sensors" in s else None
+        actuators = self._actuators(s["actuators"], n) if "actuators" in s else None
         faults = [fault_from_dict(f) for f in s.get("faults", [])]
         opts = self.options()
         case = Case(controller, ref, q0, v0, faults, dist, noise, record,
-                    {"scenario": self.spec, "scenario_key": self.key(), "scenario_name": self.name})
-        from .simulation import _validate_cases
+                    {"scenario": self.spec, "scenario_key": self.key(), "scenario_name": self.name},
+                    sensors=sensors, actuators=actuators)
+        from .simulation import prepare_cases
 
-        _validate_cases(plant, [case], opts)
+        prepare_cases(plant, [case], opts)
         return plant, case, opts
+
+    @staticmethod
+    def _sensors(t, n, seed) -> Sensors:
+        """The ``[sensors]`` table as a :class:`~dsmc_pin.sensors.Sensors` (checked there, keys named)."""
+        kw = {k: _per_joint(f"sensors.{k}", t[k], n) for k in ("q_std", "v_std", "q_bias", "v_bias") if k in t}
+        if "counts_per_rev" in t:
+            c = t["counts_per_rev"]
+            kw["counts_per_rev"] = c if isinstance(c, int) else list(c)
+        for k in ("latency", "velocity", "velocity_bandwidth"):
+            if k in t:
+                kw[k] = t[k]
+        return Sensors(seed=int(t.get("seed", seed + 1)), **kw)
+
+    @staticmethod
+    def _actuators(t, n) -> Actuators:
+        """The ``[actuators]`` table as an :class:`~dsmc_pin.actuators.Actuators`."""
+        lim = t.get("limit")
+        if lim is not None and not isinstance(lim, str):
+            lim = _per_joint("actuators.limit", lim, n)
+        return Actuators(limit=lim, rate_limit=None if "rate_limit" not in t else
+                         _per_joint("actuators.rate_limit", t["rate_limit"], n),
+                         bandwidth=None if "bandwidth" not in t else _per_joint("actuators.bandwidth", t["bandwidth"], n))
 
     @staticmethod
     def _reference(r, n):
@@ -625,6 +709,10 @@ def schema_markdown() -> str:
             ks = "; ".join(f"`{k}`{' (required)' if v.required else ''}: {_cell(v.doc)}" for k, v in keys.items())
             out.append(f"| `{kind}` | {_cell(_TYPED_DOC[where][kind])} | {ks or '–'} |")
         out.append("")
+    out += ["`[sensors]` (dsmc_pin/sensors.py: noise, then quantisation, then bias, then latency):", "", head,
+            *_key_rows(_SENSORS), ""]
+    out += ["`[actuators]` (dsmc_pin/actuators.py: saturation, then rate limit, then lag; faults act after):",
+            "", head, *_key_rows(_ACTUATORS), ""]
     out += ["`[sensor_noise]`:", "", head, *_key_rows(_NOISE), ""]
     out += [("`[[faults]]` (any number; on one joint they combine as documented in `dsmc_pin/faults.py`): "
              "every fault has `type`, `joint`, `onset` (required) and `end`:"), "", head,
@@ -653,10 +741,33 @@ def _paper_spec(name: str, faulty: bool, controller: str = "dsmc") -> dict:
     return spec
 
 
-#: Built-in scenarios by name (the paper's experiment, and a 6-joint UR5 example).
+#: The sensors and actuators of ``paper-realistic``: a 17-bit encoder (2^17 counts per
+#: revolution) with 1e-5 rad of white noise, velocity by filtered differentiation in the
+#: drive, one control period of latency, and saturation at the URDF's effort limits.
+REALISTIC_SENSORS = {"counts_per_rev": 2 ** 17, "q_std": 1e-5, "velocity": "differentiated",
+                     "velocity_bandwidth": 200.0, "latency": 1}
+REALISTIC_ACTUATORS = {"limit": "urdf"}
+#: The ``space-*`` arms: the paper's two-link arm on a 50 kg base, a uniform 1 m cube.
+SPACE_BASE = {"kind": "paper", "base": "free-floating", "base_mass": 50.0, "base_inertia": [50.0 / 6.0] * 3}
+
+
+def _realistic(spec: dict, name: str) -> dict:
+    return {**spec, "name": name, "sensors": dict(REALISTIC_SENSORS), "actuators": dict(REALISTIC_ACTUATORS)}
+
+
+def _space(spec: dict, name: str) -> dict:
+    return {**spec, "name": name, "arm": dict(SPACE_BASE)}
+
+
+#: Built-in scenarios by name (the paper's experiment ideal and under real conditions,
+#: on a fixed and on a free-floating base, and a 6-joint UR5 example).
 BUILTIN_SCENARIOS = {
     "paper-fault-free": lambda: _paper_spec("paper-fault-free", False),
     "paper-fault": lambda: _paper_spec("paper-fault", True),
+    "paper-realistic": lambda: _realistic(_paper_spec("paper-realistic", True), "paper-realistic"),
+    "space-paper-fault": lambda: _space(_paper_spec("space-paper-fault", True), "space-paper-fault"),
+    "space-paper-realistic": lambda: _realistic(_space(_paper_spec("space-paper-realistic", True),
+                                                       "space-paper-realistic"), "space-paper-realistic"),
     "ur5-fault": lambda: {
         "name": "ur5-fault", "duration": 10.0, "dt": 1e-3,
         "q0": [0.0, -1.2, 1.2, -1.5, -1.5, 0.0],

@@ -25,6 +25,7 @@ from dsmc_pin.controllers import make_controller
 from dsmc_pin.disturbances import (CallableDisturbance, ConstantDisturbance, RandomDisturbance, SensorNoise,
                                    SinusoidDisturbance, SumDisturbance, disturbance_table, paper_disturbance,
                                    stack_disturbances)
+from dsmc_pin.sensors import SensorBank
 from dsmc_pin.faults import (BiasFault, DriftFault, FaultBank, IntermittentFault, LossOfEffectiveness,
                              StuckActuator)
 from dsmc_pin.metrics import MetricsAccumulator
@@ -169,7 +170,9 @@ def test_unrecorded_batch_keeps_metrics_only(paper_arm):
     bare = simulate_batch(paper_arm, cases, OPTS)
     nothing = simulate_batch(paper_arm, _cases(paper_arm, "dsmc", 8), dataclasses.replace(OPTS, record_every=0))
     for i, (a, s, b, z) in enumerate(zip(recorded, some, bare, nothing)):
-        assert b.result is None and z.result is None and a.result is not None
+        assert b.result is None and a.result is not None
+        # record_every = 0: a result with the metrics and no samples (never None)
+        assert z.result is not None and z.result.t.shape == (0,) and z.result.metrics == z.metrics
         assert (s.result is None) == (i % 2 == 0)
         if s.result is not None:
             assert _max_difference(s.result, a.result) == 0.0
@@ -207,13 +210,17 @@ def test_signal_tables_equal_per_time_evaluation():
         table = disturbance_table(d, times)
         for k in (0, 1, 1023, 1024, 2047, 2999):
             np.testing.assert_array_equal(table[k], d.value(times[k]))
-    noise = SensorNoise.sampler([SensorNoise(1e-3, 2e-3, seed=3), None,
-                                 SensorNoise([1e-2, 0.0], [0.1, 0.1], seed=9)], 2, 1e-3)
-    nq, nv = noise.table(times)
-    for k in (0, 5, 2999):
-        q, v = noise(times[k])
-        np.testing.assert_array_equal(nq[k], q)
-        np.testing.assert_array_equal(nv[k], v)
+    # Sensor noise of period k depends on (seed, k) only: the same in any block and any batch.
+    models = [SensorNoise(1e-3, 2e-3, seed=3), None, SensorNoise([1e-2, 0.0], [0.1, 0.1], seed=9)]
+    bank = SensorBank(models, 2, 1e-3)
+    nq, nv = bank.noise_table(0, 3000)
+    for k in (0, 5, 1023, 1024, 2999):
+        q1, v1 = bank.noise_table(k, k + 1)
+        np.testing.assert_array_equal(nq[k], q1[0])
+        np.testing.assert_array_equal(nv[k], v1[0])
+    alone_q, _ = SensorBank(models[2:], 2, 1e-3).noise_table(0, 3000)
+    np.testing.assert_array_equal(alone_q[:, 0], nq[:, 2])
+    np.testing.assert_array_equal(nq[:, 1], 0.0)
 
 
 def test_fault_bank_matches_the_fault_definitions():

@@ -62,11 +62,14 @@ def test_dsmc_recovers_from_the_fault(faulted_run):
 
 
 def test_dsmc_fault_estimate_converges(faulted_run):
+    """The project's estimator target: k̂ within 5 % of k no later than 0.5 s after the
+    onset and for the rest of the run; within 2 % of 1 before it and on the healthy joint."""
     kh = faulted_run.estimates["k_hat"]
     pre = (faulted_run.t > 0.5) & (faulted_run.t < 3.0)
     assert np.abs(kh[pre] - 1.0).max() <= 0.02, np.abs(kh[pre] - 1.0).max()
-    settle = k_settle(faulted_run, 1, 3.0)
-    assert settle is not None and settle <= 3.0, settle
+    settle = k_settle(faulted_run, 1, 3.0, tol=0.05)
+    assert settle is not None and settle <= 0.5, settle
+    assert faulted_run.metrics["faults"][0]["k_hat_settle_time"] == pytest.approx(settle, abs=2e-3)
     assert np.abs(kh[faulted_run.t > 6.0, 0] - 1.0).max() <= 0.02   # the healthy joint stays healthy
 
 
@@ -89,10 +92,14 @@ def test_dsmc_torque_is_continuous_vs_sign_smc(paper_arm, faulted_run):
 
 
 def test_dsmc_without_adaptation_keeps_estimates_fixed(paper_arm):
-    r = run(paper_arm, "dsmc-noadapt", duration=3.5, faults=[LossOfEffectiveness(1, 2.0, factor=0.5)])
+    faults = [LossOfEffectiveness(1, 2.0, factor=0.5)]
+    r = run(paper_arm, "dsmc-noadapt", duration=3.5, faults=faults)
     np.testing.assert_array_equal(r.estimates["k_hat"], 1.0)
     np.testing.assert_array_equal(r.estimates["d_hat"], 0.0)
-    assert not r.diverged and r.metrics["faults"][0]["peak_error"] < 0.05
+    assert not r.diverged
+    # what the estimator buys on the same fault: a peak at least 5 times smaller
+    adaptive = run(paper_arm, duration=3.5, faults=faults)
+    assert r.metrics["faults"][0]["peak_error"] > 5 * adaptive.metrics["faults"][0]["peak_error"]
 
 
 def test_total_loss_of_one_joint_is_recorded_not_hidden(paper_arm):

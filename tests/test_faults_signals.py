@@ -116,11 +116,14 @@ def test_stacked_references_equal_individual():
                 np.testing.assert_allclose(x[i], y, atol=1e-15)
 
 
-def test_sensor_noise_sampler_is_seeded():
-    s1 = SensorNoise.sampler([SensorNoise(1e-3, 1e-2, seed=3)], 2, 1e-3)
-    s2 = SensorNoise.sampler([None, SensorNoise(1e-3, 1e-2, seed=3)], 2, 1e-3)
-    q1, v1 = s1(0.5)
-    q2, v2 = s2(0.5)
-    np.testing.assert_array_equal(q1[0], q2[1])
-    np.testing.assert_array_equal(q2[0], 0.0)
-    assert SensorNoise.sampler([None, None], 2, 1e-3) is None
+def test_sensor_noise_is_seeded_per_scenario():
+    from dsmc_pin.sensors import SensorBank
+
+    s1 = SensorBank([SensorNoise(1e-3, 1e-2, seed=3)], 2, 1e-3).noise_table(0, 600)
+    s2 = SensorBank([None, SensorNoise(1e-3, 1e-2, seed=3)], 2, 1e-3).noise_table(0, 600)
+    np.testing.assert_array_equal(s1[0][:, 0], s2[0][:, 1])
+    np.testing.assert_array_equal(s1[1][:, 0], s2[1][:, 1])
+    np.testing.assert_array_equal(s2[0][:, 0], 0.0)
+    assert SensorBank([None, None], 2, 1e-3).noise_table(0, 10) is None
+    other = SensorBank([SensorNoise(1e-3, 1e-2, seed=4)], 2, 1e-3).noise_table(0, 600)
+    assert not np.array_equal(other[0], s1[0])

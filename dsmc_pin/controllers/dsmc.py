@@ -162,7 +162,8 @@ class _Constants(NamedTuple):
     Qn: np.ndarray            # (3, 3) process noise
     r_var: float
     Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
-    observe: bool             # False: measurements fed back as they are
+    observe: bool             # False: no scenario has an observer
+    observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
 
 
 class DSMCState(NamedTuple):
@@ -183,8 +184,8 @@ class DSMCState(NamedTuple):
     beta_prev: np.ndarray     # Ṁq̇ − h at the last period, N·m
     r: np.ndarray             # momentum residual, N·m
     phi: np.ndarray           # filtered regressor F[u_c], N·m
-    x: np.ndarray             # (B, n, 3) Kalman state (k, b, ḃ)
-    P: np.ndarray             # (B, n, 3, 3) its covariance
+    x: tuple                  # Kalman state (k, b, ḃ), each (B, n)
+    P: tuple                  # its covariance, entries (p00, p01, p02, p11, p12, p22), each (B, n)
     cusum: np.ndarray         # CUSUM statistic
     hold: np.ndarray          # periods left of the post-alarm re-learning window
     r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
@@ -213,12 +214,9 @@ class AdaptiveDSMC(Controller):
                        j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
                        *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
         zeros = np.zeros((B, n))
-        x = np.zeros((B, n, 3))
-        x[..., 0] = 1.0
-        P = np.zeros((B, n, 3, 3))
-        P[..., 0, 0] = p.p_k0
-        P[..., 1, 1] = 4.0            # b: a few N·m a priori
-        P[..., 2, 2] = 4.0
+        x = (np.ones((B, n)), zeros, zeros)
+        # covariance entries (p00, p01, p02, p11, p12, p22): k certain-ish, b a few N·m
+        P = (np.full((B, n), p.p_k0), zeros, zeros, np.full((B, n), 4.0), zeros, np.full((B, n), 4.0))
         p0, beta0 = self._momentum_terms(q0, v0)
         hist = np.zeros((p.latency + 1, B, n))
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
@@ -257,8 +255,9 @@ class AdaptiveDSMC(Controller):
             qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
             vp = state.v_hat + T * a_del
             iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
-            q_hat = qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv
-            v_hat = vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv
+            # Joints with ideal sensors are fed back exactly as measured (alone or batched).
+            q_hat = np.where(c.observed, qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv, q)
+            v_hat = np.where(c.observed, vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv, v)
         else:
             q_hat, v_hat = q, v
         # ... and forward over the latency with the accelerations commanded since.
@@ -304,55 +303,68 @@ class AdaptiveDSMC(Controller):
         z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
         I = I + (z - z_cl)
         z = z_cl
-        k_hat = np.minimum(np.maximum(x[..., 0], prm.k_min), 1.0) if prm.adapt else np.ones_like(q)
-        b_hat = x[..., 1] if prm.adapt else np.zeros_like(q)
+        k_hat = np.minimum(np.maximum(x[0], prm.k_min), 1.0) if prm.adapt else np.ones_like(q)
+        b_hat = x[1] if prm.adapt else np.zeros_like(q)
         tau = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat
         u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
         # The observer predicts with the acceleration the *saturated* command gives in the
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
         a_pred = a_r + z
         if c.observe and np.any(u_c != tau):
-            a_pred = a_pred + self.arm.minv_batch(q_now, k_hat * (u_c - tau))
+            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
-                                     "k_var": P[..., 0, 0].copy(), "residual": r})
+                                     "k_var": P[0], "residual": r})
 
     @staticmethod
     def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams):
-        """One predict/update of the per-joint filter on y = k φ + b (module doc)."""
-        F = c.F
-        xp = x @ F.T
-        Pp = F @ P @ F.T + c.Qn
+        """One predict/update of the per-joint filter on y = k φ + b (module doc).
+
+        Written out entry by entry on (B, n) arrays, with F = [[1, 0, 0], [0, 1, T],
+        [0, 0, 1]] and H = [φ, 1, 0]: elementwise arithmetic gives every scenario the same
+        numbers alone and in any batch (a stacked matmul need not).
+        """
+        T = c.T
+        k, b, bd = x
+        p00, p01, p02, p11, p12, p22 = P
+        # predict
+        b = b + T * bd
+        p00 = p00 + c.Qn[0, 0]
+        p01 = p01 + T * p02
+        p11 = p11 + 2.0 * T * p12 + T * T * p22
+        p12 = p12 + T * p22
+        p22 = p22 + c.Qn[2, 2]
         relearn = hold > 0
         if relearn.any():
-            Pp[..., 0, 0] = Pp[..., 0, 0] + np.where(relearn, prm.k_rate_alarm ** 2 * c.T, 0.0)
+            p00 = p00 + np.where(relearn, prm.k_rate_alarm ** 2 * T, 0.0)
             hold = np.maximum(hold - 1.0, 0.0)
-        # k is not updated while it is not excited (|φ| small): its column of H is zero.
+        # update; k is not updated while it is not excited (|φ| small): H[0] = 0
         excited = np.abs(phi) > prm.u_gate
-        H = np.stack([np.where(excited, phi, 0.0), np.ones_like(phi), np.zeros_like(phi)], axis=-1)
-        PH = np.einsum("...ij,...j->...i", Pp, H)
+        h0 = np.where(excited, phi, 0.0)
+        ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
         R = np.maximum(r_var, c.r_var)
-        S = np.einsum("...i,...i->...", H, PH) + R
-        innov = y - np.einsum("...i,...i->...", H, xp) - np.where(excited, 0.0, phi * xp[..., 0])
-        Kg = PH / S[..., None]
-        x_new = xp + Kg * innov[..., None]
-        P_new = Pp - Kg[..., :, None] * PH[..., None, :]
+        S = h0 * ph0 + ph1 + R
+        innov = y - (k * phi + b)
+        g0, g1, g2 = ph0 / S, ph1 / S, ph2 / S
+        k, b, bd = k + g0 * innov, b + g1 * innov, bd + g2 * innov
+        p00, p01, p02 = p00 - g0 * ph0, p01 - g0 * ph1, p02 - g0 * ph2
+        p11, p12, p22 = p11 - g1 * ph1, p12 - g1 * ph2, p22 - g2 * ph2
         # CUSUM on the normalised innovation: a fault makes the residual stop fitting;
         # then k's variance is inflated so that k̂ re-converges quickly.
         zn = np.abs(innov) / np.sqrt(S)
         cusum = np.maximum(0.0, cusum + zn - prm.cusum_drift)
         # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
-        w = c.T / prm.r_tau
-        r_var = np.where(zn < 3.0, (1.0 - w) * r_var + w * (innov * innov - (S - R)).clip(min=0.0), r_var)
+        w = T / prm.r_tau
+        r_var = np.where(zn < 3.0, (1.0 - w) * r_var + w * np.maximum(innov * innov - (S - R), 0.0), r_var)
         alarm = (cusum > prm.cusum_threshold) & excited
         if alarm.any():
-            P_new[..., 0, 0] = np.where(alarm, P_new[..., 0, 0] + prm.p_k_jump, P_new[..., 0, 0])
+            p00 = np.where(alarm, p00 + prm.p_k_jump, p00)
             cusum = np.where(alarm, 0.0, cusum)
-            hold = np.where(alarm, np.round(prm.alarm_hold / c.T), hold)
-        x_new[..., 0] = np.minimum(np.maximum(x_new[..., 0], prm.k_min), 1.0)
-        return x_new, P_new, cusum, hold, r_var
+            hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
+        k = np.minimum(np.maximum(k, prm.k_min), 1.0)
+        return (k, b, bd), (p00, p01, p02, p11, p12, p22), cusum, hold, r_var
 
 
 def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):
@@ -366,15 +378,17 @@ def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, 
     when every joint has q_noise = v_noise = 0 (ideal sensors: nothing to filter).
     """
     B, n = q_noise.shape
-    observe = bool(np.any(q_noise > 0) or np.any((v_noise > 0) & np.isfinite(v_noise)))
+    observed = (q_noise > 0) | ((v_noise > 0) & np.isfinite(v_noise)) | np.isinf(v_noise)
     K = np.zeros((B, n, 2, 2))
     K[..., 0, 0] = K[..., 1, 1] = 1.0
-    if not observe:
-        return K, False
+    if not observed.any():
+        return K, False, observed
     A = np.array([[1.0, T], [0.0, 1.0]])
     G = np.array([0.5 * T * T, T])
     for b in range(B):
         for i in range(n):
+            if not observed[b, i]:
+                continue
             rq = max(float(q_noise[b, i]), 1e-12) ** 2
             use_v = np.isfinite(v_noise[b, i])
             sigma_a = bandwidth * max(float(v_noise[b, i]), 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
@@ -393,7 +407,7 @@ def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, 
             K[b, i][:, :Kg.shape[1]] = Kg
             if not use_v:
                 K[b, i][:, 1] = 0.0
-    return K, True
+    return K, True, observed
 
 
 #: ``dsmc-noadapt``: the corrected DSMC with adaptation off (K̂ = I, b̂ = 0), a named
