@@ -13,8 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .results import SimulationResult
 
 __all__ = ["plot_result", "plot_paper_figures", "true_effectiveness", "error_threshold", "CHATTERING"]
 
@@ -183,13 +187,21 @@ def _save(figs: dict, out_dir, prefix: str) -> dict:
         p = out / f"{prefix}{name}.png"
         fig.tight_layout()
         try:
-            paths[name] = atomic_write(p, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=110))
+            paths[name] = atomic_write(p, _png_writer(fig))
         finally:
             plt.close(fig)
     return paths
 
 
-def plot_paper_figures(fault_free: Mapping[str, object], faulty: Mapping[str, object], out_dir) -> dict:
+def _png_writer(fig):
+    """A writer for :func:`~dsmc_pin.atomic.atomic_write`: ``fig`` as a PNG at 110 dpi."""
+    def write(fh: IO[bytes]) -> None:
+        fig.savefig(fh, format="png", dpi=110)
+    return write
+
+
+def plot_paper_figures(fault_free: Mapping[str, SimulationResult], faulty: Mapping[str, SimulationResult],
+                       out_dir) -> dict:
     """Figures 2–5 of the paper for every controller, plus comparison plots.
 
     ``fault_free`` and ``faulty`` map controller names to results of the paper's
@@ -254,11 +266,11 @@ def plot_paper_figures(fault_free: Mapping[str, object], faulty: Mapping[str, ob
     return _save(figs, out_dir, "")
 
 
-def _joint_name(runs: Mapping[str, object], j: int) -> str:
+def _joint_name(runs: Mapping[str, SimulationResult], j: int) -> str:
     return next(iter(runs.values())).joint_names[j] if runs else f"joint{j + 1}"
 
 
-def _torque_comparison(plt, runs: Mapping[str, object], label: str):
+def _torque_comparison(plt, runs: Mapping[str, SimulationResult], label: str):
     """Commanded torques of every controller, one row per joint; the chattering ones
     (:data:`CHATTERING`) in a column of their own, on their own scale."""
     smooth = {k: r for k, r in runs.items() if k not in CHATTERING}

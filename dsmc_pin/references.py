@@ -128,8 +128,10 @@ def reference_table(ref, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if type(ref) is ConstantReference:
         q, v, a = ref.sample(0.0)
         K = times.shape[0]
-        return tuple(np.broadcast_to(x, (K,) + x.shape) for x in (q, v, a))
+        return (np.broadcast_to(q, (K,) + q.shape), np.broadcast_to(v, (K,) + v.shape),
+                np.broadcast_to(a, (K,) + a.shape))
     samples = [ref.sample(float(t)) for t in times]
     shape = np.broadcast_shapes(*(np.shape(x) for smp in samples for x in smp))
-    return tuple(np.stack([np.broadcast_to(np.asarray(smp[i], dtype=float), shape) for smp in samples])
-                 for i in range(3))
+    qs, vs, acs = (np.stack([np.broadcast_to(np.asarray(smp[i], dtype=float), shape) for smp in samples])
+                   for i in range(3))
+    return qs, vs, acs

@@ -125,7 +125,7 @@ class BlockNoise:
         self.hold = float(hold)
         self.n = self.std.shape[-1]
         self._block = -1
-        self._data = None
+        self._data: np.ndarray | None = None   # the block of samples last drawn (BLOCK of them)
 
     def _index(self, t: float) -> int:
         # t is k * dt; the small margin keeps k*dt/hold from rounding just below an integer.
@@ -138,6 +138,7 @@ class BlockNoise:
             self._data = np.stack([np.random.default_rng([s, b]).standard_normal((self.BLOCK, self.n))
                                    for s in self.seeds])
             self._block = b
+        assert self._data is not None
         out = self._data[:, j, :] * self.std
         return out[0] if self.single else out
 
@@ -150,7 +151,7 @@ class BlockNoise:
         raw = np.empty((times.shape[0], S, self.n))
         for b in np.unique(blocks):
             sel = blocks == b
-            if b == self._block:
+            if b == self._block and self._data is not None:
                 data = self._data
             else:
                 data = np.stack([np.random.default_rng([s, int(b)]).standard_normal((self.BLOCK, self.n))

@@ -43,7 +43,7 @@ from .scene import set_background
 
 __all__ = ["RecordingWindow", "export_html", "scene_html", "read_html_scene", "recording_visualizer"]
 
-_VIEWER_JS = Path(__import__("meshcat").__file__).parent / "viewer" / "dist" / "main.min.js"
+_VIEWER_JS = Path(str(__import__("meshcat").__file__)).parent / "viewer" / "dist" / "main.min.js"
 
 
 class RecordingWindow:

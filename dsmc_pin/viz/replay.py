@@ -163,11 +163,12 @@ def fault_text(joint_name: str, label: str) -> str:
         else f"{joint_name}: {label}"
 
 
-def _track_of(t: np.ndarray, active: np.ndarray, joint: int, name: str, labels) -> FaultTrack:
+def _track_of(t: np.ndarray, active, joint: int, name: str, labels) -> FaultTrack:
     active = np.asarray(active, dtype=bool)
     change = np.flatnonzero(np.diff(active.astype(np.int8)) != 0) + 1
     switches = [(float(t[0]), bool(active[0]))] + [(float(t[k]), bool(active[k])) for k in change]
-    intervals, start = [], None
+    intervals: list[tuple[float, float | None]] = []
+    start: float | None = None
     for time, on in switches:
         if on and start is None:
             start = time

@@ -176,8 +176,8 @@ class MeshcatArm:
                 if geom is None:
                     continue
                 T = go.placement.homogeneous @ scale
-                self.visuals.append(_Visual(int(go.parentJoint), node_name(go.name), geom, T,
-                                            tuple(float(c) for c in go.meshColor)))
+                r, g, b, a = (float(c) for c in go.meshColor)
+                self.visuals.append(_Visual(int(go.parentJoint), node_name(go.name), geom, T, (r, g, b, a)))
         if not self.visuals:
             # No geometry (missing meshes: see arm.geometry_error): a stick figure.
             self.stick_figure = True

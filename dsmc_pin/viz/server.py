@@ -163,6 +163,9 @@ class LoopbackMeshcatServer:
 
     def _read_handshake(self) -> dict[str, str]:
         proc = self._proc
+        # start() made the child with both pipes.
+        assert proc is not None and proc.stdout is not None and proc.stderr is not None
+        stdout, stderr = proc.stdout, proc.stderr
         deadline = time.monotonic() + _START_TIMEOUT_S
         out: dict[str, str] = {}
         buf = b""
@@ -170,11 +173,11 @@ class LoopbackMeshcatServer:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise MeshcatServerError(f"the meshcat server did not start within {_START_TIMEOUT_S:g} s")
-            ready, _, _ = select.select([proc.stdout], [], [], min(left, 0.2))
+            ready, _, _ = select.select([stdout], [], [], min(left, 0.2))
             if ready:
-                chunk = os.read(proc.stdout.fileno(), 4096)
+                chunk = os.read(stdout.fileno(), 4096)
                 if not chunk:
-                    err = proc.stderr.read().decode(errors="replace") if proc.poll() is not None else ""
+                    err = stderr.read().decode(errors="replace") if proc.poll() is not None else ""
                     raise MeshcatServerError(f"the meshcat server exited during start-up "
                                              f"(code {proc.poll()}): {err.strip()[-2000:]}")
                 buf += chunk
@@ -184,11 +187,11 @@ class LoopbackMeshcatServer:
                     if key in ("zmq_url", "web_url"):
                         out[key] = value
             elif proc.poll() is not None:
-                err = proc.stderr.read().decode(errors="replace")
+                err = stderr.read().decode(errors="replace")
                 raise MeshcatServerError(f"the meshcat server exited during start-up (code {proc.returncode}): "
                                          f"{err.strip()[-2000:]}")
-        proc.stdout.close()
-        proc.stderr.close()
+        stdout.close()
+        stderr.close()
         return out
 
     def close(self) -> None:
@@ -243,7 +246,7 @@ class LoopbackMeshcatServer:
 
     def visualizer(self):
         """A ``meshcat.Visualizer`` connected to this server."""
-        if not self.running:
+        if not self.running or self.zmq_url is None:
             raise MeshcatServerError("the server is not running; use it inside `with` or call start()")
         return connect_visualizer(self.zmq_url, server=self)
 
@@ -260,7 +263,7 @@ def probe_zmq_url(zmq_url: str, timeout_s: float = 3.0) -> str:
     """
     import zmq
 
-    ctx = zmq.Context.instance()
+    ctx: zmq.Context = zmq.Context.instance()
     sock = ctx.socket(zmq.REQ)
     sock.setsockopt(zmq.LINGER, 0)
     sock.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
