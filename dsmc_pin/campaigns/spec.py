@@ -284,6 +284,9 @@ def _check_keys(where: str, table: Mapping, schema: Mapping) -> None:
 class Campaign:
     """A validated campaign description.
 
+    ``Campaign.from_dict(toml_dict)`` and :func:`load_campaign` build the same object
+    from the TOML layout.
+
     Parameters
     ----------
     base : a built-in scenario name, a scenario file path, a :class:`Scenario`, or a
@@ -299,9 +302,6 @@ class Campaign:
     run : ``chunk_size`` (scenarios per batched task, default 32).  ``output`` and ``run``
         do not change the results and are not part of :meth:`identity`.
     base_dir : where relative paths in the campaign (base scenario file, URDFs) start.
-
-    ``Campaign.from_dict(toml_dict)`` and :func:`load_campaign` build the same object
-    from the TOML layout.
     """
 
     DEFAULT_CHUNK = 32
