@@ -244,9 +244,12 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     assert [int(r["index"]) for r in rows] == list(range(14))
     cols = set(rows[0])
     for c in ("index", "key", "seed", "fault.type", "fault.factor", "disturbance.scale", "outcome", "message",
-              "fault_peak_error", "fault_recovery_time", "rms_error_0", "rms_error_1", "rms_error_max",
-              "max_abs_torque_1", "k_hat_final_0", "steps", "wall_time_s"):
+              "fault_peak_error", "fault_recovery_time", "rms_error_joint1", "rms_error_joint2", "rms_error_max",
+              "max_abs_torque_joint2", "k_hat_final_joint1", "steps", "wall_time_s", "success",
+              "fault_joint_name"):
         assert c in cols, c
+    assert not any(c.endswith(("_0", "_1")) for c in cols)       # joints by URDF name, not index
+    assert {r["fault_joint_name"] for r in rows} == {"joint2"}     # joint = 1 in the file
     assert {r["outcome"] for r in rows} == {"ok"}
     assert {r["fault.type"] for r in rows} == set(FAULT_TYPES)
     stuck = [r for r in rows if r["fault.type"] == "stuck"]
@@ -332,14 +335,14 @@ def test_diverging_and_raising_scenarios_are_recorded_and_the_rest_completes(tmp
     rows = read_table(tmp_path / "div" / "results.csv")
     assert [r["outcome"] for r in rows] == ["ok", "diverged", "ok", "error"]
     assert "exceeded v_max" in rows[1]["message"] and float(rows[1]["diverged_time"]) > 0
-    assert rows[3]["message"] == "RuntimeError: boom in the engine" and rows[3]["rms_error_0"] == ""
+    assert rows[3]["message"] == "RuntimeError: boom in the engine" and rows[3]["rms_error_joint1"] == ""
     # the scenarios that fell back to single runs have the same numbers as in a clean batch
     monkeypatch.setattr(simulation, "simulate_batch", real)
     clean = run_campaign(camp, tmp_path / "clean", workers=0, progress=False, summary=False)
     assert clean.counts == {"ok": 3, "diverged": 1, "error": 0}
     ref = read_table(tmp_path / "clean" / "results.csv")
     for i in (0, 2):
-        assert float(rows[i]["rms_error_0"]) == pytest.approx(float(ref[i]["rms_error_0"]), rel=1e-12)
+        assert float(rows[i]["rms_error_joint1"]) == pytest.approx(float(ref[i]["rms_error_joint1"]), rel=1e-12)
     assert "1 scenarios raised errors" in (tmp_path / "div" / "summary.txt").read_text()
 
 

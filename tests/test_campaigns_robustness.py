@@ -184,7 +184,7 @@ def test_an_edited_urdf_changes_the_campaign(tmp_path, capsys):
     assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-progress", "--restart"]) == 0
     after = read_table(out / "results.csv")
     assert [r["key"] for r in after] == [r["key"] for r in before]
-    assert all(a["rms_error_0"] != b["rms_error_0"] for a, b in zip(after, before, strict=True))
+    assert all(a["rms_error_joint1"] != b["rms_error_joint1"] for a, b in zip(after, before, strict=True))
     # the bundled arm's file is part of the identity too
     assert set(load_campaign(SMOKE).urdf_digests()) == {"paper"}
 
@@ -201,7 +201,7 @@ def test_an_edited_urdf_is_re_read_in_the_same_process(tmp_path):
     urdf.write_text(urdf.read_text().replace('<mass value="2.6"/>', '<mass value="3.9"/>', 1))
     second = run_campaign(load_campaign(path), tmp_path / "b", workers=0, progress=False, summary=False)
     assert first.complete and second.complete
-    assert read_table(first.table)[0]["rms_error_0"] != read_table(second.table)[0]["rms_error_0"]
+    assert read_table(first.table)[0]["rms_error_joint1"] != read_table(second.table)[0]["rms_error_joint1"]
 
 
 # ---------------------------------------------------------------------------- progress (tqdm)
@@ -242,7 +242,7 @@ def test_parquet_beside_csv_with_list_valued_axes_as_lists(tmp_path):
     assert list(pq.columns) == list(csv.columns)
     for c in ("index", "seed", "steps"):
         assert pq[c].dtype.kind == "i" and csv[c].dtype.kind == "i" and (pq[c] == csv[c]).all(), c
-    for c in ("fault_peak_error", "rms_error_0", "rms_error_1", "fault.factor"):
+    for c in ("fault_peak_error", "rms_error_joint1", "rms_error_joint2", "fault.factor"):
         assert (pq[c] == csv[c]).all(), c         # the CSV's text round-trips the floats exactly
     assert pq["success"].dtype == bool and pq["fault.type"].tolist() == ["loss"] * 4
 
@@ -322,3 +322,13 @@ def test_numpy_values_in_a_python_campaign_are_plain_numbers(tmp_path):
     run = run_campaign(camp, tmp_path / "np", workers=0, progress=False, stdout=io.StringIO())
     assert run.complete and len(run.summary.worst) == 2     # worst cases written as TOML
     assert all(path.is_file() for _, _, path, _ in run.summary.worst)
+
+
+def test_people_read_joints_by_urdf_name(tmp_path):
+    text = TINY.replace("joint = 1", "joint = [0, 1]").replace("factor = [0.2, 0.8]", "factor = 0.2")
+    out = tmp_path / "out"
+    run = run_campaign(load_campaign(_write(tmp_path, text)), out, workers=0, progress=False, stdout=io.StringIO())
+    rows = read_table(out / "results.csv")
+    assert [(r["fault.joint"], r["fault_joint_name"]) for r in rows] == [("0", "joint1"), ("1", "joint2")]
+    assert "rms_error_joint1" in rows[0] and "rms_error_0" not in rows[0]
+    assert "fault.joint = 1 (joint2)" in run.summary.text and "fault.joint = 0 (joint1)" in run.summary.text

@@ -41,7 +41,6 @@ from ..errors import OutputError, ResultFileError, ScenarioError
 __all__ = [
     "NONDETERMINISTIC_COLUMNS",
     "OUTCOMES",
-    "PER_JOINT_METRICS",
     "CampaignChangedError",
     "ResultStore",
     "read_results",
@@ -54,9 +53,10 @@ __all__ = [
 FORMAT_VERSION = 1
 #: Columns that differ between two runs of the same campaign (timings).
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
-#: Per-joint metrics, written as ``<name>_<joint>`` columns (and ``<name>_max``).
-PER_JOINT_METRICS = ("rms_error", "steady_max_error", "max_abs_torque", "torque_total_variation", "k_hat_final")
-_MAX_OF = ("rms_error", "steady_max_error", "max_abs_torque", "torque_total_variation")
+#: Per-joint metrics that get no ``<name>_max`` column (an estimate, not a cost).
+NO_MAX = ("k_hat_final",)
+#: Keys of a fault's metrics that are already in the row (axes, parameters).
+_FAULT_KNOWN = ("joint", "type", "onset", "peak_error", "recovery_time")
 #: What a scenario's row can say about its run.
 OUTCOMES = ("ok", "diverged", "error")
 
@@ -287,13 +287,34 @@ def read_results(out_dir: str | os.PathLike, repair: bool = False) -> dict[str, 
 
 # ---------------------------------------------------------------------------- the table
 def _fault_columns(row: Mapping, fault_index: int | None) -> dict:
+    """The varied fault's metrics: peak error, recovery time, recovered, then every other
+    scalar the metrics give (``fault_joint_name``, ``fault_recovery_time_relative`` ...)."""
     m = row.get("metrics") or {}
     faults = m.get("faults") or []
     if fault_index is None or fault_index >= len(faults):
         return {}
     fault = faults[fault_index]
-    return {"fault_peak_error": fault.get("peak_error"), "fault_recovery_time": fault.get("recovery_time"),
-            "fault_recovered": None if fault.get("peak_error") is None else fault.get("recovery_time") is not None}
+    out = {"fault_peak_error": fault.get("peak_error"), "fault_recovery_time": fault.get("recovery_time"),
+           "fault_recovered": None if fault.get("peak_error") is None else fault.get("recovery_time") is not None}
+    out.update({f"fault_{k}": v for k, v in fault.items()
+                if k not in _FAULT_KNOWN and (v is None or isinstance(v, (int, float, str)))})
+    return out
+
+
+def _joint_columns(metrics: Mapping, joint_names: Sequence[str]) -> dict:
+    """Every per-joint metric (a list with one value per joint) as ``<name>_<joint name>``
+    columns, and ``<name>_max`` (max over joints; not for :data:`NO_MAX`)."""
+    out: dict[str, Any] = {}
+    for name, vals in metrics.items():
+        if not isinstance(vals, list) or len(vals) != len(joint_names) or \
+                not all(v is None or isinstance(v, (int, float)) for v in vals):
+            continue
+        nums = [float("nan") if v is None else float(v) for v in vals]
+        if name not in NO_MAX:
+            present = [v for v in nums if v == v]
+            out[f"{name}_max"] = max(present) if present else None
+        out.update({f"{name}_{j}": v for j, v in zip(joint_names, nums, strict=True)})
+    return out
 
 
 def succeeded(row: Mapping) -> bool:
@@ -328,7 +349,9 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
     type), ``outcome`` (ok / diverged / error), ``message``, ``success`` (the run did not
     diverge and every fault recovered, see :func:`succeeded`), the varied fault's
     ``fault_peak_error`` (rad), ``fault_recovery_time`` (s; missing: never recovered),
-    ``fault_recovered``, per-joint maxima ``<metric>_max``, per-joint ``<metric>_<j>``,
+    ``fault_recovered`` and its other metrics ``fault_<key>``; for every per-joint
+    metric the maximum over joints ``<metric>_max`` and one column per joint
+    ``<metric>_<joint>``, named by the URDF joint name (``rms_error_joint2``); then
     ``diverged_time`` (s), ``steps``, and ``wall_time_s`` (not deterministic).
     """
     pd, _ = require_pandas()
@@ -346,28 +369,23 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
     cols["message"] = _series(pd, [r.get("message") or "" for _, r in finished], object)
     cols["success"] = _series(pd, [succeeded(r) for _, r in finished], "boolean")
     if has_fault:
-        fault = [_fault_columns(r, p.fault_index) for p, r in finished]
-        cols["fault_peak_error"] = _series(pd, [f.get("fault_peak_error") for f in fault], "float64")
-        cols["fault_recovery_time"] = _series(pd, [f.get("fault_recovery_time") for f in fault], "float64")
-        cols["fault_recovered"] = _series(pd, [f.get("fault_recovered") for f in fault], "boolean")
-    df = pd.DataFrame(cols)
-    # Per-joint lists -> one column per joint (missing lists or entries: NaN).
-    n_joints = max((len(m.get(name) or []) for m in metrics for name in PER_JOINT_METRICS), default=0)
+        fixed = {"fault_peak_error": "float64", "fault_recovery_time": "float64", "fault_recovered": "boolean"}
+        cols.update(_columns(pd, [_fault_columns(r, p.fault_index) for p, r in finished], fixed))
+    # A person reads the table: joints by their URDF names (the arm of each row's scenario).
+    per_joint = [_joint_columns(m, p.scenario.plant().joint_names) for (p, _), m in zip(finished, metrics, strict=True)]
+    cols.update(_columns(pd, per_joint))
+    cols["diverged_time"] = _series(pd, [m.get("diverged_time") for m in metrics], "float64")
+    cols["steps"] = _series(pd, [m.get("steps") for m in metrics], "Int64")
+    cols["wall_time_s"] = _series(pd, [r.get("wall_time_s") for _, r in finished], "float64")
+    return pd.DataFrame(cols, index=pd.RangeIndex(len(finished)))
 
-    def per_joint(name):
-        vals = [[float("nan") if x is None else x for x in (m.get(name) or [])] for m in metrics]
-        return pd.DataFrame([v + [float("nan")] * (n_joints - len(v)) for v in vals], index=df.index,
-                            columns=range(n_joints), dtype="float64")
 
-    wide = {name: per_joint(name) for name in PER_JOINT_METRICS}
-    extra = {f"{name}_max": wide[name].max(axis=1) for name in _MAX_OF}
-    for name in PER_JOINT_METRICS:
-        for j in range(n_joints):
-            extra[f"{name}_{j}"] = wide[name][j]
-    extra["diverged_time"] = _series(pd, [m.get("diverged_time") for m in metrics], "float64")
-    extra["steps"] = _series(pd, [m.get("steps") for m in metrics], "Int64")
-    extra["wall_time_s"] = _series(pd, [r.get("wall_time_s") for _, r in finished], "float64")
-    return pd.concat([df, pd.DataFrame(extra, index=df.index)], axis=1)
+def _columns(pd, rows: list[dict], dtypes: Mapping[str, str] | None = None) -> dict:
+    """Columns (in order of first appearance) of per-row dicts; a row without a key is
+    missing there.  ``dtypes`` fixes the columns it names (also when no row has them)."""
+    dtypes = dtypes or {}
+    names = list(dict.fromkeys([*dtypes, *(k for r in rows for k in r)]))
+    return {c: _series(pd, [r.get(c) for r in rows], dtypes.get(c)) for c in names}
 
 
 def table_records(campaign, planned, done: Mapping[str, Mapping]) -> list[dict]:

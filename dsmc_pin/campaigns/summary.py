@@ -58,6 +58,18 @@ def _median(xs: list[float]) -> float | None:
     return statistics.median(xs) if xs else None
 
 
+def _shown(planned) -> str:
+    """A scenario's axis values for people: a joint index also by its URDF name."""
+    parts = []
+    for k, v in planned.params.items():
+        if k == "fault.joint" and isinstance(v, int) and not isinstance(v, bool):
+            names = planned.scenario.plant().joint_names
+            parts.append(f"{k} = {v} ({names[v]})" if 0 <= v < len(names) else f"{k} = {v}")
+        else:
+            parts.append(f"{k} = {v}")
+    return ", ".join(parts)
+
+
 def _fmt(x, unit="") -> str:
     return "-" if x is None else f"{x:.3g}{unit}"
 
@@ -249,7 +261,7 @@ def summarize(campaign, planned, done: Mapping[str, Mapping], out_dir: str | os.
             p = by_index[r["index"]]
             path = out / "worst" / f"{p.key}.toml"
             cmd = f"dsmc-pin simulate {shlex.quote(str(path))} --out {shlex.quote(str(out / 'worst' / p.key))}"
-            shown = ", ".join(f"{k} = {v}" for k, v in p.params.items())
+            shown = _shown(p)
             never = ", never recovered" if r.get("fault_recovered") is False else ""
             what = r["message"] if r["outcome"] == "diverged" else f"{by} = {_fmt(_num(r.get(by)))}{never}"
             write_scenario_file(p, campaign, path, header=f"scenario {p.index} of campaign {campaign.name!r} "
