@@ -252,7 +252,7 @@ def test_missing_pandas_gives_the_install_hint_before_any_work(tmp_path, monkeyp
     out = tmp_path / "out"
     assert _run(_write(tmp_path), out) == 2
     err = capsys.readouterr().err
-    assert "pandas and pyarrow" in err and 'pip install "dsmc-pin[cluster]"' in err
+    assert "pandas and pyarrow" in err and 'pip install "dsmc-pin[tables]"' in err
     assert not out.exists()
 
 

@@ -18,7 +18,7 @@ keyed by the scenario key (:meth:`~dsmc_pin.scenarios.Scenario.key`); the first 
 key wins.  Every other file is written with :func:`dsmc_pin.atomic.atomic_write`.
 
 The tables are built with pandas and written with pandas (CSV) and pyarrow (Parquet),
-which a campaign needs (``pip install "dsmc-pin[cluster]"`` or ``pip install pandas
+which a campaign needs (``pip install "dsmc-pin[tables]"`` or ``pip install pandas
 pyarrow``).  Their column ``wall_time_s`` is the only one that depends on the machine
 and the load; :data:`NONDETERMINISTIC_COLUMNS` lists what to drop before comparing two
 runs.
@@ -72,7 +72,7 @@ def require_pandas():
         import pyarrow  # type: ignore[import-untyped, unused-ignore]
     except ImportError as exc:
         raise OutputError(f"campaign tables need pandas and pyarrow ({exc}); install them with "
-                          "`pip install \"dsmc-pin[cluster]\"` or `pip install pandas pyarrow`") from None
+                          "`pip install \"dsmc-pin[tables]\"` or `pip install pandas pyarrow`") from None
     return pandas, pyarrow
 
 
