@@ -65,9 +65,10 @@ class Recorder:
             d[i] = self._rows(x)
         self.stored = i + 1
 
-    def freeze(self, b: int) -> None:
-        """Scenario b retired: its history ends with the samples stored so far."""
-        self.frozen.setdefault(b, self.stored)
+    def freeze(self, b: int, drop_last: bool = False) -> None:
+        """Scenario b retired: its history ends with the samples stored so far (without
+        the last one if ``drop_last``)."""
+        self.frozen.setdefault(b, max(self.stored - (1 if drop_last else 0), 0))
 
     def result(self, b: int, bank: FaultBank, meta: dict, Tc: float, joint_names) -> SimulationResult:
         r = self.pos.get(b)

@@ -282,8 +282,8 @@ def _told_hardware(controller: Controller, sensors: Sensors | None, act: Actuato
             if np.any(q_noise > 0) or np.any(np.asarray(sensors.v_std) > 0):
                 changes["q_noise"] = np.maximum(q_noise, 1e-9)
                 changes["v_noise"] = v_noise
-        if hasattr(params, "latency") and params.latency == 0 and sensors.latency > 0:
-            changes["latency"] = sensors.latency
+        if hasattr(params, "latency") and not np.any(np.asarray(params.latency)) and sensors.latency > 0:
+            changes["latency"] = float(sensors.latency)
     if not changes:
         return controller
     return type(controller)(controller.arm, dataclasses.replace(params, **changes))
@@ -356,10 +356,13 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     tab = _Tables(0, Kblk, reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
     buf = metrics.buffer(Kblk)
 
-    def retire(mask, t, reason):
+    def retire(mask, t, reason, drop_current):
+        # A stage that produced non-finite values at this period: its sample is not kept
+        # (results never hold NaN); a state that left its bounds after the step: the
+        # period's sample (taken before the step) is still valid.
         for b in np.flatnonzero(mask & active):
             div_time[b], div_reason[b] = t, reason
-            rec.freeze(int(b))
+            rec.freeze(int(b), drop_last=drop_current and rec.due(k))
         active[mask] = False
 
     with plant.batch_threads(threads), controller.arm.batch_threads(threads), np.errstate(all="ignore"):
@@ -401,7 +404,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
             if bad is not None:
                 for mask, reason, after_step in bad:
-                    retire(mask, (k + 1) * Tc if after_step else t, reason)
+                    retire(mask, (k + 1) * Tc if after_step else t, reason, not after_step)
                 if not active.any():
                     buf.count = kk + 1
                     break

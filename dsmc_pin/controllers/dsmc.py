@@ -79,6 +79,8 @@ class DSMCParams(ControllerParams):
     u_gate : k is updated only while |u_c| > u_gate, N·m, >= 0.
     p_k0 : initial variance of k̂ (k = 1 assumed), > 0.
     p_k_jump : variance added to k̂'s when the CUSUM alarms, > 0.
+    p_b_jump : variance added to b̂'s when the CUSUM alarms, N·m², >= 0 (a step of the
+        disturbance is as plausible as a step of k: the filter decides which fits).
     cusum_drift, cusum_threshold : CUSUM of |innovation|/σ: drift (σ) and alarm level.
     k_rate_alarm, alarm_hold : after an alarm, k's random-walk intensity is k_rate_alarm
         (1/√s) for alarm_hold seconds, so k̂ keeps re-converging while b̂ settles.
@@ -113,6 +115,7 @@ class DSMCParams(ControllerParams):
     u_gate: float = 1.0
     p_k0: float = 1e-4
     p_k_jump: float = 0.1
+    p_b_jump: float = 0.0
     cusum_drift: float = 2.0
     cusum_threshold: float = 12.0
     r_tau: float = 1.0
@@ -121,14 +124,14 @@ class DSMCParams(ControllerParams):
     q_noise: float = gain(0.0, ">=0")
     v_noise: float = gain(0.0, ">=0", finite=False)
     observer_bandwidth: float = 150.0
-    latency: int = 0
+    latency: float = gain(0, ">=0")
 
     def __post_init__(self):
         super().__post_init__()
         if not isinstance(self.adapt, (bool, np.bool_)):
             raise ParameterError(f"DSMCParams.adapt must be true or false, got {self.adapt!r}")
         checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
-                  "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "cusum_drift": ">=0",
+                  "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0", "cusum_drift": ">=0",
                   "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
@@ -137,9 +140,10 @@ class DSMCParams(ControllerParams):
                 ok = (0 < v <= 1) if rule == "(0, 1]" else (v >= 0 if rule == ">=0" else v > 0)
             if not ok:
                 raise ParameterError(f"DSMCParams.{name} must be finite and {rule}, got {v!r}")
-        if isinstance(self.latency, bool) or not isinstance(self.latency, (int, np.integer)) or self.latency < 0:
-            raise ParameterError(f"DSMCParams.latency must be a whole number of control periods >= 0, "
-                                 f"got {self.latency!r}")
+        lat = np.asarray(self.latency, dtype=float)
+        if np.any(lat != np.round(lat)) or (lat.ndim and np.any(lat != lat.reshape(-1, lat.shape[-1])[..., :1])):
+            raise ParameterError(f"DSMCParams.latency must be a whole number of control periods >= 0, the same "
+                                 f"for every joint, got {self.latency!r}")
         w = self.observer_bandwidth
         if isinstance(w, bool) or not isinstance(w, (int, float, np.number)) or not (np.isfinite(w) and w > 0):
             raise ParameterError(f"DSMCParams.observer_bandwidth must be finite and > 0 rad/s, got {w!r}")
@@ -161,6 +165,7 @@ class _Constants(NamedTuple):
     F: np.ndarray             # (3, 3) KF transition
     Qn: np.ndarray            # (3, 3) process noise
     r_var: float
+    lat: np.ndarray           # (B, 1) latency of each scenario, periods (int)
     Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
     observe: bool             # False: no scenario has an observer
     observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
@@ -212,13 +217,14 @@ class AdaptiveDSMC(Controller):
         Qn = np.diag([p.k_rate ** 2 * T, 0.0, p.b_jerk ** 2 * T])
         c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
                        j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
+                       j(p.latency)[:, :1].astype(np.intp),
                        *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
         zeros = np.zeros((B, n))
         x = (np.ones((B, n)), zeros, zeros)
         # covariance entries (p00, p01, p02, p11, p12, p22): k certain-ish, b a few N·m
         P = (np.full((B, n), p.p_k0), zeros, zeros, np.full((B, n), 4.0), zeros, np.full((B, n), 4.0))
         p0, beta0 = self._momentum_terms(q0, v0)
-        hist = np.zeros((p.latency + 1, B, n))
+        hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2))
 
@@ -246,12 +252,17 @@ class AdaptiveDSMC(Controller):
         qd, vd, ad = ref
         T = c.T
         # The measurement (q, v) is of time t − L T; u_del is the command of its period.
+        # The histories hold the last Lmax + 1 periods, newest last; a scenario with
+        # latency L reads entry Lmax − L (the same numbers alone and in a batch).
         a_hist, u_hist = state.a_hist, state.u_hist
-        u_del = u_hist[0]
+        Lmax = a_hist.shape[0] - 1
+        first = Lmax - c.lat                                   # (B, 1)
+        rows = np.arange(q.shape[0])[:, None]
+        u_del = u_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else u_hist[0]
         if state.started and c.observe:
             # Kinematic observer at the measurement's time: predict with the acceleration
             # commanded then, correct with the measured position and velocity.
-            a_del = a_hist[0]
+            a_del = a_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else a_hist[0]
             qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
             vp = state.v_hat + T * a_del
             iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
@@ -262,9 +273,10 @@ class AdaptiveDSMC(Controller):
             q_hat, v_hat = q, v
         # ... and forward over the latency with the accelerations commanded since.
         q_now, v_now = q_hat, v_hat
-        for i in range(1, a_hist.shape[0]):
-            q_now = q_now + T * v_now + (0.5 * T * T) * a_hist[i]
-            v_now = v_now + T * a_hist[i]
+        for i in range(1, Lmax + 1):
+            late = i > first                                   # this step is within the row's latency
+            q_now = np.where(late, q_now + T * v_now + (0.5 * T * T) * a_hist[i], q_now)
+            v_now = np.where(late, v_now + T * a_hist[i], v_now)
         e, ed = q_now - qd, v_now - vd
         if not state.started:
             e0, ed0 = e, ed
@@ -361,6 +373,7 @@ class AdaptiveDSMC(Controller):
         alarm = (cusum > prm.cusum_threshold) & excited
         if alarm.any():
             p00 = np.where(alarm, p00 + prm.p_k_jump, p00)
+            p11 = np.where(alarm, p11 + prm.p_b_jump, p11)
             cusum = np.where(alarm, 0.0, cusum)
             hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
         k = np.minimum(np.maximum(k, prm.k_min), 1.0)
