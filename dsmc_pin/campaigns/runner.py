@@ -98,8 +98,10 @@ def make_chunks(planned: Sequence[PlannedScenario], chunk_size: int, base_dir: s
 
 # ---------------------------------------------------------------------------- the worker side
 def _threads() -> int:
-    env = os.environ.get("DSMC_PIN_THREADS")
-    return max(1, int(env)) if env else 1
+    # One process per core: one dynamics thread each unless DSMC_PIN_THREADS says otherwise.
+    from ..arm_loading import default_threads
+
+    return default_threads(1)
 
 
 def _error_row(index: int, key: str, exc: BaseException | str) -> dict:
@@ -447,7 +449,7 @@ class ChunkExecutor:
       recorded as ``error``.
     """
 
-    def __init__(self, backend, *, max_attempts: int = 3):
+    def __init__(self, backend: Backend, *, max_attempts: int = 3):
         self.backend = backend
         self.max_attempts = max_attempts
         self.restarts = 0
