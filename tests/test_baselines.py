@@ -12,6 +12,8 @@ and ė(0) = (0, −π) rad/s.
 import numpy as np
 import pytest
 
+from dsmc_pin.controllers.pid import DEFAULT_POLES
+
 from dsmc_pin.controllers import CONTROLLERS, PIDParams, make_controller
 from dsmc_pin.controllers.adrc import ADRCParams, observer_gains
 from dsmc_pin.controllers.pid import gains_from_poles, slow_factor
@@ -40,7 +42,7 @@ def pd_response(t):
     return (E0 + (ED0 + 8 * E0) * t) * np.exp(-8 * t)
 
 
-def pid_response(t, p=(-8.0, -8.0, -60.0)):
+def pid_response(t, p=(-8.0, -8.0, -30.0)):
     """e(t) of the textbook PID loop (ξ(0) = 0): c1 e^{p3 t} + (c2 + c3 t) e^{p1 t}, p1 = p2.
 
     ë(0) = −K_d ė0 − K_p e0 with K_p, K_d from the poles' elementary symmetric polynomials.
@@ -93,11 +95,17 @@ def window(r):
 # ------------------------------------------------------------------ ctc-pid
 def test_pid_default_gains_place_the_poles_of_the_corrected_dsmc():
     p = PIDParams()
-    np.testing.assert_allclose([1.0, p.kd, p.kp, p.ki], np.poly([-8.0, -8.0, -60.0]), rtol=1e-14)
-    assert (p.kd, p.kp, p.ki) == (76.0, 1024.0, 3840.0)
+    np.testing.assert_allclose([1.0, p.kd, p.kp, p.ki], np.poly([-8.0, -8.0, -30.0]), rtol=1e-14)
+    assert (p.kd, p.kp, p.ki) == (46.0, 544.0, 1920.0)
+    # the DSMC's own gains give the same polynomial: (s + Λ)(s + λ)(s + ρ1)
+    from dsmc_pin.controllers import DSMCParams
+
+    d = DSMCParams()
+    np.testing.assert_allclose(np.poly([-float(d.lam_e), -float(d.lam_s), -float(d.rho1)]),
+                               [1.0, p.kd, p.kp, p.ki], rtol=1e-14)
     q = PIDParams(poles=[-3.0, -5.0, -40.0])
     np.testing.assert_allclose([1.0, q.kd, q.kp, q.ki], np.poly([-3.0, -5.0, -40.0]), rtol=1e-14)
-    # the slow factor: s³ + kd s² + kp s + ki = (s + 60)(s² + 16 s + 64)
+    # the slow factor: s³ + kd s² + kp s + ki = (s + 30)(s² + 16 s + 64)
     b, c = slow_factor(p.kp, p.kd, p.ki)
     np.testing.assert_allclose([b, c], [16.0, 64.0], rtol=1e-9)
     b, c = slow_factor(q.kp, q.kd, q.ki)
@@ -113,7 +121,7 @@ def test_pid_closed_loop_converges_to_the_analytic_response_as_the_period_shrink
     """Exact model, no disturbance: the error of the sampled loop tends to the analytic
     response of its poles, first order in T (the zero-order hold is a T/2 delay).
 
-    bumpless=False: the third-order response with ξ(0) = 0 (poles −8, −8, −60);
+    bumpless=False: the third-order response with ξ(0) = 0 (poles −8, −8, −30);
     bumpless=True: z(0) = 0 keeps the fast pole unexcited: the PD response of (−8, −8).
     """
     exact = pd_response if bumpless else pid_response
@@ -133,15 +141,15 @@ def test_pid_closed_loop_converges_to_the_analytic_response_as_the_period_shrink
 
 
 def test_pid_tracks_the_paper_reference_within_its_disturbance_bound(paper_arm):
-    """(s + 8)²(s + 60) E = s W: |e_i| <= |e_nom,i| + ||h||₁ sup|W_i| on [1.5, 3] s.
+    """(s + 8)²(s + 30) E = s W: |e_i| <= |e_nom,i| + ||h||₁ sup|W_i| on [1.5, 3] s.
 
     W = M⁻¹ u_d + w_T: the paper disturbance (|u_d,j| <= 0.5 N·m) through M⁻¹, and the
     sampled-data error of the zero-order hold, |w_T| <= (T/2)(|q⃛_d| + |q⃛|) <= T π³
-    after the start-up (q follows q_d).  h is the impulse response of s/((s+8)²(s+60)).
+    after the start-up (q follows q_d).  h is the impulse response of s/((s+8)²(s+30)).
     """
     r = run(paper_arm, "ctc-pid", disturbance=paper_disturbance())
     assert not r.diverged
-    h1 = l1_norm([1.0, 0.0], np.poly([-8.0, -8.0, -60.0]))
+    h1 = l1_norm([1.0, 0.0], np.poly(list(DEFAULT_POLES)))
     W = 0.5 * sup_minv_rows(paper_arm) + T * JERK_REF
     w = window(r)
     bound = np.abs(pd_response(r.t[w])).max(axis=0) + h1 * W

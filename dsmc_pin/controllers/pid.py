@@ -10,17 +10,18 @@ With an exact model the error obeys, per joint,
 
 and a model error or disturbance M⁻¹Δ enters as  (s³ + K_d s² + K_p s + K_i) E = s W,
 W = M⁻¹Δ: constant torque offsets are rejected.  The default gains put the poles at
-(−8, −8, −60) rad/s, those of the corrected DSMC inside its boundary layer (there
-σ = ë + (Λ + λ)ė + λΛe and ż = −ρ1 σ make u = RNEA(q, q̇, q̈_d − 76 ė − 1024 e − 3840 ∫e)
-plus the estimator), hence K_d = 76 s⁻¹, K_p = 1024 s⁻², K_i = 3840 s⁻³:
+(−8, −8, −30) rad/s, those of the corrected DSMC inside its boundary layer with its
+default gains Λ = λ = 8, ρ1 = 30 (there σ = ë + (Λ + λ)ė + λΛe and ż = −ρ1 σ make
+u = RNEA(q, q̇, q̈_d − 46 ė − 544 e − 1920 ∫e) plus the estimator), hence K_d = 46 s⁻¹,
+K_p = 544 s⁻², K_i = 1920 s⁻³:
 
-    (s + 8)²(s + 60) = s³ + 76 s² + 1024 s + 3840.
+    (s + 8)²(s + 30) = s³ + 46 s² + 544 s + 1920.
 
 The gains may be given instead as ``poles = [p1, p2, p3]`` (real, < 0, rad/s; one triple
 for all joints or one per joint): K_d = −Σp, K_p = p1p2 + p1p3 + p2p3, K_i = −p1p2p3.
 
 Start and anti-windup.  Factor the polynomial as (s − p_f)(s² + b s + c), p_f its real
-root of largest magnitude (the fast pole, −60 by default; b = 16, c = 64).  Write the
+root of largest magnitude (the fast pole, −30 by default; b = 16, c = 64).  Write the
 command as
 
     q̈_d − b ė − c e + z,      z = −(K_d − b) ė − (K_p − c) e − K_i ξ       (rad/s²),
@@ -53,7 +54,7 @@ from .registry import register_controller
 __all__ = ["ComputedTorquePID", "PIDParams", "PIDState", "gains_from_poles", "slow_factor"]
 
 #: The closed-loop poles of the defaults, rad/s.
-DEFAULT_POLES = (-8.0, -8.0, -60.0)
+DEFAULT_POLES = (-8.0, -8.0, -30.0)
 
 
 def gains_from_poles(poles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -89,9 +90,9 @@ class PIDParams(ControllerParams):
     together with gains that differ from the defaults.
     """
 
-    kp: Any = gain(1024.0, ">0")
-    kd: Any = gain(76.0, ">0")
-    ki: Any = gain(3840.0, ">=0")
+    kp: Any = gain(544.0, ">0")
+    kd: Any = gain(46.0, ">0")
+    ki: Any = gain(1920.0, ">=0")
     i_max: Any = gain(200.0, ">0", finite=False)
     bumpless: bool = True
     poles: dataclasses.InitVar[Any] = None
@@ -157,7 +158,7 @@ class PIDState(NamedTuple):
 
 @register_controller
 class ComputedTorquePID(Controller):
-    """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − K_i ∫e), poles (−8, −8, −60) by default (see module doc)."""
+    """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − K_i ∫e), poles (−8, −8, −30) by default (see module doc)."""
 
     name = "ctc-pid"
     Params = PIDParams
