@@ -17,6 +17,11 @@ from pathlib import Path
 
 import pytest
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 from dsmc_pin.campaigns import (
     Campaign,
     load_campaign,
@@ -332,3 +337,20 @@ def test_people_read_joints_by_urdf_name(tmp_path):
     assert [(r["fault.joint"], r["fault_joint_name"]) for r in rows] == [("0", "joint1"), ("1", "joint2")]
     assert "rms_error_joint1" in rows[0] and "rms_error_0" not in rows[0]
     assert "fault.joint = 1 (joint2)" in run.summary.text and "fault.joint = 0 (joint1)" in run.summary.text
+
+
+def test_paths_of_a_base_scenario_file_in_another_folder_stay_valid(tmp_path):
+    sub = tmp_path / "robots"
+    (sub / "meshes").mkdir(parents=True)
+    (sub / "arm.urdf").write_bytes(paper_urdf_path().read_bytes())
+    (sub / "scenario.toml").write_text('duration = 1.0\ndt = 0.002\nreference = {type = "paper"}\n'
+                                       '[arm]\nkind = "urdf"\nname = "arm.urdf"\npackage_dirs = ["meshes"]\n')
+    path = _write(tmp_path, 'name = "paths"\n[base]\nscenario = "robots/scenario.toml"\n'
+                            '[vary]\n"controller.gains.rho1" = [30.0]\n', "paths.toml")
+    camp = load_campaign(path)
+    assert camp.base["arm"] == {"kind": "urdf", "name": "robots/arm.urdf", "package_dirs": ["robots/meshes"]}
+    assert camp.urdf_digests() == {"robots/arm.urdf": hashlib.sha256((sub / "arm.urdf").read_bytes()).hexdigest()}
+    run = run_campaign(camp, tmp_path / "out", workers=0, progress=False, stdout=io.StringIO())
+    worst = tomllib.loads(run.summary.worst[0][2].read_text())
+    assert worst["arm"]["name"] == str((sub / "arm.urdf").resolve())            # stand-alone: absolute
+    assert worst["arm"]["package_dirs"] == [str((sub / "meshes").resolve())]

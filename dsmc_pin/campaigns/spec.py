@@ -265,6 +265,29 @@ def _check_dotted_path(spec: Mapping, dotted: str) -> None:
                                 f"{type(node).__name__} {node!r}, not a table")
 
 
+def rebase_paths(spec: Mapping, from_dir: Path, to_dir: Path | None = None) -> dict:
+    """A copy of ``spec`` whose file paths (a ``urdf`` arm's ``name`` and every arm's
+    ``package_dirs``, in ``[arm]`` and ``[controller_arm]``), relative to ``from_dir``,
+    are made relative to ``to_dir``, or absolute without ``to_dir``."""
+    def move(p: str) -> str:
+        if os.path.isabs(p):
+            return p
+        target = (Path(from_dir) / p).resolve()
+        return str(target) if to_dir is None else os.path.relpath(target, Path(to_dir).resolve())
+
+    out = copy.deepcopy(dict(spec))
+    kind = out.get("arm", {}).get("kind", "paper") if isinstance(out.get("arm"), dict) else None
+    for table in ("arm", "controller_arm"):
+        t = out.get(table)
+        if not isinstance(t, dict):
+            continue
+        if t.get("kind", kind) == "urdf" and isinstance(t.get("name"), str):   # controller_arm inherits kind
+            t["name"] = move(t["name"])
+        if isinstance(t.get("package_dirs"), list):
+            t["package_dirs"] = [move(d) if isinstance(d, str) else d for d in t["package_dirs"]]
+    return out
+
+
 def _merge(base: dict, over: Mapping) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
@@ -432,12 +455,8 @@ class Campaign:
             if not path.is_file():
                 raise ScenarioError(f"base.scenario {ref!r} is neither a built-in scenario "
                                     f"({sorted(BUILTIN_SCENARIOS)}) nor a file (looked for {str(path)!r})")
-            spec = load_toml(path)
-            for table in ("arm", "controller_arm"):   # keep URDF paths valid from the campaign's folder
-                t = spec.get(table)
-                if isinstance(t, dict) and t.get("kind") == "urdf" and isinstance(t.get("name"), str) \
-                        and not os.path.isabs(t["name"]):
-                    t["name"] = os.path.relpath((path.parent / t["name"]).resolve(), self.base_dir)
+            # keep its URDF paths valid from the campaign's folder
+            spec = rebase_paths(load_toml(path), path.parent, self.base_dir)
         return _merge(spec, base)
 
     def _fault_axes(self) -> tuple[list[Axis], dict]:

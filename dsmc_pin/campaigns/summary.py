@@ -22,7 +22,6 @@
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 import shlex
@@ -35,6 +34,7 @@ from pathlib import Path
 import tomli_w
 
 from ..atomic import atomic_write, atomic_write_text
+from .spec import rebase_paths
 from .store import table_records
 
 __all__ = ["Summary", "summarize", "worst_cases", "write_scenario_file"]
@@ -125,22 +125,9 @@ def worst_cases(rows: list[dict], by: str, n: int) -> list[dict]:
     return sorted((r for r in rows if r["outcome"] != "error"), key=rank)[:n]
 
 
-def _absolute_paths(spec: dict, base_dir: Path) -> dict:
-    spec = copy.deepcopy(spec)
-    for table in ("arm", "controller_arm"):
-        t = spec.get(table)
-        if isinstance(t, dict) and t.get("kind") == "urdf" and isinstance(t.get("name"), str) \
-                and not os.path.isabs(t["name"]):
-            t["name"] = str((base_dir / t["name"]).resolve())
-        if isinstance(t, dict) and t.get("package_dirs"):
-            t["package_dirs"] = [str((base_dir / d).resolve()) if not os.path.isabs(d) else d
-                                 for d in t["package_dirs"]]
-    return spec
-
-
 def write_scenario_file(planned, campaign, path: Path, header: str = "") -> Path:
     """The scenario of ``planned`` as a stand-alone scenario TOML file (paths made absolute)."""
-    spec = _absolute_paths(planned.spec, campaign.base_dir)
+    spec = rebase_paths(planned.spec, campaign.base_dir)
     text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(spec)
     return atomic_write_text(path, text)
 
