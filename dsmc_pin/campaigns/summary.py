@@ -10,7 +10,8 @@
 * Warnings (fault onsets inside the start-up window ``t < metrics.steady_from``) are
   printed and written at the top of the summary.
 * Plots (``plots/``): recovery time and peak error against the fault factor and the
-  onset time (where those are axes), and the outcome shares per fault type.
+  onset time (where those are axes), and per fault type the shares of scenarios that
+  recovered (success), never recovered, diverged or raised.
 * Worst cases: diverged scenarios first (earliest divergence first), then those that
   never recovered, then the largest ``worst_by`` (default ``fault_peak_error``, or
   ``rms_error_max`` without a fault).  Each is written as a scenario file
@@ -171,20 +172,25 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
         paths.append(_save_figure(fig, out / "fault_metrics.png"))
     group = "fault.type" if "fault.type" in cols else None
     labels = sorted({str(r.get(group)) for r in rows}) if group else ["all"]
-    fig = Figure(figsize=(max(4.0, 1.1 * len(labels) + 2), 3.6), layout="constrained")
+    fig = Figure(figsize=(max(4.0, 1.1 * len(labels) + 2) + 1.8, 3.6), layout="constrained")
     ax = fig.subplots()
     bottom = [0.0] * len(labels)
-    for outcome, color in (("ok", "tab:green"), ("diverged", "tab:red"), ("error", "tab:gray")):
+    # Success is recovery: an ok run whose fault never recovered is a failure of its own colour.
+    kinds = (("recovered (success)", "tab:green", lambda r: r.get("success") is True),
+             ("never recovered", "tab:orange", lambda r: r["outcome"] == "ok" and r.get("success") is not True),
+             ("diverged", "tab:red", lambda r: r["outcome"] == "diverged"),
+             ("error", "tab:gray", lambda r: r["outcome"] == "error"))
+    for label, color, test in kinds:
         share = []
         for lab in labels:
             sel = [r for r in rows if group is None or str(r.get(group)) == lab]
-            share.append(sum(r["outcome"] == outcome for r in sel) / len(sel) if sel else 0.0)
-        ax.bar(labels, share, bottom=bottom, color=color, label=outcome)
+            share.append(sum(bool(test(r)) for r in sel) / len(sel) if sel else 0.0)
+        ax.bar(labels, share, bottom=bottom, color=color, label=label)
         bottom = [b + s for b, s in zip(bottom, share, strict=True)]
     ax.set_ylabel("share of scenarios")
     ax.set_ylim(0, 1)
     ax.set_title(f"{campaign.name}: outcome per fault type" if group else f"{campaign.name}: outcomes")
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))   # beside the bars, never over them
     paths.append(_save_figure(fig, out / "success_rate.png"))
     return paths
 
