@@ -176,11 +176,11 @@ def _plots(campaign, rows: list[dict], out: Path) -> list[Path]:
     ax = fig.subplots()
     bottom = [0.0] * len(labels)
     # Success is recovery: an ok run whose fault never recovered is a failure of its own colour.
-    kinds = (("recovered (success)", "tab:green", lambda r: r.get("success") is True),
+    shares = (("recovered (success)", "tab:green", lambda r: r.get("success") is True),
              ("never recovered", "tab:orange", lambda r: r["outcome"] == "ok" and r.get("success") is not True),
              ("diverged", "tab:red", lambda r: r["outcome"] == "diverged"),
              ("error", "tab:gray", lambda r: r["outcome"] == "error"))
-    for label, color, test in kinds:
+    for label, color, test in shares:
         share = []
         for lab in labels:
             sel = [r for r in rows if group is None or str(r.get(group)) == lab]
