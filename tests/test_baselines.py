@@ -12,11 +12,9 @@ and ė(0) = (0, −π) rad/s.
 import numpy as np
 import pytest
 
-from dsmc_pin.controllers.pid import DEFAULT_POLES
-
 from dsmc_pin.controllers import CONTROLLERS, PIDParams, make_controller
 from dsmc_pin.controllers.adrc import ADRCParams, observer_gains
-from dsmc_pin.controllers.pid import gains_from_poles, slow_factor
+from dsmc_pin.controllers.pid import DEFAULT_POLES, gains_from_poles, slow_factor
 from dsmc_pin.controllers.tde import TDEParams, default_m_bar, mass_matrix_batch
 from dsmc_pin.disturbances import paper_disturbance
 from dsmc_pin.errors import ParameterError, UnknownNameError

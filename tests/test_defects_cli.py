@@ -54,6 +54,7 @@ def _small_result(seed_shift=0.0, duration=0.2) -> SimulationResult:
 
 
 # ----------------------------------------------------------------------------- item 1
+@pytest.mark.slow
 def test_short_run_with_an_empty_steady_window_writes_everything(tmp_path, capsys):
     out = tmp_path / "x"
     rc, stdout, err = _main(capsys, "simulate", "paper-fault-free", "--duration", "1", "--dt", "0.002",
@@ -65,6 +66,7 @@ def test_short_run_with_an_empty_steady_window_writes_everything(tmp_path, capsy
     assert (out / "result.npz").is_file() and (out / "plots" / "tracking.png").is_file()
 
 
+@pytest.mark.slow
 def test_a_shorter_duration_drops_the_faults_after_it_with_a_note(tmp_path, capsys):
     rc, _, err = _main(capsys, "simulate", "paper-fault", "--duration", "25.5", "--dt", "0.005",
                        "--out", tmp_path / "p", "--no-plots")
@@ -135,7 +137,8 @@ def test_the_lock_is_held_across_processes(tmp_path):
     out.mkdir()
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from pathlib import Path; from dsmc_pin.cli import output_lock\n"
-                               f"with output_lock(Path({str(out)!r})):\n    print('locked', flush=True); time.sleep(30)"],
+                               f"with output_lock(Path({str(out)!r})):\n"
+                               "    print('locked', flush=True); time.sleep(30)"],
         stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
@@ -149,6 +152,7 @@ def test_the_lock_is_held_across_processes(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_a_new_run_replaces_the_old_runs_plots_and_result(tmp_path, capsys):
     out = tmp_path / "run"
     (out / "plots").mkdir(parents=True)
@@ -409,6 +413,7 @@ def test_chattering_torques_get_their_own_panel():
 
 
 # ----------------------------------------------------------------------------- issue 12: to_pandas
+@pytest.mark.slow
 def test_to_pandas_holds_every_history_by_quantity_and_joint(tmp_path):
     pd = pytest.importorskip("pandas")
     r = _figure_result()
@@ -444,6 +449,7 @@ def _declared() -> set[str]:
     return {re.split(r"[ <>=;!~\[]", r, maxsplit=1)[0].lower().replace("_", "-") for r in reqs}
 
 
+@pytest.mark.slow
 def test_every_third_party_import_is_declared_with_bounds():
     stdlib = set(sys.stdlib_module_names)
     imported = set()
@@ -459,10 +465,11 @@ def test_every_third_party_import_is_declared_with_bounds():
     # under cmeel.prefix/.../site-packages/, which packages_distributions() does not see).
     dists: dict[str, set[str]] = {}
     for dist in importlib.metadata.distributions():
+        name = dist.metadata["Name"]          # once per distribution: reading METADATA is slow
         for f in dist.files or ():
             parts = Path(str(f)).parts
             top = parts[parts.index("site-packages") + 1] if "site-packages" in parts[:-1] else parts[0]
-            dists.setdefault(top.removesuffix(".py"), set()).add(dist.metadata["Name"])
+            dists.setdefault(top.removesuffix(".py"), set()).add(name)
     dists.setdefault("distributed", set()).add("dask")          # declared as dask[distributed]
     declared = _declared()
     missing = {}

@@ -121,6 +121,7 @@ def test_derivatives_match_finite_differences(robot, with_friction):
                                    rtol=0, atol=tol)
 
 
+@pytest.mark.slow
 def test_pickled_panda_keeps_locked_joints(panda_arm):
     other = pickle.loads(pickle.dumps(panda_arm))
     assert other.n == 7 and other.joint_names == panda_arm.joint_names
@@ -130,6 +131,7 @@ def test_pickled_panda_keeps_locked_joints(panda_arm):
         np.testing.assert_allclose(other.bias(q, v), panda_arm.bias(q, v), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("locked, value", [(["wrist_3_joint"], 0.0), ({"elbow_joint": 0.4}, 0.4),
                                            ({"elbow_joint": None}, 0.0)],
                          ids=["list", "mapping", "mapping-none"])
@@ -154,6 +156,7 @@ def test_locked_joints_through_a_scenario_arm_table(ur5_arm, locked, value):
     assert other.source == arm.source and other.joint_names == arm.joint_names
 
 
+@pytest.mark.slow
 def test_floating_base_ur5_reduces_to_the_fixed_one_under_a_heavy_base(ur5_arm):
     """The same robot by name on a free-floating base: H* → M as the base mass grows."""
     heavy = Arm.from_example_robot_data("ur5", base="free-floating", base_mass=1e12, base_inertia=[1e12] * 3)

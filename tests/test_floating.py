@@ -412,7 +412,8 @@ def test_root_link_inertia_from_the_urdf_equals_given_values(space_arm, tmp_path
                                Arm.from_urdf(dsmc_pin.PAPER_URDF).mass_matrix([0.2, -0.4]), rtol=0, atol=1e-13)
 
 
-@pytest.mark.parametrize("variant", ["space-paper", "ur5", "friction-scaled", "gravity"])
+@pytest.mark.parametrize("variant", ["space-paper", pytest.param("ur5", marks=pytest.mark.slow), "friction-scaled",
+                                     "gravity"])
 def test_source_round_trips_pickle_and_json(variant, space_arm, space_ur5):
     arm = {"space-paper": space_arm, "ur5": space_ur5,
            "friction-scaled": space_arm.with_friction(JointFriction([0.1, 0.2], [0.3, 0.0])).with_scaled_masses(1.2),
@@ -431,6 +432,7 @@ def test_source_round_trips_pickle_and_json(variant, space_arm, space_ur5):
     assert "base" not in Arm.paper().source.to_dict()
 
 
+@pytest.mark.slow
 def test_locked_joint_on_a_floating_ur5(space_ur5):
     locked = Arm.from_example_robot_data("ur5", base="free-floating", base_mass=80.0,
                                          base_inertia=[8.0, 9.0, 7.0], locked_joints=["wrist_3_joint"])

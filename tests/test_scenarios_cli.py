@@ -110,6 +110,7 @@ def _cli(*args, cwd=None):
                           cwd=cwd, timeout=300)
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_result_metrics_and_plots(tmp_path):
     out = tmp_path / "run"
     p = _cli("simulate", "paper-fault-free", "--duration", "2.5", "--out", str(out))
@@ -123,6 +124,7 @@ def test_cli_simulate_writes_result_metrics_and_plots(tmp_path):
     assert {"tracking.png", "error.png", "torque.png", "estimates.png"} <= {x.name for x in (out / "plots").iterdir()}
 
 
+@pytest.mark.slow
 def test_cli_bad_input_exits_2_with_a_message(tmp_path):
     p = _cli("simulate", "paper-fault", "--controller", "nope", "--out", str(tmp_path / "x"))
     assert p.returncode == 2 and "valid" in p.stderr and "Traceback" not in p.stderr
@@ -130,6 +132,7 @@ def test_cli_bad_input_exits_2_with_a_message(tmp_path):
     assert p.returncode == 2 and "dt must be" in p.stderr
 
 
+@pytest.mark.slow
 def test_cli_diverging_run_exits_1_and_still_writes(tmp_path):
     out = tmp_path / "div"
     # The printed law with the paper's disturbance and adaptation leaves |q| < 1000 rad at ~12.7 s.

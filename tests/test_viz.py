@@ -194,6 +194,7 @@ def test_export_html_side_by_side(tmp_path, paper_arm):
         export_html([a, b], tmp_path / "x.html", prefixes=["same", "same"])
 
 
+@pytest.mark.slow
 def test_ur5_meshes_are_binary_triangles(tmp_path, ur5_arm):
     r = synthetic_result(ur5_arm, duration=2.0, dt=0.01, faults=((2, 1.0, None),), pose=UR5_POSE)
     path = export_html(r, tmp_path / "ur5.html", fps=30)
@@ -332,6 +333,7 @@ def test_replay_live_starts_its_own_loopback_server(paper_arm, capsys):
     assert not server.running
 
 
+@pytest.mark.slow
 def test_unreachable_zmq_url_fails_fast(paper_arm):
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
