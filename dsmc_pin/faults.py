@@ -35,7 +35,7 @@ import numpy as np
 from .errors import ParameterError, UnknownNameError
 
 __all__ = ["Fault", "LossOfEffectiveness", "StuckActuator", "BiasFault", "IntermittentFault",
-           "DriftFault", "FaultBank", "FaultEffect", "paper_faults", "fault_from_dict", "FAULT_TYPES"]
+           "DriftFault", "LockedJoint", "FaultBank", "FaultEffect", "paper_faults", "fault_from_dict", "FAULT_TYPES"]
 
 
 def _check_time(name: str, value, allow_none=False):
@@ -88,7 +88,7 @@ class Fault:
     end: float | None = field(default=None, kw_only=True)
 
     kind: ClassVar[str] = "fault"
-    role: ClassVar[str] = "gain"        # "gain" | "bias" | "override"
+    role: ClassVar[str] = "gain"        # "gain" | "bias" | "override" | "lock"
 
     def __post_init__(self):
         object.__setattr__(self, "onset", _check_time("onset", self.onset))
@@ -289,8 +289,24 @@ class DriftFault(Fault):
         return f"k drifting −{self.rate:g}/s (floor {self.floor:g})"
 
 
+@dataclass(frozen=True)
+class LockedJoint(Fault):
+    """Position fault: from its onset the joint is held at the angle it has then, whatever
+    the torque (a seized gearbox or an engaged brake).  The plant moves on the dynamics
+    reduced by the constraint q̇_i = 0 (dsmc_pin/plant.py), its velocity is removed by the
+    impulse the lock applies at onset, and the result records the lock's reaction
+    torque (``signals["lock_torque"]``).  Torque faults on the same joint have no effect
+    while it is locked."""
+
+    kind: ClassVar[str] = "locked"
+    role: ClassVar[str] = "lock"
+
+    def describe(self, joint):
+        return "locked"
+
+
 FAULT_TYPES: dict[str, type[Fault]] = {c.kind: c for c in (LossOfEffectiveness, StuckActuator, BiasFault,
-                                                            IntermittentFault, DriftFault)}
+                                                            IntermittentFault, DriftFault, LockedJoint)}
 
 
 def fault_from_dict(d: dict) -> Fault:
@@ -327,6 +343,7 @@ class FaultEffect(NamedTuple):
     stuck: np.ndarray | None  # (K, B, n) bool, None when no override fault is active in the block
     stuck_torque: np.ndarray  # (K, B, n) N·m
     flags: np.ndarray         # (K, F) activity of every fault, in the order of FaultBank.flat
+    locked: np.ndarray | None = None   # (K, B, n) bool: joints held by a position fault
 
 
 class FaultBank:
@@ -355,9 +372,9 @@ class FaultBank:
         self._b = np.array([b for b, _ in self.flat], dtype=np.intp)
         self._j = np.array([int(f.joint) for _, f in self.flat], dtype=np.intp)
         self._role = np.array([f.role for _, f in self.flat])
-        bad = sorted({r for r in self._role if r not in ("gain", "bias", "override")})
+        bad = sorted({r for r in self._role if r not in ("gain", "bias", "override", "lock")})
         if bad:
-            raise ParameterError(f"fault role(s) {bad} unknown; valid: 'gain', 'bias', 'override'")
+            raise ParameterError(f"fault role(s) {bad} unknown; valid: 'gain', 'bias', 'override', 'lock'")
 
     @property
     def empty(self) -> bool:
@@ -376,16 +393,20 @@ class FaultBank:
         bias = np.zeros((K, self.B, self.n))
         stuck = np.zeros((K, self.B, self.n), dtype=bool)
         stuck_torque = np.zeros((K, self.B, self.n))
+        locked = np.zeros((K, self.B, self.n), dtype=bool)
         for i in range(F):        # F is the number of faults in the batch: a short loop per block
             b, j, a = self._b[i], self._j[i], active[:, i]
             if self._role[i] == "gain":
                 gain[:, b, j] *= np.where(a, value[:, i], 1.0)
             elif self._role[i] == "bias":
                 bias[:, b, j] += np.where(a, value[:, i], 0.0)
+            elif self._role[i] == "lock":
+                locked[:, b, j] |= a
             else:                  # a later override wins over an earlier one on the same joint
                 stuck_torque[:, b, j] = np.where(a, value[:, i], stuck_torque[:, b, j])
                 stuck[:, b, j] |= a
-        return FaultEffect(gain, bias, stuck if stuck.any() else None, stuck_torque, active)
+        return FaultEffect(gain, bias, stuck if stuck.any() else None, stuck_torque, active,
+                           locked if locked.any() else None)
 
     @staticmethod
     def apply_effect(effect: FaultEffect, i: int, u: np.ndarray) -> np.ndarray:

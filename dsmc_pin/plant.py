@@ -5,6 +5,16 @@ and (B, nv): the joint angles and rates for a fixed-base arm (nq = nv = n); for 
 on a free-floating base, the base pose (position, unit quaternion) and twist first, then
 the joints (nq = 7 + n, nv = 6 + n).  Only the n arm joints are actuated; sensors see
 the joint part (:meth:`Plant.joints`).
+
+Locked joints (position faults, :class:`~dsmc_pin.faults.LockedJoint`) constrain the
+plant: with L the set of locked joints and S = M(q)⁻¹ restricted to its columns L,
+
+    q̈ = a_free + S λ,   λ = −(S_LL)⁻¹ a_free,L        (so q̈_L = 0; λ: the lock's reaction)
+    at the onset: q̇⁺ = q̇ + S μ,  μ = −(S_LL)⁻¹ q̇_L      (the lock's impulse: q̇_L = 0)
+
+with a_free = ABA(q, q̇, τ) the unconstrained acceleration.  This is the dynamics of the
+model reduced by fixing those joints (Pinocchio's ``buildReducedModel``; a test checks
+the two agree), written on the full model so that locks may come and go.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ class Plant:
 
     def __init__(self, arm, integrator: str, dt: float, B: int, threads: int | None = None):
         self.arm, self.dt, self.B = arm, float(dt), B
+        self.reaction: np.ndarray | None = None
         self.stepper = get_stepper(integrator)
         self.offsets = self.stepper.offsets(self.dt)
         self.n = arm.n
@@ -47,9 +58,70 @@ class Plant:
             return Q[:, 7:], V[:, 6:]
         return Q, V
 
-    def step(self, Q: np.ndarray, V: np.ndarray, inputs) -> tuple[np.ndarray, np.ndarray]:
-        """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets."""
-        return self.stepper.step(self._fd, self._chart, Q, V, inputs, self.dt)
+    def step(self, Q: np.ndarray, V: np.ndarray, inputs, locked: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets;
+        ``locked`` (B, n) bool marks joints held by a position fault (None: none).
+
+        After a step with locks, :attr:`reaction` holds the locks' reaction torques at the
+        step's start (B, n), N·m (0 where nothing is locked).
+        """
+        if locked is None or not locked.any():
+            self.reaction = None
+            return self.stepper.step(self._fd, self._chart, Q, V, inputs, self.dt)
+        if self.floating:
+            from .errors import ParameterError
+
+            raise ParameterError("locked-joint faults are not modelled on a free-floating base")
+        V = self._lock_impulse(Q, V, locked)
+        self.reaction = None
+        first = []
+
+        def fd(Qs, Vs, U):
+            a, lam = self._constrained(Qs, Vs, U, locked)
+            if not first:
+                first.append(lam)
+            return a
+        Qn, Vn = self.stepper.step(fd, self._chart, Q, V, inputs, self.dt)
+        Vn = np.where(locked, 0.0, Vn)
+        self.reaction = first[0]
+        return Qn, Vn
+
+    def _minv_columns(self, Q, locked):
+        """S[b] = M(q_b)⁻¹ e_j for every locked joint j: (B, n, n) with unused columns zero."""
+        B, n = locked.shape
+        S = np.zeros((B, n, n))
+        for j in np.flatnonzero(locked.any(axis=0)):
+            X = np.zeros((B, n))
+            X[:, j] = 1.0
+            S[:, :, j] = np.where(locked[:, j:j + 1], self.arm.minv_batch(Q, X), 0.0)
+        return S
+
+    @staticmethod
+    def _solve_locked(S, x, locked):
+        """μ with (S μ)_L = −x_L and μ zero off L, per scenario (one small solve each)."""
+        B, n = locked.shape
+        mu = np.zeros((B, n))
+        for b in np.flatnonzero(locked.any(axis=1)):
+            L = np.flatnonzero(locked[b])
+            mu[b, L] = np.linalg.solve(S[b][np.ix_(L, L)], -x[b, L])
+        return mu
+
+    def _lock_impulse(self, Q, V, locked):
+        moving = locked & (V != 0.0)
+        if not moving.any():
+            return V
+        S = self._minv_columns(Q, locked)
+        mu = self._solve_locked(S, np.where(locked, V, 0.0), locked)
+        Vn = V + np.einsum("bij,bj->bi", S, mu)
+        return np.where(locked, 0.0, Vn)
+
+    def _constrained(self, Q, V, U, locked):
+        a_free = self._fd(Q, V, U)
+        S = self._minv_columns(Q, locked)
+        lam = self._solve_locked(S, np.where(locked, a_free, 0.0), locked)
+        a = a_free + np.einsum("bij,bj->bi", S, lam)
+        return np.where(locked, 0.0, a), lam
 
 
 def _single_fd(arm):

@@ -35,6 +35,7 @@ class Recorder:
         R = self.idx.size
         self.arrays = {k: np.zeros((S, R, n)) for k in SIGNALS}
         self.base = np.zeros((S, R, 7)) if base and self.on else None
+        self.lock = None             # (S, R, n) reaction torque of locked joints, once one locks
         self.flags = np.zeros((S, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
         self.shape = (S, R, n)
@@ -47,7 +48,7 @@ class Recorder:
     def _rows(self, x):
         return x if self.all else x[self.idx]
 
-    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag) -> None:
+    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag, lock=None) -> None:
         i = k // self.every
         a = self.arrays
         for name, x in (("q", q), ("v", v), ("q_meas", qm), ("v_meas", vm), ("q_ref", ref[0]),
@@ -56,6 +57,10 @@ class Recorder:
             a[name][i] = self._rows(x)
         if self.base is not None:
             self.base[i] = self._rows(Q[:, :7])
+        if lock is not None:
+            if self.lock is None:
+                self.lock = np.zeros(self.shape)
+            self.lock[i] = self._rows(lock)
         if flags is not None:
             self.flags[i] = flags
         for name, x in diag.items():
@@ -87,6 +92,8 @@ class Recorder:
         extra = {"q_meas": arrays.pop("q_meas"), "v_meas": arrays.pop("v_meas"), "tau_sat": arrays.pop("tau_sat")}
         if self.base is not None:
             extra["base_pose"] = take(self.base)
+        if self.lock is not None:
+            extra["lock_torque"] = take(self.lock)
         t = (np.arange(count) * self.every) * Tc          # k · Tc with k = i · record_every
         return SimulationResult(
             t=t, fault_active=self.flags[sl][:, fidx].copy() if r is not None else np.zeros((0, len(fidx)), bool),

@@ -392,15 +392,16 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 u_act, a_state = actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
                 u_f = u_act if tab.faults is None else FaultBank.apply_effect(tab.faults, jj, u_act)
+                locked = None if tab.faults is None or tab.faults.locked is None else tab.faults.locked[jj]
+                Q, V = pl.step(Q, V, [u_f + d[jj] for d in tab.dist], locked)
                 if j == 0:
-                    u_applied = u_f
-                Q, V = pl.step(Q, V, [u_f + d[jj] for d in tab.dist])
+                    u_applied, lock_torque = u_f, pl.reaction
             # record, measure, watch
             buf.store(kk, t, q - ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
                       None if tab.faults is None else tab.faults.gain[kk * m], active)
             if rec.due(k):
                 rec.store(k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
-                          None if tab.faults is None else tab.faults.flags[kk * m], diag)
+                          None if tab.faults is None else tab.faults.flags[kk * m], diag, lock_torque)
             bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
             if bad is not None:
                 for mask, reason, after_step in bad:

@@ -1,0 +1,94 @@
+"""The position fault: a locked joint, against Pinocchio's reduced model."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from dsmc_pin.arm import Arm
+from dsmc_pin.controllers import Controller, StepOutput
+from dsmc_pin.faults import LockedJoint, LossOfEffectiveness, fault_from_dict
+from dsmc_pin.plant import Plant
+from dsmc_pin.references import ConstantReference
+from dsmc_pin.simulation import simulate
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return Arm.from_example_robot_data("ur5")
+
+
+def _reduced(arm, locked, q):
+    jids = [arm.model.getJointId(arm.joint_names[j]) for j in locked]
+    return pin.buildReducedModel(arm.model, jids, q)
+
+
+@pytest.mark.parametrize("locked", [[1], [0, 3], [5]])
+def test_constrained_acceleration_equals_the_reduced_model(ur5, locked):
+    rng = np.random.default_rng(len(locked))
+    n = ur5.n
+    plant = Plant(ur5, "rk4", 1e-3, 1)
+    mask = np.zeros((1, n), dtype=bool)
+    mask[0, locked] = True
+    free = [j for j in range(n) if j not in locked]
+    for _ in range(5):
+        q, v, tau = rng.uniform(-2, 2, n), rng.normal(size=n), rng.normal(scale=5.0, size=n)
+        v[locked] = 0.0
+        a, lam = plant._constrained(q[None], v[None], tau[None], mask)
+        red = _reduced(ur5, locked, q)
+        a_red = pin.aba(red, red.createData(), q[free], v[free], tau[free])
+        np.testing.assert_allclose(a[0, free], a_red, rtol=1e-10, atol=1e-10)
+        np.testing.assert_array_equal(a[0, locked], 0.0)
+        # the reaction is what holds the locked joints: RNEA(q, v, a) − τ on them
+        full = pin.rnea(ur5.model, ur5.data, q, v, a[0])
+        np.testing.assert_allclose(lam[0, locked], (full - tau)[locked], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(full[free], tau[free], atol=1e-9)
+
+
+def test_lock_impulse_stops_the_joint_and_conserves_the_constrained_momentum(ur5):
+    """The impulse μ on the locked joint leaves M q̇⁺ − M q̇ = e_L μ: the free joints'
+    generalized momentum is unchanged by the lock (a pure constraint impulse)."""
+    rng = np.random.default_rng(3)
+    plant = Plant(ur5, "rk4", 1e-3, 1)
+    q, v = rng.uniform(-2, 2, ur5.n), rng.normal(size=ur5.n)
+    mask = np.zeros((1, ur5.n), dtype=bool)
+    mask[0, 2] = True
+    v1 = plant._lock_impulse(q[None], v[None], mask)[0]
+    assert v1[2] == 0.0
+    M = ur5.mass_matrix(q)
+    dp = M @ (v1 - v)
+    np.testing.assert_allclose(np.delete(dp, 2), 0.0, atol=1e-10)
+
+
+class _Hold(Controller):
+    name = "test-hold"
+
+    def initial_state(self, q0, v0, period):
+        return None
+
+    def step(self, state, t, q, v, ref):
+        return StepOutput(self.arm.rnea_batch(q, np.zeros_like(q), np.zeros_like(q)) + 3.0 * (ref[0] - q), state, {})
+
+
+def test_a_locked_joint_holds_its_angle_whatever_the_torque():
+    arm = Arm.paper()
+    r = simulate(arm, _Hold(arm), ConstantReference([1.0, -0.5]), [0.2, 0.3], duration=1.0,
+                 faults=[LockedJoint(0, 0.3), LossOfEffectiveness(0, 0.0, factor=0.7)])
+    after = r.t >= 0.3 - 1e-9
+    i = np.argmax(after)
+    np.testing.assert_allclose(r.q[after, 0], r.q[i, 0], atol=1e-12)
+    np.testing.assert_allclose(r.v[after][1:, 0], 0.0, atol=1e-12)   # sample 0.3 s is before the impulse
+    assert np.ptp(r.q[after, 1]) > 0.05                 # the other joint still moves
+    lock = r.signals["lock_torque"]
+    assert np.all(lock[~after] == 0.0) and np.abs(lock[after, 0]).max() > 1.0
+    assert r.metrics["faults"][0]["type"] == "locked"
+    assert fault_from_dict({"type": "locked", "joint": "joint1", "onset": 2.0}).kind == "locked"
+
+
+def test_a_locked_joint_on_a_floating_base_is_refused():
+    from dsmc_pin.errors import ParameterError
+    from dsmc_pin.floating import space_paper
+
+    arm = space_paper()
+    with pytest.raises(ParameterError, match="floating"):
+        simulate(arm, _Hold(arm), ConstantReference([0.0, 0.0]), [0.0, 0.0], duration=0.01,
+                 faults=[LockedJoint(0, 0.0)])
