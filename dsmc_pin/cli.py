@@ -105,9 +105,8 @@ def _replace_dir(new: Path, dest: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def cmd_simulate(args) -> int:
-    from .atomic import check_output_dir
-    from .results import write_metrics_json
+def _scenario_from_args(args):
+    """The scenario named on the command line, with the command line's overrides."""
     from .scenarios import load_scenario
 
     sc = load_scenario(args.scenario)
@@ -130,8 +129,47 @@ def cmd_simulate(args) -> int:
                       f"{f['onset']:g} s; that fault is dropped", file=sys.stderr)
         if len(keep) != len(sc.spec["faults"]):
             changes["faults"] = keep
-    if changes:
-        sc = sc.with_changes(changes)
+    return sc.with_changes(changes) if changes else sc
+
+
+def _write_run(out: Path, outcome, names, no_plots: bool) -> bool:
+    """Write one run's files into ``out`` (locked by the caller); True if samples were recorded.
+
+    An older run's ``result.npz`` and ``plots/`` never stay beside the new files: the
+    result is replaced or removed, the plots are written to a new folder that then
+    replaces ``plots/`` (or ``plots/`` is removed with ``--no-plots``).
+    """
+    from .results import write_metrics_json
+
+    result = outcome.result
+    recorded = result is not None and len(result.t) > 0
+    written = []
+    if recorded:
+        written.append(result.save(out / "result.npz"))
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            (out / "result.npz").unlink()
+    written.append(write_metrics_json(out / "metrics.json", outcome.metrics, names))
+    print("wrote " + " and ".join(str(p) for p in written)
+          + ("" if recorded else " (record_every = 0: nothing recorded, no result.npz or plots)"))
+    plots = out / "plots"
+    if recorded and not no_plots:
+        tmp = Path(tempfile.mkdtemp(prefix=".plots-new.", dir=out))
+        try:
+            paths = result.plot(tmp)
+            _replace_dir(tmp, plots)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        print(f"wrote {len(paths)} plots to {plots}")
+    elif plots.exists():
+        shutil.rmtree(plots, ignore_errors=True)
+    return recorded
+
+
+def cmd_simulate(args) -> int:
+    from .atomic import check_output_dir
+
+    sc = _scenario_from_args(args)
     sc.check_resources()                       # before touching the output folder
     out = check_output_dir(args.out)
     with output_lock(out):
@@ -144,36 +182,15 @@ def cmd_simulate(args) -> int:
         finally:
             if bar is not None:
                 bar.close()
-        result = outcome.result
-        names = list(result.joint_names) if result is not None else list(sc.plant().joint_names)
-        recorded = result is not None and len(result.t) > 0
-        written = []
-        if recorded:
-            written.append(result.save(out / "result.npz"))
-        else:
-            with contextlib.suppress(FileNotFoundError):   # an older run's result must not pass for this one's
-                (out / "result.npz").unlink()
-        written.append(write_metrics_json(out / "metrics.json", outcome.metrics, names))
-        print("wrote " + " and ".join(str(p) for p in written)
-              + ("" if recorded else " (record_every = 0: nothing recorded, no result.npz or plots)"))
+        names = list(sc.plant().joint_names)
+        recorded = _write_run(out, outcome, names, args.no_plots)
         print(_summary(outcome.metrics, names, steady_from=opts.metrics.steady_from))
-        plots = out / "plots"
-        if recorded and not args.no_plots:
-            tmp = Path(tempfile.mkdtemp(prefix=".plots-new.", dir=out))
-            try:
-                paths = result.plot(tmp)
-                _replace_dir(tmp, plots)
-            finally:
-                shutil.rmtree(tmp, ignore_errors=True)
-            print(f"wrote {len(paths)} plots to {plots}")
-        elif plots.exists():
-            shutil.rmtree(plots, ignore_errors=True)       # an older run's plots
         if args.view and not recorded:
             print("--view: nothing to replay (record_every = 0 recorded no samples)", file=sys.stderr)
         elif args.view:
             from . import viz
 
-            _live(viz, result, args)
+            _live(viz, outcome.result, args)
     if outcome.diverged:
         print(f"DIVERGED at t = {outcome.diverged_time} s: {outcome.diverged_reason}", file=sys.stderr)
         return 1
