@@ -51,7 +51,6 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-
 from .arm import _PARALLEL_MIN_BATCH, Arm
 from .arm_loading import (
     ArmSource,
@@ -550,7 +549,7 @@ class FloatingBaseArm(Arm):
         Q0, Q1 = np.asarray(Q0, dtype=float), np.asarray(Q1, dtype=float)
         if Q0.ndim == 1:
             return np.array(pin.difference(self.model, Q0, Q1))
-        return np.stack([pin.difference(self.model, a, b) for a, b in zip(Q0, Q1)])
+        return np.stack([pin.difference(self.model, a, b) for a, b in zip(Q0, Q1, strict=False)])
 
     def momentum(self, Qf, Vf) -> np.ndarray:
         """Total spatial momentum (L, K_O) about the world origin, world axes: (6,) or (B, 6).
