@@ -11,9 +11,10 @@ URDF joint names.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -85,7 +86,8 @@ def _per_joint(plt, result, title: str, unit: str, series):
     return fig
 
 
-def plot_result(result, out_dir=None, prefix: str = "", show_sliding: bool = True) -> dict:
+def plot_result(result: SimulationResult, out_dir: str | os.PathLike | None = None, prefix: str = "",
+                show_sliding: bool = True) -> dict[str, Any]:
     """Write (or return) the standard figures of one result; returns {name: Figure or path}."""
     plt = _plt()
     t, n = result.t, result.n

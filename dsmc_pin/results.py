@@ -15,6 +15,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -88,11 +89,16 @@ class SimulationResult:
         return [(int(f["joint"]), float(f["onset"]), lab)
                 for f, lab in zip(self.meta.get("faults", []), self.fault_labels, strict=False)]
 
-    def plot(self, out_dir=None, **kwargs):
-        """Figures of this result (delegates to :mod:`dsmc_pin.plotting`)."""
+    def plot(self, out_dir: str | os.PathLike | None = None, *, prefix: str = "",
+             show_sliding: bool = True) -> dict[str, Any]:
+        """Figures of this result (delegates to :func:`dsmc_pin.plotting.plot_result`).
+
+        With ``out_dir``: PNG files written there atomically, returns {name: path};
+        without: returns {name: matplotlib Figure}.
+        """
         from . import plotting
 
-        return plotting.plot_result(self, out_dir=out_dir, **kwargs)
+        return plotting.plot_result(self, out_dir=out_dir, prefix=prefix, show_sliding=show_sliding)
 
     # ---------------------------------------------------------------- files
     def save(self, path: str | os.PathLike) -> Path:
