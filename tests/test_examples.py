@@ -115,3 +115,36 @@ def test_replay_html(tmp_path):
     assert overlay["fps"] == 20 and abs(run["frames"] - (20 * 2 + 1)) <= 1      # 20 per simulated second
     (fault,) = run["faults"]
     assert fault["joint_name"] == "joint2" and fault["intervals"] == [[1.0, None]]
+
+
+def _readme_example() -> str:
+    """The first Python block of the README's "Using it" section."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## Using it"):]
+    start = section.index("```python\n") + len("```python\n")
+    return section[start:section.index("```", start)]
+
+
+def test_readme_example_passes_mypy_strict(tmp_path):
+    """A user's ``mypy --strict`` on the README's example: the package's public names are
+    exported and typed well enough that the user's own file has no error."""
+    pytest.importorskip("mypy")
+    import dsmc_pin
+
+    example = tmp_path / "readme_example.py"
+    example.write_text(_readme_example(), encoding="utf-8")
+    env = dict(__import__("os").environ)
+    installed = "site-packages" in Path(dsmc_pin.__file__).parts
+    if not installed:
+        # An editable install is found through an import hook mypy does not run: point it at
+        # the source tree (its own findings there are the package's, not the user's, and are
+        # filtered out below; an installed package's are silenced by mypy itself).
+        env["MYPYPATH"] = str(ROOT)
+    proc = subprocess.run([sys.executable, "-m", "mypy", "--strict", "--no-error-summary", "--cache-dir",
+                           str(tmp_path / "cache"), example.name], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=600)
+    mine = [ln for ln in proc.stdout.splitlines() if ln.startswith(example.name)]
+    assert not mine, "\n".join(mine)
+    assert proc.returncode in (0, 1), proc.stderr[-2000:]     # 2: mypy itself failed
+    if installed:
+        assert proc.returncode == 0, proc.stdout[-3000:]
