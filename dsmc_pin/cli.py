@@ -16,6 +16,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
+from typing import Any
 
 from .errors import DsmcError, OutputError
 
@@ -110,7 +111,7 @@ def _scenario_from_args(args):
     from .scenarios import load_scenario
 
     sc = load_scenario(args.scenario)
-    changes = {}
+    changes: dict[str, Any] = {}
     if args.controller:
         changes["controller"] = {"name": args.controller, "gains": {}}
     for g in args.gain or []:
