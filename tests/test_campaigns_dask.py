@@ -23,7 +23,8 @@ from dsmc_pin.campaigns import load_campaign, read_results, read_table, run_camp
 from dsmc_pin.campaigns.store import deterministic_view
 from dsmc_pin.cli import main
 
-pytestmark = pytest.mark.cluster
+# Each test starts a Dask scheduler and workers (5 to 17 s each on 2 cores): slow.
+pytestmark = [pytest.mark.cluster, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "campaigns" / "smoke.toml"
