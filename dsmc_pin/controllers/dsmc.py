@@ -66,7 +66,9 @@ class DSMCParams(ControllerParams):
     rho1, rho2 : reaching-law gains, 1/s (> 0) and rad/s³ (>= 0).
     delta : boundary-layer width δ of sat(σ/δ), rad/s², > 0.
     adapt : estimate K and b online (False: K̂ = I, b̂ = 0).
-    k_min : lower bound of the projection of k̂, in (0, 1].
+    k_min, k_max : bounds of the projection of k̂, 0 < k_min <= 1 <= k_max.  k̂ is the
+        gain relative to the controller's model, so it exceeds 1 when the model is heavier
+        than the plant (a healthy arm whose model has 10 % more mass reads k̂ ≈ 1.1).
     z_max : bound on |z|, rad/s², > 0 (anti-windup).
     u_max : the actuator limits the controller knows, N·m (inf: none; the simulator
         fills it in from the actuator stage when left at inf).
@@ -82,6 +84,9 @@ class DSMCParams(ControllerParams):
     p_b_jump : variance added to b̂'s when the CUSUM alarms, N·m², >= 0 (a step of the
         disturbance is as plausible as a step of k: the filter decides which fits).
     cusum_drift, cusum_threshold : CUSUM of |innovation|/σ: drift (σ) and alarm level.
+    arm_error : the estimator starts once every joint's |e| has fallen below this, rad
+        (> 0): the start-up transient from a far initial state (large accelerations,
+        saturation, an observer that is still converging) is not read as a fault.
     k_rate_alarm, alarm_hold : after an alarm, k's random-walk intensity is k_rate_alarm
         (1/√s) for alarm_hold seconds, so k̂ keeps re-converging while b̂ settles.
     q_noise, v_noise : the sensors' noise the controller assumes (datasheet values), rad
@@ -107,6 +112,7 @@ class DSMCParams(ControllerParams):
     u_max: float = gain(np.inf, ">0", finite=False)
     adapt: bool = True
     k_min: float = 0.05
+    k_max: float = 1.5
     z_max: float = 200.0
     observer_gain: float = 150.0
     sigma_r: float = 0.3
@@ -119,6 +125,7 @@ class DSMCParams(ControllerParams):
     cusum_drift: float = 2.0
     cusum_threshold: float = 12.0
     r_tau: float = 1.0
+    arm_error: float = 0.02
     k_rate_alarm: float = 1.0  # noqa: E501
     alarm_hold: float = 0.3
     q_noise: float = gain(0.0, ">=0")
@@ -130,9 +137,12 @@ class DSMCParams(ControllerParams):
         super().__post_init__()
         if not isinstance(self.adapt, (bool, np.bool_)):
             raise ParameterError(f"DSMCParams.adapt must be true or false, got {self.adapt!r}")
+        if not (isinstance(self.k_max, (int, float, np.number)) and not isinstance(self.k_max, bool)
+                and np.isfinite(self.k_max) and self.k_max >= 1.0):
+            raise ParameterError(f"DSMCParams.k_max must be finite and >= 1, got {self.k_max!r}")
         checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0", "cusum_drift": ">=0",
-                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0"}
+                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0", "arm_error": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -194,6 +204,7 @@ class DSMCState(NamedTuple):
     cusum: np.ndarray         # CUSUM statistic
     hold: np.ndarray          # periods left of the post-alarm re-learning window
     r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
+    armed: np.ndarray         # (B, 1) bool: the start-up transient is over, the estimator runs
 
 
 @register_controller
@@ -226,7 +237,8 @@ class AdaptiveDSMC(Controller):
         p0, beta0 = self._momentum_terms(q0, v0)
         hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
-                         zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2))
+                         zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
+                         np.zeros((B, 1), dtype=bool))
 
     def _momentum_terms(self, q, v):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
@@ -288,6 +300,7 @@ class AdaptiveDSMC(Controller):
         Sigma_pd = (ed - ed0) + c.lam_sum * (e - e0)
         x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
                                             state.r_var)
+        armed = state.armed
         I = state.I
         if state.started:
             sigma_hat = (Sigma_pd - state.Sigma_prev) / c.T + c.lam_prod * e
@@ -304,7 +317,16 @@ class AdaptiveDSMC(Controller):
                 rho = (pk - state.p_prev) / c.T - u_del - 0.5 * (beta + state.beta_prev)
                 r = c.a * r + (1.0 - c.a) * rho
                 phi = c.a * phi + (1.0 - c.a) * u_del
-                x, P, cusum, hold, r_var = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm)
+                armed = state.armed | (np.abs(e) < prm.arm_error).all(axis=1, keepdims=True)
+                if armed.any():
+                    xn, Pn, cn, hn, rn = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm)
+                    if armed.all():
+                        x, P, cusum, hold, r_var = xn, Pn, cn, hn, rn
+                    else:
+                        x = tuple(np.where(armed, a, b) for a, b in zip(xn, x))
+                        P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P))
+                        cusum, hold, r_var = (np.where(armed, a, b) for a, b in ((cn, cusum), (hn, hold),
+                                                                                  (rn, r_var)))
             else:
                 pk, beta = state.p_prev, state.beta_prev
         else:
@@ -315,7 +337,7 @@ class AdaptiveDSMC(Controller):
         z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
         I = I + (z - z_cl)
         z = z_cl
-        k_hat = np.minimum(np.maximum(x[0], prm.k_min), 1.0) if prm.adapt else np.ones_like(q)
+        k_hat = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max) if prm.adapt else np.ones_like(q)
         b_hat = x[1] if prm.adapt else np.zeros_like(q)
         tau = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat
         u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
@@ -326,7 +348,7 @@ class AdaptiveDSMC(Controller):
             a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
-        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var)
+        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var, armed)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r})
 
@@ -376,7 +398,7 @@ class AdaptiveDSMC(Controller):
             p11 = np.where(alarm, p11 + prm.p_b_jump, p11)
             cusum = np.where(alarm, 0.0, cusum)
             hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
-        k = np.minimum(np.maximum(k, prm.k_min), 1.0)
+        k = np.minimum(np.maximum(k, prm.k_min), prm.k_max)
         return (k, b, bd), (p00, p01, p02, p11, p12, p22), cusum, hold, r_var
 
 
