@@ -114,6 +114,7 @@ def test_pid_default_gains_place_the_poles_of_the_corrected_dsmc():
     np.testing.assert_allclose(ki, [3840.0, 24.0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bumpless", [False, True])
 def test_pid_closed_loop_converges_to_the_analytic_response_as_the_period_shrinks(paper_arm, bumpless):
     """Exact model, no disturbance: the error of the sampled loop tends to the analytic

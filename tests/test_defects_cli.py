@@ -374,6 +374,7 @@ def _figure_result():
     return sc.run()
 
 
+@pytest.mark.slow
 def test_plots_draw_the_runs_threshold_onset_legend_and_sliding_units():
     r = _figure_result()
     figs = r.plot()

@@ -31,7 +31,9 @@ def double_pendulum_arm():
 ROBOTS = {"ur5": 6, "panda": 7, "double_pendulum": 2}
 
 
-@pytest.fixture(params=sorted(ROBOTS))
+# The Panda (7 joints, about 2 s to load) runs with the slow tests; the UR5 and the double
+# pendulum keep every check in the default run.
+@pytest.fixture(params=[p if p != "panda" else pytest.param(p, marks=pytest.mark.slow) for p in sorted(ROBOTS)])
 def robot(request):
     fixture = {"ur5": "ur5_arm", "panda": "panda_arm", "double_pendulum": "double_pendulum_arm"}
     return request.param, request.getfixturevalue(fixture[request.param])
@@ -63,6 +65,7 @@ def test_arm_loads_with_scalar_joints(robot):
     np.testing.assert_allclose(arm.gravity, [0.0, 0.0, -9.81], rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_panda_fingers_are_locked(panda_arm):
     assert panda_arm.n == 7
     assert not set(PANDA_FINGERS) & set(panda_arm.joint_names)

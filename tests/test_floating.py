@@ -285,7 +285,8 @@ def mujoco_free(path, base_mass=None, base_inertia=None):
     return mujoco, m
 
 
-@pytest.mark.parametrize("which, amplitude", [("space-paper", 6.0), ("arm3d", 0.6)])
+@pytest.mark.parametrize("which, amplitude", [pytest.param("space-paper", 6.0, marks=pytest.mark.slow),
+                                              ("arm3d", 0.6)])
 def test_open_loop_agrees_with_mujoco(which, amplitude, space_arm, arm3d, arm3d_path):
     """3 s of sinusoidal joint torques (held over each 1 ms step), zero gravity, from a moving
     zero-momentum state at a tilted base pose: base position, attitude and joint angles agree
