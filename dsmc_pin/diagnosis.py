@@ -1,0 +1,460 @@
+"""Fault detection, isolation and classification beside the controller (one stage).
+
+The diagnosis stage runs once per control period, after the controller, on (B, n)
+arrays.  It reads only what the loop already has: the command after saturation u_c
+(N·m), the measured velocity v_m (rad/s) and the controller's diagnostics, above all the
+generalized-momentum residual of the DSMC (:mod:`dsmc_pin.controllers.dsmc`),
+
+    r = F[(k − 1) u_c + b],    F: first-order filter of pole a = 1 − K_O T,
+
+which is, per joint, the torque the momentum balance says was *not* delivered as the
+model expected, seen through the observer's filter F.  Everything below is per joint i,
+per scenario; T is the control period (s).
+
+1. **Regressor** (the command through the residual's own filter, N·m)::
+
+       φ_k = a φ_{k−1} + (1 − a) u_{c, k−1−L}
+
+   (L: the sensors' latency in periods, as the DSMC pairs them).  y = r + φ = F[k u_c + b]
+   is then the *delivered* torque seen through F (the issue's "r + F[τ_cmd]").
+
+2. **Noise level** σ̂ (N·m): the fast part of the residual, d = r − r̄ with r̄ a running
+   mean of time constant ``noise_tau_fast``, σ̂² ← (1 − w) σ̂² + w d²,
+   w = T / ``noise_tau``, updated only while the joint is healthy and |d| < 4 σ̂ (a fault
+   does not inflate it), never below ``sigma_min``.  The slow part of r (the external
+   disturbance, the model error) is not noise: it is what the envelope below allows.
+
+3. **Detection**: a one-sided CUSUM of the part of |r| that the model-error envelope
+   does not explain, normalised by σ̂::
+
+       z_k = (|r_k| − α |φ_k| − r₀) / σ̂_k                     (dimensionless)
+       g_k = max(0, g_{k−1} + z_k − ν)                         (σ̂ · periods)
+       alarm when g_k ≥ h  (and t ≥ ``warmup``)
+
+   α |φ| (α = ``mass_tolerance``) is the residual a relative error α of the model's
+   masses gives, r ≈ ±α u (a plant 10 % heavier or lighter than the model reads
+   r ≈ ∓0.1 F[u]); r₀ (``torque_tolerance``, N·m) is the unmodelled torque tolerated
+   whatever the command (external disturbance, friction); ν (``cusum_drift``) and h
+   (``cusum_threshold``) set the false-alarm rate and the delay: an excess of
+   E σ̂ above the envelope alarms after about h / (E − ν) periods.  The detection time
+   is the period at which g first reaches h.
+
+4. **Isolation**: every joint has its own test and the momentum residual is
+   decoupled (a torque fault on joint j appears in r_j only), so the joint whose
+   statistic crosses is the faulty one; joints crossing in the same period are ranked
+   by g / h (largest first) in :func:`events`.
+
+5. **Classification**, from the alarm on, on the growing window W of periods since
+   the alarm: a least-squares fit of the delivered torque on the regressor,
+
+       y = k̃ φ + b̃,    k̃ = cov(φ, y) / var(φ),  b̃ = ȳ − k̃ φ̄,
+
+   decided once W holds at least ``min_window`` seconds, in this order:
+
+   * **locked** (position fault): RMS(v_m) over W < ``v_lock`` rad/s — the joint does
+     not move although a torque beyond what holds it is commanded (the alarm says
+     |r| exceeds the envelope: the torque is "lost" in the lock);
+   * if the window is excited, std(φ) ≥ ``excitation`` N·m (k and b can be told apart):
+       - **free swing**: k̃ / k₀ < ``k_free`` and |b̃| < ``torque_min`` (no torque
+         delivered: y ≈ 0, r ≈ −φ);
+       - **stuck**: k̃ / k₀ < ``k_free`` and |b̃| ≥ ``torque_min`` (the delivered torque
+         is a constant b̃ while the command varies);
+       - **partial loss**: ``k_free`` ≤ k̃ / k₀ < ``k_partial``; when the controller
+         reports k̂ and its variance, also k_var < ``k_var_settled`` (the Kalman
+         estimate has settled, so it can be used by the accommodation);
+       - **bias**: k̃ / k₀ ≥ ``k_partial`` and |b̃| ≥ ``torque_min`` (r ≈ a constant
+         offset while the gain is intact);
+   * if not excited (e.g. the command saturated at one limit): **free swing** when
+     |ȳ| < ``torque_min`` while |φ̄| ≥ ``excitation`` (a command and no torque);
+     otherwise the class is not decidable yet and the code stays ``detected``.
+
+   k₀ is the gain the joint had before the alarm: a running mean (time constant
+   ``noise_tau``) of the controller's k̂ while healthy (1 when the controller reports
+   none), so a 10 % mass error that the DSMC reads as k̂ ≈ 0.9 is not a partial loss.
+   A stuck actuator at 0 N·m delivers no torque: it is reported as a free swing
+   (the two are the same physics).  Once decided, the class is kept until the joint
+   returns to healthy.
+
+6. **Return to healthy** (hysteresis): the alarm clears after ``clear_time`` seconds
+   of *excited* quiet periods, |φ| ≥ ``excitation`` and |r| < α|φ| + r₀ (the envelope
+   without the CUSUM margin); a quiet-test failure resets the count, periods without
+   excitation neither count nor reset (a joint that is commanded no torque, e.g. one
+   made passive by the accommodation, cannot be certified healthy).
+
+Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decided yet).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import DimensionError, ParameterError
+
+__all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events"]
+
+#: Classification code per joint.  0–5 are the classes; 6 means an alarm whose class is
+#: not decided yet (so that a recorded code history also holds the detection time).
+CODES = {0: "healthy", 1: "partial_loss", 2: "free_swing", 3: "locked", 4: "stuck", 5: "bias", 6: "detected"}
+CODE_OF = {name: code for code, name in CODES.items()}
+HEALTHY, PARTIAL, FREE, LOCKED, STUCK, BIAS, DETECTED = range(7)
+
+
+@dataclass(frozen=True)
+class DiagnosisParams:
+    """Thresholds of :class:`Diagnoser` (module doc, rules 1–6).  Scalars, the same for
+    every joint; all must be finite and > 0 unless said otherwise.
+
+    observer_gain : K_O of the residual's filter, 1/s (the DSMC's ``observer_gain``,
+        150); K_O T < 1.
+    latency : the sensors' latency in control periods, integer >= 0 (the DSMC's).
+    mass_tolerance : α, the relative model error the envelope absorbs (0.12: a ±10 %
+        mass error gives |r| ≈ 0.1 |φ|, plus 2 % for its lag and the non-uniform part).
+    torque_tolerance : r₀, N·m, unmodelled torque tolerated at any command (1.0: twice
+        the paper disturbance's 0.5 N·m amplitude, which r carries in full).
+    cusum_drift : ν, in σ̂ (3: a healthy |r| inside the envelope never drifts up).
+    cusum_threshold : h, in σ̂ · periods (20: a 10 σ̂ excess alarms in 3 periods, noise
+        alone practically never).
+    sigma_min : floor of σ̂, N·m (0.02).   sigma0 : σ̂ at the start, N·m (0.3).
+    noise_tau : time constant of σ̂ and of k₀, s (1.0).
+    noise_tau_fast : time constant of r̄, s (0.02: longer than F's 1/K_O = 6.7 ms,
+        shorter than the reference's motion).
+    warmup : no alarm before this time, s (0.1: the residual and σ̂ start from zero).
+    settle : the classification window starts this long after the alarm, s (0.02:
+        the residual's response to a torque step passes through F and through the
+        kinematic observer's lag and overshoots for about 20 ms).
+    min_window : shortest classification window, s (0.03).
+    excitation : std(φ̂) over the window that tells k from b, N·m (1.0: 10 × the
+        residual's fast noise; the slow disturbance drifts less than 0.1 N·m in 50 ms).
+    k_se : largest standard error of the slope k̃ for a decision (0.05, half the gap
+        between k_partial and 1): se = s_e √(n_c / (N var φ̂)), s_e the fit's residual
+        standard deviation, N the window's periods, n_c = 1/(K_O T) periods the residual's
+        noise stays correlated.
+    command_min : |φ| that counts as a command, N·m (3.0 = 3 r₀).
+    free_command : without excitation, |φ̄| that must be commanded for "no torque
+        delivered" to mean a free swing, N·m (10 = 5 torque_min: a bias cannot cancel it).
+    k_free : k̃/k₀ below which no gain is left (0.15; the DSMC floors k̂ at 0.05).
+    k_partial : k̃/k₀ at or above which the gain is intact (0.9: the 10 % left to the
+        slope's estimation error and a remaining model error).
+    torque_min : smallest stuck torque or bias told from zero, N·m (2.0 = 2 r₀).
+    k_var_settled : the controller's k_var below which its k̂ has settled (0.01).
+    v_lock : RMS velocity below which a joint is locked, rad/s (0.02: a healthy
+        joint reversing at 2.3 rad/s² or more exceeds it over a 30 ms window).
+    clear_time : excited quiet time that returns an alarmed joint to healthy, s (0.5).
+    """
+
+    observer_gain: float = 150.0
+    latency: int = 0
+    mass_tolerance: float = 0.12
+    fit_tolerance: float = 0.03
+    baseline_tau: float = 2.0
+    baseline_time: float = 1.0
+    torque_tolerance: float = 1.0
+    cusum_drift: float = 3.0
+    cusum_threshold: float = 20.0
+    sigma_min: float = 0.02
+    sigma0: float = 0.3
+    noise_tau: float = 1.0
+    noise_tau_fast: float = 0.02
+    warmup: float = 0.2
+    settle: float = 0.02
+    min_window: float = 0.03
+    excitation: float = 1.0
+    k_se: float = 0.05
+    command_min: float = 3.0
+    free_command: float = 10.0
+    k_free: float = 0.15
+    k_partial: float = 0.9
+    torque_min: float = 2.0
+    k_var_settled: float = 0.01
+    v_lock: float = 0.02
+    clear_time: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "latency":
+                if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 0:
+                    raise ParameterError(f"DiagnosisParams.latency must be a whole number of control periods "
+                                         f">= 0, got {v!r}")
+                continue
+            ok = not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating)) \
+                and bool(np.isfinite(v)) and v > 0
+            if not ok:
+                raise ParameterError(f"DiagnosisParams.{f.name} must be a finite number > 0, got {v!r}")
+        if self.k_free >= self.k_partial:
+            raise ParameterError(f"DiagnosisParams.k_free ({self.k_free!r}) must be below k_partial "
+                                 f"({self.k_partial!r})")
+
+
+class DiagnosisState(NamedTuple):
+    """Evolving state of :class:`Diagnoser`; arrays are (B, n) unless said otherwise."""
+
+    k: int                    # periods seen
+    u_hist: np.ndarray        # (L + 1, B, n) commands after saturation, newest last, N·m
+    phi: np.ndarray           # regressor F[u_c], N·m
+    r_bar: np.ndarray         # running mean of r, N·m
+    sigma2: np.ndarray        # σ̂², N·m²
+    g: np.ndarray             # CUSUM statistic, σ̂ · periods
+    base: np.ndarray          # (B, n, 5) baseline sums (forgetting): Σw, Σwφ, Σwr, Σwφ², Σwφr
+    learned: np.ndarray       # healthy periods the baseline has learned from
+    alarm: np.ndarray         # bool: alarm raised and not cleared
+    detected_at: np.ndarray   # time of the alarm, s (nan: none)
+    classified_at: np.ndarray  # time of the classification, s (nan: none)
+    code: np.ndarray          # int classification code (CODES)
+    since: np.ndarray         # periods since the alarm
+    anchor: np.ndarray        # (B, n, 2) φ and y at the window's start (its filters' start)
+    sums: np.ndarray          # (B, n, 8) window sums: N, Σc², Σφ̂c, Σφ̂², Σcŷ, Σφ̂ŷ, Σŷ², Σv²
+    quiet: np.ndarray         # excited quiet periods counted towards clearing
+    fit: np.ndarray           # (B, n, 2) last window fit (k̃/k₀, b̃), nan before one
+
+
+class Diagnoser:
+    """The diagnosis stage (module doc).  Holds constants only; the state is explicit."""
+
+    CODES = CODES
+
+    def __init__(self, params: DiagnosisParams, n: int, B: int, period: float, u_max: np.ndarray | None = None):
+        if not isinstance(params, DiagnosisParams):
+            raise ParameterError(f"params must be a DiagnosisParams, got {type(params).__name__}")
+        for name, v in (("n", n), ("B", B)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ParameterError(f"Diagnoser {name} must be a whole number >= 1, got {v!r}")
+        T = float(period)
+        if not (np.isfinite(T) and T > 0):
+            raise ParameterError(f"Diagnoser period must be a finite number of seconds > 0, got {period!r}")
+        if params.observer_gain * T >= 1.0:
+            raise ParameterError(f"DiagnosisParams.observer_gain · period = {params.observer_gain * T:g} must be < 1")
+        self.params, self.n, self.B, self.T = params, int(n), int(B), T
+        # u_max is kept for callers (e.g. a saturation-aware accommodation); the rules
+        # above use the command after saturation, so they need no limit.
+        self.u_max = None if u_max is None else np.broadcast_to(np.asarray(u_max, dtype=float), (self.B, self.n))
+        self.a = 1.0 - params.observer_gain * T
+        self.b_fast = float(np.exp(-T / params.noise_tau_fast))
+        self.w = min(1.0, T / params.noise_tau)
+        self.min_n = max(2, int(round(params.min_window / T)))
+        self.settle_n = int(round(params.settle / T))
+        self.clear_n = max(1, int(round(params.clear_time / T)))
+        self.lam_b = float(np.exp(-T / params.baseline_tau))
+        self.base_n = int(round(params.baseline_time / T))
+        self.n_corr = 1.0 / (1.0 - self.a)
+
+    def initial_state(self) -> DiagnosisState:
+        B, n, p = self.B, self.n, self.params
+        z = np.zeros((B, n))
+        nan = np.full((B, n), np.nan)
+        return DiagnosisState(0, np.zeros((p.latency + 1, B, n)), z, z, np.full((B, n), p.sigma0 ** 2), z,
+                              np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
+                              np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
+                              np.full((B, n, 2), np.nan))
+
+    def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict) -> tuple[DiagnosisState, np.ndarray]:
+        """One period: the new state and the code (B, n) of every joint (module doc)."""
+        p, B, n = self.params, self.B, self.n
+        u = self._arr("u_cmd", u_cmd)
+        v = self._arr("v_meas", v_meas)
+        if "residual" not in diag:
+            raise ParameterError(f"the controller's diagnostics have no 'residual' (keys: {sorted(diag)}); the "
+                                 "diagnosis needs a momentum residual")
+        r = self._arr("diag['residual']", diag["residual"])
+        k_hat = self._arr("diag['k_hat']", diag["k_hat"]) if "k_hat" in diag else None
+        k_var = self._arr("diag['k_var']", diag["k_var"]) if "k_var" in diag else None
+        r = np.where(np.isfinite(r), r, 0.0)
+        v = np.where(np.isfinite(v), v, 0.0)
+
+        # 1. regressor, paired with the command of the measurement's period
+        phi = self.a * state.phi + (1.0 - self.a) * state.u_hist[0]
+        u_hist = np.concatenate([state.u_hist[1:], u[None]])
+        y = r + phi
+        # 2. noise level (healthy joints, gated)
+        r_bar = self.b_fast * state.r_bar + (1.0 - self.b_fast) * r
+        dev = r - r_bar
+        sigma2 = state.sigma2
+        # a plain running mean during the warm-up (no gate: σ̂ has not been learned), then
+        # an exponential one of time constant noise_tau, gated
+        w = max(self.w, 1.0 / (state.k + 1.0))
+        upd = ~state.alarm & ((dev * dev < 16.0 * sigma2) | (t < p.warmup))
+        sigma2 = np.where(upd, (1.0 - w) * sigma2 + w * dev * dev, sigma2)
+        sigma2 = np.maximum(sigma2, p.sigma_min ** 2)
+        sigma = np.sqrt(sigma2)
+        # 3. baseline of the healthy joint: r ≈ ε̂ φ + β̂ (the model error, learned)
+        eps, beta, known = self._baseline(state.base, state.learned)
+        pred = np.where(known, eps * phi + beta, 0.0)
+        # isolation guard: while another joint of the scenario is alarmed (its fault moves
+        # the whole arm), this joint is tested with the wide, unlearned tolerance
+        others = (state.alarm.sum(axis=1, keepdims=True) - state.alarm) > 0
+        tol = np.where(known & ~others, p.fit_tolerance, p.mass_tolerance)
+        envelope = tol * np.abs(phi) + p.torque_tolerance
+        e = r - pred
+        # 4. detection
+        zk = (np.abs(e) - envelope) / sigma
+        g = np.maximum(0.0, state.g + zk - p.cusum_drift)
+        if t < p.warmup:
+            g = np.zeros_like(g)
+        learn = ~state.alarm & (t >= p.warmup)
+        obs_b = np.stack([np.ones_like(r), phi, r, phi * phi, phi * r], axis=-1)
+        base = np.where(learn[..., None], self.lam_b * state.base + obs_b, state.base)
+        learned = np.where(learn, state.learned + 1.0, state.learned)
+        k0 = np.where(known, 1.0 + eps, 1.0)
+        new_alarm = ~state.alarm & (g >= p.cusum_threshold)
+        alarm = state.alarm | new_alarm
+        detected_at = np.where(new_alarm, t, state.detected_at)
+        code = np.where(new_alarm, DETECTED, state.code)
+        since = np.where(new_alarm, 0.0, np.where(alarm, state.since + 1.0, 0.0))
+        # 5. classification window, from `settle` after the alarm: both filters restarted
+        # at its start, φ̂ = φ − aᵐ φ_s, ŷ = y − aᵐ y_s, c = 1 − aᵐ (m periods since the start)
+        start = alarm & (since == self.settle_n)
+        sums = np.where(start[..., None], 0.0, state.sums)
+        anchor = np.where(start[..., None], np.stack([phi, y], axis=-1), state.anchor)
+        am = self.a ** sums[..., 0]
+        ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
+        obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
+        sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
+        code, classified_at, fit = self._classify(sums, code, alarm, state.classified_at, fit=state.fit, k0=k0,
+                                                  k_var=k_var, t=t)
+        # 6. return to healthy
+        excited = np.abs(phi) >= p.command_min
+        quiet_ok = np.abs(e) < envelope
+        quiet = np.where(alarm & excited, np.where(quiet_ok, state.quiet + 1.0, 0.0), state.quiet)
+        cleared = alarm & (quiet >= self.clear_n)
+        if cleared.any():
+            alarm = alarm & ~cleared
+            code = np.where(cleared, HEALTHY, code)
+            g = np.where(cleared, 0.0, g)
+            quiet = np.where(cleared, 0.0, quiet)
+            detected_at = np.where(cleared, np.nan, detected_at)
+            classified_at = np.where(cleared, np.nan, classified_at)
+            fit = np.where(cleared[..., None], np.nan, fit)
+            sums = np.where(cleared[..., None], 0.0, sums)
+        quiet = np.where(alarm, quiet, 0.0)
+        if cleared.any():                       # the baseline re-learns after a fault
+            base = np.where(cleared[..., None], 0.0, base)
+            learned = np.where(cleared, 0.0, learned)
+        new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
+                             classified_at,
+                             code, since, anchor, sums, quiet, fit)
+        return new, code.copy()
+
+    def _baseline(self, base, learned):
+        """ε̂, β̂ of r ≈ ε̂ φ + β̂ from the baseline sums, and where they are known."""
+        p = self.params
+        W = np.where(base[..., 0] > 0, base[..., 0], 1.0)
+        m_phi, m_r = base[..., 1] / W, base[..., 2] / W
+        var = base[..., 3] / W - m_phi * m_phi
+        known = (learned >= self.base_n) & (var >= p.command_min ** 2)
+        eps = np.where(known, (base[..., 4] / W - m_phi * m_r) / np.where(known, var, 1.0), 0.0)
+        eps = np.clip(eps, -p.mass_tolerance, p.mass_tolerance)
+        beta = np.clip(m_r - eps * m_phi, -p.torque_tolerance, p.torque_tolerance)
+        return eps, np.where(known, beta, 0.0), known
+
+    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t):
+        """Rule 5 on the window sums, for alarmed joints not classified yet."""
+        p = self.params
+        N = sums[..., 0]
+        pending = alarm & (code == DETECTED) & (N >= self.min_n)
+        if not pending.any():
+            return code, classified_at, fit
+        Ns = np.maximum(N, 1.0)
+        Scc, Spc, Spp, Scy, Spy = (sums[..., i] for i in range(1, 6))
+        Scc_ = np.where(Scc > 0, Scc, 1.0)
+        # least squares of ŷ on (φ̂, c); var_phi: the part of φ̂ that c does not explain
+        det = Spp * Scc - Spc * Spc
+        var_phi = np.maximum(det / Scc_, 0.0) / Ns
+        rms_v = np.sqrt(np.maximum(sums[..., 7] / Ns, 0.0))
+        sd_phi = np.sqrt(var_phi)
+        excited = sd_phi >= p.excitation
+        det_ = np.where(excited, det, 1.0)
+        k_fit = np.where(excited, (Spy * Scc - Spc * Scy) / det_, np.nan)
+        b_fit = np.where(excited, (Spp * Scy - Spc * Spy) / det_, np.nan)
+        # the slope's standard error, the residual noise being correlated over n_corr periods
+        rss = np.maximum(sums[..., 6] - k_fit * Spy - b_fit * Scy, 0.0)
+        se_k = np.sqrt(rss / np.maximum(Ns - 2.0, 1.0) * self.n_corr / (Ns * np.where(excited, var_phi, 1.0)))
+        excited = excited & (se_k <= p.k_se)
+        # without excitation only the delivered torque m_y and the command m_phi are known
+        m_y, m_phi = Scy / Scc_, Spc / Scc_
+        k_rel = k_fit / np.where(k0 > 0, k0, 1.0)
+        fit = np.where(pending[..., None], np.stack([k_rel, b_fit], axis=-1), fit)
+        settled = np.ones_like(pending) if k_var is None else (k_var < p.k_var_settled)
+        big_b = np.abs(b_fit) >= p.torque_min
+        lost = k_rel < p.k_free
+        new = np.full(code.shape, DETECTED)
+        new = np.where(excited & lost & ~big_b, FREE, new)
+        new = np.where(excited & lost & big_b, STUCK, new)
+        new = np.where(excited & ~lost & (k_rel < p.k_partial) & settled, PARTIAL, new)
+        new = np.where(excited & (k_rel >= p.k_partial) & big_b, BIAS, new)
+        new = np.where(~excited & (np.abs(m_y) < p.torque_min) & (np.abs(m_phi) >= p.free_command), FREE, new)
+        new = np.where(rms_v < p.v_lock, LOCKED, new)
+        decided = pending & (new != DETECTED)
+        code = np.where(decided, new, code)
+        classified_at = np.where(decided, t, classified_at)
+        return code, classified_at, fit
+
+    def _arr(self, name, x) -> np.ndarray:
+        a = np.asarray(x, dtype=float)
+        if a.shape != (self.B, self.n):
+            raise DimensionError(f"Diagnoser.step: {name} must have shape (B, n) = ({self.B}, {self.n}), "
+                                 f"got {a.shape}")
+        return a
+
+
+def run_offline(diagnoser: Diagnoser, t, u_cmd, v_meas, diag: dict) -> np.ndarray:
+    """Run ``diagnoser`` over recorded histories of one scenario: t (T,), u_cmd and
+    v_meas (T, n), diag a dict of (T, n) arrays; returns the code history (T, n).
+
+    The same per-period calls the loop makes (B = 1)."""
+    if diagnoser.B != 1:
+        raise ParameterError(f"run_offline replays one scenario: build the Diagnoser with B = 1, not {diagnoser.B}")
+    t = np.asarray(t, dtype=float)
+    s = diagnoser.initial_state()
+    out = np.zeros((t.shape[0], diagnoser.n), dtype=np.int64)
+    keys = [k for k in ("residual", "k_hat", "k_var", "d_hat") if k in diag]
+    for i in range(t.shape[0]):
+        s, c = diagnoser.step(s, float(t[i]), u_cmd[i][None], v_meas[i][None], {k: diag[k][i][None] for k in keys})
+        out[i] = c[0]
+    return out
+
+
+def events(t, codes, joint_names=None) -> list[dict]:
+    """The decisions in a recorded code history: t (T,) s, codes (T, n) int (CODES).
+
+    One dict per detection, in time order (joints crossing in the same period by
+    joint index): ``{"t": time of the classification (or of the detection while it
+    was not classified), "joint": i, "joint_name": ..., "classified_as": name
+    ("detected" if never classified), "detected_at": s, "cleared_at": s or None}``.
+    A detection is a change from code 0 to any other code; it ends when the code
+    returns to 0.
+    """
+    t = np.asarray(t, dtype=float)
+    c = np.asarray(codes)
+    if c.ndim != 2 or c.shape[0] != t.shape[0]:
+        raise DimensionError(f"events: codes must be (T, n) with T = len(t) = {t.shape[0]}, got {c.shape}")
+    bad = set(np.unique(c).tolist()) - set(CODES)
+    if bad:
+        raise ParameterError(f"events: unknown codes {sorted(bad)}; valid: {CODES}")
+    out = []
+    T, n = c.shape
+    for i in range(n):
+        col = c[:, i]
+        k = 0
+        while k < T:
+            if col[k] == HEALTHY:
+                k += 1
+                continue
+            start = k
+            end = start
+            while end < T and col[end] != HEALTHY:
+                end += 1
+            seg = col[start:end]
+            decided = np.flatnonzero(seg != DETECTED)
+            kc = start + int(decided[0]) if decided.size else start
+            ev = {"t": float(t[kc]), "joint": i,
+                  "classified_as": CODES[int(col[kc])] if decided.size else "detected",
+                  "detected_at": float(t[start]), "cleared_at": float(t[end]) if end < T else None}
+            if joint_names is not None:
+                ev["joint_name"] = str(joint_names[i])
+            out.append(ev)
+            k = end
+    out.sort(key=lambda e: (e["detected_at"], e["joint"]))
+    return out

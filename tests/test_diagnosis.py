@@ -1,0 +1,295 @@
+"""Fault detection, isolation and classification (dsmc_pin.diagnosis).
+
+Closed-loop tests: short runs (6 s, fault at 3 s) of the paper arm with the default
+DSMC, noisy sensors and the URDF torque limits; the Diagnoser is replayed offline over
+the recorded per-period histories (the same arrays the loop would hand it).  Synthetic
+tests: residuals made with the observer's own filter r = F[(k − 1) u + b] (an independent
+reference for what a fault does to r), for the locked joint (no plant model yet) and
+for the rules' edges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dsmc_pin import faults
+from dsmc_pin.actuators import Actuators
+from dsmc_pin.arm import Arm
+from dsmc_pin.controllers import make_controller
+from dsmc_pin.diagnosis import CODE_OF, CODES, Diagnoser, DiagnosisParams, events, run_offline
+from dsmc_pin.disturbances import paper_disturbance
+from dsmc_pin.errors import DimensionError, ParameterError
+from dsmc_pin.references import paper_reference
+from dsmc_pin.sensors import Sensors
+from dsmc_pin.simulation import simulate
+
+ONSET = 3.0
+DETECT_MAX = 0.03          # s: every torque fault below is detected within 30 ms of its onset
+WINDOW = 0.5               # s after the onset that is examined (the loop may degrade later)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return Arm.paper()
+
+
+_RUNS: dict = {}
+
+
+def _run(arm, key, fault_list=(), seed=0, mass_scale=None):
+    """One 6 s closed-loop run (cached per module), as the histories the Diagnoser needs."""
+    if key not in _RUNS:
+        model = arm if mass_scale is None else arm.with_scaled_masses(mass_scale)
+        ctrl = make_controller("dsmc", model)
+        r = simulate(arm, ctrl, paper_reference(), [0.5, 0.0], faults=list(fault_list),
+                     disturbance=paper_disturbance(), sensors=Sensors(q_std=1e-4, v_std=1e-3, seed=seed),
+                     actuators=Actuators(limit="urdf"), duration=6.0)
+        assert not r.meta["diverged"]
+        _RUNS[key] = r
+    return _RUNS[key]
+
+
+def _diagnose(r, params=None):
+    d = Diagnoser(params or DiagnosisParams(), 2, 1, r.meta["control_dt"], None)
+    diag = {"residual": r.sliding["residual"], "k_hat": r.estimates["k_hat"], "k_var": r.estimates["k_var"]}
+    codes = run_offline(d, r.t, r.signals["tau_sat"], r.signals["v_meas"], diag)
+    return codes, events(r.t, codes, r.meta["joint_names"])
+
+
+def _first_after(evs, t0, t1):
+    return [e for e in evs if t0 <= e["detected_at"] < t1]
+
+
+# --------------------------------------------------------------------------- closed loop: faults
+
+@pytest.mark.parametrize("key, fault, joint, expected, classify_max", [
+    ("loss", faults.LossOfEffectiveness(1, ONSET, factor=0.5), 1, "partial_loss", 0.1),
+    ("free", faults.LossOfEffectiveness(1, ONSET, factor=0.0), 1, "free_swing", 0.1),
+    ("bias", faults.BiasFault(1, ONSET, bias=3.0), 1, "bias", 0.3),
+])
+def test_detect_isolate_classify(arm, key, fault, joint, expected, classify_max):
+    r = _run(arm, key, [fault])
+    codes, evs = _diagnose(r)
+    assert not _first_after(evs, 0.0, ONSET), f"alarm before the fault: {evs}"
+    evs = _first_after(evs, ONSET, ONSET + WINDOW)
+    assert len(evs) == 1, evs                       # one decision, on one joint: isolation
+    e = evs[0]
+    assert e["joint"] == joint and e["joint_name"] == f"joint{joint + 1}"
+    assert e["detected_at"] - ONSET <= DETECT_MAX
+    assert e["classified_as"] == expected
+    assert e["t"] - ONSET <= classify_max
+    # the class holds: no return to healthy within the window
+    k0, k1 = np.searchsorted(r.t, [e["t"], ONSET + WINDOW])
+    assert np.all(codes[k0:k1, joint] == CODE_OF[expected])
+
+
+def test_stuck_actuator_detected_and_never_misread(arm):
+    """Joint 1 stuck at 30 N·m: detected within 30 ms; while the (non-accommodated) DSMC
+    holds the command at its 150 N·m limit, a stuck torque and a loss k = 0.2 deliver the
+    same torque, so the class stays 'detected' rather than a wrong class; the first class
+    given is 'stuck'."""
+    r = _run(arm, "stuck", [faults.StuckActuator(0, ONSET, torque=30.0)])
+    codes, evs = _diagnose(r)
+    assert not _first_after(evs, 0.0, ONSET)
+    evs = _first_after(evs, ONSET, ONSET + WINDOW)
+    assert len(evs) == 1 and evs[0]["joint"] == 0
+    assert evs[0]["detected_at"] - ONSET <= DETECT_MAX
+    k0, k1 = np.searchsorted(r.t, [evs[0]["detected_at"], ONSET + WINDOW])
+    assert set(np.unique(codes[k0:k1, 0]).tolist()) <= {CODE_OF["detected"], CODE_OF["stuck"]}
+    assert evs[0]["classified_as"] == "stuck"
+
+
+# --------------------------------------------------------------------------- closed loop: no false alarm
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_no_false_alarm_noisy(arm, seed):
+    r = _run(arm, f"healthy{seed}", seed=seed)
+    codes, evs = _diagnose(r)
+    assert evs == [] and not codes.any()
+
+
+@pytest.mark.parametrize("scale", [1.1, 0.9])
+def test_no_false_alarm_mass_error(arm, scale):
+    """The controller's model has 10 % heavier (lighter) masses: r ≈ ∓0.1 F[u], not an alarm."""
+    r = _run(arm, f"mass{scale}", mass_scale=scale)
+    assert np.abs(r.sliding["residual"]).max() > 5.0      # the model error is really there
+    codes, evs = _diagnose(r)
+    assert evs == [] and not codes.any()
+
+
+def test_mass_error_alarms_without_its_tolerance(arm):
+    """The tolerance is what prevents the alarm: with α = 0.01 the same run alarms."""
+    r = _run(arm, "mass1.1", mass_scale=1.1)
+    _, evs = _diagnose(r, DiagnosisParams(mass_tolerance=0.01, fit_tolerance=0.005))
+    assert evs
+
+
+# --------------------------------------------------------------------------- synthetic residuals
+
+T = 1e-3
+A = 1.0 - 150.0 * T
+
+
+def _synthetic(u, k, b, rng, noise=0.05):
+    """r = F[(k − 1) u + b] + noise with the observer's filter (pole A), paired as the DSMC."""
+    r = np.zeros_like(u)
+    for i in range(1, len(u)):
+        r[i] = A * r[i - 1] + (1 - A) * ((k[i - 1] - 1.0) * u[i - 1] + b[i - 1])
+    return r + noise * rng.standard_normal(u.shape)
+
+
+def _replay(t, u, v, r, params=None):
+    d = Diagnoser(params or DiagnosisParams(), u.shape[1], 1, T, None)
+    codes = run_offline(d, t, u, v, {"residual": r})
+    return codes, events(t, codes)
+
+
+def _command(t):
+    return np.stack([40.0 + 30.0 * np.sin(np.pi * t), 15.0 * np.cos(2.0 * t)], axis=1)
+
+
+def test_locked_joint_synthetic():
+    """Joint 2 locked from 2 s: its velocity is noise only, the delivered torque seen by the
+    momentum balance is the lock's holding torque (12 N·m, independent of the command)."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 3.0, T)
+    u = _command(t)
+    v = np.stack([np.pi * np.cos(np.pi * t), np.pi * np.sin(np.pi * t)], axis=1)
+    locked = t >= 2.0
+    v[locked, 1] = 0.0
+    v += 1e-3 * rng.standard_normal(v.shape)
+    k = np.ones_like(u)
+    b = np.zeros_like(u)
+    k[locked, 1] = 0.0           # delivered = holding torque, whatever the command
+    b[locked, 1] = 12.0
+    r = _synthetic(u, k, b, rng)
+    codes, evs = _replay(t, u, v, r)
+    assert len(evs) == 1 and evs[0]["joint"] == 1
+    assert 2.0 <= evs[0]["detected_at"] <= 2.03
+    assert evs[0]["classified_as"] == "locked" and evs[0]["t"] <= 2.1
+    # the same torque signature with the joint moving is a stuck actuator, not a lock
+    v2 = v.copy()
+    v2[locked, 1] = np.pi * np.sin(np.pi * t[locked])
+    _, evs2 = _replay(t, u, v2, r)
+    assert [e["classified_as"] for e in evs2] == ["stuck"]
+
+
+def test_stuck_classified_when_the_command_moves():
+    """A stuck actuator (delivered 8 N·m) is told from a loss once the command varies."""
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 3.0, T)
+    u = _command(t)
+    v = np.ones_like(u)
+    k = np.ones_like(u)
+    b = np.zeros_like(u)
+    on = t >= 2.0
+    k[on, 0], b[on, 0] = 0.0, 8.0
+    _, evs = _replay(t, u, v, _synthetic(u, k, b, rng))
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(0, "stuck")]
+    assert evs[0]["detected_at"] - 2.0 <= 0.01 and evs[0]["t"] - 2.0 <= 0.1
+
+
+@pytest.mark.parametrize("gain, bias, expected", [(0.5, 0.0, "partial_loss"), (0.0, 0.0, "free_swing"),
+                                                  (1.0, 4.0, "bias"), (0.3, 0.0, "partial_loss")])
+def test_classes_synthetic(gain, bias, expected):
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 3.0, T)
+    u = _command(t)
+    v = np.ones_like(u)
+    k = np.ones_like(u)
+    b = np.zeros_like(u)
+    on = t >= 2.0
+    k[on, 1], b[on, 1] = gain, bias
+    _, evs = _replay(t, u, v, _synthetic(u, k, b, rng))
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, expected)]
+
+
+def test_gain_error_within_tolerance_is_no_alarm_synthetic():
+    """k = 0.9 (a 10 % model error) from the start, and a bias of 0.5 N·m: no alarm."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 3.0, T)
+    u = _command(t)
+    r = _synthetic(u, np.full_like(u, 0.9), np.full_like(u, 0.5), rng)
+    codes, evs = _replay(t, u, np.ones_like(u), r)
+    assert evs == []
+
+
+def test_return_to_healthy_with_hysteresis():
+    """An intermittent loss (k = 0.5 from 1.5 s to 2.0 s) alarms, then clears after
+    clear_time of quiet, excited periods, not before."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 4.0, T)
+    u = _command(t)
+    k = np.ones_like(u)
+    k[(t >= 1.5) & (t < 2.0), 0] = 0.5
+    _, evs = _replay(t, u, np.ones_like(u), _synthetic(u, k, np.zeros_like(u), rng))
+    assert len(evs) == 1 and evs[0]["classified_as"] == "partial_loss"
+    assert evs[0]["cleared_at"] is not None
+    assert 2.0 + DiagnosisParams().clear_time <= evs[0]["cleared_at"] <= 2.0 + DiagnosisParams().clear_time + 0.05
+
+
+def test_passive_joint_is_not_certified_healthy():
+    """A free swing whose command then goes to zero (a passive joint) stays diagnosed."""
+    rng = np.random.default_rng(6)
+    t = np.arange(0, 3.0, T)
+    u = _command(t)
+    u[t >= 2.1, 1] = 0.0
+    k = np.ones_like(u)
+    k[t >= 2.0, 1] = 0.0
+    codes, evs = _replay(t, u, np.ones_like(u), _synthetic(u, k, np.zeros_like(u), rng))
+    assert [e["classified_as"] for e in evs] == ["free_swing"] and evs[0]["cleared_at"] is None
+    assert codes[-1, 1] == CODE_OF["free_swing"]
+
+
+def test_batch_equals_single_scenarios():
+    """B scenarios in one Diagnoser give the codes of each alone."""
+    rng = np.random.default_rng(7)
+    t = np.arange(0, 2.5, T)
+    u = _command(t)
+    ks = [np.ones_like(u), np.ones_like(u)]
+    ks[1][t >= 2.0, 0] = 0.4
+    rs = [_synthetic(u, k, np.zeros_like(u), rng) for k in ks]
+    d = Diagnoser(DiagnosisParams(), 2, 2, T, None)
+    s = d.initial_state()
+    out = np.zeros((len(t), 2, 2), dtype=int)
+    for i in range(len(t)):
+        s, c = d.step(s, t[i], np.stack([u[i], u[i]]), np.ones((2, 2)), {"residual": np.stack([rs[0][i], rs[1][i]])})
+        out[i] = c
+    for bb in range(2):
+        codes, _ = _replay(t, u, np.ones_like(u), rs[bb])
+        assert np.array_equal(out[:, bb], codes)
+    assert out[-1, 1, 0] == CODE_OF["partial_loss"] and not out[:, 0].any()
+
+
+# --------------------------------------------------------------------------- bad input
+
+@pytest.mark.parametrize("field", [f.name for f in dataclasses.fields(DiagnosisParams) if f.name != "latency"])
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf"), True, "1"])
+def test_bad_threshold_names_the_key(field, value):
+    with pytest.raises(ParameterError, match=f"DiagnosisParams.{field}"):
+        DiagnosisParams(**{field: value})
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True])
+def test_bad_latency(value):
+    with pytest.raises(ParameterError, match="latency"):
+        DiagnosisParams(latency=value)
+
+
+def test_inconsistent_thresholds_and_shapes():
+    with pytest.raises(ParameterError, match="k_free"):
+        DiagnosisParams(k_free=0.9, k_partial=0.5)
+    with pytest.raises(ParameterError, match="observer_gain"):
+        Diagnoser(DiagnosisParams(), 2, 1, 0.01, None)
+    d = Diagnoser(DiagnosisParams(), 2, 1, T, None)
+    s = d.initial_state()
+    with pytest.raises(DimensionError, match="u_cmd"):
+        d.step(s, 0.0, np.zeros(2), np.zeros((1, 2)), {"residual": np.zeros((1, 2))})
+    with pytest.raises(ParameterError, match="residual"):
+        d.step(s, 0.0, np.zeros((1, 2)), np.zeros((1, 2)), {"k_hat": np.ones((1, 2))})
+    with pytest.raises(ParameterError, match="unknown codes"):
+        events(np.arange(3.0), np.full((3, 1), 9))
+    assert set(CODES) == set(range(7))
