@@ -34,7 +34,7 @@ class Recorder:
         S = -(-periods // every) if self.on else 0
         R = self.idx.size
         self.arrays = {k: np.zeros((S, R, n)) for k in SIGNALS}
-        self.base = np.zeros((S, R, 7)) if base and self.on else None
+        self.base = np.zeros((S, R, 13)) if base and self.on else None   # pose (7) and twist (6)
         self.lock = None             # (S, R, n) reaction torque of locked joints, once one locks
         self.flags = np.zeros((S, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
@@ -56,7 +56,8 @@ class Recorder:
                         ("disturbance", dist)):
             a[name][i] = self._rows(x)
         if self.base is not None:
-            self.base[i] = self._rows(Q[:, :7])
+            self.base[i, :, :7] = self._rows(Q[:, :7])
+            self.base[i, :, 7:] = self._rows(V[:, :6])
         if lock is not None:
             if self.lock is None:
                 self.lock = np.zeros(self.shape)
@@ -91,7 +92,8 @@ class Recorder:
         arrays = {k: take(v) if v.shape[0] else np.zeros((0, n)) for k, v in self.arrays.items()}
         extra = {"q_meas": arrays.pop("q_meas"), "v_meas": arrays.pop("v_meas"), "tau_sat": arrays.pop("tau_sat")}
         if self.base is not None:
-            extra["base_pose"] = take(self.base)
+            both = take(self.base)
+            extra["base_pose"], extra["base_twist"] = both[..., :7].copy(), both[..., 7:].copy()
         if self.lock is not None:
             extra["lock_torque"] = take(self.lock)
         t = (np.arange(count) * self.every) * Tc          # k · Tc with k = i · record_every

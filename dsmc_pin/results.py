@@ -58,8 +58,10 @@ class SimulationResult:
     sliding: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
     #: Further per-sample signals: ``q_meas``, ``v_meas`` (what the sensors output),
-    #: ``tau_sat`` (the command after saturation and rate limit), ``base_pose`` (T, 7)
-    #: for a free-floating base.  Saved as ``sig_<name>``.
+    #: ``tau_sat`` (the command after saturation and rate limit), ``lock_torque`` (the
+    #: reaction of locked joints), and for a free-floating base ``base_pose`` (T, 7:
+    #: position, quaternion x y z w) and ``base_twist`` (T, 6: Pinocchio's local frame).
+    #: Saved as ``sig_<name>``.
     signals: dict[str, np.ndarray] = field(default_factory=dict)
 
     # ---------------------------------------------------------------- accessors

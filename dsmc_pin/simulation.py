@@ -378,7 +378,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 kk = 0
             t = k * Tc
             ref = (tab.ref[0][kk], tab.ref[1][kk], tab.ref[2][kk])
-            # sensors
+            # sensors (Q_k, V_k: the state at the period's start, recorded with it)
+            Q_k, V_k = Q, V
             q, v = pl.joints(Q, V)
             if k > 0:
                 noise = None if tab.noise is None else (tab.noise[0][kk], tab.noise[1][kk])
@@ -400,7 +401,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             buf.store(kk, t, q - ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
                       None if tab.faults is None else tab.faults.gain[kk * m], active)
             if rec.due(k):
-                rec.store(k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
+                rec.store(k, Q_k, V_k, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
                           None if tab.faults is None else tab.faults.flags[kk * m], diag, lock_torque)
             bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
             if bad is not None:

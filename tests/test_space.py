@@ -1,0 +1,40 @@
+"""The arm on a free-floating base in the closed loop: conservation laws and tracking."""
+
+import numpy as np
+import pytest
+
+from dsmc_pin.scenarios import builtin_scenario
+
+
+@pytest.fixture(scope="module")
+def space_run():
+    sc = builtin_scenario("space-paper-fault", duration=4.0,
+                          faults=[{"type": "loss", "joint": "joint2", "onset": 3.0, "factor": 0.5},
+                                  {"type": "loss", "joint": "joint1", "onset": 3.5, "factor": 0.6}])
+    plant, _, _ = sc.build()
+    return plant, sc.run()
+
+
+def test_momentum_and_centre_of_mass_are_conserved_in_the_closed_loop(space_run):
+    """Every torque is internal (joint torques, faults, the joint disturbance): with zero
+    initial momentum, L and K stay zero and the COM stays put, faults included."""
+    arm, r = space_run
+    Qf = np.concatenate([r.signals["base_pose"], r.q], axis=1)
+    Vf = np.concatenate([r.signals["base_twist"], r.v], axis=1)
+    mom = arm.momentum(Qf[::10], Vf[::10])
+    com = arm.com(Qf[::10])
+    assert np.abs(mom).max() <= 1e-9, np.abs(mom).max()
+    assert np.abs(com - com[0]).max() <= 1e-9
+    quat = r.signals["base_pose"][:, 3:]
+    assert np.abs(np.linalg.norm(quat, axis=1) - 1.0).max() <= 1e-12
+    # and the base really moves: the reaction of the arm rotates and shifts it
+    assert np.ptp(r.signals["base_pose"][:, :3], axis=0).max() > 1e-3
+    assert arm.base_attitude_angle(Qf[-1], r.signals["base_pose"][0]) > 1e-3
+
+
+def test_the_default_controller_tracks_on_the_reduced_dynamics(space_run):
+    _, r = space_run
+    m = r.metrics
+    assert not m["diverged"]
+    assert max(m["steady_max_error"]) <= 5e-3
+    assert m["faults"][0]["peak_error"] <= 0.05 and m["faults"][0]["k_hat_settle_time"] <= 0.5
