@@ -93,10 +93,10 @@ def test_every_builtin_scenario_round_trips_through_toml():
 def test_grid_count_order_and_fault_applicability():
     camp = Campaign.from_dict(tomllib.loads(SMOKE.read_text()), base_dir=SMOKE.parent)
     # loss and intermittent take factor (2 values), the others one fault each: 7 faults × 2 scales.
-    assert camp.count == (2 + 1 + 1 + 2 + 1) * 2 == 14
+    assert camp.count == (2 + 1 + 1 + 2 + 1 + 1) * 2 == 16
     planned = camp.scenarios()
     assert len(planned) == camp.count
-    assert [p.index for p in planned] == list(range(14))
+    assert [p.index for p in planned] == list(range(16))
     assert camp.columns == ["fault.type", "fault.factor", "disturbance.scale"]
     # product order: last axis fastest; types in the listed order
     assert [(p.params["fault.type"], p.params.get("fault.factor"), p.params["disturbance.scale"])
@@ -111,7 +111,7 @@ def test_grid_count_order_and_fault_applicability():
         assert p.seed == p.spec["seed"] == scenario_seed(1, p.index)
         assert p.key == Scenario(p.spec).key()
     assert planned[7].spec["faults"][0] == {"type": "bias", "joint": 1, "onset": 5.0, "bias": 5.0}
-    assert len({p.key for p in planned}) == 14
+    assert len({p.key for p in planned}) == 16
     assert len({p.group for p in planned}) == 1   # only disturbances and faults vary: one batch group
 
 
@@ -238,10 +238,10 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     out = tmp_path / "smoke"
     assert main(["campaign", str(SMOKE), "--out", str(out), "--workers", "2", "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "14 scenarios" in printed.splitlines()[0]              # the count comes first
+    assert "16 scenarios" in printed.splitlines()[0]              # the count comes first
     rows = read_table(out / "results.csv")
-    assert len(rows) == 14
-    assert [int(r["index"]) for r in rows] == list(range(14))
+    assert len(rows) == 16
+    assert [int(r["index"]) for r in rows] == list(range(16))
     cols = set(rows[0])
     for c in ("index", "key", "seed", "fault.type", "fault.factor", "disturbance.scale", "outcome", "message",
               "fault_peak_error", "fault_recovery_time", "rms_error_joint1", "rms_error_joint2", "rms_error_max",
@@ -259,7 +259,7 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     assert _table(out) == _table(smoke_reference)
     # every JSON line is a complete row with its parameters and seed
     log = read_results(out)
-    assert len(log) == 14 and all(r["params"] and isinstance(r["seed"], int) for r in log.values())
+    assert len(log) == 16 and all(r["params"] and isinstance(r["seed"], int) for r in log.values())
     # summary, plots and the worst cases as stand-alone scenario files
     assert "fault.type = stuck" in printed and "dsmc-pin simulate" in printed
     assert (out / "summary.txt").exists() and (out / "plots" / "success_rate.png").exists()
@@ -275,7 +275,7 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
 def test_table_is_readable_by_pandas(smoke_reference):
     pd = pytest.importorskip("pandas")
     df = pd.read_csv(smoke_reference / "results.csv")
-    assert len(df) == 14 and df["outcome"].eq("ok").all()
+    assert len(df) == 16 and df["outcome"].eq("ok").all()
     assert df["fault_peak_error"].dtype.kind == "f" and df.loc[df["fault.type"] == "stuck", "fault.factor"].isna().all()
 
 
@@ -313,7 +313,7 @@ def test_rerun_skips_finished_scenarios(smoke_reference, capsys):
     before = (smoke_reference / "results.jsonl").read_bytes()
     run = run_campaign(load_campaign(SMOKE), smoke_reference, workers=0, progress=False, summary=False)
     assert run.complete and run.ran == 0
-    assert "all 14 scenarios already done" in capsys.readouterr().out
+    assert "all 16 scenarios already done" in capsys.readouterr().out
     assert (smoke_reference / "results.jsonl").read_bytes() == before
 
 
@@ -382,7 +382,7 @@ def test_dry_run_counts_and_validates_without_running(tmp_path, capsys):
     out = tmp_path / "dry"
     assert main(["campaign", str(SMOKE), "--out", str(out), "--dry-run"]) == 0
     text = capsys.readouterr().out
-    assert "14 scenarios" in text and "7 chunks" in text and not out.exists()
+    assert "16 scenarios" in text and "8 chunks" in text and not out.exists()
 
 
 @pytest.mark.parametrize("name", ["fault-tolerance", "monte-carlo", "smoke"])
@@ -443,15 +443,15 @@ def test_resume_after_sigkill_gives_the_uninterrupted_table(smoke_reference, smo
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     partial = read_results(out)
-    assert 2 <= len(partial) < 14, "the kill came too late to test resuming"
+    assert 2 <= len(partial) < 16, "the kill came too late to test resuming"
     assert not (out / "results.csv").exists()
     # a line cut short by the crash is dropped when resuming
     with open(out / "results.jsonl", "ab") as fh:
         fh.write(b'{"index": 13, "key": "abc')
     run = run_campaign(load_campaign(SMOKE), out, workers=2, progress=False, summary=False)
-    assert run.complete and run.ran == 14 - len(partial)
+    assert run.complete and run.ran == 16 - len(partial)
     assert _table(out) == _table(smoke_reference)
-    assert len((out / "results.jsonl").read_text().splitlines()) == 14
+    assert len((out / "results.jsonl").read_text().splitlines()) == 16
 
 
 def _alive(pid: int) -> bool:
@@ -479,7 +479,7 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130 and "interrupted" in stderr and "resume" in stderr, stderr
     n1 = len(read_results(out))
-    assert 2 <= n1 < 14, f"{n1} results: the interrupt came too late"
+    assert 2 <= n1 < 16, f"{n1} results: the interrupt came too late"
     assert len(read_table(out / "results.csv")) == n1   # the partial table is written
     # 2. Resume, then SIGKILL the campaign process alone: its orphaned worker must exit by itself.
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -501,10 +501,10 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
             if _alive(w):
                 os.kill(w, signal.SIGKILL)
     n2 = len(read_results(out))
-    assert n1 < n2 < 14, f"{n1} then {n2} results: the kill came too late"
+    assert n1 < n2 < 16, f"{n1} then {n2} results: the kill came too late"
     # 3. Resume to the end: the table of an uninterrupted run.
     run = run_campaign(load_campaign(SMOKE), out, workers=1, progress=False, summary=False)
-    assert run.complete and run.ran == 14 - n2
+    assert run.complete and run.ran == 16 - n2
     assert _table(out) == _table(smoke_reference)
 
 
@@ -550,14 +550,14 @@ def test_python_object_is_equivalent_to_the_toml_file():
     from_file = load_campaign(SMOKE)
     in_python = Campaign(
         {"scenario": "paper-fault-free", "duration": 7.0, "dt": 0.002},
-        fault={"type": ["loss", "stuck", "bias", "intermittent", "drift"], "joint": 1, "onset": 5.0,
+        fault={"type": ["loss", "stuck", "bias", "intermittent", "drift", "locked"], "joint": 1, "onset": 5.0,
                "factor": [0.3, 0.6], "torque": 0.0, "bias": 5.0, "period": 0.2, "rate": 1.0},
         vary={"disturbance.scale": [1.0, 2.0]}, mode="grid", seed=1, name="smoke", run={"chunk_size": 2})
     assert in_python.identity_hash() == from_file.identity_hash()
     assert [p.key for p in in_python.scenarios()] == [p.key for p in from_file.scenarios()]
     # and back to TOML: the written campaign is the same campaign
     again = Campaign.from_dict(tomllib.loads(tomli_w.dumps(from_file.to_dict())), base_dir=SMOKE.parent)
-    assert again.identity_hash() == from_file.identity_hash() and again.count == 14
+    assert again.identity_hash() == from_file.identity_hash() and again.count == 16
 
 
 def _task_crashing_on_3(payload):

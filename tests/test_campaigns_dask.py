@@ -160,7 +160,7 @@ def test_python_api_with_a_client_and_resume(cluster, local_table, tmp_path):
     out = tmp_path / "client"
     with Client(cluster.address) as client:
         run = run_campaign(load_campaign(SMOKE), out, client=client, progress=False, summary=False)
-        assert run.complete and run.ran == 14
+        assert run.complete and run.ran == 16
         assert client.status == "running"      # a client passed in is not closed
         again = run_campaign(load_campaign(SMOKE), out, client=client, progress=False, summary=False)
         assert again.ran == 0
@@ -196,7 +196,7 @@ def test_killed_dask_worker_loses_nothing(fresh_cluster, local_table, tmp_path):
     assert proc.returncode == 0, stderr + fresh_cluster.log_text()
     assert fresh_cluster.workers[killed].wait(10) == -signal.SIGKILL
     rows = read_table(out / "results.csv")
-    assert len(rows) == 14 and {r["outcome"] for r in rows} == {"ok"}
+    assert len(rows) == 16 and {r["outcome"] for r in rows} == {"ok"}
     assert deterministic_view(rows) == local_table
 
 

@@ -122,10 +122,10 @@ def test_a_second_campaign_on_the_same_out_is_refused(tmp_path, capsys):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr
-    assert len(log.read_text().splitlines()) == 14            # every scenario once: nothing ran twice
-    assert len(read_table(out / "results.csv")) == 14
+    assert len(log.read_text().splitlines()) == 16            # every scenario once: nothing ran twice
+    assert len(read_table(out / "results.csv")) == 16
     assert _run(path, out) == 0                               # the lock went with the first run
-    assert "all 14 scenarios already done" in capsys.readouterr().out
+    assert "all 16 scenarios already done" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------------- damaged results
