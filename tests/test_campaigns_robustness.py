@@ -354,3 +354,24 @@ def test_paths_of_a_base_scenario_file_in_another_folder_stay_valid(tmp_path):
     worst = tomllib.loads(run.summary.worst[0][2].read_text())
     assert worst["arm"]["name"] == str((sub / "arm.urdf").resolve())            # stand-alone: absolute
     assert worst["arm"]["package_dirs"] == [str((sub / "meshes").resolve())]
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs /proc to tell which file is synced")
+def test_a_full_disk_while_appending_exits_2_and_leaves_no_temporary_file(tmp_path, monkeypatch, capsys):
+    import errno
+
+    real_fsync = os.fsync
+
+    def fsync(fd):   # the disk fills up when the first result is appended
+        if os.readlink(f"/proc/self/fd/{fd}").endswith("results.jsonl"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    out = tmp_path / "out"
+    assert _run(_write(tmp_path), out) == 2
+    err = capsys.readouterr().err
+    assert f"cannot append to {str(out / 'results.jsonl')!r}: No space left on device" in err, err
+    # The line reached the file, only its fsync failed: it is read back (and resumed) as saved.
+    assert "stopped by OutputError: 1 of 2 scenarios are saved" in err and "Traceback" not in err
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
