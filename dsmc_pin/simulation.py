@@ -305,8 +305,12 @@ class _Tables:
         self.noise = sensors.noise_table(k0, k1)
         tj = np.arange(k0 * m, k1 * m) * dt              # (k · m + j) · dt
         self.faults = None if bank.empty else bank.table(tj)
-        self.dist = [_batch(disturbance_table(disturbance, tj if off == 0.0 else tj + off), B) for off in offsets]
-        self.dist_k = self.dist[0][::m] if offsets[0] == 0.0 else _batch(disturbance_table(disturbance, tk), B)
+        if type(disturbance) is NoDisturbance:          # nothing to add at the stage times
+            self.dist = None
+            self.dist_k = np.zeros((k1 - k0, B, disturbance.n))
+        else:
+            self.dist = [_batch(disturbance_table(disturbance, tj if off == 0.0 else tj + off), B) for off in offsets]
+            self.dist_k = self.dist[0][::m] if offsets[0] == 0.0 else _batch(disturbance_table(disturbance, tk), B)
         self.k0 = k0
 
 
@@ -355,6 +359,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     Kblk = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
     tab = _Tables(0, Kblk, reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
     buf = metrics.buffer(Kblk)
+    n_stages = len(pl.offsets)
 
     def retire(mask, t, reason, drop_current):
         # A stage that produced non-finite values at this period: its sample is not kept
@@ -381,20 +386,23 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             # sensors (Q_k, V_k: the state at the period's start, recorded with it)
             Q_k, V_k = Q, V
             q, v = pl.joints(Q, V)
-            if k > 0:
+            if sensors.ideal:                                         # an identity stage
+                qm, vm = q, v
+            elif k > 0:
                 noise = None if tab.noise is None else (tab.noise[0][kk], tab.noise[1][kk])
                 qm, vm, s_state = sensors.measure(s_state, q, v, noise)
             # controller
             tau, c_state, diag = controller.step(c_state, t, qm, vm, ref)
             _check_torque(controller, tau, B, n)
             # actuators, faults, disturbance, plant
-            u_sat, a_state = actuators.command(a_state, tau)
+            u_sat, a_state = (tau, a_state) if actuators.ideal else actuators.command(a_state, tau)
             for j in range(m):
                 u_act, a_state = actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
                 u_f = u_act if tab.faults is None else FaultBank.apply_effect(tab.faults, jj, u_act)
                 locked = None if tab.faults is None or tab.faults.locked is None else tab.faults.locked[jj]
-                Q, V = pl.step(Q, V, [u_f + d[jj] for d in tab.dist], locked)
+                Q, V = pl.step(Q, V, [u_f] * n_stages if tab.dist is None else [u_f + d[jj] for d in tab.dist],
+                               locked)
                 if j == 0:
                     u_applied, lock_torque = u_f, pl.reaction
             # record, measure, watch

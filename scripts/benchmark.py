@@ -9,9 +9,10 @@ Sections:
 (a) the paper experiment (40 s, dt = 1 ms, 40 000 steps, corrected controller
     ``dsmc``) through the single-scenario path, RK4 and semi-implicit Euler: wall time,
     CPU time and real-time factor;
-(b) the same closed loop written the straightforward way (a numpy/Pinocchio for-loop:
-    ``pin.aba`` / ``pin.rnea`` on 1-D arrays, the controller's equations inline, the
-    same RK4), timed in the same run, its agreement with the engine, and the ratio;
+(b) baselines timed in the same run: the bare Pinocchio loop (4 ``pin.aba`` per RK4
+    step, nothing else) and computed-torque PD written as a plain numpy/Pinocchio loop,
+    against the engine running the same ``ctc-pd`` (they agree to round-off): the
+    engine's loop overhead as a ratio, and every time as a ratio to the bare loop;
 (c) batched throughput (scenario-steps per second) for B = 1, 16, 256, 1024 on 1 and 2
     OpenMP threads, each in a fresh process so that its peak memory (ru_maxrss) is its own;
 (d) a 1000-scenario, 40 s campaign end to end through ``simulate_batch`` in chunks with
@@ -51,7 +52,6 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
 from dsmc_pin import Arm  # noqa: E402
-from dsmc_pin.controllers.dsmc import DSMCParams  # noqa: E402
 from dsmc_pin.faults import LossOfEffectiveness  # noqa: E402
 from dsmc_pin.scenarios import builtin_scenario  # noqa: E402
 from dsmc_pin.simulation import SimOptions, simulate_batch  # noqa: E402
@@ -160,70 +160,62 @@ def varied_cases(B: int, duration: float, record: bool = False, offset: int = 0,
     return plant, cases
 
 
-# ------------------------------------------------------------------ (b) the straightforward loop
-def straightforward_paper_run(arm: Arm, duration: float, dt: float = 1e-3):
-    """The paper's closed loop as a researcher would write it: a for-loop over time with
-    numpy on 1-D arrays, ``pin.rnea`` / ``pin.aba``, the corrected DSMC's equations
-    inline (dsmc_pin/controllers/dsmc.py, default gains), the paper's faults and
-    disturbance, classical RK4, and a log of q and u.  Returns (q log, u log)."""
+# ------------------------------------------------------------------ (b) baselines in the same process
+def bare_pinocchio_loop(arm: Arm, duration: float, dt: float = 1e-3) -> np.ndarray:
+    """The floor of any Python loop on Pinocchio: RK4 with 4 × ``pin.aba`` per step on 1-D
+    arrays, a constant torque, no controller, no recording beyond q."""
     model, data = arm.model, arm.data
-    p = DSMCParams()
+    N = int(round(duration / dt))
+    q, v, tau = np.array([0.5, 0.0]), np.zeros(2), np.array([30.0, 5.0])
+    log = np.empty((N, 2))
+    h = 0.5 * dt
+    for k in range(N):
+        a1 = pin.aba(model, data, q, v, tau)
+        q2, v2 = q + h * v, v + h * a1
+        a2 = pin.aba(model, data, q2, v2, tau)
+        q3, v3 = q + h * v2, v + h * a2
+        a3 = pin.aba(model, data, q3, v3, tau)
+        q4, v4 = q + dt * v3, v + dt * a3
+        a4 = pin.aba(model, data, q4, v4, tau)
+        q = q + (dt / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        log[k] = q
+    return log
+
+
+def plain_ctc_pd_loop(arm: Arm, duration: float, dt: float = 1e-3):
+    """The paper run with computed-torque PD written plainly (the loop a researcher would
+    write: numpy on 1-D arrays, ``pin.rnea`` for the control, RK4 with ``pin.aba``, the
+    paper's faults and disturbance, q and u logged).  The same mathematics as the
+    engine's ``ctc-pd`` on the same scenario, so the two can be compared number for number."""
+    from dsmc_pin.controllers.baselines import CTCParams
+
+    p = CTCParams()
+    kp, kd = float(np.atleast_1d(p.kp)[0]), float(np.atleast_1d(p.kd)[0])
+    model, data = arm.model, arm.data
     N = int(round(duration / dt))
     on2, on1 = (25.0, 30.0) if duration >= 30.0 else (0.5 * duration, 0.75 * duration)
-    A, W, PH = np.array([1.0, 1.0]), np.array([np.pi, np.pi]), np.array([np.pi / 2, 0.0])   # q_d
-    DA = np.array([0.5, 0.5])                                                                 # u_d
+    A, W, PH = np.array([1.0, 1.0]), np.array([np.pi, np.pi]), np.array([np.pi / 2, 0.0])
+    DA = np.array([0.5, 0.5])
     q, v = np.array([0.5, 0.0]), np.zeros(2)
-    z, a_r_prev, u_prev = np.zeros(2), np.zeros(2), np.zeros(2)
-    q_prev, v_prev = q.copy(), v.copy()
-    k_hat, b_hat, d_hat = np.ones(2), np.zeros(2), np.zeros(2)
-    p11, p12, p22 = np.full(2, p.p_k0), np.zeros(2), np.full(2, p.sigma_b ** 2)
-    rho_b = np.exp(-dt / p.tau_b)
     log_q, log_u = np.empty((N, 2)), np.empty((N, 2))
-
-    def u_d(t):
-        return DA * np.sin(W * t + PH)
-
+    h = 0.5 * dt
     for k in range(N):
         t = k * dt
         arg = W * t + PH
         qd, vd, ad = A * np.sin(arg), A * W * np.cos(arg), -A * W * W * np.sin(arg)
-        e, ed = q - qd, v - vd
-        a_r = ad - (p.lam_e + p.lam_s) * ed - (p.lam_s * p.lam_e) * e
-        if k > 0:
-            a_est = (v - v_prev) / dt
-            sigma = a_est - 0.5 * (a_r + a_r_prev)
-            y = pin.rnea(model, data, 0.5 * (q + q_prev), 0.5 * (v + v_prev), a_est)
-            # Kalman filter on y = k u + b: k random walk, b Ornstein-Uhlenbeck
-            b_pred = rho_b * b_hat
-            p11 = np.minimum(p11 + p.k_rate ** 2 * dt, p.p_k_max)
-            p12 = rho_b * p12
-            p22 = rho_b ** 2 * p22 + p.sigma_b ** 2 * (1.0 - rho_b ** 2)
-            err = y - (k_hat * u_prev + b_pred)
-            pu1, pu2 = p11 * u_prev + p12, p12 * u_prev + p22
-            den = p.sigma_y ** 2 + u_prev * pu1 + pu2
-            g1, g2 = pu1 / den, pu2 / den
-            k_hat = np.clip(k_hat + g1 * err, p.k_min, 1.0)
-            b_hat = b_pred + g2 * err
-            d_hat = b_hat
-            p11, p12, p22 = p11 - g1 * pu1, p12 - g1 * pu2, p22 - g2 * pu2
-            z = np.clip(z + dt * (-p.rho1 * sigma - p.rho2 * np.clip(sigma / p.delta, -1.0, 1.0)), -p.z_max, p.z_max)
-        u = (pin.rnea(model, data, q, v, a_r + z) - d_hat) / k_hat
+        u = pin.rnea(model, data, q, v, ad - kd * (v - vd) - kp * (q - qd))
         log_q[k], log_u[k] = q, u
-        q_prev, v_prev, a_r_prev, u_prev = q, v, a_r, u
-        K = np.ones(2)
-        if t >= on2:
-            K[1] = 0.5
-        if t >= on1:
-            K[0] = 0.6
+        K = np.array([0.6 if t >= on1 else 1.0, 0.5 if t >= on2 else 1.0])
         uf = K * u
-        h = 0.5 * dt
-        a1 = pin.aba(model, data, q, v, uf + u_d(t))
+        d1, dm, d4 = DA * np.sin(W * t + PH), DA * np.sin(W * (t + h) + PH), DA * np.sin(W * (t + dt) + PH)
+        a1 = pin.aba(model, data, q, v, uf + d1)
         q2, v2 = q + h * v, v + h * a1
-        a2 = pin.aba(model, data, q2, v2, uf + u_d(t + h))
+        a2 = pin.aba(model, data, q2, v2, uf + dm)
         q3, v3 = q + h * v2, v + h * a2
-        a3 = pin.aba(model, data, q3, v3, uf + u_d(t + h))
+        a3 = pin.aba(model, data, q3, v3, uf + dm)
         q4, v4 = q + dt * v3, v + dt * a3
-        a4 = pin.aba(model, data, q4, v4, uf + u_d(t + dt))
+        a4 = pin.aba(model, data, q4, v4, uf + d4)
         q = q + (dt / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
         v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
     return log_q, log_u
@@ -290,25 +282,38 @@ def section_paper(duration: float) -> dict:
 
 
 def section_naive(duration: float, engine: dict) -> float:
-    header(f"(b) the same closed loop written the straightforward way ({duration:g} s, RK4)")
+    header(f"(b) baselines in the same process ({duration:g} s, RK4): the bare Pinocchio loop, and "
+           "computed-torque PD written plainly against the engine running ctc-pd")
     arm = Arm.paper()
-    straightforward_paper_run(arm, 0.05)   # warm-up
+    bare_pinocchio_loop(arm, 0.05)
+    plain_ctc_pd_loop(arm, 0.05)
+    reps = 2 if duration >= 20 else 3
+    bare = min(timed(bare_pinocchio_loop, arm, duration)[1] for _ in range(reps))
     best = None
-    for _ in range(2 if duration >= 20 else 3):
-        (lq, lu), wall, cpu, st = timed(straightforward_paper_run, arm, duration)
+    for _ in range(reps):
+        (lq, lu), wall, cpu, st = timed(plain_ctc_pd_loop, arm, duration)
         if best is None or wall < best[0]:
-            best = (wall, cpu, st)
-    wall, cpu, st = best
-    steps = int(round(duration * 1000))
-    r = engine["rk4"]["result"]
-    dq, du = float(np.abs(r.q - lq).max()), float(np.abs(r.tau_cmd - lu).max())
-    print(f"  loop : wall {wall:7.3f} s  ({wall / steps * 1e6:6.1f} us/step, {duration / wall:6.1f}x real time)"
-          f"   CPU {cpu:7.3f} s ({cpu / steps * 1e6:6.1f} us/step)   steal {st.text()}")
-    print(f"  agreement with the engine: max |dq| = {dq:.1e} rad, max |du| = {du:.1e} N·m")
-    ratio_w, ratio_c = wall / engine["rk4"]["wall"], cpu / engine["rk4"]["cpu"]
-    print(f"  engine vs loop: {ratio_w:.2f}x faster in wall time, {ratio_c:.2f}x in CPU time "
-          "(the engine also records 12 signals, computes the metrics and watches for divergence)")
-    return ratio_w
+            best = (wall, lq, lu)
+    plain, lq, lu = best
+    plant, case, opts = paper_case(duration)
+    from dsmc_pin.controllers import make_controller
+
+    case = dataclasses.replace(case, controller=make_controller("ctc-pd", plant))
+    simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
+    eng = None
+    for _ in range(reps):
+        out, wall, cpu, st = timed(simulate_batch, plant, [dataclasses.replace(case)], opts)
+        if eng is None or wall < eng[0]:
+            eng = (wall, out[0].result)
+    r = eng[1]
+    dq = float(np.abs(r.q - lq).max())
+    w_dsmc = engine["rk4"]["wall"]
+    print(f"  bare Pinocchio loop (4 aba per step, no controller): {bare:6.3f} s  ({bare / opts.periods * 1e6:5.1f} us/step)")
+    print(f"  plain ctc-pd loop: {plain:6.3f} s;  engine ctc-pd: {eng[0]:6.3f} s (agree to {dq:.1e} rad); "
+          f"engine / plain = {eng[0] / plain:.2f}")
+    print(f"  ratios to the bare loop: plain ctc-pd {plain / bare:.2f}, engine ctc-pd {eng[0] / bare:.2f}, "
+          f"engine dsmc {w_dsmc / bare:.2f}")
+    return eng[0] / plain
 
 
 def section_batches(sizes, duration: float, threads_list) -> list[dict]:
