@@ -59,8 +59,10 @@ from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
 from .friction import JointFriction
 from .urdf import paper_urdf_path
 
-#: ABA in the WORLD convention, the one Pinocchio's abaInParallel uses: single states and
-#: batches then give bit-identical accelerations (the default LOCAL differs by ~1e-14).
+#: ABA in the WORLD convention, the one Pinocchio's abaInParallel uses: the simulator's
+#: single-scenario and batched paths then give bit-identical accelerations (LOCAL differs
+#: by ~1e-14 on the paper arm, 1e-11 on a Panda).  The single-state methods
+#: (forward_dynamics, f) keep Pinocchio's default LOCAL, the more precise of the two.
 _WORLD = pin.Convention.WORLD
 
 __all__ = ["BASE_KINDS", "PAPER_GRAVITY", "Arm", "ArmSource", "default_threads", "example_robot_names"]
@@ -449,7 +451,7 @@ class Arm:
     def forward_dynamics(self, q, v, tau) -> np.ndarray:
         """q̈ = M⁻¹(τ − C q̇ − G − F) by ABA (friction moved to the torque side)."""
         q, v, tau = self._vec("q", q), self._vec("v", v), self._vec("tau", tau)
-        return pin.aba(self.model, self.data, q, v, tau - self.friction.torque(v), _WORLD).copy()
+        return pin.aba(self.model, self.data, q, v, tau - self.friction.torque(v)).copy()
 
     def forward_dynamics_derivatives(self, q, v, tau) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(∂q̈/∂q, ∂q̈/∂q̇, ∂q̈/∂τ = M⁻¹) by ``computeABADerivatives``, friction included."""
@@ -464,7 +466,7 @@ class Arm:
     def f(self, q, v) -> np.ndarray:
         """f(x) = −M⁻¹(q) [C(q, q̇) q̇ + G(q) + F(q̇)], eq. (3): the drift (ABA with τ = 0)."""
         q, v = self._vec("q", q), self._vec("v", v)
-        return pin.aba(self.model, self.data, q, v, -self.friction.torque(v), _WORLD).copy()
+        return pin.aba(self.model, self.data, q, v, -self.friction.torque(v)).copy()
 
     def g(self, q) -> np.ndarray:
         """g(x) = M⁻¹(q), eq. (3)."""

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-CONTROLLERS = ["dsmc", "dsmc-noadapt", "paper-printed", "ctc-pd", "smc-sign", "smc-sat"]
+CONTROLLERS = ["dsmc", "dsmc-noadapt", "ctc-pid", "tde", "adrc", "paper-printed", "ctc-pd", "smc-sign", "smc-sat"]
 SCENARIOS = ["paper-fault-free", "paper-fault"]
 
 
@@ -44,7 +44,7 @@ def _run(job):
     return scenario, controller, str(d / "result.npz")
 
 
-def k_hat_settling(result, tol=0.02):
+def k_hat_settling(result, tol=0.05):
     """Per fault: seconds after onset from which |k̂ − k|/k stays <= tol (None: never),
     and the largest pre-fault |k̂ − 1| from 0 s to the first onset."""
     from dsmc_pin.plotting import true_effectiveness
@@ -155,7 +155,7 @@ def main(argv=None):
 
     rows = []
     header = ("| controller | scenario | steady max \\|e\\| (rad) | fault peak \\|e\\| (rad) | recovery < 0.01 rad (s) "
-              "| k̂ settle ±2 % (s) | pre-fault max \\|k̂−1\\| | torque TV (N·m/s) | max \\|u\\| (N·m) | outcome |")
+              "| k̂ settle ±5 % (s) | pre-fault max \\|k̂−1\\| | torque TV (N·m/s) | max \\|u\\| (N·m) | outcome |")
     rows.append(header)
     rows.append("|" + "---|" * 10)
     summary = {}
@@ -170,12 +170,13 @@ def main(argv=None):
                     f"{_fmt(recs, '.3f') if recs else '–'} | {_fmt(settle, '.2f') if settle else '–'} | "
                     f"{_fmt(pre, '.4f') if pre is not None else '–'} | {_fmt(m['torque_total_variation'], '.3g')} | "
                     f"{_fmt(m['max_abs_torque'], '.3g')} | {outcome} |")
-        summary[f"{s}/{c}"] = {**m, "k_hat_pre_fault_max_dev": pre, "k_hat_settle_2pct": settle}
+        summary[f"{s}/{c}"] = {**m, "k_hat_pre_fault_max_dev": pre, "k_hat_settle_5pct": settle}
     table = "\n".join(rows)
     # The README's table: the faulty run, one row per controller.
     readme = ["| controller | steady max \\|e\\|, 2 s → 25 s (rad) | fault peak \\|e\\| (rad) | back under 0.01 rad (s) "
-              "| k̂ within 2 % after (s) | pre-fault max \\|k̂ − 1\\| | torque TV (N·m/s) | outcome |",
-              "|" + "---|" * 8]
+              "| back within 2× the pre-fault band (s) | k̂ within 5 % after (s) | pre-fault max \\|k̂ − 1\\| "
+              "| torque TV (N·m/s) | largest torque step (N·m) | outcome |",
+              "|" + "---|" * 10]
     for c in args.controllers:
         r = results[("paper-fault", c)]
         m = r.metrics
@@ -184,9 +185,11 @@ def main(argv=None):
         recs = [f["recovery_time"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
         outcome = "ok" if not m["diverged"] else f"diverged at {m['diverged_time']:.3g} s"
         steady = m["steady_max_error"]
+        rel = [f["recovery_time_relative"] if f["peak_error"] is not None else "n/a" for f in m["faults"]]
         readme.append(f"| {c} | {_fmt(steady) if steady else 'n/a'} | {_fmt(peaks)} | {_fmt(recs, '.3f')} | "
+                      f"{_fmt(rel, '.2f')} | "
                       f"{_fmt(settle, '.2f') if settle else '–'} | {_fmt(pre, '.4f') if pre is not None else '–'} | "
-                      f"{_fmt(m['torque_total_variation'], '.3g')} | {outcome} |")
+                      f"{_fmt(m['torque_total_variation'], '.3g')} | {_fmt(m['max_torque_step'], '.3g')} | {outcome} |")
     atomic_write_text(out / "readme_table.md", "\n".join(readme) + "\n")
     atomic_write_text(out / "table.md", table + "\n")
     atomic_write_text(out / "summary.json", json.dumps(json_safe(summary), indent=2, allow_nan=False))
@@ -196,11 +199,16 @@ def main(argv=None):
                       for f in results[("paper-fault", args.controllers[0])].meta["faults"])
     print(f"(per-joint values are {' / '.join(names)}; faults in onset order as listed in the scenario: {order})")
 
-    if "dsmc" in args.controllers and "smc-sign" in args.controllers:
+    if "dsmc" in args.controllers:
         for s in SCENARIOS:
             tv_d = np.array(results[(s, "dsmc")].metrics["torque_total_variation"])
-            tv_s = np.array(results[(s, "smc-sign")].metrics["torque_total_variation"])
-            print(f"{s}: torque total variation smc-sign / dsmc = {_fmt((tv_s / tv_d).tolist(), '.1f')}")
+            others = {c: np.array(results[(s, c)].metrics["torque_total_variation"]) for c in args.controllers
+                      if c not in ("dsmc", "paper-printed") and not results[(s, c)].metrics["diverged"]}
+            if others:
+                smooth = min(others, key=lambda c: others[c].sum())
+                print(f"{s}: torque total variation, dsmc / smoothest baseline ({smooth}) = "
+                      f"{_fmt((tv_d / others[smooth]).tolist(), '.2f')}; dsmc / smc-sign = "
+                      f"{_fmt((tv_d / others['smc-sign']).tolist(), '.2g') if 'smc-sign' in others else 'n/a'}")
     print(f"wall time {wall:.1f} s for {len(jobs)} runs of {results[jobs[0][0], jobs[0][1]].meta['duration']:g} s")
     print()
     print("README table (paper-fault; also in readme_table.md):")
