@@ -78,7 +78,10 @@ class DSMCParams(ControllerParams):
         and never assumes less than sigma_r.
     k_rate : random-walk intensity of k, 1/√s, > 0.
     b_jerk : random-walk intensity of ḃ, N·m/s^1.5, > 0 (how fast b may bend).
-    u_gate : k is updated only while |u_c| > u_gate, N·m, >= 0.
+    u_gate : k is updated only while the command varies enough to tell k from b: the
+        standard deviation of φ over the last ``excitation_time`` s exceeds u_gate, N·m,
+        >= 0 (a constant command, however large, cannot separate k u from b).
+    excitation_time : s, > 0.
     p_k0 : initial variance of k̂ (k = 1 assumed), > 0.
     p_k_jump : variance added to k̂'s when the CUSUM alarms, > 0.
     p_b_jump : variance added to b̂'s when the CUSUM alarms, N·m², >= 0 (a step of the
@@ -118,7 +121,8 @@ class DSMCParams(ControllerParams):
     sigma_r: float = 0.3
     k_rate: float = 0.02
     b_jerk: float = 3.0
-    u_gate: float = 1.0
+    u_gate: float = 0.3
+    excitation_time: float = 0.5
     p_k0: float = 1e-4
     p_k_jump: float = 0.1
     p_b_jump: float = 0.0
@@ -142,7 +146,8 @@ class DSMCParams(ControllerParams):
             raise ParameterError(f"DSMCParams.k_max must be finite and >= 1, got {self.k_max!r}")
         checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0", "cusum_drift": ">=0",
-                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0", "arm_error": ">0"}
+                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0", "arm_error": ">0",
+                  "excitation_time": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -205,6 +210,8 @@ class DSMCState(NamedTuple):
     hold: np.ndarray          # periods left of the post-alarm re-learning window
     r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
     armed: np.ndarray         # (B, 1) bool: the start-up transient is over, the estimator runs
+    phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
+    phi_var: np.ndarray
 
 
 @register_controller
@@ -238,7 +245,7 @@ class AdaptiveDSMC(Controller):
         hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
-                         np.zeros((B, 1), dtype=bool))
+                         np.zeros((B, 1), dtype=bool), zeros, zeros)
 
     def _momentum_terms(self, q, v):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
@@ -301,6 +308,7 @@ class AdaptiveDSMC(Controller):
         x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
                                             state.r_var)
         armed = state.armed
+        phi_mean, phi_var = state.phi_mean, state.phi_var
         I = state.I
         if state.started:
             sigma_hat = (Sigma_pd - state.Sigma_prev) / c.T + c.lam_prod * e
@@ -317,9 +325,13 @@ class AdaptiveDSMC(Controller):
                 rho = (pk - state.p_prev) / c.T - u_del - 0.5 * (beta + state.beta_prev)
                 r = c.a * r + (1.0 - c.a) * rho
                 phi = c.a * phi + (1.0 - c.a) * u_del
+                w_ex = c.T / prm.excitation_time
+                phi_mean = phi_mean + w_ex * (phi - phi_mean)
+                phi_var = (1.0 - w_ex) * phi_var + w_ex * (phi - phi_mean) ** 2
                 armed = state.armed | (np.abs(e) < prm.arm_error).all(axis=1, keepdims=True)
                 if armed.any():
-                    xn, Pn, cn, hn, rn = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm)
+                    xn, Pn, cn, hn, rn = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm,
+                                                      phi_var > prm.u_gate ** 2)
                     if armed.all():
                         x, P, cusum, hold, r_var = xn, Pn, cn, hn, rn
                     else:
@@ -348,12 +360,13 @@ class AdaptiveDSMC(Controller):
             a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
-        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var, armed)
+        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var, armed,
+                        phi_mean, phi_var)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r})
 
     @staticmethod
-    def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams):
+    def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
         """One predict/update of the per-joint filter on y = k φ + b (module doc).
 
         Written out entry by entry on (B, n) arrays, with F = [[1, 0, 0], [0, 1, T],
@@ -374,8 +387,7 @@ class AdaptiveDSMC(Controller):
         if relearn.any():
             p00 = p00 + np.where(relearn, prm.k_rate_alarm ** 2 * T, 0.0)
             hold = np.maximum(hold - 1.0, 0.0)
-        # update; k is not updated while it is not excited (|φ| small): H[0] = 0
-        excited = np.abs(phi) > prm.u_gate
+        # update; k is not updated while it is not excited (φ too steady): H[0] = 0
         h0 = np.where(excited, phi, 0.0)
         ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
         R = np.maximum(r_var, c.r_var)
