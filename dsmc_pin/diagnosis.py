@@ -9,77 +9,94 @@ generalized-momentum residual of the DSMC (:mod:`dsmc_pin.controllers.dsmc`),
 
 which is, per joint, the torque the momentum balance says was *not* delivered as the
 model expected, seen through the observer's filter F.  Everything below is per joint i,
-per scenario; T is the control period (s).
+per scenario; T is the control period (s), k the period index.  docs/diagnosis.md
+gives the measured delays.
 
 1. **Regressor** (the command through the residual's own filter, N·m)::
 
        φ_k = a φ_{k−1} + (1 − a) u_{c, k−1−L}
 
-   (L: the sensors' latency in periods, as the DSMC pairs them).  y = r + φ = F[k u_c + b]
-   is then the *delivered* torque seen through F (the issue's "r + F[τ_cmd]").
+   (L: the sensors' latency in periods, paired as the DSMC pairs them).
+   y = r + φ = F[k u_c + b] is then the *delivered* torque seen through F (the issue's
+   "r + F[τ_cmd]", not τ_cmd + r).
 
 2. **Noise level** σ̂ (N·m): the fast part of the residual, d = r − r̄ with r̄ a running
-   mean of time constant ``noise_tau_fast``, σ̂² ← (1 − w) σ̂² + w d²,
-   w = T / ``noise_tau``, updated only while the joint is healthy and |d| < 4 σ̂ (a fault
-   does not inflate it), never below ``sigma_min``.  The slow part of r (the external
-   disturbance, the model error) is not noise: it is what the envelope below allows.
+   mean of time constant ``noise_tau_fast``; σ̂² ← (1 − w) σ̂² + w d² with
+   w = max(T / ``noise_tau``, 1/(k + 1)) (a plain mean at the start), updated only while
+   the joint is not alarmed and, after the warm-up, |d| < 4 σ̂ (a fault does not inflate
+   it); never below ``sigma_min``.  The slow part of r (the external disturbance, the
+   model error) is not noise: it is what the envelope below allows.
 
-3. **Detection**: a one-sided CUSUM of the part of |r| that the model-error envelope
-   does not explain, normalised by σ̂::
+3. **Baseline** (the model error, learned while healthy): an exponentially weighted
+   least-squares fit (time constant ``baseline_tau``) of r ≈ ε̂ φ + β̂ over the periods
+   after the warm-up in which the joint is not alarmed, with |ε̂| ≤ α and |β̂| ≤ r₀.  It is
+   *known* once it has learned for ``baseline_time`` seconds with std(φ) ≥
+   ``command_min``.  A plant 10 % heavier than the model reads ε̂ ≈ −0.1 (r ≈ −0.1 F[u]).
 
-       z_k = (|r_k| − α |φ_k| − r₀) / σ̂_k                     (dimensionless)
-       g_k = max(0, g_{k−1} + z_k − ν)                         (σ̂ · periods)
-       alarm when g_k ≥ h  (and t ≥ ``warmup``)
+4. **Detection**: a one-sided CUSUM of the part of the residual that the envelope does
+   not explain, normalised by σ̂::
 
-   α |φ| (α = ``mass_tolerance``) is the residual a relative error α of the model's
-   masses gives, r ≈ ±α u (a plant 10 % heavier or lighter than the model reads
-   r ≈ ∓0.1 F[u]); r₀ (``torque_tolerance``, N·m) is the unmodelled torque tolerated
-   whatever the command (external disturbance, friction); ν (``cusum_drift``) and h
-   (``cusum_threshold``) set the false-alarm rate and the delay: an excess of
-   E σ̂ above the envelope alarms after about h / (E − ν) periods.  The detection time
-   is the period at which g first reaches h.
+       e_k = r_k − (ε̂ φ_k + β̂)            (0 while the baseline is not known)
+       z_k = (|e_k| − α_k |φ_k| − r₀) / σ̂_k                     (dimensionless)
+       g_k = max(0, g_{k−1} + z_k − ν)                           (σ̂ · periods)
+       alarm when g_k ≥ h  (g = 0 before ``warmup``)
 
-4. **Isolation**: every joint has its own test and the momentum residual is
+   α_k = α (``mass_tolerance``) while the baseline is not known, so that a ±α relative
+   error of the model's masses (r ≈ ±α F[u]) is inside the envelope from the first
+   period on; once known, α_k = ``fit_tolerance`` (what the linear fit leaves).  The
+   threshold grows with |u| in both cases.  r₀ (``torque_tolerance``, N·m) is the
+   unmodelled torque tolerated at any command (external disturbance, friction).  ν
+   (``cusum_drift``) and h (``cusum_threshold``) set the false-alarm rate and the delay:
+   an excess of E σ̂ above the envelope alarms after about h / (E − ν) periods.  The
+   detection time is the period at which g first reaches h.
+
+5. **Isolation**: every joint has its own test, and the momentum residual is
    decoupled (a torque fault on joint j appears in r_j only), so the joint whose
-   statistic crosses is the faulty one; joints crossing in the same period are ranked
-   by g / h (largest first) in :func:`events`.
+   statistic crosses first is the faulty one.  While another joint of the same scenario
+   is alarmed, a joint is tested with the wide α (its baseline no longer describes an
+   arm that the fault moves differently): a second fault must be evident to be
+   isolated.  Joints crossing in the same period are all reported.
 
-5. **Classification**, from the alarm on, on the growing window W of periods since
-   the alarm: a least-squares fit of the delivered torque on the regressor,
+6. **Classification**: from ``settle`` after the alarm (the residual's response to a
+   torque step passes through F and the kinematic observer and overshoots for about
+   20 ms), on the growing window W of periods since then, a least-squares fit of the
+   delivered torque on the regressor with both filters restarted at the window's start,
 
-       y = k̃ φ + b̃,    k̃ = cov(φ, y) / var(φ),  b̃ = ȳ − k̃ φ̄,
+       ŷ_m = k̃ φ̂_m + b̃ c_m,   φ̂_m = φ − aᵐ φ_s,  ŷ_m = y − aᵐ y_s,  c_m = 1 − aᵐ
 
-   decided once W holds at least ``min_window`` seconds, in this order:
+   (m periods into the window; exact for a constant k and b: F's memory of the data
+   before the window is removed).  The window is *excited* when the part of φ̂ that c
+   does not explain has a standard deviation ≥ ``excitation`` N·m and the slope's
+   standard error se(k̃) ≤ ``k_se``.  With k₀ = 1 + ε̂ the joint's gain before the alarm
+   (1 while the baseline is not known) and κ = k̃ / k₀, decided once W holds
+   ``min_window`` seconds, in this order (the last rule that applies wins):
 
-   * **locked** (position fault): RMS(v_m) over W < ``v_lock`` rad/s — the joint does
-     not move although a torque beyond what holds it is commanded (the alarm says
-     |r| exceeds the envelope: the torque is "lost" in the lock);
-   * if the window is excited, std(φ) ≥ ``excitation`` N·m (k and b can be told apart):
-       - **free swing**: k̃ / k₀ < ``k_free`` and |b̃| < ``torque_min`` (no torque
-         delivered: y ≈ 0, r ≈ −φ);
-       - **stuck**: k̃ / k₀ < ``k_free`` and |b̃| ≥ ``torque_min`` (the delivered torque
-         is a constant b̃ while the command varies);
-       - **partial loss**: ``k_free`` ≤ k̃ / k₀ < ``k_partial``; when the controller
-         reports k̂ and its variance, also k_var < ``k_var_settled`` (the Kalman
-         estimate has settled, so it can be used by the accommodation);
-       - **bias**: k̃ / k₀ ≥ ``k_partial`` and |b̃| ≥ ``torque_min`` (r ≈ a constant
-         offset while the gain is intact);
-   * if not excited (e.g. the command saturated at one limit): **free swing** when
-     |ȳ| < ``torque_min`` while |φ̄| ≥ ``excitation`` (a command and no torque);
-     otherwise the class is not decidable yet and the code stays ``detected``.
+   * if excited:
+       - **free swing**: κ < ``k_free`` and |b̃| < ``torque_min`` (no torque delivered:
+         y ≈ 0, r ≈ −φ);
+       - **stuck**: κ < ``k_free`` and |b̃| ≥ ``torque_min`` (the delivered torque is a
+         constant b̃ while the command varies);
+       - **partial loss**: ``k_free`` ≤ κ < ``k_partial``, and, when the controller
+         reports its Kalman variance, k_var < ``k_var_settled`` (its k̂ has settled and
+         can be used by the accommodation);
+       - **bias**: κ ≥ ``k_partial`` and |b̃| ≥ ``torque_min`` (a constant offset while
+         the gain is intact);
+   * if not excited (e.g. the command held at one limit): **free swing** when the
+     delivered torque |ȳ| < ``torque_min`` while |φ̄| ≥ ``free_command``; otherwise
+     the class is not decidable yet (a stuck torque and a loss deliver the same torque
+     to a constant command) and the code stays ``detected``;
+   * **locked** (position fault), before all others: RMS(v_m) over W < ``v_lock`` rad/s
+     — the joint does not move although the alarm says the commanded torque is not
+     delivered as motion (it is lost in the lock).
 
-   k₀ is the gain the joint had before the alarm: a running mean (time constant
-   ``noise_tau``) of the controller's k̂ while healthy (1 when the controller reports
-   none), so a 10 % mass error that the DSMC reads as k̂ ≈ 0.9 is not a partial loss.
-   A stuck actuator at 0 N·m delivers no torque: it is reported as a free swing
-   (the two are the same physics).  Once decided, the class is kept until the joint
-   returns to healthy.
+   A stuck actuator at 0 N·m delivers no torque: it is reported as a free swing (the
+   same physics).  Once decided, the class is kept until the joint returns to healthy.
 
-6. **Return to healthy** (hysteresis): the alarm clears after ``clear_time`` seconds
-   of *excited* quiet periods, |φ| ≥ ``excitation`` and |r| < α|φ| + r₀ (the envelope
-   without the CUSUM margin); a quiet-test failure resets the count, periods without
-   excitation neither count nor reset (a joint that is commanded no torque, e.g. one
-   made passive by the accommodation, cannot be certified healthy).
+7. **Return to healthy** (hysteresis): the alarm clears after ``clear_time`` seconds of
+   *excited* quiet periods, |φ| ≥ ``command_min`` and |e| < α_k|φ| + r₀ (the envelope
+   without the CUSUM margin); a failed quiet test resets the count; periods without a
+   command neither count nor reset (a joint commanded no torque, e.g. one made passive
+   by the accommodation, cannot be certified healthy).  The baseline then re-learns.
 
 Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decided yet).
 """
@@ -93,7 +110,7 @@ import numpy as np
 
 from .errors import DimensionError, ParameterError
 
-__all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events"]
+__all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events", "attribute", "run_offline"]
 
 #: Classification code per joint.  0–5 are the classes; 6 means an alarm whose class is
 #: not decided yet (so that a recorded code history also holds the detection time).
@@ -104,45 +121,56 @@ HEALTHY, PARTIAL, FREE, LOCKED, STUCK, BIAS, DETECTED = range(7)
 
 @dataclass(frozen=True)
 class DiagnosisParams:
-    """Thresholds of :class:`Diagnoser` (module doc, rules 1–6).  Scalars, the same for
-    every joint; all must be finite and > 0 unless said otherwise.
+    """Thresholds of :class:`Diagnoser` (module doc, rules 1–7).  Scalars, the same for
+    every joint; every one must be finite and > 0 (``latency``: an integer >= 0), else
+    :class:`~dsmc_pin.errors.ParameterError` naming the key.  The defaults were set on
+    the paper arm with the default DSMC (docs/diagnosis.md); why each:
 
-    observer_gain : K_O of the residual's filter, 1/s (the DSMC's ``observer_gain``,
-        150); K_O T < 1.
-    latency : the sensors' latency in control periods, integer >= 0 (the DSMC's).
-    mass_tolerance : α, the relative model error the envelope absorbs (0.12: a ±10 %
-        mass error gives |r| ≈ 0.1 |φ|, plus 2 % for its lag and the non-uniform part).
+    observer_gain : K_O of the residual's filter, 1/s (150: the DSMC's ``observer_gain``;
+        pass the controller's own); K_O T < 1.
+    latency : the sensors' latency in control periods (0; pass the sensors' latency, as
+        the simulator tells the DSMC).
+    mass_tolerance : α, the relative model error absorbed before the baseline is known,
+        and the bound on |ε̂| (0.12: a ±10 % mass error gives |r| ≈ 0.1 |φ|, plus 2 % for
+        the filter's lag and the non-uniform part of the error).
+    fit_tolerance : α once the baseline is known (0.03: the linear fit leaves < 0.8 N·m
+        of |r| on the paper arm with a ±10 % mass error).
+    baseline_tau, baseline_time : forgetting time constant of the baseline fit and the
+        time it learns before it is used, s (2.0, 1.0: a few periods of the reference).
     torque_tolerance : r₀, N·m, unmodelled torque tolerated at any command (1.0: twice
         the paper disturbance's 0.5 N·m amplitude, which r carries in full).
-    cusum_drift : ν, in σ̂ (3: a healthy |r| inside the envelope never drifts up).
-    cusum_threshold : h, in σ̂ · periods (20: a 10 σ̂ excess alarms in 3 periods, noise
-        alone practically never).
-    sigma_min : floor of σ̂, N·m (0.02).   sigma0 : σ̂ at the start, N·m (0.3).
-    noise_tau : time constant of σ̂ and of k₀, s (1.0).
+    cusum_drift : ν, in σ̂ (3: a healthy |e| inside the envelope does not drift up).
+    cusum_threshold : h, in σ̂ · periods (20: a 10 σ̂ excess alarms in 3 periods).
+    sigma_min : floor of σ̂, N·m (0.02: with ideal sensors σ̂ → 0 would make any excess
+        over the envelope an instant alarm).
+    noise_tau : time constant of σ̂, s (1.0).
     noise_tau_fast : time constant of r̄, s (0.02: longer than F's 1/K_O = 6.7 ms,
         shorter than the reference's motion).
-    warmup : no alarm before this time, s (0.1: the residual and σ̂ start from zero).
+    warmup : no alarm before this time, s (0.2: the residual and σ̂ start from zero and
+        the controller's start-up transient saturates the command).
     settle : the classification window starts this long after the alarm, s (0.02:
-        the residual's response to a torque step passes through F and through the
-        kinematic observer's lag and overshoots for about 20 ms).
+        the residual's response to a torque step passes through F and the kinematic
+        observer and overshoots for about 20 ms).
     min_window : shortest classification window, s (0.03).
-    excitation : std(φ̂) over the window that tells k from b, N·m (1.0: 10 × the
-        residual's fast noise; the slow disturbance drifts less than 0.1 N·m in 50 ms).
-    k_se : largest standard error of the slope k̃ for a decision (0.05, half the gap
-        between k_partial and 1): se = s_e √(n_c / (N var φ̂)), s_e the fit's residual
-        standard deviation, N the window's periods, n_c = 1/(K_O T) periods the residual's
-        noise stays correlated.
+    excitation : std of φ̂ (beyond c) that tells k from b, N·m (1.0: the slow
+        disturbance drifts < 0.1 N·m in 50 ms, so it moves k̃ by < 0.1).
+    k_se : largest standard error of k̃ for a decision (0.05, half the gap between
+        k_partial and 1): se = s_e √(n_c / (N var φ̂)), s_e the fit's residual standard
+        deviation, N the window's periods, n_c = 1/(K_O T) periods over which the
+        residual's noise stays correlated.
     command_min : |φ| that counts as a command, N·m (3.0 = 3 r₀).
     free_command : without excitation, |φ̄| that must be commanded for "no torque
         delivered" to mean a free swing, N·m (10 = 5 torque_min: a bias cannot cancel it).
-    k_free : k̃/k₀ below which no gain is left (0.15; the DSMC floors k̂ at 0.05).
-    k_partial : k̃/k₀ at or above which the gain is intact (0.9: the 10 % left to the
-        slope's estimation error and a remaining model error).
+    k_free : κ = k̃/k₀ below which no gain is left (0.15; the DSMC floors k̂ at 0.05).
+    k_partial : κ at or above which the gain is intact (0.9: a 10 % margin for the
+        slope's estimation error).
     torque_min : smallest stuck torque or bias told from zero, N·m (2.0 = 2 r₀).
     k_var_settled : the controller's k_var below which its k̂ has settled (0.01).
-    v_lock : RMS velocity below which a joint is locked, rad/s (0.02: a healthy
-        joint reversing at 2.3 rad/s² or more exceeds it over a 30 ms window).
-    clear_time : excited quiet time that returns an alarmed joint to healthy, s (0.5).
+    v_lock : RMS velocity below which a joint is locked, rad/s (0.02: a healthy joint
+        reversing at more than 2.3 rad/s² exceeds it over a 30 ms window).
+    clear_time : excited quiet time that returns an alarmed joint to healthy, s (0.5:
+        longer than the zero crossings of the command during which a partial loss
+        k = 0.5 hides inside the envelope, about 0.1 s on the paper reference).
     """
 
     observer_gain: float = 150.0
@@ -155,7 +183,6 @@ class DiagnosisParams:
     cusum_drift: float = 3.0
     cusum_threshold: float = 20.0
     sigma_min: float = 0.02
-    sigma0: float = 0.3
     noise_tau: float = 1.0
     noise_tau_fast: float = 0.02
     warmup: float = 0.2
@@ -245,21 +272,27 @@ class Diagnoser:
         B, n, p = self.B, self.n, self.params
         z = np.zeros((B, n))
         nan = np.full((B, n), np.nan)
-        return DiagnosisState(0, np.zeros((p.latency + 1, B, n)), z, z, np.full((B, n), p.sigma0 ** 2), z,
+        return DiagnosisState(0, np.zeros((p.latency + 1, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
                               np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
                               np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
                               np.full((B, n, 2), np.nan))
 
     def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict) -> tuple[DiagnosisState, np.ndarray]:
-        """One period: the new state and the code (B, n) of every joint (module doc)."""
-        p, B, n = self.params, self.B, self.n
+        """One control period at time t (s): the new state and the code (B, n) of every
+        joint (:data:`CODES`; module doc, rules 1–7).
+
+        u_cmd : (B, n) the command after saturation, N·m (what the actuator was asked for).
+        v_meas : (B, n) the measured velocity, rad/s (non-finite values count as 0).
+        diag : the controller's diagnostics; ``"residual"`` ((B, n), N·m) is required,
+            ``"k_var"`` (the variance of its k̂) is used when present.
+        """
+        p = self.params
         u = self._arr("u_cmd", u_cmd)
         v = self._arr("v_meas", v_meas)
         if "residual" not in diag:
             raise ParameterError(f"the controller's diagnostics have no 'residual' (keys: {sorted(diag)}); the "
                                  "diagnosis needs a momentum residual")
         r = self._arr("diag['residual']", diag["residual"])
-        k_hat = self._arr("diag['k_hat']", diag["k_hat"]) if "k_hat" in diag else None
         k_var = self._arr("diag['k_var']", diag["k_var"]) if "k_var" in diag else None
         r = np.where(np.isfinite(r), r, 0.0)
         v = np.where(np.isfinite(v), v, 0.0)
@@ -458,3 +491,43 @@ def events(t, codes, joint_names=None) -> list[dict]:
             k = end
     out.sort(key=lambda e: (e["detected_at"], e["joint"]))
     return out
+
+
+def attribute(evs: list[dict], fault_list, joint_names=None) -> dict:
+    """Match the decisions of :func:`events` to the faults of a run, for ``metrics.json``.
+
+    ``fault_list``: the run's faults resolved to joint indices (objects with ``joint``,
+    ``onset`` and ``end``, s).  Faults are taken in onset order; each gets the earliest
+    unmatched decision detected at or after its onset (and before its end, if any) on
+    its own joint, else — a wrong isolation — the earliest unmatched decision on another
+    joint detected before the next fault's onset.  Returns ``{"faults": [{"detected_at",
+    "isolated_joint", "isolated_joint_name", "classified_as", "classified_at",
+    "delay"} or all None per fault, in the order given], "false_alarms": the number of
+    decisions matched to no fault, "false_alarm_times": their detection times}``.
+    """
+    order = sorted(range(len(fault_list)), key=lambda i: float(fault_list[i].onset))
+    used: set[int] = set()
+    rows: list[dict | None] = [None] * len(fault_list)
+    for pos, i in enumerate(order):
+        f = fault_list[i]
+        onset = float(f.onset)
+        end = np.inf if getattr(f, "end", None) is None else float(f.end)
+        nxt = float(fault_list[order[pos + 1]].onset) if pos + 1 < len(order) else np.inf
+        cand = [k for k, e in enumerate(evs) if k not in used and onset <= e["detected_at"] < end]
+        own = [k for k in cand if int(evs[k]["joint"]) == int(f.joint)]
+        other = [k for k in cand if evs[k]["detected_at"] < nxt]
+        pick = own[0] if own else (other[0] if other else None)
+        if pick is None:
+            rows[i] = {"detected_at": None, "isolated_joint": None, "isolated_joint_name": None,
+                       "classified_as": None, "classified_at": None, "delay": None}
+            continue
+        used.add(pick)
+        e = evs[pick]
+        j = int(e["joint"])
+        rows[i] = {"detected_at": e["detected_at"], "isolated_joint": j,
+                   "isolated_joint_name": None if joint_names is None else str(joint_names[j]),
+                   "classified_as": e["classified_as"],
+                   "classified_at": None if e["classified_as"] == "detected" else e["t"],
+                   "delay": e["detected_at"] - onset}
+    false = [e["detected_at"] for k, e in enumerate(evs) if k not in used]
+    return {"faults": rows, "false_alarms": len(false), "false_alarm_times": false}

@@ -19,7 +19,7 @@ from dsmc_pin import faults
 from dsmc_pin.actuators import Actuators
 from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import make_controller
-from dsmc_pin.diagnosis import CODE_OF, CODES, Diagnoser, DiagnosisParams, events, run_offline
+from dsmc_pin.diagnosis import CODE_OF, CODES, Diagnoser, DiagnosisParams, attribute, events, run_offline
 from dsmc_pin.disturbances import paper_disturbance
 from dsmc_pin.errors import DimensionError, ParameterError
 from dsmc_pin.references import paper_reference
@@ -39,13 +39,19 @@ def arm():
 _RUNS: dict = {}
 
 
-def _run(arm, key, fault_list=(), seed=0, mass_scale=None):
+#: The paper-realistic sensors (dsmc_pin.scenarios.REALISTIC_SENSORS): 17-bit encoder,
+#: 1e-5 rad noise, velocity differentiated in the drive, one period of latency.
+REALISTIC = dict(counts_per_rev=2 ** 17, q_std=1e-5, velocity="differentiated", velocity_bandwidth=200.0, latency=1)
+
+
+def _run(arm, key, fault_list=(), seed=0, mass_scale=None, realistic=False):
     """One 6 s closed-loop run (cached per module), as the histories the Diagnoser needs."""
     if key not in _RUNS:
         model = arm if mass_scale is None else arm.with_scaled_masses(mass_scale)
         ctrl = make_controller("dsmc", model)
+        sensors = Sensors(**REALISTIC, seed=seed) if realistic else Sensors(q_std=1e-4, v_std=1e-3, seed=seed)
         r = simulate(arm, ctrl, paper_reference(), [0.5, 0.0], faults=list(fault_list),
-                     disturbance=paper_disturbance(), sensors=Sensors(q_std=1e-4, v_std=1e-3, seed=seed),
+                     disturbance=paper_disturbance(), sensors=sensors,
                      actuators=Actuators(limit="urdf"), duration=6.0)
         assert not r.meta["diverged"]
         _RUNS[key] = r
@@ -125,6 +131,23 @@ def test_mass_error_alarms_without_its_tolerance(arm):
     r = _run(arm, "mass1.1", mass_scale=1.1)
     _, evs = _diagnose(r, DiagnosisParams(mass_tolerance=0.01, fit_tolerance=0.005))
     assert evs
+
+
+@pytest.mark.parametrize("seed, scale", [(0, None), (1, None), (2, 0.9)])
+def test_no_false_alarm_realistic_sensors(arm, seed, scale):
+    """paper-realistic sensors: quantised, differentiated, one period late (latency = 1)."""
+    r = _run(arm, f"real{seed}-{scale}", seed=seed, mass_scale=scale, realistic=True)
+    codes, evs = _diagnose(r, DiagnosisParams(latency=1))
+    assert evs == [] and not codes.any()
+
+
+def test_free_swing_realistic_sensors(arm):
+    r = _run(arm, "real-free", [faults.LossOfEffectiveness(1, ONSET, factor=0.0)], realistic=True)
+    _, evs = _diagnose(r, DiagnosisParams(latency=1))
+    assert not _first_after(evs, 0.0, ONSET)
+    evs = _first_after(evs, ONSET, ONSET + WINDOW)
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, "free_swing")]
+    assert evs[0]["detected_at"] - ONSET <= DETECT_MAX and evs[0]["t"] - ONSET <= 0.1
 
 
 # --------------------------------------------------------------------------- synthetic residuals
@@ -262,6 +285,29 @@ def test_batch_equals_single_scenarios():
         codes, _ = _replay(t, u, np.ones_like(u), rs[bb])
         assert np.array_equal(out[:, bb], codes)
     assert out[-1, 1, 0] == CODE_OF["partial_loss"] and not out[:, 0].any()
+
+
+def test_events_and_attribution():
+    """A hand-made code history: joint 0 alarms at 1.0 s (an alarm before any fault),
+    clears at 1.5 s; joint 1 alarms at 2.0 s, classified at 2.05 s; a fault on joint 1 at
+    1.99 s and one on joint 0 at 2.5 s that is never detected."""
+    t = np.arange(0, 3.0, 0.01)
+    c = np.zeros((len(t), 2), dtype=int)
+    c[(t >= 1.0) & (t < 1.5), 0] = CODE_OF["detected"]
+    c[(t >= 2.0) & (t < 2.05), 1] = CODE_OF["detected"]
+    c[t >= 2.05, 1] = CODE_OF["bias"]
+    evs = events(t, c, ["a", "b"])
+    assert [(e["joint"], e["joint_name"], e["classified_as"]) for e in evs] == [(0, "a", "detected"), (1, "b", "bias")]
+    assert evs[0]["detected_at"] == pytest.approx(1.0) and evs[0]["cleared_at"] == pytest.approx(1.5)
+    assert evs[1]["detected_at"] == pytest.approx(2.0) and evs[1]["t"] == pytest.approx(2.05)
+    assert evs[1]["cleared_at"] is None
+    out = attribute(evs, [faults.BiasFault(1, 1.99, bias=3.0), faults.LossOfEffectiveness(0, 2.5, factor=0.5)],
+                    ["a", "b"])
+    first, second = out["faults"]
+    assert first["isolated_joint"] == 1 and first["isolated_joint_name"] == "b"
+    assert first["classified_as"] == "bias" and first["delay"] == pytest.approx(0.01)
+    assert second["detected_at"] is None
+    assert out["false_alarms"] == 1 and out["false_alarm_times"] == [pytest.approx(1.0)]
 
 
 # --------------------------------------------------------------------------- bad input
