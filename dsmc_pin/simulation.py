@@ -136,6 +136,9 @@ class Case:
 
     ``sensors`` and ``actuators`` default to ideal; ``sensor_noise`` is the older name
     for white-noise-only sensors (``Sensors(q_std=..., v_std=..., seed=...)``).
+    ``diagnosis`` (a :class:`~dsmc_pin.diagnosis.DiagnosisParams`) adds the fault
+    diagnosis stage after the controller; with ``accommodate`` a controller that has an
+    ``accommodate(state, codes)`` method is reconfigured on its decisions.
     """
 
     controller: Controller
@@ -149,6 +152,8 @@ class Case:
     meta: dict = field(default_factory=dict)
     sensors: Sensors | None = None
     actuators: Actuators | None = None
+    diagnosis: object | None = None      # a dsmc_pin.diagnosis.DiagnosisParams: run the diagnosis stage
+    accommodate: bool = True             # let the controller reconfigure on a diagnosis (if it can)
 
 
 @dataclass
@@ -168,7 +173,8 @@ def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: S
              control_dt: float | None = None, integrator: str = "rk4", record_every: int = 1,
              q_max: float = 1e3, v_max: float = 1e4, metrics: MetricsConfig = MetricsConfig(),
              raise_on_divergence: bool = False, meta: dict | None = None,
-             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+             progress: Callable[[int, int], None] | None = None, diagnosis=None,
+             accommodate: bool = True) -> SimulationResult:
     """Simulate one scenario and return its recorded result.
 
     ``plant`` is the :class:`~dsmc_pin.arm.Arm` that is integrated; ``controller`` may
@@ -180,7 +186,7 @@ def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: S
     opts = SimOptions(duration=duration, dt=dt, control_dt=control_dt, integrator=integrator,
                       record_every=record_every, q_max=q_max, v_max=v_max, metrics=metrics)
     case = Case(controller, reference, q0, v0, faults, disturbance, sensor_noise, True, dict(meta or {}),
-                sensors=sensors, actuators=actuators)
+                sensors=sensors, actuators=actuators, diagnosis=diagnosis, accommodate=accommodate)
     out = simulate_batch(plant, [case], opts, progress=progress)[0]
     if out.diverged and raise_on_divergence:
         raise SimulationDiverged(out.diverged_time, out.diverged_reason)
@@ -237,6 +243,8 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
                                      f"got {type(c.actuators).__name__}")
             c.actuators = c.actuators.resolve(plant.effort_limits)
         c.controller = _told_hardware(c.controller, c.sensors, c.actuators)
+        if c.diagnosis is not None:
+            c.diagnosis = _diagnosis_for(c.diagnosis, c.controller)
         resolved = []
         for f in c.faults:
             if not isinstance(f, Fault):
@@ -287,6 +295,24 @@ def _told_hardware(controller: Controller, sensors: Sensors | None, act: Actuato
     if not changes:
         return controller
     return type(controller)(controller.arm, dataclasses.replace(params, **changes))
+
+
+def _diagnosis_for(params, controller):
+    """The diagnosis parameters with the controller's observer gain and latency (the
+    diagnosis reads the controller's residual, so it must use the same filter)."""
+    from .diagnosis import DiagnosisParams
+
+    if not isinstance(params, DiagnosisParams):
+        raise ParameterError(f"diagnosis must be a dsmc_pin.diagnosis.DiagnosisParams, got {type(params).__name__}")
+    cp = controller.params
+    changes = {}
+    if hasattr(cp, "observer_gain") and cp.observer_gain != params.observer_gain:
+        changes["observer_gain"] = float(cp.observer_gain)
+    if hasattr(cp, "latency"):
+        lat = int(np.max(np.asarray(cp.latency)))
+        if lat != params.latency:
+            changes["latency"] = lat
+    return dataclasses.replace(params, **changes) if changes else params
 
 
 def _validate_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
@@ -360,6 +386,9 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     tab = _Tables(0, Kblk, reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
     buf = metrics.buffer(Kblk)
     n_stages = len(pl.offsets)
+    diagnoser, d_state, codes, code_log = _diagnosis_stage(cases, n, B, Tc)
+    accommodate = [c.accommodate for c in cases]
+    can_accommodate = diagnoser is not None and hasattr(controller, "accommodate") and any(accommodate)
 
     def retire(mask, t, reason, drop_current):
         # A stage that produced non-finite values at this period: its sample is not kept
@@ -396,6 +425,22 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             _check_torque(controller, tau, B, n)
             # actuators, faults, disturbance, plant
             u_sat, a_state = (tau, a_state) if actuators.ideal else actuators.command(a_state, tau)
+            # diagnosis beside the controller (on what the controller has: its command after
+            # saturation, the measured velocity, its residual), and accommodation next period
+            if diagnoser is not None:
+                d_state, new_codes = diagnoser.step(d_state, t, u_sat, vm, diag)
+                changed = (new_codes != codes).any(axis=1)
+                if changed.any():
+                    for b in np.flatnonzero(changed):
+                        code_log[b].append((t, new_codes[b].copy()))
+                    codes = new_codes
+                    if can_accommodate:
+                        if all(accommodate):
+                            c_state = controller.accommodate(c_state, codes)
+                        else:
+                            c_state = controller.accommodate(c_state, np.where(np.array(accommodate)[:, None],
+                                                                               codes, 0))
+                diag = {**diag, "fdi_code": codes.astype(float)}
             for j in range(m):
                 u_act, a_state = actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
@@ -435,12 +480,57 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
         mt = metrics.finish(b, run_time, plant.joint_names)
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
+        if diagnoser is not None:
+            _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
+                               accommodated=can_accommodate and accommodate[b])
         result = None
         if c.record:
             meta = _meta(plant, c, opts, mt, run_time, wall / B)
             result = rec.result(b, bank, meta, Tc, plant.joint_names)
         outcomes.append(CaseOutcome(mt, diverged, mt["diverged_time"], div_reason[b], result))
     return outcomes
+
+
+def _diagnosis_stage(cases, n, B, Tc):
+    """(Diagnoser, its state, the current codes (B, n), a change log per scenario), or
+    Nones when no scenario asks for a diagnosis."""
+    if all(c.diagnosis is None for c in cases):
+        return None, None, None, None
+    from .diagnosis import Diagnoser
+
+    params = [c.diagnosis for c in cases]
+    first = next(p for p in params if p is not None)
+    if any(p is not None and p != first for p in params) or any(p is None for p in params):
+        raise ParameterError("a batch must share one diagnosis setting (all scenarios with the same "
+                             "DiagnosisParams, or none)")
+    d = Diagnoser(first, n, B, Tc)
+    return d, d.initial_state(), np.zeros((B, n), dtype=np.int64), [[] for _ in range(B)]
+
+
+def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names, accommodated: bool) -> None:
+    """Per fault ``detected_at``, ``isolated_joint`` (+ ``_name``), ``classified_as``,
+    ``detection_delay``; per run ``false_alarms``, ``diagnosis_events`` and, when the
+    controller reconfigured, ``outcome = "degraded"`` with the ``lost_joints``."""
+    from .diagnosis import CODES, attribute, events
+
+    times = [0.0] + [t for t, _ in log] + [run_time]
+    rows = [np.zeros(n, dtype=np.int64)] + [c for _, c in log] + [log[-1][1] if log else np.zeros(n, np.int64)]
+    evs = events(np.array(times), np.stack(rows), joint_names)
+    att = attribute(evs, faults, joint_names)
+    for f, a in zip(mt["faults"], att["faults"]):
+        f.update(detected_at=a["detected_at"], isolated_joint=a["isolated_joint"],
+                 isolated_joint_name=a["isolated_joint_name"], classified_as=a["classified_as"],
+                 classified_at=a["classified_at"], detection_delay=a["delay"])
+    mt["false_alarms"] = att["false_alarms"]
+    mt["false_alarm_times"] = att["false_alarm_times"]
+    mt["diagnosis_events"] = evs
+    final = rows[-1]
+    lost = [str(joint_names[j]) for j in range(n) if CODES[int(final[j])] in ("free_swing", "stuck", "locked")]
+    mt["lost_joints"] = lost
+    if accommodated and lost and not mt.get("diverged"):
+        mt["outcome"] = "degraded"
+    else:
+        mt["outcome"] = "diverged" if mt.get("diverged") else "ok"
 
 
 def _check_torque(controller, tau, B, n):

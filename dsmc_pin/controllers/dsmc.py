@@ -212,6 +212,8 @@ class DSMCState(NamedTuple):
     armed: np.ndarray         # (B, 1) bool: the start-up transient is over, the estimator runs
     phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
     phi_var: np.ndarray
+    passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
+    locked: np.ndarray        # (B, n) bool: joints accommodated as locked
 
 
 @register_controller
@@ -245,7 +247,8 @@ class AdaptiveDSMC(Controller):
         hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
-                         np.zeros((B, 1), dtype=bool), zeros, zeros)
+                         np.zeros((B, 1), dtype=bool), zeros, zeros,
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
 
     def _momentum_terms(self, q, v):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
@@ -351,19 +354,78 @@ class AdaptiveDSMC(Controller):
         z = z_cl
         k_hat = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max) if prm.adapt else np.ones_like(q)
         b_hat = x[1] if prm.adapt else np.zeros_like(q)
-        tau = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat
+        if state.passive.any() or state.locked.any():
+            tau, a_acc = self._accommodated(state, q_now, v_now, a_r + z, k_hat, b_hat, r + phi)
+        else:
+            tau, a_acc = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat, None
         u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
         # The observer predicts with the acceleration the *saturated* command gives in the
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
-        a_pred = a_r + z
+        a_pred = a_r + z if a_acc is None else a_acc
         if c.observe and np.any(u_c != tau):
             a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var, armed,
-                        phi_mean, phi_var)
+                        phi_mean, phi_var, state.passive, state.locked)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r})
+
+    # ------------------------------------------------------------------ accommodation
+    #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.
+    PASSIVE_CODES = (2, 4)      # free swing, stuck actuator
+    LOCKED_CODES = (3,)         # locked joint
+
+    def accommodate(self, state: DSMCState, codes: np.ndarray) -> DSMCState:
+        """Reconfigure on a diagnosis (codes (B, n), see :mod:`dsmc_pin.diagnosis`).
+
+        A free-swinging or stuck joint becomes *passive*: its command is 0 and the other
+        joints are controlled by collocated partial feedback linearisation on the full
+        coupled dynamics; a locked joint is held in the model (q̇ = q̈ = 0) and the others
+        keep tracking on the reduced dynamics.  Partial losses and biases need no
+        reconfiguration (the estimator handles them).  At least one joint must stay
+        active per scenario; otherwise nothing is changed (there is nothing to control).
+        """
+        passive = np.isin(codes, self.PASSIVE_CODES)
+        locked = np.isin(codes, self.LOCKED_CODES)
+        lost = passive | locked
+        keep = lost.all(axis=1, keepdims=True)         # no joint left: do not reconfigure
+        passive, locked = passive & ~keep, locked & ~keep
+        if np.array_equal(passive, state.passive) and np.array_equal(locked, state.locked):
+            return state
+        return state._replace(passive=passive, locked=locked)
+
+    def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
+        """Torques with passive and locked joints (see :meth:`accommodate`).
+
+        Partition the joints into active A, passive P (delivering τ_P, estimated as the
+        residual plus the filtered command, ``delivered``) and locked L (q̇_L = q̈_L = 0):
+
+            q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
+
+        with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
+        Returns the commands u (passive and locked joints 0) and the accelerations the
+        model then predicts (for the kinematic observer).
+        """
+        B, n = q.shape
+        v = np.where(state.locked, 0.0, v)
+        a_cmd = np.where(state.locked, 0.0, a_des)
+        tau = (self.arm.rnea_batch(q, v, a_cmd) - b_hat) / k_hat
+        acc = a_cmd.copy()
+        rows = np.flatnonzero(state.passive.any(axis=1))
+        if rows.size:
+            h = self.arm.rnea_batch(q[rows], v[rows], np.zeros((rows.size, n)))
+            for r_i, b in enumerate(rows):
+                P = np.flatnonzero(state.passive[b])
+                A = np.flatnonzero(~state.passive[b] & ~state.locked[b])
+                M = self.arm.mass_matrix(q[b])
+                aA = a_cmd[b, A]
+                aP = np.linalg.solve(M[np.ix_(P, P)], delivered[b, P] - h[r_i, P] - M[np.ix_(P, A)] @ aA)
+                tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
+                tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
+                acc[b, P] = aP
+        tau = np.where(state.passive | state.locked, 0.0, tau)
+        return tau, acc
 
     @staticmethod
     def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
