@@ -128,8 +128,8 @@ class DiagnosisParams:
 
     observer_gain : K_O of the residual's filter, 1/s (150: the DSMC's ``observer_gain``;
         pass the controller's own); K_O T < 1.
-    latency : the sensors' latency in control periods (0; pass the sensors' latency, as
-        the simulator tells the DSMC).
+    latency : the sensors' latency in control periods, one integer or one per scenario
+        (0; pass the sensors' latency, as the simulator tells the DSMC).
     mass_tolerance : α, the relative model error absorbed before the baseline is known,
         and the bound on |ε̂| (0.12: a ±10 % mass error gives |r| ≈ 0.1 |φ|, plus 2 % for
         the filter's lag and the non-uniform part of the error).
@@ -174,7 +174,7 @@ class DiagnosisParams:
     """
 
     observer_gain: float = 150.0
-    latency: int = 0
+    latency: int | tuple[int, ...] = 0
     mass_tolerance: float = 0.12
     fit_tolerance: float = 0.03
     baseline_tau: float = 2.0
@@ -203,9 +203,13 @@ class DiagnosisParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "latency":
-                if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 0:
+                vals = list(v) if isinstance(v, (tuple, list, np.ndarray)) else [v]
+                if not vals or any(isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < 0
+                                   for x in vals):
                     raise ParameterError(f"DiagnosisParams.latency must be a whole number of control periods "
-                                         f">= 0, got {v!r}")
+                                         f">= 0 (or one per scenario), got {v!r}")
+                if isinstance(v, (list, np.ndarray)):
+                    object.__setattr__(self, "latency", tuple(int(x) for x in vals))
                 continue
             ok = not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating)) \
                 and bool(np.isfinite(v)) and v > 0
@@ -220,7 +224,7 @@ class DiagnosisState(NamedTuple):
     """Evolving state of :class:`Diagnoser`; arrays are (B, n) unless said otherwise."""
 
     k: int                    # periods seen
-    u_hist: np.ndarray        # (L + 1, B, n) commands after saturation, newest last, N·m
+    u_hist: np.ndarray        # (max L + 1, B, n) commands after saturation, newest last, N·m
     phi: np.ndarray           # regressor F[u_c], N·m
     r_bar: np.ndarray         # running mean of r, N·m
     sigma2: np.ndarray        # σ̂², N·m²
@@ -255,6 +259,15 @@ class Diagnoser:
         if params.observer_gain * T >= 1.0:
             raise ParameterError(f"DiagnosisParams.observer_gain · period = {params.observer_gain * T:g} must be < 1")
         self.params, self.n, self.B, self.T = params, int(n), int(B), T
+        lat = np.atleast_1d(np.asarray(params.latency, dtype=np.intp))
+        if lat.shape not in ((1,), (self.B,)):
+            raise ParameterError(f"DiagnosisParams.latency has {lat.shape[0]} values for B = {self.B} scenarios; "
+                                 "give one, or one per scenario")
+        lat = np.broadcast_to(lat, (self.B,))
+        # row of the command history paired with each scenario's measurement: u_{k−1−L_b}
+        self.hist_len = int(lat.max()) + 1
+        self.hist_row = (self.hist_len - 1 - lat).astype(np.intp)
+        self.hist_col = np.arange(self.B)
         # u_max is kept for callers (e.g. a saturation-aware accommodation); the rules
         # above use the command after saturation, so they need no limit.
         self.u_max = None if u_max is None else np.broadcast_to(np.asarray(u_max, dtype=float), (self.B, self.n))
@@ -272,7 +285,7 @@ class Diagnoser:
         B, n, p = self.B, self.n, self.params
         z = np.zeros((B, n))
         nan = np.full((B, n), np.nan)
-        return DiagnosisState(0, np.zeros((p.latency + 1, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
+        return DiagnosisState(0, np.zeros((self.hist_len, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
                               np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
                               np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
                               np.full((B, n, 2), np.nan))
@@ -298,7 +311,7 @@ class Diagnoser:
         v = np.where(np.isfinite(v), v, 0.0)
 
         # 1. regressor, paired with the command of the measurement's period
-        phi = self.a * state.phi + (1.0 - self.a) * state.u_hist[0]
+        phi = self.a * state.phi + (1.0 - self.a) * state.u_hist[self.hist_row, self.hist_col]
         u_hist = np.concatenate([state.u_hist[1:], u[None]])
         y = r + phi
         # 2. noise level (healthy joints, gated)

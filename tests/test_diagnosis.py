@@ -156,12 +156,37 @@ T = 1e-3
 A = 1.0 - 150.0 * T
 
 
-def _synthetic(u, k, b, rng, noise=0.05):
-    """r = F[(k − 1) u + b] + noise with the observer's filter (pole A), paired as the DSMC."""
+def _synthetic(u, k, b, rng, noise=0.05, latency=0):
+    """r = F[(k − 1) u + b] + noise with the observer's filter (pole A), paired as the DSMC
+    pairs them (the command of the measurement's period, L periods late)."""
     r = np.zeros_like(u)
     for i in range(1, len(u)):
-        r[i] = A * r[i - 1] + (1 - A) * ((k[i - 1] - 1.0) * u[i - 1] + b[i - 1])
+        j = max(i - 1 - latency, 0)
+        r[i] = A * r[i - 1] + (1 - A) * ((k[j] - 1.0) * u[j] + b[j])
     return r + noise * rng.standard_normal(u.shape)
+
+
+def test_per_scenario_latency():
+    """latency = (0, 2) in one batch gives each scenario's codes with its own latency."""
+    rng = np.random.default_rng(8)
+    t = np.arange(0, 2.6, T)
+    u = _command(t)
+    k = np.ones_like(u)
+    k[t >= 2.0, 1] = 0.5
+    r0 = _synthetic(u, k, np.zeros_like(u), rng)
+    r2 = _synthetic(u, k, np.zeros_like(u), rng, latency=2)
+    d = Diagnoser(DiagnosisParams(latency=(0, 2)), 2, 2, T, None)
+    s = d.initial_state()
+    out = np.zeros((len(t), 2, 2), dtype=int)
+    for i in range(len(t)):
+        s, c = d.step(s, t[i], np.stack([u[i], u[i]]), np.ones((2, 2)), {"residual": np.stack([r0[i], r2[i]])})
+        out[i] = c
+    for bb, (rr, lat) in enumerate([(r0, 0), (r2, 2)]):
+        codes, evs = _replay(t, u, np.ones_like(u), rr, DiagnosisParams(latency=lat))
+        assert np.array_equal(out[:, bb], codes)
+        assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, "partial_loss")]
+    with pytest.raises(ParameterError, match="latency"):
+        Diagnoser(DiagnosisParams(latency=(0, 1, 2)), 2, 2, T, None)
 
 
 def _replay(t, u, v, r, params=None):
@@ -319,7 +344,7 @@ def test_bad_threshold_names_the_key(field, value):
         DiagnosisParams(**{field: value})
 
 
-@pytest.mark.parametrize("value", [-1, 1.5, True])
+@pytest.mark.parametrize("value", [-1, 1.5, True, (), (0, -1), [1, 2.5]])
 def test_bad_latency(value):
     with pytest.raises(ParameterError, match="latency"):
         DiagnosisParams(latency=value)
