@@ -23,6 +23,8 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
   error) and ``k_hat_settle_time`` (for faults with a gain: seconds from the onset until
   |k̂ − k| <= 5 % of k (0.05 absolute for k = 0) on the faulted joint for the rest of the
   window; null if it never settles or the controller has no k̂).
+* ``final_max_error``: per joint, max |e| over the last second of the run (null when the
+  run ended, e.g. diverged, before it).
 * ``torque_total_variation``: per joint, Σ|u_k − u_{k−1}| divided by the run time (N·m/s).
 * ``max_torque_step``, ``max_applied_torque_step``: per joint, the largest per-period
   change |u_k − u_{k−1}| of the commanded and of the applied torque (N·m).
@@ -99,8 +101,11 @@ class MetricsAccumulator:
     """
 
     def __init__(self, B: int, n: int, faults: Sequence[Sequence], period: float,
-                 config: MetricsConfig = MetricsConfig()):
+                 config: MetricsConfig = MetricsConfig(), final_from: float = np.inf):
         self.B, self.n, self.T, self.cfg = B, n, period, config
+        self.final_from = final_from
+        self.final = np.zeros((B, n))
+        self.final_count = np.zeros(B, dtype=np.int64)
         self.sum_e2 = np.zeros((B, n))
         self.count = np.zeros(B)
         self.max_tau = np.zeros((B, n))
@@ -184,6 +189,12 @@ class MetricsAccumulator:
         if in_steady.any():
             self.steady_count = self.steady_count + in_steady.sum(axis=0)
             self.steady = np.maximum(self.steady, np.where(in_steady[:, :, None], abs_e, 0.0).max(axis=0))
+        in_final = (t >= self.final_from - 1e-12)[:, None] & np.ones((1, self.B), dtype=bool)
+        if ACTIVE is not None:
+            in_final &= ACTIVE
+        if in_final.any():
+            self.final_count = self.final_count + in_final.sum(axis=0)
+            self.final = np.maximum(self.final, np.where(in_final[:, :, None], abs_e, 0.0).max(axis=0))
         # Σ |u_k − u_{k−1}|, in sample order.
         if self.prev_tau is None:
             D, start = np.abs(TAU[1:] - TAU[:-1]), 1
@@ -273,6 +284,8 @@ class MetricsAccumulator:
             "max_abs_torque": self.max_tau[b].tolist(),
             # null when the window [steady_from, first onset) holds no sample
             "steady_max_error": self.steady[b].tolist() if self.steady_count[b] else None,
+            # per joint, max |e| over the run's last second (null if the run ended before it)
+            "final_max_error": self.final[b].tolist() if self.final_count[b] else None,
             "faults": faults,
             "torque_total_variation": (self.tv[b] / max(duration, 1e-300)).tolist(),
             "max_torque_step": self.max_step[b].tolist(),

@@ -110,6 +110,8 @@ _TOP = {
     "disturbance": Key(dict, "the external torque u_d(t) (default `type = \"none\"`)"),
     "sensors": Key(dict, "the sensor stage: encoder, noise, bias, latency, velocity (default ideal)"),
     "actuators": Key(dict, "the actuator stage: saturation, rate limit, lag (default ideal)"),
+    "diagnosis": Key(dict, "the fault diagnosis stage beside the controller and the accommodation "
+                           "(default off; see `docs/diagnosis.md`)"),
     "sensor_noise": Key(dict, "white noise only on the measured q and q̇ (older form of `[sensors]`; "
                               "give one of the two)"),
     "faults": Key(list, "actuator faults, `[[faults]]`, any number"),
@@ -198,6 +200,12 @@ _ACTUATORS = {
     "rate_limit": Key(_NUMS, "largest rate of the saturated command, N·m/s > 0 (default none)"),
     "bandwidth": Key(_NUMS, "first-order actuator lag, rad/s > 0 (default none: no lag)"),
 }
+_DIAGNOSIS = {
+    "enabled": Key(bool, "run the diagnosis stage (default true when the table is given)"),
+    "accommodate": Key(bool, "let the controller reconfigure on a diagnosed free swing, stuck or locked "
+                             "joint (default true)"),
+    "params": Key(dict, "overrides of `dsmc_pin.diagnosis.DiagnosisParams`, `{name = value}`"),
+}
 _BOUNDS = {
     "q_max": Key(_NUM, "the run is stopped as diverged when some |q_i| exceeds this, rad (default 1000)"),
     "v_max": Key(_NUM, "… or some |q̇_i| exceeds this, rad/s (default 10000)"),
@@ -208,7 +216,7 @@ _METRICS = {
 }
 #: Plain (untyped) tables of the top level, checked by ``check_table``.
 _TABLES = {"arm": _ARM, "controller_arm": _ARM, "controller": _CONTROLLER, "sensor_noise": _NOISE,
-           "sensors": _SENSORS, "actuators": _ACTUATORS,
+           "sensors": _SENSORS, "actuators": _ACTUATORS, "diagnosis": _DIAGNOSIS,
            "bounds": _BOUNDS, "metrics": _METRICS}
 #: Meaning of the fault fields (dsmc_pin.faults), for the reference.
 _FAULT_DOCS = {
@@ -585,9 +593,10 @@ class Scenario:
         actuators = self._actuators(s["actuators"], n) if "actuators" in s else None
         faults = [fault_from_dict(f) for f in s.get("faults", [])]
         opts = self.options()
+        diagnosis, accommodate = self._diagnosis(s.get("diagnosis"))
         case = Case(controller, ref, q0, v0, faults, dist, noise, record,
                     {"scenario": self.spec, "scenario_key": self.key(), "scenario_name": self.name},
-                    sensors=sensors, actuators=actuators)
+                    sensors=sensors, actuators=actuators, diagnosis=diagnosis, accommodate=accommodate)
         from .simulation import prepare_cases
 
         prepare_cases(plant, [case], opts)
@@ -604,6 +613,20 @@ class Scenario:
             if k in t:
                 kw[k] = t[k]
         return Sensors(seed=int(t.get("seed", seed + 1)), **kw)
+
+    @staticmethod
+    def _diagnosis(t):
+        """The ``[diagnosis]`` table as (DiagnosisParams or None, accommodate)."""
+        if t is None or not t.get("enabled", True):
+            return None, True
+        from .diagnosis import DiagnosisParams
+
+        params = dict(t.get("params", {}))
+        names = {f.name for f in dataclasses.fields(DiagnosisParams)}
+        unknown = sorted(set(params) - names)
+        if unknown:
+            raise ScenarioError(f"unknown key(s) {['diagnosis.params.' + k for k in unknown]}; allowed: {sorted(names)}")
+        return DiagnosisParams(**params), bool(t.get("accommodate", True))
 
     @staticmethod
     def _actuators(t, n) -> Actuators:
@@ -713,6 +736,8 @@ def schema_markdown() -> str:
             *_key_rows(_SENSORS), ""]
     out += ["`[actuators]` (dsmc_pin/actuators.py: saturation, then rate limit, then lag; faults act after):",
             "", head, *_key_rows(_ACTUATORS), ""]
+    out += ["`[diagnosis]` (dsmc_pin/diagnosis.py; needs a controller with a momentum residual, e.g. `dsmc`):",
+            "", head, *_key_rows(_DIAGNOSIS), ""]
     out += ["`[sensor_noise]`:", "", head, *_key_rows(_NOISE), ""]
     out += [("`[[faults]]` (any number; on one joint they combine as documented in `dsmc_pin/faults.py`): "
              "every fault has `type`, `joint`, `onset` (required) and `end`:"), "", head,
@@ -755,6 +780,10 @@ def _realistic(spec: dict, name: str) -> dict:
     return {**spec, "name": name, "sensors": dict(REALISTIC_SENSORS), "actuators": dict(REALISTIC_ACTUATORS)}
 
 
+def _diagnosed(spec: dict, faults: list) -> dict:
+    return {**spec, "faults": faults, "diagnosis": {"enabled": True, "accommodate": True}}
+
+
 def _space(spec: dict, name: str) -> dict:
     return {**spec, "name": name, "arm": dict(SPACE_BASE)}
 
@@ -765,6 +794,12 @@ BUILTIN_SCENARIOS = {
     "paper-fault-free": lambda: _paper_spec("paper-fault-free", False),
     "paper-fault": lambda: _paper_spec("paper-fault", True),
     "paper-realistic": lambda: _realistic(_paper_spec("paper-realistic", True), "paper-realistic"),
+    "paper-free-swing": lambda: _diagnosed(_realistic(_paper_spec("paper-free-swing", False), "paper-free-swing"),
+                                           [{"type": "loss", "joint": "joint2", "onset": 10.0, "factor": 0.0}]),
+    "paper-locked": lambda: _diagnosed(_realistic(_paper_spec("paper-locked", False), "paper-locked"),
+                                       [{"type": "locked", "joint": "joint1", "onset": 20.0}]),
+    "paper-stuck": lambda: _diagnosed(_realistic(_paper_spec("paper-stuck", False), "paper-stuck"),
+                                      [{"type": "stuck", "joint": "joint1", "onset": 20.0, "torque": 30.0}]),
     "space-paper-fault": lambda: _space(_paper_spec("space-paper-fault", True), "space-paper-fault"),
     "space-paper-realistic": lambda: _realistic(_space(_paper_spec("space-paper-realistic", True),
                                                        "space-paper-realistic"), "space-paper-realistic"),

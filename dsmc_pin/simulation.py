@@ -369,7 +369,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     actuators = ActuatorBank([c.actuators for c in cases], n, Tc, dt)
     bank = FaultBank([c.faults for c in cases], n, horizon=opts.duration)
     pl = Plant(plant, opts.integrator, dt, B, threads)
-    metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics)
+    metrics = MetricsAccumulator(B, n, [c.faults for c in cases], Tc, opts.metrics,
+                                 final_from=max(0.0, N * Tc - 1.0))
     rec_idx = [b for b, c in enumerate(cases) if c.record] if opts.record_every else []
     rec = Recorder(rec_idx, N, opts.record_every, n, len(bank.flat), B, base=pl.floating)
 
@@ -387,6 +388,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     buf = metrics.buffer(Kblk)
     n_stages = len(pl.offsets)
     diagnoser, d_state, codes, code_log = _diagnosis_stage(cases, n, B, Tc)
+    threshold = opts.metrics.threshold
     accommodate = [c.accommodate for c in cases]
     can_accommodate = diagnoser is not None and hasattr(controller, "accommodate") and any(accommodate)
 
@@ -427,6 +429,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             u_sat, a_state = (tau, a_state) if actuators.ideal else actuators.command(a_state, tau)
             # diagnosis beside the controller (on what the controller has: its command after
             # saturation, the measured velocity, its residual), and accommodation next period
+            if diagnoser is not None and k == 0 and "residual" not in diag:
+                diagnoser = None             # this controller has no residual to diagnose from
             if diagnoser is not None:
                 d_state, new_codes = diagnoser.step(d_state, t, u_sat, vm, diag)
                 changed = (new_codes != codes).any(axis=1)
@@ -482,7 +486,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
         if diagnoser is not None:
             _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
-                               accommodated=can_accommodate and accommodate[b])
+                               accommodated=can_accommodate and accommodate[b], threshold=threshold)
         result = None
         if c.record:
             meta = _meta(plant, c, opts, mt, run_time, wall / B)
@@ -507,7 +511,8 @@ def _diagnosis_stage(cases, n, B, Tc):
     return d, d.initial_state(), np.zeros((B, n), dtype=np.int64), [[] for _ in range(B)]
 
 
-def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names, accommodated: bool) -> None:
+def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names, accommodated: bool,
+                       threshold: float = 0.01) -> None:
     """Per fault ``detected_at``, ``isolated_joint`` (+ ``_name``), ``classified_as``,
     ``detection_delay``; per run ``false_alarms``, ``diagnosis_events`` and, when the
     controller reconfigured, ``outcome = "degraded"`` with the ``lost_joints``."""
@@ -529,6 +534,12 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
     mt["lost_joints"] = lost
     if accommodated and lost and not mt.get("diverged"):
         mt["outcome"] = "degraded"
+        fin = mt.get("final_max_error")
+        keep = [j for j in range(n) if str(joint_names[j]) not in lost]
+        # degraded and bounded: every joint still controlled is within the metrics
+        # threshold over the run's last second
+        mt["degraded_bounded"] = bool(fin is not None and keep and
+                                      all(fin[j] <= threshold for j in keep))
     else:
         mt["outcome"] = "diverged" if mt.get("diverged") else "ok"
 

@@ -320,10 +320,16 @@ def _joint_columns(metrics: Mapping, joint_names: Sequence[str]) -> dict:
 def succeeded(row: Mapping) -> bool:
     """A scenario succeeds only if it recovered: it ran to the end without diverging and
     every one of its faults has a recovery time (``metrics.faults[i].recovery_time`` not
-    null: the error came back below ``metrics.threshold`` and stayed there)."""
+    null: the error came back below ``metrics.threshold`` and stayed there) — or, when
+    the controller reconfigured on a diagnosed lost joint (``metrics.outcome`` =
+    ``"degraded"``), every joint it still controls is within the threshold over the
+    run's last second (``metrics.degraded_bounded``).  Not diverging is never enough."""
     if row.get("outcome") != "ok":
         return False
-    return all(f.get("recovery_time") is not None for f in (row.get("metrics") or {}).get("faults") or [])
+    m = row.get("metrics") or {}
+    if m.get("outcome") == "degraded":
+        return bool(m.get("degraded_bounded"))
+    return all(f.get("recovery_time") is not None for f in m.get("faults") or [])
 
 
 def _series(pd, values: list, dtype_hint: Any = None):
