@@ -334,7 +334,7 @@ class Diagnoser:
         tol = np.where(known & ~others, p.fit_tolerance, p.mass_tolerance)
         envelope = tol * np.abs(phi) + p.torque_tolerance
         e = r - pred
-        # 4. detection
+        # 4. detection (5. isolation: one test per joint)
         zk = (np.abs(e) - envelope) / sigma
         g = np.maximum(0.0, state.g + zk - p.cusum_drift)
         if t < p.warmup:
@@ -348,36 +348,38 @@ class Diagnoser:
         alarm = state.alarm | new_alarm
         detected_at = np.where(new_alarm, t, state.detected_at)
         code = np.where(new_alarm, DETECTED, state.code)
-        since = np.where(new_alarm, 0.0, np.where(alarm, state.since + 1.0, 0.0))
-        # 5. classification window, from `settle` after the alarm: both filters restarted
-        # at its start, φ̂ = φ − aᵐ φ_s, ŷ = y − aᵐ y_s, c = 1 − aᵐ (m periods since the start)
-        start = alarm & (since == self.settle_n)
-        sums = np.where(start[..., None], 0.0, state.sums)
-        anchor = np.where(start[..., None], np.stack([phi, y], axis=-1), state.anchor)
-        am = self.a ** sums[..., 0]
-        ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
-        obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
-        sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
-        code, classified_at, fit = self._classify(sums, code, alarm, state.classified_at, fit=state.fit, k0=k0,
-                                                  k_var=k_var, t=t)
-        # 6. return to healthy
-        excited = np.abs(phi) >= p.command_min
-        quiet_ok = np.abs(e) < envelope
-        quiet = np.where(alarm & excited, np.where(quiet_ok, state.quiet + 1.0, 0.0), state.quiet)
-        cleared = alarm & (quiet >= self.clear_n)
-        if cleared.any():
-            alarm = alarm & ~cleared
-            code = np.where(cleared, HEALTHY, code)
-            g = np.where(cleared, 0.0, g)
-            quiet = np.where(cleared, 0.0, quiet)
-            detected_at = np.where(cleared, np.nan, detected_at)
-            classified_at = np.where(cleared, np.nan, classified_at)
-            fit = np.where(cleared[..., None], np.nan, fit)
-            sums = np.where(cleared[..., None], 0.0, sums)
-        quiet = np.where(alarm, quiet, 0.0)
-        if cleared.any():                       # the baseline re-learns after a fault
-            base = np.where(cleared[..., None], 0.0, base)
-            learned = np.where(cleared, 0.0, learned)
+        since, anchor, sums, quiet = state.since, state.anchor, state.sums, state.quiet
+        classified_at, fit = state.classified_at, state.fit
+        if alarm.any():
+            since = np.where(new_alarm, 0.0, np.where(alarm, since + 1.0, 0.0))
+            # 6. classification window, from `settle` after the alarm: both filters restarted
+            # at its start, φ̂ = φ − aᵐ φ_s, ŷ = y − aᵐ y_s, c = 1 − aᵐ (m periods into it)
+            start = alarm & (since == self.settle_n)
+            sums = np.where(start[..., None], 0.0, sums)
+            anchor = np.where(start[..., None], np.stack([phi, y], axis=-1), anchor)
+            am = self.a ** sums[..., 0]
+            ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
+            obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
+            sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
+            code, classified_at, fit = self._classify(sums, code, alarm, classified_at, fit=fit, k0=k0,
+                                                      k_var=k_var, t=t)
+            # 7. return to healthy: excited quiet periods count, a failed quiet test resets
+            excited = np.abs(phi) >= p.command_min
+            quiet_ok = np.abs(e) < envelope
+            quiet = np.where(alarm & excited, np.where(quiet_ok, quiet + 1.0, 0.0), quiet)
+            cleared = alarm & (quiet >= self.clear_n)
+            if cleared.any():
+                alarm = alarm & ~cleared
+                code = np.where(cleared, HEALTHY, code)
+                g = np.where(cleared, 0.0, g)
+                since = np.where(cleared, 0.0, since)
+                detected_at = np.where(cleared, np.nan, detected_at)
+                classified_at = np.where(cleared, np.nan, classified_at)
+                fit = np.where(cleared[..., None], np.nan, fit)
+                sums = np.where(cleared[..., None], 0.0, sums)
+                base = np.where(cleared[..., None], 0.0, base)       # the baseline re-learns
+                learned = np.where(cleared, 0.0, learned)
+            quiet = np.where(alarm, quiet, 0.0)
         new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
                              classified_at,
                              code, since, anchor, sums, quiet, fit)

@@ -95,8 +95,8 @@ def test_detect_isolate_classify(arm, key, fault, joint, expected, classify_max)
 def test_stuck_actuator_detected_and_never_misread(arm):
     """Joint 1 stuck at 30 N·m: detected within 30 ms; while the (non-accommodated) DSMC
     holds the command at its 150 N·m limit, a stuck torque and a loss k = 0.2 deliver the
-    same torque, so the class stays 'detected' rather than a wrong class; the first class
-    given is 'stuck'."""
+    same torque, so the class stays 'detected' rather than a wrong class (the class
+    itself is tested on synthetic residuals with a moving command, below)."""
     r = _run(arm, "stuck", [faults.StuckActuator(0, ONSET, torque=30.0)])
     codes, evs = _diagnose(r)
     assert not _first_after(evs, 0.0, ONSET)
@@ -105,7 +105,6 @@ def test_stuck_actuator_detected_and_never_misread(arm):
     assert evs[0]["detected_at"] - ONSET <= DETECT_MAX
     k0, k1 = np.searchsorted(r.t, [evs[0]["detected_at"], ONSET + WINDOW])
     assert set(np.unique(codes[k0:k1, 0]).tolist()) <= {CODE_OF["detected"], CODE_OF["stuck"]}
-    assert evs[0]["classified_as"] == "stuck"
 
 
 # --------------------------------------------------------------------------- closed loop: no false alarm
