@@ -107,6 +107,20 @@ def test_stuck_actuator_detected_and_never_misread(arm):
     assert set(np.unique(codes[k0:k1, 0]).tolist()) <= {CODE_OF["detected"], CODE_OF["stuck"]}
 
 
+def test_two_partial_losses_paper_fault_pattern(arm):
+    """The paper's faults, earlier: k2 = 0.5 from 2 s, k1 = 0.6 from 4 s.  The second is
+    detected while the first is still alarmed (the wide-tolerance guard), each on its own
+    joint, both partial losses."""
+    fl = [faults.LossOfEffectiveness(1, 2.0, factor=0.5), faults.LossOfEffectiveness(0, 4.0, factor=0.6)]
+    r = _run(arm, "paper-pattern", fl)
+    _, evs = _diagnose(r)
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, "partial_loss"), (0, "partial_loss")]
+    assert evs[0]["detected_at"] - 2.0 <= DETECT_MAX and evs[1]["detected_at"] - 4.0 <= DETECT_MAX
+    assert evs[0]["t"] - 2.0 <= 0.3 and evs[1]["t"] - 4.0 <= 0.3
+    out = attribute(evs, fl, r.meta["joint_names"])
+    assert [f["isolated_joint"] for f in out["faults"]] == [1, 0] and out["false_alarms"] == 0
+
+
 # --------------------------------------------------------------------------- closed loop: no false alarm
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
