@@ -92,6 +92,36 @@ def test_detect_isolate_classify(arm, key, fault, joint, expected, classify_max)
     assert np.all(codes[k0:k1, joint] == CODE_OF[expected])
 
 
+@pytest.mark.parametrize("joint", [0, 1])
+def test_locked_joint_closed_loop(arm, joint):
+    """The plant's position fault (faults.LockedJoint): v ≈ 0 while the residual says the
+    command is lost."""
+    r = _run(arm, f"locked{joint}", [faults.LockedJoint(joint, ONSET)])
+    codes, evs = _diagnose(r)
+    assert not _first_after(evs, 0.0, ONSET)
+    evs = _first_after(evs, ONSET, ONSET + WINDOW)
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(joint, "locked")]
+    assert evs[0]["detected_at"] - ONSET <= DETECT_MAX and evs[0]["t"] - ONSET <= 0.1
+
+
+def test_in_loop_diagnosis_equals_offline_replay(arm):
+    """simulate(..., diagnosis=DiagnosisParams(), accommodate=False) runs this stage in the
+    loop; its decisions are those of the offline replay of the recorded histories."""
+    fl = [faults.LossOfEffectiveness(1, ONSET, factor=0.0)]
+    r = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], faults=fl,
+                 disturbance=paper_disturbance(), sensors=Sensors(q_std=1e-4, v_std=1e-3, seed=0),
+                 actuators=Actuators(limit="urdf"), duration=4.0, diagnosis=DiagnosisParams(), accommodate=False)
+    _, offline = _diagnose(r)
+    in_loop = r.meta["metrics"]["diagnosis_events"]
+    assert [(e["joint"], e["classified_as"]) for e in in_loop] == [(1, "free_swing")]
+    assert [(e["joint"], e["classified_as"]) for e in offline] == [(1, "free_swing")]
+    for a, b in zip(in_loop, offline, strict=True):
+        assert a["detected_at"] == pytest.approx(b["detected_at"], abs=1e-9)
+        assert a["t"] == pytest.approx(b["t"], abs=1e-9)
+    f = r.meta["metrics"]["faults"][0]
+    assert f["isolated_joint"] == 1 and f["classified_as"] == "free_swing" and r.meta["metrics"]["false_alarms"] == 0
+
+
 def test_stuck_actuator_detected_and_never_misread(arm):
     """Joint 1 stuck at 30 N·m: detected within 30 ms; while the (non-accommodated) DSMC
     holds the command at its 150 N·m limit, a stuck torque and a loss k = 0.2 deliver the
