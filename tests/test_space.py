@@ -38,3 +38,20 @@ def test_the_default_controller_tracks_on_the_reduced_dynamics(space_run):
     assert not m["diverged"]
     assert max(m["steady_max_error"]) <= 5e-3
     assert m["faults"][0]["peak_error"] <= 0.05 and m["faults"][0]["k_hat_settle_time"] <= 0.5
+
+
+def test_the_replay_shows_the_base_moving(space_run, tmp_path):
+    from dsmc_pin import viz
+    from dsmc_pin.viz.replay import configurations, frame_indices
+    from dsmc_pin.viz.scene import MeshcatArm
+
+    arm, r = space_run
+    idx = frame_indices(r.t, 30.0)
+    Q, Qd = configurations(r, arm, idx)
+    assert Q.shape[1] == arm.model.nq == 9
+    poses = MeshcatArm(arm).joint_poses(Q)               # joint 1 is the free-flyer: the base
+    travel = np.abs(poses[:, 0, :3, 3] - poses[0, 0, :3, 3]).max()
+    assert travel > 1e-3, travel
+    np.testing.assert_allclose(Qd[:, :7], Q[:, :7])      # the ghost rides on the same base
+    path = viz.export_html(r, tmp_path / "space.html")
+    assert path.stat().st_size > 100_000

@@ -89,6 +89,25 @@ def _check_result(r: SimulationResult) -> None:
         raise ResultFileError(f"{len(r.fault_labels)} fault labels for {F} faults")
 
 
+def configurations(result: SimulationResult, arm, idx) -> tuple[np.ndarray, np.ndarray]:
+    """The arm model's configurations of the recorded frames ``idx``: actual and desired.
+
+    A fixed-base arm's configuration is its joint angles.  On a free-floating base it is
+    the base pose (position, quaternion; recorded as ``signals["base_pose"]``) followed by
+    the joints, so the replay shows the base moving; the ghost at q_d rides on the same
+    base.
+    """
+    q, qd = np.asarray(result.q)[idx], np.asarray(result.q_ref)[idx]
+    if arm.model.nq == q.shape[1]:
+        return q, qd
+    base = result.signals.get("base_pose")
+    if base is None or arm.model.nq != q.shape[1] + 7:
+        raise DimensionError(f"the arm's model has {arm.model.nq} configuration entries and the result "
+                             f"{q.shape[1]} joints{'' if base is not None else ' and no recorded base pose'}")
+    b = np.asarray(base)[idx]
+    return np.concatenate([b, q], axis=1), np.concatenate([b, qd], axis=1)
+
+
 def check_result_for_arm(result: SimulationResult, arm) -> None:
     """Raise unless ``result`` was recorded on an arm like ``arm`` (same joints, in order).
 
@@ -266,7 +285,7 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
     keys = times * fps               # clip time unit: 1/fps s, so animation time = simulated time
     t_end = float(times[-1])
     marm = MeshcatArm(arm)
-    Q, Qd = np.asarray(result.q)[idx], np.asarray(result.q_ref)[idx]
+    Q, Qd = configurations(result, arm, idx)
     poses, poses_d = marm.joint_poses(Q), marm.joint_poses(Qd)
     ee, ee_d = marm.ee_positions(Q), marm.ee_positions(Qd)
 
