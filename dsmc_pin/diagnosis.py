@@ -90,7 +90,10 @@ gives the measured delays.
      delivered as motion (it is lost in the lock).
 
    A stuck actuator at 0 N·m delivers no torque: it is reported as a free swing (the
-   same physics).  Once decided, the class is kept until the joint returns to healthy.
+   same physics).  Once decided, the class is reviewed on successive windows of
+   ``review_window`` seconds and only escalated: a partial loss or a bias becomes a free
+   swing, a stuck actuator or a lock when a review says so (a drift of k towards 0);
+   otherwise it is kept until the joint returns to healthy.
 
 7. **Return to healthy** (hysteresis): the alarm clears after ``clear_time`` seconds of
    *excited* quiet periods, |φ| ≥ ``command_min`` and |e| < α_k|φ| + r₀ (the envelope
@@ -152,6 +155,8 @@ class DiagnosisParams:
         the residual's response to a torque step passes through F and the kinematic
         observer and overshoots for about 20 ms).
     min_window : shortest classification window, s (0.03).
+    review_window : window of the review of a classified joint, s (0.5: long enough to be
+        excited by the reference's motion, short enough to follow a drift of k).
     excitation : std of φ̂ (beyond c) that tells k from b, N·m (1.0: the slow
         disturbance drifts < 0.1 N·m in 50 ms, so it moves k̃ by < 0.1).
     k_se : largest standard error of k̃ for a decision (0.05, half the gap between
@@ -188,6 +193,7 @@ class DiagnosisParams:
     warmup: float = 0.2
     settle: float = 0.02
     min_window: float = 0.03
+    review_window: float = 0.5
     excitation: float = 1.0
     k_se: float = 0.05
     command_min: float = 3.0
@@ -277,6 +283,7 @@ class Diagnoser:
         self.min_n = max(2, int(round(params.min_window / T)))
         self.settle_n = int(round(params.settle / T))
         self.clear_n = max(1, int(round(params.clear_time / T)))
+        self.review_n = max(self.min_n, int(round(params.review_window / T)))
         self.lam_b = float(np.exp(-T / params.baseline_tau))
         self.base_n = int(round(params.baseline_time / T))
         self.n_corr = 1.0 / (1.0 - self.a)
@@ -361,8 +368,11 @@ class Diagnoser:
             ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
             obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
             sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
-            code, classified_at, fit = self._classify(sums, code, alarm, classified_at, fit=fit, k0=k0,
-                                                      k_var=k_var, t=t)
+            code, classified_at, fit, review = self._classify(sums, code, alarm, classified_at, fit=fit, k0=k0,
+                                                              k_var=k_var, t=t)
+            if review.any():           # a classified joint's window restarts after each review
+                sums = np.where(review[..., None], 0.0, sums)
+                anchor = np.where(review[..., None], np.stack([phi, y], axis=-1), anchor)
             # 7. return to healthy: excited quiet periods count, a failed quiet test resets
             excited = np.abs(phi) >= p.command_min
             quiet_ok = np.abs(e) < envelope
@@ -398,12 +408,15 @@ class Diagnoser:
         return eps, np.where(known, beta, 0.0), known
 
     def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t):
-        """Rule 5 on the window sums, for alarmed joints not classified yet."""
+        """Rule 6 on the window sums: for alarmed joints not classified yet, and the review
+        of classified ones (returns the joints reviewed, whose window restarts)."""
         p = self.params
         N = sums[..., 0]
-        pending = alarm & (code == DETECTED) & (N >= self.min_n)
+        first = alarm & (code == DETECTED) & (N >= self.min_n)
+        review = alarm & (code != DETECTED) & (N >= self.review_n)
+        pending = first | review
         if not pending.any():
-            return code, classified_at, fit
+            return code, classified_at, fit, review
         Ns = np.maximum(N, 1.0)
         Scc, Spc, Spp, Scy, Spy = (sums[..., i] for i in range(1, 6))
         Scc_ = np.where(Scc > 0, Scc, 1.0)
@@ -434,10 +447,13 @@ class Diagnoser:
         new = np.where(excited & (k_rel >= p.k_partial) & big_b, BIAS, new)
         new = np.where(~excited & (np.abs(m_y) < p.torque_min) & (np.abs(m_phi) >= p.free_command), FREE, new)
         new = np.where(rms_v < p.v_lock, LOCKED, new)
-        decided = pending & (new != DETECTED)
-        code = np.where(decided, new, code)
+        decided = first & (new != DETECTED)
+        # a review only escalates: a partial loss or a bias that has become a free swing,
+        # a stuck actuator or a lock (a drift of k to 0); never back to a milder class
+        worse = review & np.isin(code, (PARTIAL, BIAS)) & np.isin(new, (FREE, STUCK, LOCKED))
+        code = np.where(decided | worse, new, code)
         classified_at = np.where(decided, t, classified_at)
-        return code, classified_at, fit
+        return code, classified_at, fit, review
 
     def _arr(self, name, x) -> np.ndarray:
         a = np.asarray(x, dtype=float)
@@ -469,8 +485,10 @@ def events(t, codes, joint_names=None) -> list[dict]:
 
     One dict per detection, in time order (joints crossing in the same period by
     joint index): ``{"t": time of the classification (or of the detection while it
-    was not classified), "joint": i, "joint_name": ..., "classified_as": name
-    ("detected" if never classified), "detected_at": s, "cleared_at": s or None}``.
+    was not classified), "joint": i, "joint_name": ..., "classified_as": the first class
+    ("detected" if never classified), "detected_at": s, "cleared_at": s or None,
+    "final_class": the class at the end of the detection, "reclassified": [(t, class),
+    ...] the escalations after the first class}``.
     A detection is a change from code 0 to any other code; it ends when the code
     returns to 0.
     """
@@ -497,9 +515,12 @@ def events(t, codes, joint_names=None) -> list[dict]:
             seg = col[start:end]
             decided = np.flatnonzero(seg != DETECTED)
             kc = start + int(decided[0]) if decided.size else start
+            changes = [k for k in range(kc + 1, end) if col[k] != col[k - 1]] if decided.size else []
             ev = {"t": float(t[kc]), "joint": i,
                   "classified_as": CODES[int(col[kc])] if decided.size else "detected",
-                  "detected_at": float(t[start]), "cleared_at": float(t[end]) if end < T else None}
+                  "detected_at": float(t[start]), "cleared_at": float(t[end]) if end < T else None,
+                  "final_class": CODES[int(col[end - 1])],
+                  "reclassified": [(float(t[k]), CODES[int(col[k])]) for k in changes]}
             if joint_names is not None:
                 ev["joint_name"] = str(joint_names[i])
             out.append(ev)

@@ -298,6 +298,24 @@ def test_classes_synthetic(gain, bias, expected):
     assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, expected)]
 
 
+def test_review_escalates_a_loss_that_becomes_total():
+    """k = 0.5 from 2 s, k = 0 from 3 s: first a partial loss, then (on review) a free
+    swing, never back."""
+    rng = np.random.default_rng(9)
+    t = np.arange(0, 4.5, T)
+    u = _command(t)
+    k = np.ones_like(u)
+    k[t >= 2.0, 1] = 0.5
+    k[t >= 3.0, 1] = 0.0
+    codes, evs = _replay(t, u, np.ones_like(u), _synthetic(u, k, np.zeros_like(u), rng))
+    assert len(evs) == 1 and evs[0]["joint"] == 1
+    assert evs[0]["classified_as"] == "partial_loss" and evs[0]["final_class"] == "free_swing"
+    (t_esc, cls), = evs[0]["reclassified"]
+    assert cls == "free_swing" and 3.0 < t_esc <= 3.0 + 2 * DiagnosisParams().review_window
+    k_esc = int(np.searchsorted(t, t_esc))
+    assert np.all(codes[k_esc:, 1] == CODE_OF["free_swing"])
+
+
 def test_gain_error_within_tolerance_is_no_alarm_synthetic():
     """k = 0.9 (a 10 % model error) from the start, and a bias of 0.5 N·m: no alarm."""
     rng = np.random.default_rng(4)
