@@ -271,12 +271,15 @@ def section_paper(duration: float) -> dict:
         wall, cpu, st, o = best
         steps = opts.periods
         res[integ] = {"wall": wall, "cpu": cpu, "result": o.result}
-        print(f"  {integ:5s}: wall {wall:7.3f} s  ({wall / steps * 1e6:6.1f} us/step, {duration / wall:6.1f}x real time)"
-              f"   CPU {cpu:7.3f} s ({cpu / steps * 1e6:6.1f} us/step, {duration / cpu:6.1f}x)   steal {st.text()}"
+        print(f"  {integ:5s}: wall {wall:7.3f} s  ({wall / steps * 1e6:6.1f} us/step, "
+              f"{duration / wall:6.1f}x real time)"
+              f"   CPU {cpu:7.3f} s ({cpu / steps * 1e6:6.1f} us/step, {duration / cpu:6.1f}x)   "
+              f"steal {st.text()}"
               f"   rms error {max(o.metrics['rms_error']):.2e} rad")
     if duration >= 40.0:
         w = res["rk4"]["wall"]
-        print(f"  target: 40 s run in < {TARGET_PAPER_WALL} s wall (>= 100x real time): {verdict(w < TARGET_PAPER_WALL)}"
+        print(f"  target: 40 s run in < {TARGET_PAPER_WALL} s wall (>= 100x real time): "
+              f"{verdict(w < TARGET_PAPER_WALL)}"
               f" (measured {w:.2f} s, {40.0 / w:.1f}x; CPU {res['rk4']['cpu']:.2f} s)")
     return res
 
@@ -308,7 +311,8 @@ def section_naive(duration: float, engine: dict) -> float:
     r = eng[1]
     dq = float(np.abs(r.q - lq).max())
     w_dsmc = engine["rk4"]["wall"]
-    print(f"  bare Pinocchio loop (4 aba per step, no controller): {bare:6.3f} s  ({bare / opts.periods * 1e6:5.1f} us/step)")
+    print(f"  bare Pinocchio loop (4 aba per step, no controller): {bare:6.3f} s  "
+          f"({bare / opts.periods * 1e6:5.1f} us/step)")
     print(f"  plain ctc-pd loop: {plain:6.3f} s;  engine ctc-pd: {eng[0]:6.3f} s (agree to {dq:.1e} rad); "
           f"engine / plain = {eng[0] / plain:.2f}")
     print(f"  ratios to the bare loop: plain ctc-pd {plain / bare:.2f}, engine ctc-pd {eng[0] / bare:.2f}, "
@@ -359,7 +363,8 @@ def section_campaign(n: int, duration: float, workers: int, chunk: int) -> float
         wall = time.perf_counter() - w
     done = sum(r["n"] for r in rows)
     steps = done * int(round(duration * 1000))
-    print(f"  {done} scenarios in {wall:.1f} s wall: {done / wall:.1f} scenarios/s, {steps / wall:,.0f} scenario-steps/s"
+    print(f"  {done} scenarios in {wall:.1f} s wall: {done / wall:.1f} scenarios/s, "
+          f"{steps / wall:,.0f} scenario-steps/s"
           f"   (worker CPU {sum(r['cpu'] for r in rows):.1f} s, steal {st.text()})")
     print(f"  diverged: {sum(r['diverged'] for r in rows)}; worst rms error {max(r['rms_max'] for r in rows):.3e} rad;"
           f" peak RSS per worker {max(r['rss_peak'] for r in rows):.0f} MiB, parent {rss_mib():.0f} MiB")

@@ -105,10 +105,14 @@ def stuck(lines, out):
     met = (res["detected_after"] is not None and res["detected_after"] <= 0.3 and classified
            and res["e2_2s_after_detection"] is not None and res["e2_2s_after_detection"] <= 0.05
            and not res["nan_in_results"])
+    when = ('after ' + fmt(res['classified_after']) + ' s' if classified
+            else 'not decided: the command sits at its limit, so a stuck torque and a loss look alike')
+    then = ('a runaway: ' + str(res['diverged_reason']) + ' at ' + fmt(res['diverged_time']) + ' s'
+            if res['diverged'] else 'outcome ' + res['outcome'])
     lines.append(f"| joint1 stuck at 30 N·m at 20 s | detected {fmt(res['detected_after'])} s, classified "
-                 f"{res['classified_as']} ({'after ' + fmt(res['classified_after']) + ' s' if classified else 'not decided: the command sits at its limit, so a stuck torque and a loss look alike'}); "
+                 f"{res['classified_as']} ({when}); "
                  f"joint2 max {fmt(res['e2_2s_after_detection'])} rad for 2 s after detection; then "
-                 f"{'a runaway: ' + str(res['diverged_reason']) + ' at ' + fmt(res['diverged_time']) + ' s' if res['diverged'] else 'outcome ' + res['outcome']} "
+                 f"{then} "
                  f"(30 N·m exceeds gravity past q1 ≈ 0.77 rad: no controller of joint2 can hold it; a brake would "
                  f"make it the locked case); no NaN in the results | {'met' if met else 'missed'} |")
     out["stuck"] = res
@@ -150,7 +154,8 @@ def false_alarms(lines, out, n_seeds: int):
                          "times": [t for o in outs for t in o.metrics["false_alarm_times"]][:10]}
     total = sum(c["false_alarms"] for c in counts.values())
     lines.append(f"| {n_seeds} seeded fault-free runs each: no mass error / model +10 % / −10 % | false alarms "
-                 f"{' / '.join(str(c['false_alarms']) for c in counts.values())} | {'met' if total == 0 else 'missed'} |")
+                 f"{' / '.join(str(c['false_alarms']) for c in counts.values())} | "
+                 f"{'met' if total == 0 else 'missed'} |")
     out["false_alarms"] = counts
 
 

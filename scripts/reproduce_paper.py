@@ -100,7 +100,6 @@ def extras(out: Path) -> None:
     s_mean = np.abs(r.sliding["s"][r.t > 2.0]).mean(axis=0)
     print(f"printed law, perfect knowledge, no fault, no disturbance: |e| at t = {r.t[-1]:.3f} s = "
           f"{_fmt(e_end.tolist(), '.3g')} rad, mean |s| after 2 s = {_fmt(s_mean.tolist(), '.3g')}")
-    u = r.tau_cmd[:, 0]
     print(f"dsmc initial transient: see max |u| above; |u1| > 150 N·m until "
           f"t = {results_time_over(out, 150.0):.3f} s (paper-fault run)")
     ur5 = builtin_scenario("ur5-fault").run()
@@ -173,7 +172,8 @@ def main(argv=None):
         summary[f"{s}/{c}"] = {**m, "k_hat_pre_fault_max_dev": pre, "k_hat_settle_5pct": settle}
     table = "\n".join(rows)
     # The README's table: the faulty run, one row per controller.
-    readme = ["| controller | steady max \\|e\\|, 2 s → 25 s (rad) | fault peak \\|e\\| (rad) | back under 0.01 rad (s) "
+    readme = ["| controller | steady max \\|e\\|, 2 s → 25 s (rad) | fault peak \\|e\\| (rad) "
+              "| back under 0.01 rad (s) "
               "| back within 2× the pre-fault band (s) | k̂ within 5 % after (s) | pre-fault max \\|k̂ − 1\\| "
               "| torque TV (N·m/s) | largest torque step (N·m) | outcome |",
               "|" + "---|" * 10]

@@ -24,7 +24,6 @@ a missed target is printed as missed, with its value.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -83,7 +82,7 @@ def summarise(ms: list[dict]) -> dict:
             return None
         return float(max(values))
 
-    faults = list(zip(*[m["faults"] for m in ms]))         # per fault, over seeds
+    faults = list(zip(*[m["faults"] for m in ms], strict=False))   # per fault, over seeds
     out = {
         "diverged": sum(bool(m["diverged"]) for m in ms),
         "steady": worst([max(m["steady_max_error"]) if m["steady_max_error"] else None for m in ms]),
@@ -146,7 +145,9 @@ def main(argv=None) -> int:
             ratio = [s["tv"][j] / tv_ideal[j] for j in range(2)]
             f = SEED_FACTOR if len(seeds) > 1 else 1.0
             is_default = controller == "dsmc"
-            v = (lambda val, key: verdict(val, tg[key], f) if is_default else "")
+
+            def v(val, key, tg=tg, f=f, is_default=is_default):
+                return verdict(val, tg[key], f) if is_default else ""
             cells = [
                 case, controller,
                 fmt(s["steady"]) + v(s["steady"], "steady"),

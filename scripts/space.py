@@ -102,7 +102,8 @@ def main(argv=None) -> int:
                      f"{' / '.join(f'{p:.2e}' for p in t['peak'])} rad, back ({rec.replace('_', ' ')}) "
                      f"{' / '.join('never' if x is None else f'{x:.2f}' for x in t[rec])} s, k-hat within 5 % "
                      f"{' / '.join('never' if x is None else f'{x:.2f}' for x in t['k_settle'])} s, TV "
-                     f"{t['tv'][0]:.1f} / {t['tv'][1]:.1f} N·m/s: targets {'met' if not missed else 'MISSED: ' + '; '.join(missed)}")
+                     f"{t['tv'][0]:.1f} / {t['tv'][1]:.1f} N·m/s: targets "
+                     f"{'met' if not missed else 'MISSED: ' + '; '.join(missed)}")
         lines.append(f"  physics: |L| <= {ph['max_linear_momentum']:.1e} N·s, |K| <= {ph['max_angular_momentum']:.1e} "
                      f"N·m·s, COM drift <= {ph['max_com_drift']:.1e} m, | |quat| - 1 | <= "
                      f"{ph['max_quaternion_norm_error']:.1e}; base turned up to {ph['max_base_rotation_rad']:.3f} rad "
