@@ -22,14 +22,21 @@ import pinocchio as pin
 import pytest
 
 from dsmc_pin.controllers import make_controller
-from dsmc_pin.disturbances import (CallableDisturbance, ConstantDisturbance, RandomDisturbance, SensorNoise,
-                                   SinusoidDisturbance, SumDisturbance, disturbance_table, paper_disturbance,
-                                   stack_disturbances)
-from dsmc_pin.sensors import SensorBank
-from dsmc_pin.faults import (BiasFault, DriftFault, FaultBank, IntermittentFault, LossOfEffectiveness,
-                             StuckActuator)
+from dsmc_pin.disturbances import (
+    CallableDisturbance,
+    ConstantDisturbance,
+    RandomDisturbance,
+    SensorNoise,
+    SinusoidDisturbance,
+    SumDisturbance,
+    disturbance_table,
+    paper_disturbance,
+    stack_disturbances,
+)
+from dsmc_pin.faults import BiasFault, DriftFault, FaultBank, IntermittentFault, LossOfEffectiveness, StuckActuator
 from dsmc_pin.metrics import MetricsAccumulator
 from dsmc_pin.references import ConstantReference, SinusoidReference, reference_table, stack_references
+from dsmc_pin.sensors import SensorBank
 from dsmc_pin.simulation import Case, SimOptions, simulate_batch
 
 #: Agreement required between a scenario run in a batch and run alone, relative to each
@@ -123,7 +130,7 @@ def test_batch_equals_single_runs_and_retires_the_diverging_one(paper_arm, paral
     batch = simulate_batch(paper_arm, cases, OPTS, threads=2)
     assert "abaInParallel" in parallel_calls and "rneaInParallel" in parallel_calls   # B = 12: OpenMP path
     worst = 0.0
-    for i, (case, out) in enumerate(zip(cases, batch)):
+    for i, (case, out) in enumerate(zip(cases, batch, strict=True)):
         alone = _alone(paper_arm, case)
         if i == 4:
             assert out.diverged and alone.diverged
@@ -150,12 +157,12 @@ def test_small_batches_and_thread_counts_give_identical_numbers(paper_arm):
     The OpenMP path gives the same numbers on 1 and 2 threads."""
     cases = _cases(paper_arm, "dsmc", 4)
     opts = SimOptions(duration=0.7, dt=1e-3)
-    for case, out in zip(cases, simulate_batch(paper_arm, cases, opts)):
+    for case, out in zip(cases, simulate_batch(paper_arm, cases, opts), strict=True):
         assert _max_difference(out.result, _alone(paper_arm, case, opts).result) == 0.0
     cases = _cases(paper_arm, "dsmc", 9)
     one = simulate_batch(paper_arm, cases, opts, threads=1)
     two = simulate_batch(paper_arm, cases, opts, threads=2)
-    for a, b in zip(one, two):
+    for a, b in zip(one, two, strict=True):
         assert _max_difference(a.result, b.result) == 0.0
 
 
@@ -169,7 +176,7 @@ def test_unrecorded_batch_keeps_metrics_only(paper_arm):
         c.record = False
     bare = simulate_batch(paper_arm, cases, OPTS)
     nothing = simulate_batch(paper_arm, _cases(paper_arm, "dsmc", 8), dataclasses.replace(OPTS, record_every=0))
-    for i, (a, s, b, z) in enumerate(zip(recorded, some, bare, nothing)):
+    for i, (a, s, b, z) in enumerate(zip(recorded, some, bare, nothing, strict=True)):
         assert b.result is None and a.result is not None
         # record_every = 0: a result with the metrics and no samples (never None)
         assert z.result is not None and z.result.t.shape == (0,) and z.result.metrics == z.metrics
@@ -184,7 +191,7 @@ def test_record_every_and_control_period(paper_arm):
     """Sub-sampled recording and a control period of 3 plant steps, batched and alone."""
     opts = SimOptions(duration=0.72, dt=1e-3, control_dt=3e-3, record_every=4, integrator="euler")
     cases = _cases(paper_arm, "dsmc", 8)
-    for case, out in zip(cases, simulate_batch(paper_arm, cases, opts)):
+    for case, out in zip(cases, simulate_batch(paper_arm, cases, opts), strict=True):
         alone = _alone(paper_arm, case, opts)
         assert out.result.t.shape == (60,)
         np.testing.assert_array_equal(out.result.t, np.arange(60) * 4 * 3e-3)
@@ -228,7 +235,7 @@ def test_fault_bank_matches_the_fault_definitions():
     Fault objects' own active() and gain() (module doc of dsmc_pin.faults)."""
     rng = np.random.default_rng(3)
     scenarios = []
-    for b in range(12):
+    for _b in range(12):
         fs = []
         for _ in range(int(rng.integers(0, 4))):
             j, onset = int(rng.integers(0, 3)), float(rng.uniform(0, 2))

@@ -7,7 +7,6 @@ experiment is scripts/reproduce_paper.py's job.
 import numpy as np
 import pytest
 
-from dsmc_pin import Arm
 from dsmc_pin.controllers import CONTROLLERS, Controller, ControllerParams, StepOutput, make_controller
 from dsmc_pin.controllers.base import sat
 from dsmc_pin.disturbances import CallableDisturbance, RandomDisturbance, SensorNoise, paper_disturbance
@@ -77,7 +76,7 @@ def test_metrics_online_equal_recomputed(faulted_run):
     online, offline = faulted_run.metrics, metrics_from_result(faulted_run)
     for key in ("rms_error", "max_abs_torque", "steady_max_error", "torque_total_variation", "k_hat_final"):
         np.testing.assert_allclose(online[key], offline[key], rtol=1e-12, err_msg=key)
-    for a, b in zip(online["faults"], offline["faults"]):
+    for a, b in zip(online["faults"], offline["faults"], strict=True):
         assert a["peak_error"] == pytest.approx(b["peak_error"], rel=1e-12)
         assert (a["recovery_time"] is None) == (b["recovery_time"] is None)
 
@@ -88,7 +87,8 @@ def test_dsmc_torque_is_continuous_vs_sign_smc(paper_arm, faulted_run):
     tv_smc = np.array(smc.metrics["torque_total_variation"])
     assert np.all(tv_smc >= 10 * tv_dsmc), (tv_smc, tv_dsmc)
     # the largest torque step of the DSMC is small compared with the sign law's
-    assert np.abs(np.diff(faulted_run.tau_cmd[1000:], axis=0)).max() < 0.1 * np.abs(np.diff(smc.tau_cmd[1000:], axis=0)).max()
+    assert np.abs(np.diff(faulted_run.tau_cmd[1000:], axis=0)).max() \
+        < 0.1 * np.abs(np.diff(smc.tau_cmd[1000:], axis=0)).max()
 
 
 def test_dsmc_without_adaptation_keeps_estimates_fixed(paper_arm):

@@ -3,11 +3,25 @@
 import numpy as np
 import pytest
 
-from dsmc_pin.disturbances import (ConstantDisturbance, RandomDisturbance, SensorNoise, SumDisturbance,
-                                   paper_disturbance, stack_disturbances)
+from dsmc_pin.disturbances import (
+    ConstantDisturbance,
+    RandomDisturbance,
+    SensorNoise,
+    SumDisturbance,
+    paper_disturbance,
+    stack_disturbances,
+)
 from dsmc_pin.errors import ParameterError, UnknownNameError
-from dsmc_pin.faults import (BiasFault, DriftFault, FaultBank, IntermittentFault, LossOfEffectiveness,
-                             StuckActuator, fault_from_dict, paper_faults)
+from dsmc_pin.faults import (
+    BiasFault,
+    DriftFault,
+    FaultBank,
+    IntermittentFault,
+    LossOfEffectiveness,
+    StuckActuator,
+    fault_from_dict,
+    paper_faults,
+)
 from dsmc_pin.references import SinusoidReference, paper_reference, stack_references
 
 
@@ -112,7 +126,7 @@ def test_stacked_references_equal_individual():
     st = stack_references(refs)
     for t in (0.0, 0.7):
         for i, r in enumerate(refs):
-            for x, y in zip(st.sample(t), r.sample(t)):
+            for x, y in zip(st.sample(t), r.sample(t), strict=True):
                 np.testing.assert_allclose(x[i], y, atol=1e-15)
 
 

@@ -17,8 +17,8 @@ from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import Controller, StepOutput, make_controller
 from dsmc_pin.disturbances import ConstantDisturbance, paper_disturbance
 from dsmc_pin.errors import DimensionError, ParameterError
-from dsmc_pin.faults import LossOfEffectiveness, paper_faults
-from dsmc_pin.references import ConstantReference, SinusoidReference, paper_reference
+from dsmc_pin.faults import LossOfEffectiveness
+from dsmc_pin.references import ConstantReference, paper_reference
 from dsmc_pin.sensors import SensorBank, Sensors
 from dsmc_pin.simulation import Case, SimOptions, simulate, simulate_batch
 
