@@ -46,7 +46,7 @@ all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -145,9 +145,9 @@ class DSMCParams(ControllerParams):
                 and np.isfinite(self.k_max) and self.k_max >= 1.0):
             raise ParameterError(f"DSMCParams.k_max must be finite and >= 1, got {self.k_max!r}")
         checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
-                  "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0", "cusum_drift": ">=0",
-                  "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0", "r_tau": ">0", "arm_error": ">0",
-                  "excitation_time": ">0"}
+                  "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0",
+                  "cusum_drift": ">=0", "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0",
+                  "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -213,6 +213,7 @@ class DSMCState(NamedTuple):
     phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
     phi_var: np.ndarray
     passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
+    sat_count: np.ndarray     # (B, n) periods the command has been at its limit in a row
     locked: np.ndarray        # (B, n) bool: joints accommodated as locked
 
 
@@ -222,6 +223,7 @@ class AdaptiveDSMC(Controller):
 
     name = "dsmc"
     Params = DSMCParams
+    params: DSMCParams
     estimate_keys = ("k_hat", "d_hat", "k_var")
 
     def initial_state(self, q0, v0, period):
@@ -248,7 +250,7 @@ class AdaptiveDSMC(Controller):
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
                          np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+                         np.zeros((B, n), dtype=bool), zeros, np.zeros((B, n), dtype=bool))
 
     def _momentum_terms(self, q, v):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
@@ -338,8 +340,8 @@ class AdaptiveDSMC(Controller):
                     if armed.all():
                         x, P, cusum, hold, r_var = xn, Pn, cn, hn, rn
                     else:
-                        x = tuple(np.where(armed, a, b) for a, b in zip(xn, x))
-                        P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P))
+                        x = tuple(np.where(armed, a, b) for a, b in zip(xn, x, strict=True))
+                        P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P, strict=True))
                         cusum, hold, r_var = (np.where(armed, a, b) for a, b in ((cn, cusum), (hn, hold),
                                                                                   (rn, r_var)))
             else:
@@ -359,6 +361,7 @@ class AdaptiveDSMC(Controller):
         else:
             tau, a_acc = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat, None
         u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
+        sat_count = np.where(np.abs(tau) >= c.u_max, state.sat_count + 1.0, 0.0)
         # The observer predicts with the acceleration the *saturated* command gives in the
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
         a_pred = a_r + z if a_acc is None else a_acc
@@ -366,8 +369,8 @@ class AdaptiveDSMC(Controller):
             a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
-        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P, cusum, hold, r_var, armed,
-                        phi_mean, phi_var, state.passive, state.locked)
+        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, sat_count, state.locked)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r})
 
