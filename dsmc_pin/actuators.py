@@ -22,8 +22,9 @@ the (possibly faulty) actuator applies (``tau_applied``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,9 +53,9 @@ class Actuators:
     bandwidth : first-order lag bandwidth ω, rad/s (> 0; None: no lag).
     """
 
-    limit: float | Sequence[float] | str | None = None
-    rate_limit: float | Sequence[float] | None = None
-    bandwidth: float | Sequence[float] | None = None
+    limit: float | Sequence[float] | np.ndarray | str | None = None
+    rate_limit: float | Sequence[float] | np.ndarray | None = None
+    bandwidth: float | Sequence[float] | np.ndarray | None = None
 
     def __post_init__(self):
         if isinstance(self.limit, str):
@@ -67,7 +68,7 @@ class Actuators:
         if self.bandwidth is not None and not np.all(np.isfinite(self.bandwidth)):
             raise ParameterError(f"actuators.bandwidth must be finite (omit it for no lag), got {self.bandwidth!r}")
 
-    def resolve(self, effort_limits: np.ndarray) -> "Actuators":
+    def resolve(self, effort_limits: np.ndarray) -> Actuators:
         """A copy with ``limit="urdf"`` replaced by the given effort limits (N·m)."""
         if isinstance(self.limit, str):
             lim = np.asarray(effort_limits, dtype=float)
@@ -80,8 +81,8 @@ class Actuators:
     @property
     def ideal(self) -> bool:
         lim = self.limit
-        return (lim is None or (not isinstance(lim, str) and np.all(np.isinf(lim)))) \
-            and self.rate_limit is None and self.bandwidth is None
+        return bool((lim is None or (not isinstance(lim, str) and np.all(np.isinf(lim))))
+                    and self.rate_limit is None and self.bandwidth is None)
 
     def to_dict(self) -> dict:
         def conv(x):

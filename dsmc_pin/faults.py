@@ -27,8 +27,9 @@ block of plant steps at once (:meth:`FaultBank.table`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import ClassVar, NamedTuple, Sequence
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -110,7 +111,7 @@ class Fault:
         return np.ones(np.broadcast_shapes(t.shape, p["onset"].shape))
 
     @classmethod
-    def parameters(cls, faults: Sequence["Fault"]) -> dict:
+    def parameters(cls, faults: Sequence[Fault]) -> dict:
         """The fields of F faults of this type as (1, F) float arrays (end None -> inf)."""
         out = {}
         for f in fields(cls):
@@ -133,7 +134,7 @@ class Fault:
             return 1.0
         return float(type(self).rule_value(np.array([[float(t)]]), type(self).parameters([self]))[0, 0])
 
-    def resolve(self, joint_names: Sequence[str]) -> "Fault":
+    def resolve(self, joint_names: Sequence[str]) -> Fault:
         """A copy whose joint is an index into ``joint_names`` (names are looked up)."""
         n = len(joint_names)
         if isinstance(self.joint, str):
@@ -359,11 +360,11 @@ class FaultBank:
         self.B, self.n = len(faults), n
         self.faults = [list(fs) for fs in faults]
         self.flat = [(b, f) for b, fs in enumerate(self.faults) for f in fs]
-        for b, f in self.flat:
+        for _, f in self.flat:
             if isinstance(f.joint, str) or not 0 <= int(f.joint) < n:
                 raise UnknownNameError(f"fault {f!r} must be resolved to a joint index 0..{n - 1} "
                                        "(Fault.resolve(joint_names))")
-        groups: dict[type, list[int]] = {}
+        groups: dict[type[Fault], list[int]] = {}
         for i, (_, f) in enumerate(self.flat):
             groups.setdefault(type(f), []).append(i)
         # One entry per fault type: its class, the indices into `flat`, its parameters (1, F).

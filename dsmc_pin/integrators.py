@@ -22,9 +22,8 @@ accumulated sum); stage i of a step is evaluated at ``t + offsets[i]``.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
-
-import numpy as np
+from collections.abc import Callable
+from typing import NamedTuple
 
 from .errors import UnknownNameError
 

@@ -33,8 +33,8 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -112,7 +112,7 @@ class MetricsAccumulator:
         self.steady = np.zeros((B, n))
         self.steady_count = np.zeros(B, dtype=np.int64)
         self.tv = np.zeros((B, n))
-        self.prev_tau = None
+        self.prev_tau: np.ndarray | None = None
         self.first_onset = np.array([min((f.onset for f in fs), default=np.inf) for fs in faults])
         flat = [(b, f) for b, fs in enumerate(faults) for f in fs]
         self.fault_b = np.array([b for b, _ in flat], dtype=int)
@@ -127,11 +127,11 @@ class MetricsAccumulator:
         self.peak = np.zeros(F)
         self.last_exceed = np.full(F, np.nan)
         self.last_in_window = np.full(F, np.nan)
-        self.k_hat = None
+        self.k_hat: np.ndarray | None = None
         self.t_last = np.zeros(B)
         self.max_step = np.zeros((B, n))
         self.max_step_applied = np.zeros((B, n))
-        self.prev_tau_applied = None
+        self.prev_tau_applied: np.ndarray | None = None
         self.f_joint = np.array([int(f.joint) for f in self.fault_objs], dtype=int)
         self.f_has_gain = np.array([f.role == "gain" for f in self.fault_objs], dtype=bool)
         self.pre_max = np.zeros(F)
@@ -220,36 +220,46 @@ class MetricsAccumulator:
         act = np.ones((Kb, self.B), dtype=bool) if ACTIVE is None else ACTIVE
         self.t_last = _last_where(act, t, self.t_last)
         if self.fault_b.size:
-            emax = abs_e.max(axis=2)[:, self.fault_b]                      # (K, F)
-            in_win = ((t[:, None] >= self.f_onset - 1e-12) & (t[:, None] < self.f_wend - 1e-12)
-                      & act[:, self.fault_b])
-            # Pre-fault band: samples of [onset − 1 s, onset) come before any sample of the
-            # window, so the band is complete before it is used below.
-            in_pre = ((t[:, None] >= self.f_onset - PRE_FAULT_WINDOW - 1e-12) & (t[:, None] < self.f_onset - 1e-12)
-                      & act[:, self.fault_b])
-            if in_pre.any():
-                self.pre_max = np.maximum(self.pre_max, np.where(in_pre, emax, 0.0).max(axis=0))
-            if in_win.any():
-                self.peak = np.maximum(self.peak, np.where(in_win, emax, 0.0).max(axis=0))
-                self.last_exceed = _last_where(in_win & (emax >= self.cfg.threshold), t, self.last_exceed)
-                self.last_exceed_rel = _last_where(in_win & (emax >= 2.0 * self.pre_max), t, self.last_exceed_rel)
-                self.last_in_window = _last_where(in_win, t, self.last_in_window)
-                if K_HAT is not None:
-                    kh = K_HAT[:, self.fault_b, self.f_joint]                  # (K, F)
-                    kt = (k_true[:, self.fault_b, self.f_joint] if k_true is not None else np.ones_like(kh))
-                    tol = np.where(kt > 0, K_HAT_TOLERANCE * kt, K_HAT_TOLERANCE)
-                    out = in_win & self.f_has_gain & ~(np.abs(kh - kt) <= tol)
-                    self.last_k_out = _last_where(out, t, self.last_k_out)
-                    self.k_seen |= in_win.any(axis=0)
+            self._update_faults(t, abs_e, act, K_HAT, k_true)
         if K_HAT is not None:
-            if self.k_hat is None:
-                self.k_hat = K_HAT[0].copy()
-            if ACTIVE is None:
-                self.k_hat = K_HAT[-1].copy()
-            else:
-                last = _last_index(ACTIVE)
-                seen = last >= 0
-                self.k_hat = np.where(seen[:, None], K_HAT[np.maximum(last, 0), np.arange(self.B)], self.k_hat)
+            self._update_k_hat(K_HAT, ACTIVE)
+
+    def _update_k_hat(self, K_HAT: np.ndarray, ACTIVE: np.ndarray | None) -> None:
+        """k̂ of each scenario at its last active sample of K_HAT (K, B, n) (part of :meth:`update_block`)."""
+        if self.k_hat is None:
+            self.k_hat = K_HAT[0].copy()
+        if ACTIVE is None:
+            self.k_hat = K_HAT[-1].copy()
+        else:
+            last = _last_index(ACTIVE)
+            seen = last >= 0
+            self.k_hat = np.where(seen[:, None], K_HAT[np.maximum(last, 0), np.arange(self.B)], self.k_hat)
+
+    def _update_faults(self, t: np.ndarray, abs_e: np.ndarray, act: np.ndarray, K_HAT: np.ndarray | None,
+                       k_true: np.ndarray | None) -> None:
+        """The per-fault part of :meth:`update_block` (called when there are faults): times
+        (K,), |e| (K, B, n), activity (K, B) bool, estimates k̂ and the true gain (K, B, n) or None."""
+        emax = abs_e.max(axis=2)[:, self.fault_b]                      # (K, F)
+        in_win = ((t[:, None] >= self.f_onset - 1e-12) & (t[:, None] < self.f_wend - 1e-12)
+                  & act[:, self.fault_b])
+        # Pre-fault band: samples of [onset − 1 s, onset) come before any sample of the
+        # window, so the band is complete before it is used below.
+        in_pre = ((t[:, None] >= self.f_onset - PRE_FAULT_WINDOW - 1e-12) & (t[:, None] < self.f_onset - 1e-12)
+                  & act[:, self.fault_b])
+        if in_pre.any():
+            self.pre_max = np.maximum(self.pre_max, np.where(in_pre, emax, 0.0).max(axis=0))
+        if in_win.any():
+            self.peak = np.maximum(self.peak, np.where(in_win, emax, 0.0).max(axis=0))
+            self.last_exceed = _last_where(in_win & (emax >= self.cfg.threshold), t, self.last_exceed)
+            self.last_exceed_rel = _last_where(in_win & (emax >= 2.0 * self.pre_max), t, self.last_exceed_rel)
+            self.last_in_window = _last_where(in_win, t, self.last_in_window)
+            if K_HAT is not None:
+                kh = K_HAT[:, self.fault_b, self.f_joint]                  # (K, F)
+                kt = (k_true[:, self.fault_b, self.f_joint] if k_true is not None else np.ones_like(kh))
+                tol = np.where(kt > 0, K_HAT_TOLERANCE * kt, K_HAT_TOLERANCE)
+                out = in_win & self.f_has_gain & ~(np.abs(kh - kt) <= tol)
+                self.last_k_out = _last_where(out, t, self.last_k_out)
+                self.k_seen |= in_win.any(axis=0)
 
     def finish(self, b: int, duration: float, joint_names: Sequence[str] | None = None) -> dict:
         """Metrics of scenario b as a JSON-ready dict (run time ``duration`` s)."""

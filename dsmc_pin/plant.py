@@ -48,7 +48,7 @@ class Plant:
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
         if self.floating:
-            pairs = [self.arm.full_state(q, v) for q, v in zip(q0, v0)]
+            pairs = [self.arm.full_state(q, v) for q, v in zip(q0, v0, strict=False)]
             return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
         return q0.copy(), v0.copy()
 
@@ -75,7 +75,7 @@ class Plant:
             raise ParameterError("locked-joint faults are not modelled on a free-floating base")
         V = self._lock_impulse(Q, V, locked)
         self.reaction = None
-        first = []
+        first: list[np.ndarray] = []
 
         def fd(Qs, Vs, U):
             a, lam = self._constrained(Qs, Vs, U, locked)

@@ -35,7 +35,7 @@ class Recorder:
         R = self.idx.size
         self.arrays = {k: np.zeros((S, R, n)) for k in SIGNALS}
         self.base = np.zeros((S, R, 13)) if base and self.on else None   # pose (7) and twist (6)
-        self.lock = None             # (S, R, n) reaction torque of locked joints, once one locks
+        self.lock: np.ndarray | None = None  # (S, R, n) reaction torque of locked joints, once one locks
         self.flags = np.zeros((S, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
         self.shape = (S, R, n)
