@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import dataclasses
 import time as _time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import cast
 
 import numpy as np
 
@@ -57,6 +58,8 @@ MAX_PLANT_STEPS = 10 ** 9
 MAX_RECORD_BYTES = 8 * 2 ** 30
 #: Floats of tabulated signals per block of control periods (2**20 floats = 8 MiB).
 _TABLE_BUDGET = 1 << 20
+#: The default metrics settings of :func:`simulate` (a frozen dataclass, shared).
+_DEFAULT_METRICS = MetricsConfig()
 
 
 def _number(name: str, v) -> float:
@@ -100,26 +103,28 @@ class SimOptions:
         if isinstance(self.record_every, bool) or not isinstance(self.record_every, (int, np.integer)) \
                 or self.record_every < 0:
             raise ParameterError(f"record_every must be an integer >= 0, got {self.record_every!r}")
-        if self.control_dt > self.duration:
-            raise ParameterError(f"control_dt ({self.control_dt} s) is longer than the run ({self.duration} s)")
+        if cdt > self.duration:
+            raise ParameterError(f"control_dt ({cdt} s) is longer than the run ({self.duration} s)")
         steps = self.duration / self.dt
         if steps > MAX_PLANT_STEPS:
             raise ParameterError(f"duration / dt = {steps:.3g} plant steps; at most {MAX_PLANT_STEPS:.0e} are "
                                  f"accepted (about {steps * 2e-5 / 3600:.3g} h of computing at 20 µs per step)")
-        periods = self.duration / self.control_dt
+        periods = self.duration / cdt
         if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
             raise ParameterError(f"duration ({self.duration!r} s) must be an integer multiple of the control "
-                                 f"period ({self.control_dt!r} s); their ratio is {periods!r}")
+                                 f"period ({cdt!r} s); their ratio is {periods!r}")
         if not isinstance(self.metrics, MetricsConfig):
             raise ParameterError(f"metrics must be a MetricsConfig, got {type(self.metrics).__name__}")
 
     @property
     def substeps(self) -> int:
+        assert self.control_dt is not None          # set by __post_init__
         return int(round(self.control_dt / self.dt))
 
     @property
     def periods(self) -> int:
         """Number of control periods: the run covers [0, periods · control_dt)."""
+        assert self.control_dt is not None          # set by __post_init__
         return int(round(self.duration / self.control_dt))
 
     def record_bytes(self, n: int, recorded: int, n_diag: int = 6) -> int:
@@ -171,7 +176,7 @@ def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: S
              disturbance=None, sensors: Sensors | None = None, actuators: Actuators | None = None,
              sensor_noise: Sensors | None = None, duration: float = 10.0, dt: float = 1e-3,
              control_dt: float | None = None, integrator: str = "rk4", record_every: int = 1,
-             q_max: float = 1e3, v_max: float = 1e4, metrics: MetricsConfig = MetricsConfig(),
+             q_max: float = 1e3, v_max: float = 1e4, metrics: MetricsConfig = _DEFAULT_METRICS,
              raise_on_divergence: bool = False, meta: dict | None = None,
              progress: Callable[[int, int], None] | None = None, diagnosis=None,
              accommodate: bool = True) -> SimulationResult:
@@ -189,6 +194,7 @@ def simulate(plant, controller: Controller, reference, q0, v0=None, *, faults: S
                 sensors=sensors, actuators=actuators, diagnosis=diagnosis, accommodate=accommodate)
     out = simulate_batch(plant, [case], opts, progress=progress)[0]
     if out.diverged and raise_on_divergence:
+        assert out.diverged_time is not None and out.diverged_reason is not None   # set when diverged
         raise SimulationDiverged(out.diverged_time, out.diverged_reason)
     assert out.result is not None
     return out.result
@@ -204,56 +210,7 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
     ctrl_type = type(cases[0].controller)
     for i, c in enumerate(cases):
         where = f"scenario {i}: " if len(cases) > 1 else ""
-        if not isinstance(c.controller, Controller):
-            raise ParameterError(f"{where}controller must be a dsmc_pin Controller, got {type(c.controller).__name__}")
-        if type(c.controller) is not ctrl_type or c.controller.arm is not cases[0].controller.arm:
-            raise ParameterError(f"{where}a batch must share one controller type and one controller arm")
-        if c.controller.n != n:
-            raise DimensionError(f"{where}controller arm has {c.controller.n} joints, plant has {n}")
-        try:
-            q0 = np.asarray(c.q0, dtype=float)
-            v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{where}q0 and v0 must be {n} numbers each, got {c.q0!r}, {c.v0!r}") from None
-        for name, x in (("q0", q0), ("v0", v0)):
-            if x.shape != (n,):
-                raise DimensionError(f"{where}{name} must have shape ({n},), got {x.shape}")
-            if not np.all(np.isfinite(x)):
-                raise DimensionError(f"{where}{name} must be finite, got {x.tolist()}")
-        c.q0, c.v0 = q0, v0
-        if getattr(c.reference, "n", n) != n:
-            raise DimensionError(f"{where}reference has {c.reference.n} joints, plant has {n}")
-        if c.disturbance is None:
-            c.disturbance = NoDisturbance(n)
-        if getattr(c.disturbance, "n", n) != n:
-            raise DimensionError(f"{where}disturbance has {c.disturbance.n} joints, plant has {n}")
-        if c.sensor_noise is not None:
-            if c.sensors is not None:
-                raise ParameterError(f"{where}give sensors or sensor_noise, not both")
-            c.sensors, c.sensor_noise = c.sensor_noise, None
-        if c.sensors is not None:
-            if not isinstance(c.sensors, Sensors):
-                raise ParameterError(f"{where}sensors must be a dsmc_pin.sensors.Sensors, "
-                                     f"got {type(c.sensors).__name__}")
-            if c.sensors.n not in (None, n):
-                raise DimensionError(f"{where}sensor model has {c.sensors.n} joints, plant has {n}")
-        if c.actuators is not None:
-            if not isinstance(c.actuators, Actuators):
-                raise ParameterError(f"{where}actuators must be a dsmc_pin.actuators.Actuators, "
-                                     f"got {type(c.actuators).__name__}")
-            c.actuators = c.actuators.resolve(plant.effort_limits)
-        c.controller = _told_hardware(c.controller, c.sensors, c.actuators)
-        if c.diagnosis is not None:
-            c.diagnosis = _diagnosis_for(c.diagnosis, c.controller)
-        resolved = []
-        for f in c.faults:
-            if not isinstance(f, Fault):
-                raise ParameterError(f"{where}faults must be dsmc_pin Fault objects, got {type(f).__name__}")
-            f = f.resolve(plant.joint_names)
-            if f.onset >= opts.duration:
-                raise ParameterError(f"{where}fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
-            resolved.append(f)
-        c.faults = resolved
+        _prepare_case(plant, c, opts, where, ctrl_type, cases[0])
     arms = {id(c.controller.arm) for c in cases}
     if len(arms) != 1 or len({type(c.controller) for c in cases}) != 1:
         raise ParameterError("a batch must share one controller type and one controller arm")
@@ -262,6 +219,75 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
         raise ParameterError(f"recording this run needs about {need / 2 ** 30:.3g} GiB (> "
                              f"{MAX_RECORD_BYTES / 2 ** 30:.0f} GiB); raise record_every or set it to 0")
     return list(cases)
+
+
+def _prepare_case(plant, c: Case, opts: SimOptions, where: str, ctrl_type: type, first: Case) -> None:
+    """Validate and complete one case in place (see :func:`prepare_cases`); ``where``
+    prefixes the messages, ``ctrl_type`` and ``first`` (the batch's first case) give the
+    controller type and arm every case must share."""
+    n = plant.n
+    if not isinstance(c.controller, Controller):
+        raise ParameterError(f"{where}controller must be a dsmc_pin Controller, got {type(c.controller).__name__}")
+    if type(c.controller) is not ctrl_type or c.controller.arm is not first.controller.arm:
+        raise ParameterError(f"{where}a batch must share one controller type and one controller arm")
+    if c.controller.n != n:
+        raise DimensionError(f"{where}controller arm has {c.controller.n} joints, plant has {n}")
+    c.q0, c.v0 = _case_initial_state(c, n, where)
+    ref_n = getattr(c.reference, "n", n)
+    if ref_n != n:
+        raise DimensionError(f"{where}reference has {ref_n} joints, plant has {n}")
+    if c.disturbance is None:
+        c.disturbance = NoDisturbance(n)
+    dist_n = getattr(c.disturbance, "n", n)
+    if dist_n != n:
+        raise DimensionError(f"{where}disturbance has {dist_n} joints, plant has {n}")
+    if c.sensor_noise is not None:
+        if c.sensors is not None:
+            raise ParameterError(f"{where}give sensors or sensor_noise, not both")
+        c.sensors, c.sensor_noise = c.sensor_noise, None
+    if c.sensors is not None:
+        if not isinstance(c.sensors, Sensors):
+            raise ParameterError(f"{where}sensors must be a dsmc_pin.sensors.Sensors, "
+                                 f"got {type(c.sensors).__name__}")
+        if c.sensors.n not in (None, n):
+            raise DimensionError(f"{where}sensor model has {c.sensors.n} joints, plant has {n}")
+    if c.actuators is not None:
+        if not isinstance(c.actuators, Actuators):
+            raise ParameterError(f"{where}actuators must be a dsmc_pin.actuators.Actuators, "
+                                 f"got {type(c.actuators).__name__}")
+        c.actuators = c.actuators.resolve(plant.effort_limits)
+    c.controller = _told_hardware(c.controller, c.sensors, c.actuators)
+    if c.diagnosis is not None:
+        c.diagnosis = _diagnosis_for(c.diagnosis, c.controller)
+    c.faults = _resolved_faults(plant, c.faults, opts, where)
+
+
+def _case_initial_state(c: Case, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """The case's q0 and v0 (zeros if None) as finite float arrays (n,)."""
+    try:
+        q0 = np.asarray(c.q0, dtype=float)
+        v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{where}q0 and v0 must be {n} numbers each, got {c.q0!r}, {c.v0!r}") from None
+    for name, x in (("q0", q0), ("v0", v0)):
+        if x.shape != (n,):
+            raise DimensionError(f"{where}{name} must have shape ({n},), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise DimensionError(f"{where}{name} must be finite, got {x.tolist()}")
+    return q0, v0
+
+
+def _resolved_faults(plant, faults: Sequence[Fault], opts: SimOptions, where: str) -> list[Fault]:
+    """The faults with joint names resolved to indices, each starting inside the run."""
+    resolved = []
+    for f in faults:
+        if not isinstance(f, Fault):
+            raise ParameterError(f"{where}faults must be dsmc_pin Fault objects, got {type(f).__name__}")
+        f = f.resolve(plant.joint_names)
+        if f.onset >= opts.duration:
+            raise ParameterError(f"{where}fault onset {f.onset} s is outside the run [0, {opts.duration}) s")
+        resolved.append(f)
+    return resolved
 
 
 def _told_hardware(controller: Controller, sensors: Sensors | None, act: Actuators | None) -> Controller:
@@ -305,7 +331,7 @@ def _diagnosis_for(params, controller):
     if not isinstance(params, DiagnosisParams):
         raise ParameterError(f"diagnosis must be a dsmc_pin.diagnosis.DiagnosisParams, got {type(params).__name__}")
     cp = controller.params
-    changes = {}
+    changes: dict = {}
     if hasattr(cp, "observer_gain") and cp.observer_gain != params.observer_gain:
         changes["observer_gain"] = float(cp.observer_gain)
     if hasattr(cp, "latency"):
@@ -359,6 +385,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     t_wall = _time.perf_counter()
     B, n = len(cases), plant.n
     Tc, dt, m, N = opts.control_dt, opts.dt, opts.substeps, opts.periods
+    assert Tc is not None                                   # set by SimOptions.__post_init__
 
     c0 = cases[0].controller
     params = ControllerParams.stack([c.controller.params for c in cases])
@@ -375,7 +402,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     rec = Recorder(rec_idx, N, opts.record_every, n, len(bank.flat), B, base=pl.floating)
 
     q0 = np.stack([c.q0 for c in cases])
-    Q, V = pl.initial_state(q0, np.stack([c.v0 for c in cases]))
+    Q, V = pl.initial_state(q0, np.stack(cast("list[np.ndarray]", [c.v0 for c in cases])))  # set by prepare_cases
     Q_park, V_park = Q.copy(), V.copy()
     active = np.ones(B, dtype=bool)
     div_time = np.full(B, np.nan)
@@ -391,15 +418,6 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     threshold = opts.metrics.threshold
     accommodate = [c.accommodate for c in cases]
     can_accommodate = diagnoser is not None and hasattr(controller, "accommodate") and any(accommodate)
-
-    def retire(mask, t, reason, drop_current):
-        # A stage that produced non-finite values at this period: its sample is not kept
-        # (results never hold NaN); a state that left its bounds after the step: the
-        # period's sample (taken before the step) is still valid.
-        for b in np.flatnonzero(mask & active):
-            div_time[b], div_reason[b] = t, reason
-            rec.freeze(int(b), drop_last=drop_current and rec.due(k))
-        active[mask] = False
 
     with plant.batch_threads(threads), controller.arm.batch_threads(threads), np.errstate(all="ignore"):
         q, v = pl.joints(Q, V)
@@ -432,19 +450,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             if diagnoser is not None and k == 0 and "residual" not in diag:
                 diagnoser = None             # this controller has no residual to diagnose from
             if diagnoser is not None:
-                d_state, new_codes = diagnoser.step(d_state, t, u_sat, vm, diag)
-                changed = (new_codes != codes).any(axis=1)
-                if changed.any():
-                    for b in np.flatnonzero(changed):
-                        code_log[b].append((t, new_codes[b].copy()))
-                    codes = new_codes
-                    if can_accommodate:
-                        if all(accommodate):
-                            c_state = controller.accommodate(c_state, codes)
-                        else:
-                            c_state = controller.accommodate(c_state, np.where(np.array(accommodate)[:, None],
-                                                                               codes, 0))
-                diag = {**diag, "fdi_code": codes.astype(float)}
+                d_state, codes, c_state, diag = _diagnose(diagnoser, d_state, codes, code_log, controller, c_state,
+                                                          t, u_sat, vm, diag, accommodate, can_accommodate)
             for j in range(m):
                 u_act, a_state = actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
@@ -463,7 +470,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
             if bad is not None:
                 for mask, reason, after_step in bad:
-                    retire(mask, (k + 1) * Tc if after_step else t, reason, not after_step)
+                    _retire(mask, (k + 1) * Tc if after_step else t, reason, not after_step, k, active, div_time,
+                            div_reason, rec)
                 if not active.any():
                     buf.count = kk + 1
                     break
@@ -476,7 +484,58 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     if progress is not None:
         progress(N, N)
     wall = _time.perf_counter() - t_wall
+    return _outcomes(plant, cases, opts, metrics, rec, bank, div_time, div_reason, wall,
+                     code_log if diagnoser is not None else None, accommodate, can_accommodate, threshold)
 
+
+def _retire(mask, t, reason, drop_current, k, active, div_time, div_reason, rec) -> None:
+    """Retire the active scenarios of ``mask`` (B,) at time t with ``reason``, at period k.
+
+    A stage that produced non-finite values at this period: its sample is not kept
+    (results never hold NaN); a state that left its bounds after the step: the
+    period's sample (taken before the step) is still valid.
+    """
+    for b in np.flatnonzero(mask & active):
+        div_time[b], div_reason[b] = t, reason
+        rec.freeze(int(b), drop_last=drop_current and rec.due(k))
+    active[mask] = False
+
+
+def _diagnose(diagnoser, d_state, codes, code_log, controller, c_state, t, u_sat, vm, diag, accommodate,
+              can_accommodate):
+    """One period of the diagnosis stage, on what the controller has (its command after
+    saturation ``u_sat``, the measured velocity ``vm``, its residual in ``diag``).
+
+    Returns (diagnoser state, codes (B, n), controller state, diagnostics with
+    ``fdi_code``); a change of codes is logged in ``code_log`` and, with
+    ``can_accommodate``, reconfigures the controller (``controller.accommodate``) on the
+    scenarios whose ``accommodate`` flag is set.
+    """
+    d_state, new_codes = diagnoser.step(d_state, t, u_sat, vm, diag)
+    changed = (new_codes != codes).any(axis=1)
+    if changed.any():
+        for b in np.flatnonzero(changed):
+            code_log[b].append((t, new_codes[b].copy()))
+        codes = new_codes
+    # re-decided at every period while an alarm is pending (the controller may act on how
+    # long an alarmed joint has been saturated, not only on a change of class)
+    if can_accommodate and (changed.any() or codes.any()):
+        if all(accommodate):
+            c_state = controller.accommodate(c_state, codes)
+        else:
+            c_state = controller.accommodate(c_state, np.where(np.array(accommodate)[:, None], codes, 0))
+    return d_state, codes, c_state, {**diag, "fdi_code": codes.astype(float)}
+
+
+def _outcomes(plant, cases: list[Case], opts: SimOptions, metrics: MetricsAccumulator, rec: Recorder,
+              bank: FaultBank, div_time: np.ndarray, div_reason: list[str | None], wall: float,
+              code_log: list | None, accommodate: list[bool], can_accommodate: bool,
+              threshold: float) -> list[CaseOutcome]:
+    """What the run returns per scenario: metrics (with the diagnosis's, when
+    ``code_log`` is given), divergence, and the recorded result of the recorded ones."""
+    B, n = len(cases), plant.n
+    Tc, dt, N = opts.control_dt, opts.dt, opts.periods
+    assert Tc is not None                                   # set by SimOptions.__post_init__
     outcomes = []
     for b, c in enumerate(cases):
         diverged = not np.isnan(div_time[b])
@@ -484,7 +543,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
         mt = metrics.finish(b, run_time, plant.joint_names)
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
-        if diagnoser is not None:
+        if code_log is not None:
             _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
                                accommodated=can_accommodate and accommodate[b], threshold=threshold)
         result = None
@@ -522,7 +581,7 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
     rows = [np.zeros(n, dtype=np.int64)] + [c for _, c in log] + [log[-1][1] if log else np.zeros(n, np.int64)]
     evs = events(np.array(times), np.stack(rows), joint_names)
     att = attribute(evs, faults, joint_names)
-    for f, a in zip(mt["faults"], att["faults"]):
+    for f, a in zip(mt["faults"], att["faults"], strict=True):   # both: one per fault of the run
         f.update(detected_at=a["detected_at"], isolated_joint=a["isolated_joint"],
                  isolated_joint_name=a["isolated_joint_name"], classified_as=a["classified_as"],
                  classified_at=a["classified_at"], detection_delay=a["delay"])
@@ -580,6 +639,7 @@ def _check_state(pl: Plant, Q, V, qm, vm, tau, u, opts: SimOptions):
 
 def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, wall: float) -> dict:
     ctrl = case.controller
+    assert case.v0 is not None                              # set by prepare_cases
     return {
         **case.meta,
         "arm": plant.source.to_dict(),
