@@ -54,12 +54,15 @@ import hashlib
 import json
 import math
 import os
+import sys
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from . import paper
+from .actuators import Actuators
 from .arm import Arm, ArmSource
 from .controllers import CONTROLLERS, make_controller
 from .disturbances import (
@@ -73,7 +76,6 @@ from .errors import DsmcError, ScenarioError, UnknownNameError
 from .faults import FAULT_TYPES, fault_from_dict, paper_faults
 from .metrics import MetricsConfig
 from .references import ConstantReference, SinusoidReference, paper_reference
-from .actuators import Actuators
 from .sensors import SensorNoise, Sensors
 from .simulation import Case, SimOptions, simulate_batch
 
@@ -161,7 +163,8 @@ _REFERENCE = {
 _DISTURBANCE = {
     "none": {},
     "paper": {"scale": _SCALE},
-    "sinusoid": {**{k: Key(v.types, v.doc.replace("offset c", "offset c, N·m").replace("amplitude a", "amplitude a, N·m"))
+    "sinusoid": {**{k: Key(v.types, v.doc.replace("offset c", "offset c, N·m")
+                           .replace("amplitude a", "amplitude a, N·m"))
                     for k, v in _SIN.items()}, "scale": _SCALE},
     "constant": {"torque": Key(list, "the constant torque, N·m, one per joint", required=True), "scale": _SCALE},
     "random": {"std": Key(_NUMS, "standard deviation, N·m, one number or one per joint"),
@@ -294,9 +297,9 @@ def load_toml(path: str | os.PathLike) -> dict:
     Refuses a file that is not UTF-8 (TOML files are), that nests arrays or tables
     too deeply to parse, or that holds no key at all.
     """
-    try:
+    if sys.version_info >= (3, 11):
         import tomllib
-    except ModuleNotFoundError:  # Python 3.10
+    else:  # Python 3.10
         import tomli as tomllib
     p = Path(path)
     if not p.is_file():
@@ -440,7 +443,7 @@ class Scenario:
         """A stable hash of the scenario (used to resume campaigns)."""
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:16]
 
-    def with_changes(self, changes: Mapping[str, Any]) -> "Scenario":
+    def with_changes(self, changes: Mapping[str, Any]) -> Scenario:
         """A copy with dotted keys replaced, e.g. ``{"controller.gains.rho1": 30}``."""
         spec = copy.deepcopy(self.spec)
         for dotted, value in changes.items():
@@ -465,6 +468,34 @@ class Scenario:
             raise ScenarioError(f"controller.name {ctrl.get('name')!r} is unknown; valid: {sorted(CONTROLLERS)}")
         if "sensors" in s and "sensor_noise" in s:
             raise ScenarioError("give [sensors] or [sensor_noise], not both ([sensors] has q_std and v_std too)")
+        self._check_values(s)
+        try:
+            self.options()          # time steps, durations (and the simulator's bound on plant steps)
+        except DsmcError as exc:
+            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
+        for where in ("arm", "controller_arm"):
+            locked = s.get(where, {}).get("locked_joints")
+            for name, angle in (locked.items() if isinstance(locked, dict) else ()):
+                if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not math.isfinite(angle):
+                    raise ScenarioError(f"{where}.locked_joints.{name} must be a finite angle in rad, got {angle!r}")
+        # Each part is built on its own first, so that an error names the table it comes from.
+        parts: list[tuple[str, Callable[[], object]]] = [("[arm]", self.plant),
+                                                         ("[controller_arm]", self.controller_arm)]
+        parts += [(f"faults[{i}]", functools.partial(lambda f: fault_from_dict(f).resolve(self.plant().joint_names), f))
+                  for i, f in enumerate(s.get("faults", []))]
+        parts.append(("", self.build))   # the controller, signals and the engine's checks: every value
+        for where, make in parts:
+            try:
+                make()
+            except ScenarioError:
+                raise
+            except (DsmcError, TypeError, ValueError) as exc:
+                raise ScenarioError(f"scenario {self.name!r}: {where + ': ' if where else ''}{exc}") from None
+
+    @staticmethod
+    def _check_values(s: dict) -> None:
+        """The value rules of :meth:`_validate` that the table schemas do not express
+        (seeds, metrics, the disturbance scale, fault tables and types)."""
         for where, table in (("", s), ("disturbance", s.get("disturbance", {})),
                              ("sensor_noise", s.get("sensor_noise", {})), ("sensors", s.get("sensors", {}))):
             if "seed" in table and table["seed"] < 0:
@@ -483,27 +514,6 @@ class Scenario:
                 raise ScenarioError(f"faults[{i}] must be a table, got {type(f).__name__}")
             if f.get("type") not in FAULT_TYPES:
                 raise ScenarioError(f"faults[{i}].type {f.get('type')!r} is unknown; valid: {sorted(FAULT_TYPES)}")
-        try:
-            self.options()          # time steps, durations (and the simulator's bound on plant steps)
-        except DsmcError as exc:
-            raise ScenarioError(f"scenario {self.name!r}: {exc}") from None
-        for where in ("arm", "controller_arm"):
-            locked = s.get(where, {}).get("locked_joints")
-            for name, angle in (locked.items() if isinstance(locked, dict) else ()):
-                if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not math.isfinite(angle):
-                    raise ScenarioError(f"{where}.locked_joints.{name} must be a finite angle in rad, got {angle!r}")
-        # Each part is built on its own first, so that an error names the table it comes from.
-        parts = [("[arm]", self.plant), ("[controller_arm]", self.controller_arm)]
-        parts += [(f"faults[{i}]", functools.partial(lambda f: fault_from_dict(f).resolve(self.plant().joint_names), f))
-                  for i, f in enumerate(s.get("faults", []))]
-        parts.append(("", self.build))   # the controller, signals and the engine's checks: every value
-        for where, make in parts:
-            try:
-                make()
-            except ScenarioError:
-                raise
-            except (DsmcError, TypeError, ValueError) as exc:
-                raise ScenarioError(f"scenario {self.name!r}: {where + ': ' if where else ''}{exc}") from None
 
     @staticmethod
     def _check_typed(where, table, schemas):
@@ -605,7 +615,8 @@ class Scenario:
     @staticmethod
     def _sensors(t, n, seed) -> Sensors:
         """The ``[sensors]`` table as a :class:`~dsmc_pin.sensors.Sensors` (checked there, keys named)."""
-        kw = {k: _per_joint(f"sensors.{k}", t[k], n) for k in ("q_std", "v_std", "q_bias", "v_bias") if k in t}
+        kw: dict[str, Any] = {k: _per_joint(f"sensors.{k}", t[k], n)
+                              for k in ("q_std", "v_std", "q_bias", "v_bias") if k in t}
         if "counts_per_rev" in t:
             c = t["counts_per_rev"]
             kw["counts_per_rev"] = c if isinstance(c, int) else list(c)
@@ -625,7 +636,8 @@ class Scenario:
         names = {f.name for f in dataclasses.fields(DiagnosisParams)}
         unknown = sorted(set(params) - names)
         if unknown:
-            raise ScenarioError(f"unknown key(s) {['diagnosis.params.' + k for k in unknown]}; allowed: {sorted(names)}")
+            raise ScenarioError(f"unknown key(s) {['diagnosis.params.' + k for k in unknown]}; "
+                                f"allowed: {sorted(names)}")
         return DiagnosisParams(**params), bool(t.get("accommodate", True))
 
     @staticmethod
@@ -636,7 +648,8 @@ class Scenario:
             lim = _per_joint("actuators.limit", lim, n)
         return Actuators(limit=lim, rate_limit=None if "rate_limit" not in t else
                          _per_joint("actuators.rate_limit", t["rate_limit"], n),
-                         bandwidth=None if "bandwidth" not in t else _per_joint("actuators.bandwidth", t["bandwidth"], n))
+                         bandwidth=None if "bandwidth" not in t else
+                         _per_joint("actuators.bandwidth", t["bandwidth"], n))
 
     @staticmethod
     def _reference(r, n):
@@ -647,8 +660,9 @@ class Scenario:
             return paper_reference()
         if kind == "constant":
             return ConstantReference(_per_joint("reference.q", r["q"], n))
-        return SinusoidReference.make(*(_per_joint(f"reference.{k}", r.get(k, 0.0), n)
-                                        for k in ("amplitude", "frequency", "phase", "offset")), n=n)
+        amplitude, frequency, phase, offset = (_per_joint(f"reference.{k}", r.get(k, 0.0), n)
+                                               for k in ("amplitude", "frequency", "phase", "offset"))
+        return SinusoidReference.make(amplitude, frequency, phase, offset, n=n)
 
     @staticmethod
     def _disturbance(d, n, seed):
@@ -656,13 +670,15 @@ class Scenario:
         scale = float(d.get("scale", 1.0))
         if kind == "none":
             return NoDisturbance(n)
+        out: SinusoidDisturbance | ConstantDisturbance | RandomDisturbance
         if kind == "paper":
             if n != 2:
                 raise ScenarioError(f"disturbance.type 'paper' is for 2 joints; this arm has {n}")
             out = paper_disturbance()
         elif kind == "sinusoid":
-            out = SinusoidDisturbance.make(*(_per_joint(f"disturbance.{k}", d.get(k, 0.0), n)
-                                             for k in ("amplitude", "frequency", "phase", "offset")), n=n)
+            amplitude, frequency, phase, offset = (_per_joint(f"disturbance.{k}", d.get(k, 0.0), n)
+                                                   for k in ("amplitude", "frequency", "phase", "offset"))
+            out = SinusoidDisturbance.make(amplitude, frequency, phase, offset, n=n)
         elif kind == "constant":
             out = ConstantDisturbance(_per_joint("disturbance.torque", d["torque"], n))
         else:
