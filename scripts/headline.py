@@ -70,7 +70,8 @@ def main(argv=None) -> int:
                     recs.append(np.inf if rel is None else rel)
                     if f.get("detection_delay") is not None:
                         dets.append(f["detection_delay"])
-            lines.append(f"| {ctrl} | {fault} | {len(g)} | {100 * np.mean(ok):.0f} % | {_q(peaks, 50)} / {_q(peaks, 95)} | "
+            lines.append(f"| {ctrl} | {fault} | {len(g)} | {100 * np.mean(ok):.0f} % | "
+                         f"{_q(peaks, 50)} / {_q(peaks, 95)} | "
                          f"{_q(recs, 50)} / {_q(recs, 95)} | "
                          f"{(_q(dets, 50) + ' / ' + _q(dets, 95)) if dets else '–'} | {100 * np.mean(div):.0f} % |")
             t = totals[ctrl]
