@@ -423,7 +423,7 @@ def section_profile(B: int, steps: int) -> None:
 
 def section_single(duration: float) -> None:
     header(f"where the time goes on the single-scenario path (paper run, {duration:g} s, RK4)")
-    from dsmc_pin.integrators import get_stepper
+    from dsmc_pin.integrators import VECTOR_CHART, get_stepper
 
     plant, case, opts = paper_case(duration)
     simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
@@ -434,9 +434,12 @@ def section_single(duration: float) -> None:
     Q, V = np.array([[0.5, 0.1]]), np.array([[0.1, 0.2]])
     ref = tuple(np.asarray(x)[None] for x in case.reference.sample(0.3))
     st = ctrl.step(ctrl.initial_state(Q, V, 1e-3), 0.0, Q, V, ref).state
-    fd = plant._forward_dynamics_kernel(1)
-    step = get_stepper("rk4").make(1e-3)
-    u = np.array([1.0, 2.0])
+    fd1 = plant._forward_dynamics_kernel(1)
+    rk4 = get_stepper("rk4")
+    u = np.array([[1.0, 2.0]])
+
+    def fd(Qs, Vs, U):
+        return fd1(Qs[0], Vs[0], U[0])[None]
 
     def cost(fn, reps=4000):
         best = math.inf
@@ -449,14 +452,14 @@ def section_single(duration: float) -> None:
 
     a = cost(lambda: ctrl.step(st, 0.001, Q, V, ref))
     r = cost(lambda: plant.rnea_batch(Q, V, V))
-    i = cost(lambda: step(fd, Q[0], V[0], (u, u, u)))
-    f = cost(lambda: fd(Q[0], V[0], u))
+    i = cost(lambda: rk4.step(fd, VECTOR_CHART, Q, V, (u, u, u), 1e-3))
+    f = cost(lambda: fd1(Q[0], V[0], u[0]))
     x, y = Q + V, Q * V
     e = cost(lambda: x + y, 20000)
     print(f"  engine, whole period            {per_step:6.1f} us  (this run)")
-    print(f"  controller.step ('dsmc')        {a:6.1f} us  (2 RNEA at {r:.1f} us through rnea_batch; the rest is"
-          f" ~60 numpy operations on (1, {n}) arrays)")
-    print(f"  RK4 step                        {i:6.1f} us  (4 ABA at {f:.1f} us; 24 numpy operations)")
+    print(f"  controller.step ('dsmc')        {a:6.1f} us  (6 RNEA at {r:.1f} us through rnea_batch; the rest is"
+          f" numpy operations on (1, {n}) arrays: observer, Kalman filter, latency)")
+    print(f"  RK4 step                        {i:6.1f} us  (4 ABA at {f:.1f} us; ~30 numpy operations)")
     print(f"  rest of the engine's period     {per_step - a - i:6.1f} us  (faults, disturbance inputs, recording"
           " 12 signals, metric buffers, divergence test)")
     print(f"  one numpy operation, 2 elements {e:6.2f} us  <- the unit everything above is made of")
