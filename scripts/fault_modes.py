@@ -172,6 +172,9 @@ def main(argv=None) -> int:
         print(lines[-1], flush=True)
     false_alarms(lines, out, a.seeds)
     print(lines[-1], flush=True)
+    # markdown: a | inside a cell's text (|e1|) must be escaped
+    lines = [ln if i < 2 else " | ".join([ln.split(" | ")[0], *(c.replace("|", "\\|") for c in ln.split(" | ")[1:-1]),
+                                          ln.split(" | ")[-1]]) for i, ln in enumerate(lines)]
     text = "\n".join(lines) + f"\n\nComputed in {time.perf_counter() - t0:.0f} s.\n"
     atomic_write_text(Path(a.out) / "fault_modes.md", text)
     atomic_write_text(Path(a.out) / "fault_modes.json", json.dumps(out, indent=1, default=float) + "\n")
