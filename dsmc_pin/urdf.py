@@ -26,14 +26,20 @@ def paper_urdf_path() -> Path:
 
     The file lives in the repository's top-level ``urdf/``, which the package installs as
     the data package ``dsmc_pin.urdf_data`` (``pyproject.toml``: ``package-dir``); an
-    editable install maps the same name onto the source folder.  Pinocchio needs a real
-    file, so a package that is not on the file system (a zip) is refused.
+    editable install maps the same name onto the source folder.  Run from a source
+    checkout without installing (``python -c "import dsmc_pin"`` in the repository), the
+    package is the source folder and the data package does not exist under it: the file
+    is then the checkout's ``urdf/two_link.urdf``.  Pinocchio needs a real file, so a
+    package that is not on the file system (a zip) is refused.
     """
     from importlib.resources import files
 
     try:
         resource = files("dsmc_pin.urdf_data") / "two_link.urdf"
     except ModuleNotFoundError:
+        checkout = Path(__file__).resolve().parent.parent / "urdf" / "two_link.urdf"
+        if checkout.is_file():
+            return checkout
         raise ModelFileError("the bundled URDF data package dsmc_pin.urdf_data is missing "
                              "(installation is incomplete; reinstall dsmc-pin)") from None
     path = Path(str(resource))
