@@ -517,23 +517,37 @@ class Arm:
         finally:
             self._batch_threads = previous
 
+    def _pinocchio_batch(self, kind: str, Q: np.ndarray, V: np.ndarray, X: np.ndarray, width: int,
+                         threads: int | None = None) -> np.ndarray:
+        """RNEA (``kind = "rnea"``) or ABA (``"aba"``) of the model for B states, (B, width).
+
+        One dispatch for every batched Pinocchio call of the package (this arm's and the
+        floating base's full model): one state directly, a few in a loop, many through the
+        OpenMP ``ModelPool``.  ABA runs in the WORLD convention everywhere, the one
+        ``abaInParallel`` uses, so a state gives the same numbers in any batch.
+        """
+        B = Q.shape[0]
+        m, d = self.model, self.data
+        if kind == "rnea":
+            one, parallel = (lambda q, v, x: pin.rnea(m, d, q, v, x)), pin.rneaInParallel
+        else:
+            one, parallel = (lambda q, v, x: pin.aba(m, d, q, v, x, _WORLD)), pin.abaInParallel
+        if B == 1:
+            return one(Q[0], V[0], X[0])[None]
+        if B >= _PARALLEL_MIN_BATCH:
+            t = self._parallel(B, threads)
+            # (B, w) C-ordered arrays are (w, B) Fortran-ordered ones: no copies.
+            out = np.empty((width, B), order="F")
+            parallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T), np.asfortranarray(X.T), out)
+            return out.T
+        res = np.empty((B, width))
+        for i in range(B):
+            res[i] = one(Q[i], V[i], X[i])
+        return res
+
     def rnea_batch(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, threads: int | None = None) -> np.ndarray:
         """τ = M q̈ + h + F for B states at once; inputs and output of shape (B, n)."""
-        B = Q.shape[0]
-        if B == 1:
-            tau = pin.rnea(self.model, self.data, Q[0], V[0], A[0])[None]
-        elif B >= _PARALLEL_MIN_BATCH:
-            t = self._parallel(B, threads)
-            # (B, n) C-ordered arrays are (n, B) Fortran-ordered ones: no copies.
-            out = np.empty((self.n, B), order="F")
-            pin.rneaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
-                               np.asfortranarray(A.T), out)
-            tau = out.T
-        else:
-            tau = np.empty((B, self.n))
-            m, d = self.model, self.data
-            for i in range(B):
-                tau[i] = pin.rnea(m, d, Q[i], V[i], A[i])
+        tau = self._pinocchio_batch("rnea", Q, V, A, self.n, threads)
         if not self.friction.is_zero:
             tau = tau + self.friction.torque(V)
         return tau
@@ -542,20 +556,7 @@ class Arm:
         """q̈ = ABA(q, q̇, τ − F) for B states at once; inputs and output of shape (B, n)."""
         if not self.friction.is_zero:
             TAU = TAU - self.friction.torque(V)
-        B = Q.shape[0]
-        if B == 1:
-            return pin.aba(self.model, self.data, Q[0], V[0], TAU[0], _WORLD)[None]
-        if B >= _PARALLEL_MIN_BATCH:
-            t = self._parallel(B, threads)
-            out = np.empty((self.n, B), order="F")
-            pin.abaInParallel(t, self._pool, np.asfortranarray(Q.T), np.asfortranarray(V.T),
-                              np.asfortranarray(TAU.T), out)
-            return out.T
-        acc = np.empty((B, self.n))
-        m, d = self.model, self.data
-        for i in range(B):
-            acc[i] = pin.aba(m, d, Q[i], V[i], TAU[i], _WORLD)
-        return acc
+        return self._pinocchio_batch("aba", Q, V, TAU, self.n, threads)
 
     def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
         """M(q)⁻¹ x for B states, shape (B, n): ABA(q, 0, x) − ABA(q, 0, 0) (gravity cancels)."""

@@ -51,7 +51,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .arm import _PARALLEL_MIN_BATCH, Arm
+from .arm import Arm
 from .arm_loading import (
     ArmSource,
     _check_rotational_inertia,
@@ -341,32 +341,10 @@ class FloatingBaseArm(Arm):
 
     # ------------------------------------------------------------------ full-model kernels
     def _rnea_full(self, Qf, Vf, Af, threads=None) -> np.ndarray:
-        B = Qf.shape[0]
-        if B >= _PARALLEL_MIN_BATCH:
-            t = self._parallel(B, threads)
-            out = np.empty((self.nv, B), order="F")
-            pin.rneaInParallel(t, self._pool, np.asfortranarray(Qf.T), np.asfortranarray(Vf.T),
-                               np.asfortranarray(Af.T), out)
-            return out.T
-        out = np.empty((B, self.nv))
-        m, d = self.model, self.data
-        for i in range(B):
-            out[i] = pin.rnea(m, d, Qf[i], Vf[i], Af[i])
-        return out
+        return self._pinocchio_batch("rnea", Qf, Vf, Af, self.nv, threads)
 
     def _aba_full(self, Qf, Vf, Tf, threads=None) -> np.ndarray:
-        B = Qf.shape[0]
-        if B >= _PARALLEL_MIN_BATCH:
-            t = self._parallel(B, threads)
-            out = np.empty((self.nv, B), order="F")
-            pin.abaInParallel(t, self._pool, np.asfortranarray(Qf.T), np.asfortranarray(Vf.T),
-                              np.asfortranarray(Tf.T), out)
-            return out.T
-        out = np.empty((B, self.nv))
-        m, d = self.model, self.data
-        for i in range(B):
-            out[i] = pin.aba(m, d, Qf[i], Vf[i], Tf[i], _WORLD)
-        return out
+        return self._pinocchio_batch("aba", Qf, Vf, Tf, self.nv, threads)
 
     # ------------------------------------------------------------------ the reduced model, one state
     def mass_matrix(self, q) -> np.ndarray:
