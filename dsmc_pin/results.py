@@ -126,7 +126,7 @@ class SimulationResult:
         arrays["meta"] = np.array(json.dumps(json_safe(meta), allow_nan=False))
         return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
-    def to_pandas(self):
+    def to_pandas(self) -> Any:
         """The time histories as a :class:`pandas.DataFrame` indexed by ``t`` (s).
 
         Columns are a two-level index (quantity, joint name): ``q``, ``v``, ``q_ref``,

@@ -464,20 +464,25 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc to find the pool workers")
 def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, tmp_path):
-    out = tmp_path / "interrupted"
-    log = out / "results.jsonl"
-    cmd = _campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress")
     # 1. Ctrl-C (SIGINT to the whole process group, as a terminal sends it): a clean stop.
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        _wait_for_lines(log, proc, 2)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130 and "interrupted" in stderr and "resume" in stderr, stderr
+    # A run that completes every scenario before the signal lands (rc 0, all 16 saved) is a
+    # lost race, not a failure: it is tried again in a fresh folder, at most three times.
+    for attempt in range(3):
+        out = tmp_path / f"interrupted{attempt}"
+        log = out / "results.jsonl"
+        cmd = _campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress")
+        proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        try:
+            _wait_for_lines(log, proc, 2)
+            os.killpg(proc.pid, signal.SIGINT)
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        if not (proc.returncode == 0 and len(read_results(out)) == 16):
+            break
+    assert proc.returncode == 130 and "interrupted" in stderr and "resume" in stderr, (proc.returncode, stderr)
     n1 = len(read_results(out))
     assert 2 <= n1 < 16, f"{n1} results: the interrupt came too late"
     assert len(read_table(out / "results.csv")) == n1   # the partial table is written
