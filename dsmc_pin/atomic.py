@@ -23,6 +23,12 @@ from .errors import OutputError
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "fsync_dir", "check_output_dir"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def fsync_dir(path: Path) -> None:
     """fsync a directory so that a rename inside it is durable (best effort)."""
     try:
@@ -55,6 +61,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], object]) 
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes 0600; a written file follows the umask
         os.replace(tmp, path)
     except BaseException as exc:
         try:

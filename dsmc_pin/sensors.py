@@ -62,10 +62,17 @@ class Sensors:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("q_std", "v_std"):
-            object.__setattr__(self, name, as_joint_array(f"sensors.{name}", getattr(self, name), nonnegative=True))
-        for name in ("q_bias", "v_bias"):
-            object.__setattr__(self, name, as_joint_array(f"sensors.{name}", getattr(self, name)))
+        for name in ("q_std", "v_std", "q_bias", "v_bias"):
+            raw = getattr(self, name)
+            try:
+                arr = as_joint_array(f"sensors.{name}", raw, nonnegative=name.endswith("std"))
+            except (TypeError, ValueError) as exc:
+                if isinstance(exc, ParameterError):
+                    raise
+                raise ParameterError(f"sensors.{name} must be a number or one number per joint, got {raw!r}") from None
+            if arr.ndim > 1:
+                raise ParameterError(f"sensors.{name} must be a number or one number per joint, got shape {arr.shape}")
+            object.__setattr__(self, name, arr)
         c = self.counts_per_rev
         if c is not None:
             vals = np.atleast_1d(np.asarray(c, dtype=object))

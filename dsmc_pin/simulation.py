@@ -221,6 +221,16 @@ def prepare_cases(plant, cases: Sequence[Case], opts: SimOptions) -> list[Case]:
     return list(cases)
 
 
+def _check_sensors(sensors, n: int, opts: SimOptions, where: str) -> None:
+    if not isinstance(sensors, Sensors):
+        raise ParameterError(f"{where}sensors must be a dsmc_pin.sensors.Sensors, got {type(sensors).__name__}")
+    if sensors.n not in (None, n):
+        raise DimensionError(f"{where}sensor model has {sensors.n} joints, plant has {n}")
+    if sensors.latency >= opts.periods:
+        raise ParameterError(f"{where}sensors.latency = {sensors.latency} periods is not shorter than the "
+                             f"run ({opts.periods} control periods)")
+
+
 def _prepare_case(plant, c: Case, opts: SimOptions, where: str, ctrl_type: type, first: Case) -> None:
     """Validate and complete one case in place (see :func:`prepare_cases`); ``where``
     prefixes the messages, ``ctrl_type`` and ``first`` (the batch's first case) give the
@@ -246,11 +256,7 @@ def _prepare_case(plant, c: Case, opts: SimOptions, where: str, ctrl_type: type,
             raise ParameterError(f"{where}give sensors or sensor_noise, not both")
         c.sensors, c.sensor_noise = c.sensor_noise, None
     if c.sensors is not None:
-        if not isinstance(c.sensors, Sensors):
-            raise ParameterError(f"{where}sensors must be a dsmc_pin.sensors.Sensors, "
-                                 f"got {type(c.sensors).__name__}")
-        if c.sensors.n not in (None, n):
-            raise DimensionError(f"{where}sensor model has {c.sensors.n} joints, plant has {n}")
+        _check_sensors(c.sensors, n, opts, where)
     if c.actuators is not None:
         if not isinstance(c.actuators, Actuators):
             raise ParameterError(f"{where}actuators must be a dsmc_pin.actuators.Actuators, "
@@ -441,7 +447,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 noise = None if tab.noise is None else (tab.noise[0][kk], tab.noise[1][kk])
                 qm, vm, s_state = sensors.measure(s_state, q, v, noise)
             # controller
-            tau, c_state, diag = controller.step(c_state, t, qm, vm, ref)
+            tau, c_state, diag = _step_output(controller, controller.step(c_state, t, qm, vm, ref))
             _check_torque(controller, tau, B, n)
             # actuators, faults, disturbance, plant
             u_sat, a_state = (tau, a_state) if actuators.ideal else actuators.command(a_state, tau)
@@ -542,7 +548,8 @@ def _outcomes(plant, cases: list[Case], opts: SimOptions, metrics: MetricsAccumu
         run_time = float(div_time[b]) if diverged else N * Tc
         mt = metrics.finish(b, run_time, plant.joint_names)
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
-                  diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
+                  diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)),
+                  outcome="diverged" if diverged else "ok")
         if code_log is not None:
             _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
                                accommodated=can_accommodate and accommodate[b], threshold=threshold)
@@ -591,16 +598,30 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
     final = rows[-1]
     lost = [str(joint_names[j]) for j in range(n) if CODES[int(final[j])] in ("free_swing", "stuck", "locked")]
     mt["lost_joints"] = lost
-    if accommodated and lost and not mt.get("diverged"):
-        mt["outcome"] = "degraded"
+    if mt.get("diverged"):
+        mt["outcome"] = "diverged"
+    elif lost:
+        # "degraded": the controller reconfigured on the lost joints; "lost": they were
+        # diagnosed but nothing reconfigured (accommodation off, or a controller without it)
+        mt["outcome"] = "degraded" if accommodated else "lost"
         fin = mt.get("final_max_error")
         keep = [j for j in range(n) if str(joint_names[j]) not in lost]
         # degraded and bounded: every joint still controlled is within the metrics
         # threshold over the run's last second
-        mt["degraded_bounded"] = bool(fin is not None and keep and
+        mt["degraded_bounded"] = bool(accommodated and fin is not None and keep and
                                       all(fin[j] <= threshold for j in keep))
     else:
-        mt["outcome"] = "diverged" if mt.get("diverged") else "ok"
+        mt["outcome"] = "ok"
+
+
+def _step_output(controller, out):
+    """The controller's (tau, state, diagnostics), or a named error if ``step`` returned
+    something else (it must return a StepOutput)."""
+    if not isinstance(out, tuple) or len(out) != 3 or not isinstance(out[2], dict):
+        raise DimensionError(f"controller {controller.name!r}: step() must return StepOutput(tau, state, "
+                             f"diagnostics dict), got {type(out).__name__}"
+                             f"{' of length ' + str(len(out)) if isinstance(out, tuple) else ''}")
+    return out
 
 
 def _check_torque(controller, tau, B, n):

@@ -173,7 +173,8 @@ def main(argv=None) -> int:
         "",
         f"Worst of {len(seeds)} seeds per cell; ✓/✗ against the bound × {SEED_FACTOR:g} (the worst seed may "
         "exceed a case's bound by that factor) for the default controller.  k̂ is the gain relative to the "
-        "controller's model: with a mass error it settles at k / 1.1 or k / 0.9 (documented, so no 5 % target).",
+        "controller's model: with the model's masses ×1.1 / ×0.9 it settles at 1.1 k / 0.9 k (documented, "
+        "so no 5 % target).",
         f"TV relative to the ideal run of dsmc ({tv_ideal[0]:.1f} / {tv_ideal[1]:.1f} N·m/s).  "
         f"Computed in {wall:.0f} s.",
     ]

@@ -91,3 +91,8 @@ def test_accommodate_keeps_at_least_one_joint(arm):
     assert ctrl.accommodate(st, np.array([[2, 3]])) is st          # nothing left to control: unchanged
     st2 = ctrl.accommodate(st, np.array([[0, 2]]))
     assert st2.passive.tolist() == [[False, True]] and not st2.locked.any()
+
+
+def test_a_lost_joint_without_accommodation_is_reported_lost(arm):
+    r = run(arm, [LossOfEffectiveness(1, 3.0, factor=0.0)], duration=4.0, accommodate=False)
+    assert r.metrics["lost_joints"] == ["joint2"] and r.metrics["outcome"] == "lost"

@@ -36,6 +36,13 @@ from dsmc_pin.errors import ScenarioError
 from dsmc_pin.faults import FAULT_TYPES
 from dsmc_pin.scenarios import Scenario, load_scenario
 
+
+def _default_sigint():
+    """In the child, Ctrl-C at its default: a test run started in the background (a CI
+    script, nohup) inherits SIGINT ignored, and so would the campaign, which then could
+    not be interrupted the way a terminal interrupts it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "campaigns" / "smoke.toml"
 
@@ -434,7 +441,8 @@ def _wait_for_lines(path: Path, proc, at_least: int, timeout: float = 60.0) -> i
 def test_resume_after_sigkill_gives_the_uninterrupted_table(smoke_reference, smoke_no_plots, tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen(_campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress"), env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                                preexec_fn=_default_sigint)
     try:
         _wait_for_lines(out / "results.jsonl", proc, 2)
         os.killpg(proc.pid, signal.SIGKILL)   # the campaign process and its worker, no clean-up
@@ -472,7 +480,7 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
         log = out / "results.jsonl"
         cmd = _campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress")
         proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_default_sigint)
         try:
             _wait_for_lines(log, proc, 2)
             os.killpg(proc.pid, signal.SIGINT)
@@ -488,7 +496,7 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
     assert len(read_table(out / "results.csv")) == n1   # the partial table is written
     # 2. Resume, then SIGKILL the campaign process alone: its orphaned worker must exit by itself.
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
     workers = []
     try:
         _wait_for_lines(log, proc, n1 + 1)
@@ -536,7 +544,8 @@ def _pool_workers(pid: int) -> list[int]:
 def test_killed_local_worker_is_replaced_and_nothing_is_lost(smoke_reference, smoke_no_plots, tmp_path):
     out = tmp_path / "worker-killed"
     proc = subprocess.Popen(_campaign_cmd(smoke_no_plots, "--out", out, "--workers", "2", "--no-progress"), env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                                preexec_fn=_default_sigint)
     try:
         _wait_for_lines(out / "results.jsonl", proc, 1)
         victims = _pool_workers(proc.pid)

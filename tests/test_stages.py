@@ -294,3 +294,41 @@ def test_sensor_and_actuator_keys_from_a_scenario_file(tmp_path):
         with pytest.raises(ScenarioError, match=key):
             Scenario({"duration": 0.1, **bad})
     assert dataclasses.is_dataclass(case.sensors)
+
+
+# --------------------------------------------------------------------------- found in review
+def test_a_step_that_does_not_return_a_step_output_is_a_named_error(arm):
+    class Pair(_Constant):
+        def step(self, state, t, q, v, ref):
+            return np.zeros_like(q), state
+
+    with pytest.raises(DimensionError, match="StepOutput"):
+        simulate(arm, Pair(arm, [0.0, 0.0]), ConstantReference([0.0, 0.0]), [0.0, 0.0], duration=0.01)
+
+
+def test_sensor_arrays_must_be_per_joint_and_latency_shorter_than_the_run(arm):
+    with pytest.raises(ParameterError, match="q_std"):
+        Sensors(q_std=[[1e-3, 2e-3]])
+    with pytest.raises(ParameterError, match="q_std"):
+        Sensors(q_std="a")
+    with pytest.raises(ParameterError, match="latency"):
+        simulate(arm, _Constant(arm, [0.0, 0.0]), ConstantReference([0.0, 0.0]), [0.0, 0.0], duration=0.01,
+                 sensors=Sensors(latency=10))
+
+
+def test_outcome_is_always_reported(arm):
+    r = simulate(arm, _Constant(arm, [0.0, 0.0]), ConstantReference([0.0, 0.0]), [0.0, 0.0], duration=0.01)
+    assert r.metrics["outcome"] == "ok"
+
+
+def test_outputs_follow_the_umask(tmp_path):
+    import os
+
+    from dsmc_pin.atomic import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        p = atomic_write_text(tmp_path / "x.txt", "hello")
+    finally:
+        os.umask(old)
+    assert (p.stat().st_mode & 0o777) == 0o644
