@@ -29,6 +29,7 @@ def run(arm, faults, duration=6.0, accommodate=True, seed=1):
                     actuators=Actuators(limit="urdf"))
 
 
+@pytest.mark.slow
 def test_partial_loss_is_detected_isolated_and_classified_without_reconfiguration(arm):
     r = run(arm, [LossOfEffectiveness(1, 3.0, factor=0.5)], duration=4.0)
     f = r.metrics["faults"][0]
@@ -56,6 +57,7 @@ def test_free_swing_makes_the_joint_passive_and_the_other_keeps_tracking(arm):
     assert np.all(np.isfinite(r.q)) and np.abs(r.v[:, 1]).max() < 30.0   # the passive link stays bounded
 
 
+@pytest.mark.slow
 def test_without_accommodation_the_same_fault_is_worse(arm):
     faults = [LossOfEffectiveness(1, 3.0, factor=0.0)]
     on, off = run(arm, faults), run(arm, faults, accommodate=False)
@@ -65,6 +67,7 @@ def test_without_accommodation_the_same_fault_is_worse(arm):
     assert off.metrics["outcome"] != "degraded"
 
 
+@pytest.mark.slow
 def test_locked_joint_is_held_in_the_model_and_the_other_joint_tracks(arm):
     r = run(arm, [LockedJoint(0, 3.0)])
     m = r.metrics
@@ -76,6 +79,7 @@ def test_locked_joint_is_held_in_the_model_and_the_other_joint_tracks(arm):
     np.testing.assert_array_equal(r.tau_cmd[r.t > f["classified_at"] + 0.01, 0], 0.0)
 
 
+@pytest.mark.slow
 def test_no_false_alarm_on_a_noisy_fault_free_run_and_with_a_mass_error(arm):
     r = run(arm, [], duration=5.0, seed=3)
     assert r.metrics["false_alarms"] == 0, r.metrics["false_alarm_times"]
@@ -93,6 +97,7 @@ def test_accommodate_keeps_at_least_one_joint(arm):
     assert st2.passive.tolist() == [[False, True]] and not st2.locked.any()
 
 
+@pytest.mark.slow
 def test_a_lost_joint_without_accommodation_is_reported_lost(arm):
     r = run(arm, [LossOfEffectiveness(1, 3.0, factor=0.0)], duration=4.0, accommodate=False)
     assert r.metrics["lost_joints"] == ["joint2"] and r.metrics["outcome"] == "lost"

@@ -183,6 +183,7 @@ def test_frames_q0_horizontal_and_q1_lifts(paper_arm):
 
 # ---------------------------------------------------------------- algebraic laws
 @pytest.mark.parametrize("which", ["paper", "ur5"])
+@pytest.mark.slow
 def test_mdot_minus_2c_is_skew_symmetric(which, paper_arm, ur5_arm):
     a = paper_arm if which == "paper" else ur5_arm
     rng = np.random.default_rng(6)

@@ -123,6 +123,7 @@ def parallel_calls(monkeypatch):
 
 
 @pytest.mark.parametrize("controller,constant_reference", [("dsmc", False), ("smc-sat", True)])
+@pytest.mark.slow
 def test_batch_equals_single_runs_and_retires_the_diverging_one(paper_arm, parallel_calls, controller,
                                                                 constant_reference):
     cases = _cases(paper_arm, controller, 11, constant_reference)
@@ -152,6 +153,7 @@ def test_batch_equals_single_runs_and_retires_the_diverging_one(paper_arm, paral
     assert worst <= BOUND, worst
 
 
+@pytest.mark.slow
 def test_small_batches_and_thread_counts_give_identical_numbers(paper_arm):
     """B < 8 runs Pinocchio's single-state functions: bit for bit the single runs.
     The OpenMP path gives the same numbers on 1 and 2 threads."""
@@ -166,6 +168,7 @@ def test_small_batches_and_thread_counts_give_identical_numbers(paper_arm):
         assert _max_difference(a.result, b.result) == 0.0
 
 
+@pytest.mark.slow
 def test_unrecorded_batch_keeps_metrics_only(paper_arm):
     cases = _cases(paper_arm, "dsmc", 8)
     recorded = simulate_batch(paper_arm, cases, OPTS)
@@ -187,6 +190,7 @@ def test_unrecorded_batch_keeps_metrics_only(paper_arm):
             assert a.metrics == {**o.metrics, "wall_time_s": a.metrics["wall_time_s"]}
 
 
+@pytest.mark.slow
 def test_record_every_and_control_period(paper_arm):
     """Sub-sampled recording and a control period of 3 plant steps, batched and alone."""
     opts = SimOptions(duration=0.72, dt=1e-3, control_dt=3e-3, record_every=4, integrator="euler")
@@ -230,6 +234,7 @@ def test_signal_tables_equal_per_time_evaluation():
     np.testing.assert_array_equal(nq[:, 1], 0.0)
 
 
+@pytest.mark.slow
 def test_fault_bank_matches_the_fault_definitions():
     """FaultBank's vectorised evaluation against u_f = stuck ? τ : (Π k)·u + Σ b from the
     Fault objects' own active() and gain() (module doc of dsmc_pin.faults)."""

@@ -229,6 +229,7 @@ def test_bad_campaign_files_are_rejected_naming_the_key(tmp_path, extra, message
     assert "bad.toml" in str(info.value)
 
 
+@pytest.mark.slow
 def test_bad_campaign_cli_exits_2_before_any_work(tmp_path, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(TINY.replace("factor = [0.2, 0.8]", "factor = [0.2, 1.5]"))
@@ -279,6 +280,7 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
         assert f"dsmc-pin simulate {w}" in printed
 
 
+@pytest.mark.slow
 def test_table_is_readable_by_pandas(smoke_reference):
     pd = pytest.importorskip("pandas")
     df = pd.read_csv(smoke_reference / "results.csv")
@@ -324,6 +326,7 @@ def test_rerun_skips_finished_scenarios(smoke_reference, capsys):
     assert (smoke_reference / "results.jsonl").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_diverging_and_raising_scenarios_are_recorded_and_the_rest_completes(tmp_path, monkeypatch):
     from dsmc_pin import simulation
 
@@ -353,6 +356,7 @@ def test_diverging_and_raising_scenarios_are_recorded_and_the_rest_completes(tmp
     assert "1 scenarios raised errors" in (tmp_path / "div" / "summary.txt").read_text()
 
 
+@pytest.mark.slow
 def test_run_chunk_records_a_scenario_that_fails_to_build():
     camp = load_campaign(SMOKE)
     chunk = make_chunks(camp.scenarios(), 2, camp.base_dir)[0]
@@ -363,6 +367,7 @@ def test_run_chunk_records_a_scenario_that_fails_to_build():
     assert rows[0]["outcome"] == "ok" and rows[1]["outcome"] == "error" and "dt" in rows[1]["message"]
 
 
+@pytest.mark.slow
 def test_changed_campaign_is_refused_unless_restart(tmp_path, capsys):
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
@@ -393,12 +398,14 @@ def test_dry_run_counts_and_validates_without_running(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name", ["fault-tolerance", "monte-carlo", "smoke"])
+@pytest.mark.slow
 def test_bundled_campaigns_expand_and_validate(name):
     camp = load_campaign(REPO / "campaigns" / f"{name}.toml")
     planned = camp.scenarios()
     assert len(planned) == camp.count > 0
 
 
+@pytest.mark.slow
 def test_monte_carlo_batch_runs(tmp_path):
     """Random noise, gains and faults vary inside one batch (a shortened monte-carlo.toml)."""
     data = tomllib.loads((REPO / "campaigns" / "monte-carlo.toml").read_text())

@@ -90,6 +90,7 @@ def test_bad_out_exits_2_with_a_message(tmp_path, capsys, make_out, message):
     assert not list(Path.cwd().glob("results.*"))          # `--out ''` did not write here
 
 
+@pytest.mark.slow
 def test_outputs_are_written_atomically_and_nothing_temporary_is_left(tmp_path):
     out = tmp_path / "out"
     assert _run(_write(tmp_path), out) == 0
@@ -144,6 +145,7 @@ def test_a_second_campaign_on_the_same_out_is_refused(tmp_path, capsys):
     ('[1, 2, 3]', "is a JSON list, not an object"),
     ('{"key": "0123', "is not valid JSON"),
 ], ids=["no-key", "no-outcome", "bad-outcome", "not-an-object", "broken-json"])
+@pytest.mark.slow
 def test_a_hand_damaged_results_line_is_named_and_nothing_is_lost(tmp_path, capsys, line, problem):
     path, out = _write(tmp_path), tmp_path / "out"
     assert _run(path, out) == 0
@@ -160,6 +162,7 @@ def test_a_hand_damaged_results_line_is_named_and_nothing_is_lost(tmp_path, caps
     assert _run(path, out) == 0 and "all 2 scenarios already done" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_line_cut_short_by_a_crash_is_still_dropped(tmp_path):
     path, out = _write(tmp_path), tmp_path / "out"
     assert _run(path, out) == 0
@@ -173,6 +176,7 @@ def test_a_line_cut_short_by_a_crash_is_still_dropped(tmp_path):
 
 
 # ---------------------------------------------------------------------------- edited URDF
+@pytest.mark.slow
 def test_an_edited_urdf_changes_the_campaign(tmp_path, capsys):
     urdf = tmp_path / "arm.urdf"
     urdf.write_bytes(paper_urdf_path().read_bytes())
@@ -204,6 +208,7 @@ def test_an_edited_urdf_changes_the_campaign(tmp_path, capsys):
 
 @pytest.mark.xfail(strict=True, reason="scenarios.build_arm caches arms by URDF path, not contents: an "
                    "edited URDF is not re-read by a process that built it before")
+@pytest.mark.slow
 def test_an_edited_urdf_is_re_read_in_the_same_process(tmp_path):
     urdf = tmp_path / "arm.urdf"
     urdf.write_bytes(paper_urdf_path().read_bytes())
@@ -243,6 +248,7 @@ def test_progress_bar_counts_done_failures_and_resumes(tmp_path):
 
 
 # ---------------------------------------------------------------------------- tables
+@pytest.mark.slow
 def test_parquet_beside_csv_with_list_valued_axes_as_lists(tmp_path):
     pd = pytest.importorskip("pandas")
     text = TINY + '[vary]\n"controller_arm.mass_scale" = [[1.0, 1.0], [1.05, 0.95]]\n'
@@ -270,6 +276,7 @@ def test_missing_pandas_gives_the_install_hint_before_any_work(tmp_path, monkeyp
 
 
 # ---------------------------------------------------------------------------- success
+@pytest.mark.slow
 def test_onsets_inside_the_start_up_window_are_warned_about(tmp_path, capsys):
     text = TINY.replace("onset = 0.5", "onset = [0.5, 2.5]").replace("duration = 1.0", "duration = 3.0")
     path, out = _write(tmp_path, text), tmp_path / "out"

@@ -48,6 +48,7 @@ def faulted_run(paper_arm):
     return run(paper_arm, duration=7.0, faults=[LossOfEffectiveness(1, 3.0, factor=0.5)])
 
 
+@pytest.mark.slow
 def test_dsmc_tracks_before_the_fault(faulted_run):
     m = faulted_run.metrics
     assert max(m["steady_max_error"]) <= 5e-3, m["steady_max_error"]
@@ -81,6 +82,7 @@ def test_metrics_online_equal_recomputed(faulted_run):
         assert (a["recovery_time"] is None) == (b["recovery_time"] is None)
 
 
+@pytest.mark.slow
 def test_dsmc_torque_is_continuous_vs_sign_smc(paper_arm, faulted_run):
     smc = run(paper_arm, "smc-sign", duration=7.0, faults=[LossOfEffectiveness(1, 3.0, factor=0.5)])
     tv_dsmc = np.array(faulted_run.metrics["torque_total_variation"])
@@ -91,6 +93,7 @@ def test_dsmc_torque_is_continuous_vs_sign_smc(paper_arm, faulted_run):
         < 0.1 * np.abs(np.diff(smc.tau_cmd[1000:], axis=0)).max()
 
 
+@pytest.mark.slow
 def test_dsmc_without_adaptation_keeps_estimates_fixed(paper_arm):
     faults = [LossOfEffectiveness(1, 2.0, factor=0.5)]
     r = run(paper_arm, "dsmc-noadapt", duration=3.5, faults=faults)
@@ -102,6 +105,7 @@ def test_dsmc_without_adaptation_keeps_estimates_fixed(paper_arm):
     assert r.metrics["faults"][0]["peak_error"] > 5 * adaptive.metrics["faults"][0]["peak_error"]
 
 
+@pytest.mark.slow
 def test_total_loss_of_one_joint_is_recorded_not_hidden(paper_arm):
     # k = 0: the joint swings freely; k̂ is projected onto [k_min, 1] and cannot follow.
     r = run(paper_arm, duration=3.0, faults=[LossOfEffectiveness(1, 1.0, factor=0.0)])
@@ -110,6 +114,7 @@ def test_total_loss_of_one_joint_is_recorded_not_hidden(paper_arm):
     np.testing.assert_array_equal(r.tau_applied[r.t >= 1.0, 1], 0.0)
 
 
+@pytest.mark.slow
 def test_ur5_runs_the_same_controller(ur5_arm):
     q0 = np.array([0.0, -1.2, 1.2, -1.5, -1.5, 0.0])
     ref = SinusoidReference.make([0.3, 0.3, 0.3, 0.3, 0.3, 0.3], [1.0, 1.2, 1.4, 1.6, 1.8, 2.0], 0.0, q0)
@@ -122,6 +127,7 @@ def test_ur5_runs_the_same_controller(ur5_arm):
     assert abs(r.estimates["k_hat"][-1, 1] - 0.5) < 0.05
 
 
+@pytest.mark.slow
 def test_model_mismatch_still_tracks(paper_arm):
     heavy = paper_arm.with_scaled_masses([1.05, 0.95])
     ctrl = make_controller("dsmc", heavy)
@@ -149,6 +155,7 @@ def test_printed_law_does_not_track_even_with_perfect_knowledge(paper_arm):
     assert np.abs(s[late]).mean() < 0.1 * np.abs(p.P * u[late]).mean()   # held near s = 0 ...
 
 
+@pytest.mark.slow
 def test_printed_law_with_faults_and_adaptation_diverges_and_says_when(paper_arm):
     ctrl = make_controller("paper-printed", paper_arm)
     r = simulate(paper_arm, ctrl, paper_reference(), Q0, disturbance=paper_disturbance(), duration=20.0,
@@ -176,6 +183,7 @@ def test_printed_law_adaptive_laws_are_the_lyapunov_ones(paper_arm):
 
 
 # --------------------------------------------------------------------------- simulator properties
+@pytest.mark.slow
 def test_healthy_fault_changes_nothing(paper_arm):
     a = run(paper_arm, duration=1.5)
     b = run(paper_arm, duration=1.5, faults=[LossOfEffectiveness(0, 0.5, factor=1.0)])
@@ -219,6 +227,7 @@ def test_control_period_holds_the_torque(paper_arm):
     assert r.meta["control_dt"] == 5e-3 and r.metrics["steps"] == 500
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers(paper_arm):
     def go(seed):
         ctrl = make_controller("dsmc", paper_arm)

@@ -248,6 +248,7 @@ def test_replay_of_metrics_json_says_what_to_give(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- item 6
+@pytest.mark.slow
 def test_waiting_without_a_terminal_waits_for_a_signal():
     code = "from dsmc_pin.cli import _wait_for_stop\n_wait_for_stop('replay streamed')\nprint('stopped', flush=True)"
     p = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

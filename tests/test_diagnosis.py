@@ -76,6 +76,7 @@ def _first_after(evs, t0, t1):
     ("free", faults.LossOfEffectiveness(1, ONSET, factor=0.0), 1, "free_swing", 0.1),
     ("bias", faults.BiasFault(1, ONSET, bias=3.0), 1, "bias", 0.3),
 ])
+@pytest.mark.slow
 def test_detect_isolate_classify(arm, key, fault, joint, expected, classify_max):
     r = _run(arm, key, [fault])
     codes, evs = _diagnose(r)
@@ -93,6 +94,7 @@ def test_detect_isolate_classify(arm, key, fault, joint, expected, classify_max)
 
 
 @pytest.mark.parametrize("joint", [0, 1])
+@pytest.mark.slow
 def test_locked_joint_closed_loop(arm, joint):
     """The plant's position fault (faults.LockedJoint): v ≈ 0 while the residual says the
     command is lost."""
@@ -104,6 +106,7 @@ def test_locked_joint_closed_loop(arm, joint):
     assert evs[0]["detected_at"] - ONSET <= DETECT_MAX and evs[0]["t"] - ONSET <= 0.1
 
 
+@pytest.mark.slow
 def test_in_loop_diagnosis_equals_offline_replay(arm):
     """simulate(..., diagnosis=DiagnosisParams(), accommodate=False) runs this stage in the
     loop; its decisions are those of the offline replay of the recorded histories."""
@@ -122,6 +125,7 @@ def test_in_loop_diagnosis_equals_offline_replay(arm):
     assert f["isolated_joint"] == 1 and f["classified_as"] == "free_swing" and r.meta["metrics"]["false_alarms"] == 0
 
 
+@pytest.mark.slow
 def test_stuck_actuator_detected_and_never_misread(arm):
     """Joint 1 stuck at 30 N·m: detected within 30 ms; while the (non-accommodated) DSMC
     holds the command at its 150 N·m limit, a stuck torque and a loss k = 0.2 deliver the
@@ -137,6 +141,7 @@ def test_stuck_actuator_detected_and_never_misread(arm):
     assert set(np.unique(codes[k0:k1, 0]).tolist()) <= {CODE_OF["detected"], CODE_OF["stuck"]}
 
 
+@pytest.mark.slow
 def test_two_partial_losses_paper_fault_pattern(arm):
     """The paper's faults, earlier: k2 = 0.5 from 2 s, k1 = 0.6 from 4 s.  The second is
     detected while the first is still alarmed (the wide-tolerance guard), each on its own
@@ -154,6 +159,7 @@ def test_two_partial_losses_paper_fault_pattern(arm):
 # --------------------------------------------------------------------------- closed loop: no false alarm
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.slow
 def test_no_false_alarm_noisy(arm, seed):
     r = _run(arm, f"healthy{seed}", seed=seed)
     codes, evs = _diagnose(r)
@@ -161,6 +167,7 @@ def test_no_false_alarm_noisy(arm, seed):
 
 
 @pytest.mark.parametrize("scale", [1.1, 0.9])
+@pytest.mark.slow
 def test_no_false_alarm_mass_error(arm, scale):
     """The controller's model has 10 % heavier (lighter) masses: r ≈ ∓0.1 F[u], not an alarm."""
     r = _run(arm, f"mass{scale}", mass_scale=scale)
@@ -169,6 +176,7 @@ def test_no_false_alarm_mass_error(arm, scale):
     assert evs == [] and not codes.any()
 
 
+@pytest.mark.slow
 def test_mass_error_alarms_without_its_tolerance(arm):
     """The tolerance is what prevents the alarm: with α = 0.01 the same run alarms."""
     r = _run(arm, "mass1.1", mass_scale=1.1)
@@ -177,6 +185,7 @@ def test_mass_error_alarms_without_its_tolerance(arm):
 
 
 @pytest.mark.parametrize("seed, scale", [(0, None), (1, None), (2, 0.9)])
+@pytest.mark.slow
 def test_no_false_alarm_realistic_sensors(arm, seed, scale):
     """paper-realistic sensors: quantised, differentiated, one period late (latency = 1)."""
     r = _run(arm, f"real{seed}-{scale}", seed=seed, mass_scale=scale, realistic=True)
@@ -184,6 +193,7 @@ def test_no_false_alarm_realistic_sensors(arm, seed, scale):
     assert evs == [] and not codes.any()
 
 
+@pytest.mark.slow
 def test_free_swing_realistic_sensors(arm):
     r = _run(arm, "real-free", [faults.LossOfEffectiveness(1, ONSET, factor=0.0)], realistic=True)
     _, evs = _diagnose(r, DiagnosisParams(latency=1))
@@ -209,6 +219,7 @@ def _synthetic(u, k, b, rng, noise=0.05, latency=0):
     return r + noise * rng.standard_normal(u.shape)
 
 
+@pytest.mark.slow
 def test_per_scenario_latency():
     """latency = (0, 2) in one batch gives each scenario's codes with its own latency."""
     rng = np.random.default_rng(8)
@@ -242,6 +253,7 @@ def _command(t):
     return np.stack([40.0 + 30.0 * np.sin(np.pi * t), 15.0 * np.cos(2.0 * t)], axis=1)
 
 
+@pytest.mark.slow
 def test_locked_joint_synthetic():
     """Joint 2 locked from 2 s: its velocity is noise only, the delivered torque seen by the
     momentum balance is the lock's holding torque (12 N·m, independent of the command)."""
@@ -285,6 +297,7 @@ def test_stuck_classified_when_the_command_moves():
 
 @pytest.mark.parametrize("gain, bias, expected", [(0.5, 0.0, "partial_loss"), (0.0, 0.0, "free_swing"),
                                                   (1.0, 4.0, "bias"), (0.3, 0.0, "partial_loss")])
+@pytest.mark.slow
 def test_classes_synthetic(gain, bias, expected):
     rng = np.random.default_rng(3)
     t = np.arange(0, 3.0, T)
@@ -298,6 +311,7 @@ def test_classes_synthetic(gain, bias, expected):
     assert [(e["joint"], e["classified_as"]) for e in evs] == [(1, expected)]
 
 
+@pytest.mark.slow
 def test_review_escalates_a_loss_that_becomes_total():
     """k = 0.5 from 2 s, k = 0 from 3 s: first a partial loss, then (on review) a free
     swing, never back."""
@@ -326,6 +340,7 @@ def test_gain_error_within_tolerance_is_no_alarm_synthetic():
     assert evs == []
 
 
+@pytest.mark.slow
 def test_return_to_healthy_with_hysteresis():
     """An intermittent loss (k = 0.5 from 1.5 s to 2.0 s) alarms, then clears after
     clear_time of quiet, excited periods, not before."""
@@ -340,6 +355,7 @@ def test_return_to_healthy_with_hysteresis():
     assert 2.0 + DiagnosisParams().clear_time <= evs[0]["cleared_at"] <= 2.0 + DiagnosisParams().clear_time + 0.05
 
 
+@pytest.mark.slow
 def test_passive_joint_is_not_certified_healthy():
     """A free swing whose command then goes to zero (a passive joint) stays diagnosed."""
     rng = np.random.default_rng(6)
@@ -353,6 +369,7 @@ def test_passive_joint_is_not_certified_healthy():
     assert codes[-1, 1] == CODE_OF["free_swing"]
 
 
+@pytest.mark.slow
 def test_batch_equals_single_scenarios():
     """B scenarios in one Diagnoser give the codes of each alone."""
     rng = np.random.default_rng(7)

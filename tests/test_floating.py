@@ -125,6 +125,7 @@ def blocks(model, data, Qf):
 
 
 # ---------------------------------------------------------------- the reduced model (3)
+@pytest.mark.slow
 def test_reduced_inertia_is_the_schur_complement_of_crba(farm):
     rng = np.random.default_rng(1)
     model, data = full_model(farm, gravity=[0.3, -1.0, -9.81])
@@ -287,6 +288,7 @@ def mujoco_free(path, base_mass=None, base_inertia=None):
 
 @pytest.mark.parametrize("which, amplitude", [pytest.param("space-paper", 6.0, marks=pytest.mark.slow),
                                               ("arm3d", 0.6)])
+@pytest.mark.slow
 def test_open_loop_agrees_with_mujoco(which, amplitude, space_arm, arm3d, arm3d_path):
     """3 s of sinusoidal joint torques (held over each 1 ms step), zero gravity, from a moving
     zero-momentum state at a tilted base pose: base position, attitude and joint angles agree

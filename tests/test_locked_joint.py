@@ -23,6 +23,7 @@ def _reduced(arm, locked, q):
 
 
 @pytest.mark.parametrize("locked", [[1], [0, 3], [5]])
+@pytest.mark.slow
 def test_constrained_acceleration_equals_the_reduced_model(ur5, locked):
     rng = np.random.default_rng(len(locked))
     n = ur5.n

@@ -15,6 +15,7 @@ def space_run():
     return plant, sc.run()
 
 
+@pytest.mark.slow
 def test_momentum_and_centre_of_mass_are_conserved_in_the_closed_loop(space_run):
     """Every torque is internal (joint torques, faults, the joint disturbance): with zero
     initial momentum, L and K stay zero and the COM stays put, faults included."""

@@ -214,6 +214,7 @@ def _real_case(arm, b, controller):
                 actuators=Actuators(limit=[150.0 - 20 * b, 100.0], rate_limit=5e4, bandwidth=300.0 + 50 * b))
 
 
+@pytest.mark.slow
 def test_single_equals_batched_with_every_stage_on(arm):
     ctrl = make_controller("dsmc", arm)
     opts = SimOptions(duration=0.6, dt=5e-4, control_dt=1e-3)
@@ -228,6 +229,7 @@ def test_single_equals_batched_with_every_stage_on(arm):
             np.testing.assert_allclose(r.signals[name], alone.signals[name], rtol=0, atol=1e-9, err_msg=name)
 
 
+@pytest.mark.slow
 def test_seeded_runs_reproduce_and_seeds_matter(arm):
     def go(seed):
         return simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], duration=0.4,
@@ -238,6 +240,7 @@ def test_seeded_runs_reproduce_and_seeds_matter(arm):
     assert not np.array_equal(a.q, c.q)
 
 
+@pytest.mark.slow
 def test_estimator_finds_k_under_encoder_noise_and_saturation(arm):
     """A short paper-realistic run: 17-bit encoder, 1e-5 rad noise, differentiated
     velocity, one period of latency, URDF limits; k2 = 0.5 from 2 s."""
@@ -256,6 +259,7 @@ def test_estimator_finds_k_under_encoder_noise_and_saturation(arm):
     assert np.abs(r.signals["tau_sat"]).max(axis=0).tolist() <= [150.0, 100.0]
 
 
+@pytest.mark.slow
 def test_a_lasting_bias_stays_a_disturbance(arm):
     """A constant 2 N·m offset on joint 1 is a disturbance, not a gain change."""
     from dsmc_pin.faults import BiasFault

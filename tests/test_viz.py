@@ -283,6 +283,7 @@ def _listen_entries_for_ports(ports) -> list[tuple[str, str, int]]:
     return out
 
 
+@pytest.mark.slow
 def test_loopback_server_binds_127_0_0_1_only_and_leaves_nothing(paper_arm):
     with LoopbackMeshcatServer() as server:
         pid = server.pid
