@@ -37,9 +37,12 @@ __all__ = ["Actuators", "ActuatorBank", "ActuatorState"]
 def _positive_or_none(name: str, value):
     if value is None:
         return None
+    flags = [value] if not isinstance(value, (list, tuple)) else list(value)
+    if any(isinstance(x, (bool, np.bool_)) for x in flags):
+        raise ParameterError(f"actuators.{name} must be a number in its unit (or one per joint), got {value!r}")
     arr = as_joint_array(f"actuators.{name}", value)
     if not np.all(arr > 0):
-        raise ParameterError(f"actuators.{name} must be > 0 (or omitted for none), got {value!r}")
+        raise ParameterError(f"actuators.{name} must be > 0 (or omitted for none), got {np.asarray(value).tolist()!r}")
     return arr
 
 

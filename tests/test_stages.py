@@ -336,3 +336,8 @@ def test_outputs_follow_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert (p.stat().st_mode & 0o777) == 0o644
+
+
+def test_a_boolean_is_not_a_torque_limit():
+    with pytest.raises(ParameterError, match="limit"):
+        Actuators(limit=True)
