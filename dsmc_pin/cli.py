@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run a built-in scenario or a scenario file",
                        description="Run one scenario; write result.npz, metrics.json and plots/ to --out.")
-    s.add_argument("scenario", help="a built-in name (`dsmc-pin list` shows them all, e.g. paper-fault, "
+    s.add_argument("scenario", help="a built-in name ('dsmc-pin list' shows them all, e.g. paper-fault, "
                                     "paper-realistic, space-paper-fault) or a .toml file")
     s.add_argument("--out", required=True, metavar="DIR",
                    help="output folder (result.npz, metrics.json, plots/); an older run's files there are replaced")
