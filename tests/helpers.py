@@ -20,6 +20,7 @@ UR5_POSE = np.array([0.0, -1.2, 1.4, -1.0, -1.5, 0.0])
 
 def fd_jacobian(fun, x, h=1e-3):
     """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
+    assert h > 0 and np.ndim(x) == 1, f"fd_jacobian needs a step h > 0 and a 1-D point, got h={h}, x of shape {np.shape(x)}"
     cols = []
     for i in range(x.size):
         e = np.zeros_like(x)
@@ -31,6 +32,8 @@ def fd_jacobian(fun, x, h=1e-3):
 def synthetic_result(arm: Arm, *, duration=3.0, dt=0.01, faults=((1, 1.0, None),), pose=None) -> SimulationResult:
     """q_d = pose + 0.6 sin(w t), q = q_d + 0.05 sin(3 w t); fault i active on [onset, end)."""
     n = arm.n
+    assert duration > 0 and dt > 0, (duration, dt)
+    assert all(0 <= j < n and (end is None or end > on) for j, on, end in faults), f"bad synthetic faults {faults}"
     t = np.arange(int(round(duration / dt)) + 1) * dt
     w = 1.0 + 0.3 * np.arange(n)
     base = np.zeros(n) if pose is None else np.asarray(pose, dtype=float)
