@@ -20,7 +20,7 @@ UR5_POSE = np.array([0.0, -1.2, 1.4, -1.0, -1.5, 0.0])
 
 def fd_jacobian(fun, x, h=1e-3):
     """∂fun/∂x by the five-point central stencil (error O(h⁴) + O(eps/h))."""
-    assert h > 0 and np.ndim(x) == 1, f"fd_jacobian needs a step h > 0 and a 1-D point, got h={h}, x of shape {np.shape(x)}"
+    assert h > 0 and np.ndim(x) == 1, f"fd_jacobian needs h > 0 and a 1-D point, got h={h}, shape {np.shape(x)}"
     cols = []
     for i in range(x.size):
         e = np.zeros_like(x)
