@@ -4,10 +4,13 @@
   fourth order in ``test_fdiff.py``);
 * :func:`synthetic_result`: a :class:`~dsmc_pin.results.SimulationResult` whose q(t) and
   fault schedule are known in closed form (for the replay tests);
-* :data:`UR5_POSE`: a UR5 configuration away from singularities (rad).
+* :data:`UR5_POSE`: a UR5 configuration away from singularities (rad);
+* :func:`default_sigint`: a ``preexec_fn`` that gives a child process Ctrl-C at its default.
 """
 
 from __future__ import annotations
+
+import signal
 
 import numpy as np
 
@@ -51,3 +54,10 @@ def synthetic_result(arm: Arm, *, duration=3.0, dt=0.01, faults=((1, 1.0, None),
                             disturbance=zeros, fault_active=active,
                             fault_joints=np.array([j for j, _, _ in faults], dtype=int),
                             fault_labels=labels, meta=meta)
+
+
+def default_sigint() -> None:
+    """In a child process, Ctrl-C at its default: a test run started in the background (a
+    CI script, nohup) inherits SIGINT ignored, and so would a campaign it starts, which
+    then could not be interrupted the way a terminal interrupts it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

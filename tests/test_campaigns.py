@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+from helpers import default_sigint
 
 try:
     import tomllib
@@ -35,13 +36,6 @@ from dsmc_pin.cli import main
 from dsmc_pin.errors import ScenarioError
 from dsmc_pin.faults import FAULT_TYPES
 from dsmc_pin.scenarios import Scenario, load_scenario
-
-
-def _default_sigint():
-    """In the child, Ctrl-C at its default: a test run started in the background (a CI
-    script, nohup) inherits SIGINT ignored, and so would the campaign, which then could
-    not be interrupted the way a terminal interrupts it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "campaigns" / "smoke.toml"
@@ -449,7 +443,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_table(smoke_reference, smo
     out = tmp_path / "killed"
     proc = subprocess.Popen(_campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress"), env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                                preexec_fn=_default_sigint)
+                                preexec_fn=default_sigint)
     try:
         _wait_for_lines(out / "results.jsonl", proc, 2)
         os.killpg(proc.pid, signal.SIGKILL)   # the campaign process and its worker, no clean-up
@@ -487,7 +481,7 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
         log = out / "results.jsonl"
         cmd = _campaign_cmd(smoke_no_plots, "--out", out, "--workers", "1", "--no-progress")
         proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                start_new_session=True, preexec_fn=_default_sigint)
+                                start_new_session=True, preexec_fn=default_sigint)
         try:
             _wait_for_lines(log, proc, 2)
             os.killpg(proc.pid, signal.SIGINT)
@@ -503,7 +497,7 @@ def test_ctrl_c_then_killed_parent_then_resume(smoke_reference, smoke_no_plots, 
     assert len(read_table(out / "results.csv")) == n1   # the partial table is written
     # 2. Resume, then SIGKILL the campaign process alone: its orphaned worker must exit by itself.
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, preexec_fn=_default_sigint)
+                            start_new_session=True, preexec_fn=default_sigint)
     workers = []
     try:
         _wait_for_lines(log, proc, n1 + 1)
@@ -552,7 +546,7 @@ def test_killed_local_worker_is_replaced_and_nothing_is_lost(smoke_reference, sm
     out = tmp_path / "worker-killed"
     proc = subprocess.Popen(_campaign_cmd(smoke_no_plots, "--out", out, "--workers", "2", "--no-progress"), env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                                preexec_fn=_default_sigint)
+                                preexec_fn=default_sigint)
     try:
         _wait_for_lines(out / "results.jsonl", proc, 1)
         victims = _pool_workers(proc.pid)

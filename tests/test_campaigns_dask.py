@@ -16,19 +16,13 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import default_sigint
 
 pytest.importorskip("distributed")
 
 from dsmc_pin.campaigns import load_campaign, read_results, read_table, run_campaign
 from dsmc_pin.campaigns.store import deterministic_view
 from dsmc_pin.cli import main
-
-
-def _default_sigint():
-    """In the child, Ctrl-C at its default: a test run started in the background (a CI
-    script, nohup) inherits SIGINT ignored, and so would the campaign, which then could
-    not be interrupted the way a terminal interrupts it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 # Each test starts a Dask scheduler and workers (5 to 17 s each on 2 cores): slow.
 pytestmark = [pytest.mark.cluster, pytest.mark.slow]
@@ -80,7 +74,7 @@ class Cluster:
     def _start(self, name, cmd):
         log = open(self.logs / f"{name}.log", "w")
         p = subprocess.Popen(cmd, env=_env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                             preexec_fn=_default_sigint)
+                             preexec_fn=default_sigint)
         self.procs.append(p)
         return p
 
@@ -185,7 +179,7 @@ def test_killed_dask_worker_loses_nothing(fresh_cluster, local_table, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "dsmc_pin.cli", "campaign", str(path), "--out", str(out),
                              "--scheduler", fresh_cluster.address, "--no-progress"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                                preexec_fn=_default_sigint)
+                                preexec_fn=default_sigint)
     killed = None
     try:
         with Client(fresh_cluster.address) as client:

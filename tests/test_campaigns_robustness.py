@@ -10,13 +10,13 @@ import io
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from helpers import default_sigint
 
 try:
     import tomllib
@@ -34,13 +34,6 @@ from dsmc_pin.campaigns.runner import make_chunks, make_executor, run_chunk
 from dsmc_pin.cli import main
 from dsmc_pin.errors import OutputError, ScenarioError
 from dsmc_pin.urdf import paper_urdf_path
-
-
-def _default_sigint():
-    """In the child, Ctrl-C at its default: a test run started in the background (a CI
-    script, nohup) inherits SIGINT ignored, and so would the campaign, which then could
-    not be interrupted the way a terminal interrupts it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "campaigns" / "smoke.toml"
@@ -116,7 +109,7 @@ def test_a_second_campaign_on_the_same_out_is_refused(tmp_path, capsys):
     log = out / "results.jsonl"
     proc = subprocess.Popen([sys.executable, "-m", "dsmc_pin.cli", "campaign", str(path), "--out", str(out),
                              "--workers", "1", "--no-progress"], env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=_default_sigint)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=default_sigint)
     try:
         t0 = time.time()
         while not (log.exists() and log.read_bytes().count(b"\n") >= 1):
