@@ -77,6 +77,25 @@ _PARALLEL_MIN_BATCH = 8
 _MIN_PER_THREAD = 32
 
 
+
+def scaled_model(model, scale, n: int, first_joint: int) -> tuple:
+    """A copy of ``model`` whose n moving bodies from joint ``first_joint`` on have mass
+    and rotational inertia times ``scale`` (a scalar or n factors, checked), and the
+    factors as an (n,) array.  The COM of each body is kept."""
+    s = np.asarray(scale, dtype=float)
+    if s.ndim == 0 or s.shape == (1,):          # one factor for every body
+        s = np.full(n, float(s.reshape(-1)[0]))
+    if s.shape != (n,):
+        raise DimensionError(f"mass scale must be a scalar or have {n} entries, got shape {s.shape}")
+    if not np.all(np.isfinite(s)) or np.any(s <= 0):
+        raise ParameterError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
+    out = pin.Model(model)
+    for k in range(n):
+        j = first_joint + k
+        inert = out.inertias[j]
+        out.inertias[j] = pin.Inertia(inert.mass * s[k], inert.lever.copy(), inert.inertia * s[k])
+    return out, s
+
 class Arm:
     """A fixed-base serial (or tree) arm with n scalar joints, dynamics by Pinocchio.
 
@@ -296,17 +315,7 @@ class Arm:
         can differ from the plant's.  (:func:`dsmc_pin.urdf.write_scaled_urdf` writes
         the same perturbation as a URDF file.)
         """
-        s = np.asarray(scale, dtype=float)
-        if s.ndim == 0 or s.shape == (1,):          # one factor for every body
-            s = np.full(self.n, float(s.reshape(-1)[0]))
-        if s.shape != (self.n,):
-            raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
-        if not np.all(np.isfinite(s)) or np.any(s <= 0):
-            raise ParameterError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
-        model = pin.Model(self.model)
-        for j in range(1, model.njoints):
-            inert = model.inertias[j]
-            model.inertias[j] = pin.Inertia(inert.mass * s[j - 1], inert.lever.copy(), inert.inertia * s[j - 1])
+        model, s = scaled_model(self.model, scale, self.n, first_joint=1)
         prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
         src = ArmSource(**{**self.source.__dict__, "mass_scale": tuple((prev * s).tolist())})
         arm = Arm(model, self.visual_model, self.collision_model, source=src, urdf_path=self.urdf_path,

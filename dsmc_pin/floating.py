@@ -51,7 +51,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .arm import Arm
+from .arm import Arm, scaled_model
 from .arm_loading import (
     ArmSource,
     _check_rotational_inertia,
@@ -217,17 +217,7 @@ class FloatingBaseArm(Arm):
     # ------------------------------------------------------------------ copies
     def with_scaled_masses(self, scale) -> FloatingBaseArm:
         """A copy whose arm bodies (not the base) have mass and rotational inertia times ``scale``."""
-        s = np.asarray(scale, dtype=float)
-        if s.ndim == 0 or s.shape == (1,):
-            s = np.full(self.n, float(s.reshape(-1)[0]))
-        if s.shape != (self.n,):
-            raise DimensionError(f"mass scale must be a scalar or have {self.n} entries, got shape {s.shape}")
-        if not np.all(np.isfinite(s)) or np.any(s <= 0):
-            raise ParameterError(f"mass scale factors must be finite and > 0, got {s.tolist()}")
-        model = pin.Model(self.model)
-        for j in range(2, model.njoints):
-            inert = model.inertias[j]
-            model.inertias[j] = pin.Inertia(inert.mass * s[j - 2], inert.lever.copy(), inert.inertia * s[j - 2])
+        model, s = scaled_model(self.model, scale, self.n, first_joint=2)   # joint 1 is the free-flyer
         prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
         src = self.source.with_changes(mass_scale=tuple((prev * s).tolist()))
         return self._copy(model, src, self.friction)
