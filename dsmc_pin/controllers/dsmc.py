@@ -213,7 +213,6 @@ class DSMCState(NamedTuple):
     phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
     phi_var: np.ndarray
     passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
-    sat_count: np.ndarray     # (B, n) periods the command has been at its limit in a row
     locked: np.ndarray        # (B, n) bool: joints accommodated as locked
 
 
@@ -250,7 +249,7 @@ class AdaptiveDSMC(Controller):
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
                          np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), zeros, np.zeros((B, n), dtype=bool))
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
 
     def _momentum_terms(self, q, v):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
@@ -361,7 +360,6 @@ class AdaptiveDSMC(Controller):
         else:
             tau, a_acc = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat, None
         u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
-        sat_count = np.where(np.abs(tau) >= c.u_max, state.sat_count + 1.0, 0.0)
         # The observer predicts with the acceleration the *saturated* command gives in the
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
         a_pred = a_r + z if a_acc is None else a_acc
@@ -370,7 +368,7 @@ class AdaptiveDSMC(Controller):
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
-                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, sat_count, state.locked)
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r})
 
