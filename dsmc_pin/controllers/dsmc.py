@@ -493,31 +493,40 @@ def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, 
     K[..., 0, 0] = K[..., 1, 1] = 1.0
     if not observed.any():
         return K, False, observed
-    A = np.array([[1.0, T], [0.0, 1.0]])
-    G = np.array([0.5 * T * T, T])
+    solved: dict[tuple[float, float], np.ndarray] = {}   # one Riccati solve per distinct noise pair
     for b in range(B):
         for i in range(n):
             if not observed[b, i]:
                 continue
-            rq = max(float(q_noise[b, i]), 1e-12) ** 2
-            use_v = np.isfinite(v_noise[b, i])
-            sigma_a = bandwidth * max(float(v_noise[b, i]), 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
-            Qw = sigma_a ** 2 * np.outer(G, G)
-            H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
-            R = np.diag([rq, max(float(v_noise[b, i]), 1e-12) ** 2]) if use_v else np.array([[rq]])
-            P = np.eye(2)
-            for _ in range(5000):
-                Pp = A @ P @ A.T + Qw
-                S = H @ Pp @ H.T + R
-                Kg = Pp @ H.T @ np.linalg.inv(S)
-                P_new = (np.eye(2) - Kg @ H) @ Pp
-                if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
-                    break
-                P = P_new
-            K[b, i][:, :Kg.shape[1]] = Kg
-            if not use_v:
-                K[b, i][:, 1] = 0.0
+            key = (float(q_noise[b, i]), float(v_noise[b, i]))
+            if key not in solved:
+                solved[key] = _steady_gain(*key, bandwidth, T)
+            K[b, i] = solved[key]
     return K, True, observed
+
+
+def _steady_gain(q_noise: float, v_noise: float, bandwidth: float, T: float) -> np.ndarray:
+    """The (2, 2) steady-state gain of :func:`_observer_gains` for one joint's noise."""
+    A = np.array([[1.0, T], [0.0, 1.0]])
+    G = np.array([0.5 * T * T, T])
+    rq = max(q_noise, 1e-12) ** 2
+    use_v = bool(np.isfinite(v_noise))
+    sigma_a = bandwidth * max(v_noise, 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
+    Qw = sigma_a ** 2 * np.outer(G, G)
+    H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
+    R = np.diag([rq, max(v_noise, 1e-12) ** 2]) if use_v else np.array([[rq]])
+    P = np.eye(2)
+    for _ in range(5000):
+        Pp = A @ P @ A.T + Qw
+        S = H @ Pp @ H.T + R
+        Kg = Pp @ H.T @ np.linalg.inv(S)
+        P_new = (np.eye(2) - Kg @ H) @ Pp
+        if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
+            break
+        P = P_new
+    K = np.zeros((2, 2))
+    K[:, :Kg.shape[1]] = Kg
+    return K
 
 
 #: ``dsmc-noadapt``: the corrected DSMC with adaptation off (K̂ = I, b̂ = 0), a named
