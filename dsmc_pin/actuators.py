@@ -12,7 +12,12 @@ Order (the faults and the disturbance come after this stage, in the simulator)::
 * lag: a first-order actuator of bandwidth ω (rad/s), advanced exactly over each plant
   step dt with the command held: y ← y + (1 − e^{−ω dt})(u − y).  The torque held over
   a plant step is y at the start of that step, so the step response at plant step j
-  is y_j = u (1 − e^{−ω j dt}).
+  is y_j = u (1 − e^{−ω j dt}).  A joint without a lag holds u itself, also in a batch
+  where other joints or scenarios have one.
+
+Each call of the stage is one compiled kernel on (B, n) arrays, elementwise
+(:func:`actuator_command` once per period, :func:`actuator_deliver` once per plant
+step): the one implementation of these rules.
 
 The controller knows its own command and the limits (a controller with a ``u_max``
 parameter is told them), never the fault.  Results record the commanded torque
@@ -29,9 +34,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import DimensionError, ParameterError
+from .jit import kernel
 from .signals import as_joint_array
 
-__all__ = ["Actuators", "ActuatorBank", "ActuatorState"]
+__all__ = ["Actuators", "ActuatorBank", "ActuatorState", "actuator_command", "actuator_deliver"]
 
 
 def _positive_or_none(name: str, value):
@@ -95,12 +101,70 @@ class Actuators:
 
 
 class ActuatorState(NamedTuple):
+    """The stage's memory (never modified once returned: each call makes a new state)."""
+
     u_sat: np.ndarray         # (B, n) last saturated, rate-limited command, N·m
     y: np.ndarray             # (B, n) lag output, N·m
 
 
+# ---------------------------------------------------------------------------- the kernels
+@kernel
+def actuator_command(u, u_prev, limit, max_step):
+    """Once per control period, on (B, n) arrays: the command u (N·m) saturated at ±limit,
+    then rate-limited to |u_sat − u_prev| <= max_step (N·m per period; inf: none).
+
+    A NaN command stays NaN (the loop retires the scenario), as with numpy's clip.
+    """
+    B, n = u.shape
+    out = np.empty((B, n))
+    for b in range(B):
+        for i in range(n):
+            x = u[b, i]
+            lim = limit[b, i]
+            if x > lim:
+                x = lim
+            elif x < -lim:
+                x = -lim
+            r = max_step[b, i]
+            if r < np.inf:
+                d = x - u_prev[b, i]
+                if d > r:
+                    d = r
+                elif d < -r:
+                    d = -r
+                x = u_prev[b, i] + d
+            out[b, i] = x
+    return out
+
+
+@kernel
+def actuator_deliver(u_sat, y, beta, lagged):
+    """Once per plant step, on (B, n) arrays: the torque held over this step and the lag's
+    next output.  A lagged joint (``lagged[b, i]``) holds y and advances
+    y <- y + β (u_sat − y), β = 1 − e^{−ω dt}; any other joint holds u_sat.
+
+    Returns ``(held, y_next)``.
+    """
+    B, n = u_sat.shape
+    held = np.empty((B, n))
+    y_next = np.empty((B, n))
+    for b in range(B):
+        for i in range(n):
+            if lagged[b, i]:
+                held[b, i] = y[b, i]
+                y_next[b, i] = y[b, i] + beta[b, i] * (u_sat[b, i] - y[b, i])
+            else:
+                held[b, i] = u_sat[b, i]
+                y_next[b, i] = u_sat[b, i]
+    return held, y_next
+
+
 class ActuatorBank:
-    """The (resolved) actuator models of B scenarios on (B, n) arrays."""
+    """The (resolved) actuator models of B scenarios on (B, n) arrays.
+
+    Each call is one compiled kernel (:func:`actuator_command`, :func:`actuator_deliver`),
+    elementwise, so a scenario gives the same torques alone and in any batch.
+    """
 
     def __init__(self, models: Sequence[Actuators | None], n: int, period: float, dt: float):
         self.B, self.n = len(models), n
@@ -122,8 +186,9 @@ class ActuatorBank:
         self.max_step = joint("rate_limit", np.inf) * period
         self.rate_limited = bool(np.isfinite(self.max_step).any())
         bw = joint("bandwidth", np.inf)
-        self.lagged = bool(np.isfinite(bw).any())
-        self.beta = np.where(np.isfinite(bw), 1.0 - np.exp(-np.where(np.isfinite(bw), bw, 0.0) * dt), 1.0)
+        self.lag = np.isfinite(bw)                                # (B, n) joints with a lag
+        self.lagged = bool(self.lag.any())
+        self.beta = np.where(self.lag, 1.0 - np.exp(-np.where(self.lag, bw, 0.0) * dt), 1.0)
         self.ideal = not (self.saturates or self.rate_limited or self.lagged)
 
     def initial_state(self) -> ActuatorState:
@@ -132,14 +197,14 @@ class ActuatorBank:
 
     def command(self, state: ActuatorState, u: np.ndarray) -> tuple[np.ndarray, ActuatorState]:
         """Once per control period: the saturated (and rate-limited) command to hold."""
-        u_sat = np.minimum(np.maximum(u, -self.limit), self.limit) if self.saturates else u
-        if self.rate_limited:
-            u_sat = state.u_sat + np.clip(u_sat - state.u_sat, -self.max_step, self.max_step)
+        if not (self.saturates or self.rate_limited):            # the identity
+            return u, ActuatorState(u, state.y)
+        u_sat = actuator_command(u, state.u_sat, self.limit, self.max_step)
         return u_sat, ActuatorState(u_sat, state.y)
 
     def deliver(self, state: ActuatorState, u_sat: np.ndarray) -> tuple[np.ndarray, ActuatorState]:
         """Once per plant step: the torque the healthy actuator holds over this step."""
-        if not self.lagged:
+        if not self.lagged:                                       # the identity
             return u_sat, state
-        y = state.y
-        return y, ActuatorState(state.u_sat, y + self.beta * (u_sat - y))
+        held, y = actuator_deliver(u_sat, state.y, self.beta, self.lag)
+        return held, ActuatorState(state.u_sat, y)

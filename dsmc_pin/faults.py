@@ -22,7 +22,9 @@ sum of all biases, then a stuck actuator overrides everything (``u_f,i = torque`
     u_f = stuck ? τ_stuck : (Π k) · u + Σ b
 
 Faults are pure functions of time, so the simulator tabulates their effect for a
-block of plant steps at once (:meth:`FaultBank.table`).
+block of plant steps at once (:meth:`FaultBank.table`, vectorised numpy) and applies
+the table's row at each plant step with one compiled kernel (:func:`fault_effect`,
+the one place the composition rule above is applied).
 """
 
 from __future__ import annotations
@@ -34,9 +36,11 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from .errors import ParameterError, UnknownNameError
+from .jit import kernel
 
 __all__ = ["Fault", "LossOfEffectiveness", "StuckActuator", "BiasFault", "IntermittentFault",
-           "DriftFault", "LockedJoint", "FaultBank", "FaultEffect", "paper_faults", "fault_from_dict", "FAULT_TYPES"]
+           "DriftFault", "LockedJoint", "FaultBank", "FaultEffect", "fault_effect", "paper_faults", "fault_from_dict",
+           "FAULT_TYPES"]
 
 
 def _check_time(name: str, value, allow_none=False):
@@ -347,6 +351,26 @@ class FaultEffect(NamedTuple):
     locked: np.ndarray | None = None   # (K, B, n) bool: joints held by a position fault
 
 
+@kernel
+def fault_effect(gain, bias, stuck, stuck_torque, i, u):
+    """The tabulated faults' effect at row ``i`` of a table on torques ``u`` (B, n), N·m::
+
+        u_f = stuck ? τ_stuck : k · u + b
+
+    gain, bias, stuck_torque : (K, B, n) tables (:class:`FaultEffect`); stuck : (K, B, n)
+    bool or None (no override in the table).  A free-swinging joint is k = 0.
+    """
+    B, n = u.shape
+    out = np.empty((B, n))
+    for b in range(B):
+        for j in range(n):
+            out[b, j] = gain[i, b, j] * u[b, j] + bias[i, b, j]
+            if stuck is not None:           # resolved when compiling: None has its own version
+                if stuck[i, b, j]:
+                    out[b, j] = stuck_torque[i, b, j]
+    return out
+
+
 class FaultBank:
     """All faults of a batch of B scenarios (``faults[b]``: the resolved faults of scenario b).
 
@@ -411,11 +435,8 @@ class FaultBank:
 
     @staticmethod
     def apply_effect(effect: FaultEffect, i: int, u: np.ndarray) -> np.ndarray:
-        """u_f at row i of a table for torques ``u`` (B, n)."""
-        uf = effect.gain[i] * u + effect.bias[i]
-        if effect.stuck is not None:
-            uf = np.where(effect.stuck[i], effect.stuck_torque[i], uf)
-        return uf
+        """u_f at row i of a table for torques ``u`` (B, n) (one :func:`fault_effect` call)."""
+        return fault_effect(effect.gain, effect.bias, effect.stuck, effect.stuck_torque, i, u)
 
     def apply(self, t: float, u: np.ndarray) -> np.ndarray:
         """u_f at time t for torques ``u`` of shape (B, n)."""

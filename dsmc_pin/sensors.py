@@ -15,6 +15,11 @@ period.  Before L periods have passed the controller sees the first measurement.
 Noise is seeded per scenario: sample k of a scenario is a function of (seed, k) only,
 so a scenario gives the same numbers alone and inside any batch.  The plant is not
 affected by the sensor stage; the controller sees only what it outputs.
+
+The noise is tabulated for a block of periods ahead (:meth:`SensorBank.noise_table`);
+each period's arithmetic (noise and bias, quantisation, differentiation, delay line) is
+one compiled kernel call on (B, n) arrays (:func:`sensor_measure`, and
+:func:`sensor_start` for period 0), the one implementation of these rules.
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import DimensionError, ParameterError
+from .jit import kernel
 from .signals import BlockNoise, as_joint_array
 
-__all__ = ["Sensors", "SensorBank", "SensorState", "SensorNoise", "VELOCITY_MODES"]
+__all__ = ["Sensors", "SensorBank", "SensorState", "SensorNoise", "VELOCITY_MODES", "encoder_position",
+           "sensor_start", "sensor_measure"]
 
 VELOCITY_MODES = ("measured", "differentiated")
 
@@ -127,17 +134,100 @@ def SensorNoise(q_std, v_std, seed: int) -> Sensors:
 
 
 class SensorState(NamedTuple):
-    """The stage's memory: the last measured positions and velocity, and the delay line."""
+    """The stage's memory: the delay line of the last L + 1 measurements and the period count.
 
-    q_prev: np.ndarray        # (B, n) last quantised position, rad
-    v_filt: np.ndarray        # (B, n) last differentiated velocity, rad/s
-    line_q: np.ndarray        # (L + 1, B, n) measurements of the last L + 1 periods
-    line_v: np.ndarray
+    ``line[k % (L + 1)]`` holds the undelayed measurement of period k: ``[0]`` the
+    quantised position (rad), ``[1]`` the velocity (rad/s; for a differentiated
+    velocity, the filter's output).  Never modified once returned: each period makes a
+    new state.
+    """
+
+    line: np.ndarray          # (L + 1, 2, B, n)
     k: int                    # periods measured so far
+
+    @property
+    def q_prev(self) -> np.ndarray:
+        """(B, n) the last period's quantised position, rad."""
+        return self.line[(self.k - 1) % self.line.shape[0], 0]
+
+    @property
+    def v_filt(self) -> np.ndarray:
+        """(B, n) the last period's measured velocity, rad/s."""
+        return self.line[(self.k - 1) % self.line.shape[0], 1]
+
+
+# ---------------------------------------------------------------------------- the kernels
+@kernel
+def encoder_position(q, n_q, step, bias):
+    """One joint's measured angle, rad: Δ · round((q + n_q) / Δ) + b_q (Δ = ``step``;
+    Δ = 0: no quantisation).  Rounding is half to even (``numpy.rint``)."""
+    x = q + n_q
+    if step > 0.0:
+        x = step * np.rint(x / step)
+    return x + bias
+
+
+@kernel
+def sensor_start(q, v, n_q, n_v, joint, diff, lines):
+    """The first measurement (period 0) of true states (B, n) and its noise (B, n),
+    written into every slot of a new delay line (``lines`` = L + 1 slots; see
+    :class:`SensorState`).  ``joint`` (3, B, n): encoder step Δ (0: none), q bias, v bias;
+    ``diff`` (B,) bool: differentiated velocity, which starts at the true q̇ (the drive's
+    filter starts settled).
+    """
+    B, n = q.shape
+    line = np.empty((lines, 2, B, n))
+    for b in range(B):
+        for i in range(n):
+            x = encoder_position(q[b, i], n_q[b, i], joint[0, b, i], joint[1, b, i])
+            y = v[b, i] if diff[b] else (v[b, i] + n_v[b, i]) + joint[2, b, i]
+            for s in range(lines):
+                line[s, 0, b, i] = x
+                line[s, 1, b, i] = y
+    return line
+
+
+@kernel
+def sensor_measure(q, v, n_q, n_v, joint, diff, alpha, latency, period, line, k):
+    """Period k >= 1 of the sensor stage on (B, n) arrays (see the module doc).
+
+    q, v : true state (B, n); n_q, n_v : this period's noise (B, n; zeros for none);
+    joint : (3, B, n) encoder step Δ (0: none), q bias, v bias; diff : (B,) bool,
+    differentiated velocity; alpha : (B,) its filter pole e^{−ω_v T}; latency : (B,)
+    whole periods L_b; period : T, s; line : (L + 1, 2, B, n) the delay line after
+    period k − 1 (:class:`SensorState`, not modified).
+
+    Returns ``(seen, line)``: ``seen`` (2, B, n) the measured q and q̇ the controller sees
+    (those of period k − L_b; before that, of period 0), and the new delay line.
+    """
+    B, n = q.shape
+    lines = line.shape[0]
+    new = line.copy()
+    seen = np.empty((2, B, n))
+    slot = k % lines
+    prev = (k - 1) % lines
+    for b in range(B):
+        read = max(k - latency[b], 0) % lines
+        a = alpha[b]
+        for i in range(n):
+            x = encoder_position(q[b, i], n_q[b, i], joint[0, b, i], joint[1, b, i])
+            if diff[b]:       # filtered backward difference of the measured positions
+                y = a * line[prev, 1, b, i] + (1.0 - a) * (x - line[prev, 0, b, i]) / period
+            else:
+                y = (v[b, i] + n_v[b, i]) + joint[2, b, i]
+            new[slot, 0, b, i] = x
+            new[slot, 1, b, i] = y
+            seen[0, b, i] = new[read, 0, b, i]
+            seen[1, b, i] = new[read, 1, b, i]
+    return seen, new
 
 
 class SensorBank:
-    """The sensor models of B scenarios (None = ideal), evaluated on (B, n) arrays."""
+    """The sensor models of B scenarios (None = ideal), evaluated on (B, n) arrays.
+
+    Each call is one compiled kernel (:func:`sensor_start`, :func:`sensor_measure`);
+    the noise is tabulated per block of periods ahead (:meth:`noise_table`).
+    """
 
     def __init__(self, models: Sequence[Sensors | None], n: int, period: float):
         self.B, self.n, self.T = len(models), n, float(period)
@@ -154,15 +244,19 @@ class SensorBank:
         counts = np.stack([np.broadcast_to(np.inf if m.counts_per_rev is None else m.counts_per_rev, (n,))
                            for m in ms]).astype(float)
         self.quantised = bool(np.isfinite(counts).any())
-        self.step = np.where(np.isfinite(counts), 2.0 * np.pi / counts, 0.0)      # Δ, rad (0: none)
-        self.diff = np.array([m.velocity == "differentiated" for m in ms])[:, None]
+        step = np.where(np.isfinite(counts), 2.0 * np.pi / counts, 0.0)           # Δ, rad (0: none)
+        # the kernels' per-joint parameters, (3, B, n): Δ, q bias, v bias
+        self._joint = np.stack([step, self.q_bias, self.v_bias])
+        self.step = self._joint[0]
+        self.diff = np.array([m.velocity == "differentiated" for m in ms], dtype=np.bool_)
         self.any_diff = bool(self.diff.any())
-        self.alpha = np.array([np.exp(-m.velocity_bandwidth * self.T) for m in ms])[:, None]
-        self.latency = np.array([m.latency for m in ms], dtype=np.intp)
+        self.alpha = np.array([np.exp(-m.velocity_bandwidth * self.T) for m in ms], dtype=float)
+        self.latency = np.array([m.latency for m in ms], dtype=np.int64)
         self.L = int(self.latency.max(initial=0))
         self.noisy = bool(self.q_std.any() or self.v_std.any())
         self._noise = BlockNoise(np.concatenate([self.q_std, self.v_std], axis=1),
                                  [m.seed for m in ms], self.T) if self.noisy else None
+        self._silent = np.zeros((self.B, n))       # the noise of a noiseless stage (never written)
 
     def noise_table(self, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray] | None:
         """White noise (n_q, n_v) of periods [k0, k1), each (K, B, n); None without noise."""
@@ -173,40 +267,16 @@ class SensorBank:
             x = x[:, None]
         return x[..., :self.n], x[..., self.n:]
 
-    def _sample(self, q, v, nq, nv):
-        qm = q if nq is None else q + nq
-        if self.quantised:
-            qm = np.where(self.step > 0, self.step * np.round(qm / np.where(self.step > 0, self.step, 1.0)), qm)
-        qm = qm + self.q_bias
-        vm = (v if nv is None else v + nv) + self.v_bias
-        return qm, vm
-
     def initial_state(self, q0: np.ndarray, v0: np.ndarray, noise=None) -> tuple[SensorState, np.ndarray, np.ndarray]:
         """The state after the first measurement (period 0), and that measurement."""
-        nq, nv = (None, None) if noise is None else noise
-        qm, vm = self._sample(q0, v0, nq, nv)
-        if self.any_diff:
-            vm = np.where(self.diff, v0, vm)       # the drive's filter starts at the true velocity
-        line_q = np.broadcast_to(qm, (self.L + 1,) + qm.shape).copy()
-        line_v = np.broadcast_to(vm, (self.L + 1,) + vm.shape).copy()
-        return SensorState(qm, vm, line_q, line_v, 1), qm, vm
+        nq, nv = (self._silent, self._silent) if noise is None else noise
+        line = sensor_start(np.asarray(q0, dtype=float), np.asarray(v0, dtype=float), nq, nv,
+                            self._joint, self.diff, self.L + 1)
+        return SensorState(line, 1), line[0, 0], line[0, 1]
 
     def measure(self, state: SensorState, q: np.ndarray, v: np.ndarray, noise=None):
         """One period: true (q, q̇) (B, n) -> (measured q, measured q̇, new state)."""
-        nq, nv = (None, None) if noise is None else noise
-        qm, vm = self._sample(q, v, nq, nv)
-        v_filt = state.v_filt
-        if self.any_diff:
-            v_diff = self.alpha * state.v_filt + (1.0 - self.alpha) * (qm - state.q_prev) / self.T
-            vm = np.where(self.diff, v_diff, vm)
-            v_filt = vm
-        if self.L == 0:
-            return qm, vm, SensorState(qm, v_filt, state.line_q, state.line_v, state.k + 1)
-        slot = state.k % (self.L + 1)
-        line_q, line_v = state.line_q.copy(), state.line_v.copy()
-        line_q[slot], line_v[slot] = qm, vm
-        # Scenario b reads the slot of period k − L_b (the first sample before that).
-        read = np.maximum(state.k - self.latency, 0) % (self.L + 1)
-        cols = np.arange(self.B)
-        return (line_q[read, cols], line_v[read, cols],
-                SensorState(qm, v_filt, line_q, line_v, state.k + 1))
+        nq, nv = (self._silent, self._silent) if noise is None else noise
+        seen, line = sensor_measure(q, v, nq, nv, self._joint, self.diff, self.alpha, self.latency, self.T,
+                                    state.line, state.k)
+        return seen[0], seen[1], SensorState(line, state.k + 1)
