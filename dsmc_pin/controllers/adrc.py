@@ -42,6 +42,10 @@ which is ABA(q, q̇, u_{k−1}) exactly), then correct with the velocity innovat
 (the error (q̇ − z1, d − z2) then has the double discrete pole β, the image of −ω_o).
 |d̂| is clamped to d_max (anti-windup: on a dead actuator d̂ would otherwise grow
 without bound, and with it the coupling torques reaching the healthy joints).
+
+The per-period arithmetic (errors, the observer's prediction and correction, the clamp
+and the commanded acceleration) is one compiled kernel, :func:`adrc_kernel`, on (B, n)
+arrays; Pinocchio's RNEA then turns the acceleration into torque.
 """
 
 from __future__ import annotations
@@ -52,10 +56,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..jit import kernel
 from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .baselines import clip_scalar
 from .registry import register_controller
 
-__all__ = ["ADRCParams", "ADRCState", "ModelADRC", "observer_gains"]
+__all__ = ["ADRCParams", "ADRCState", "ModelADRC", "adrc_kernel", "observer_gains"]
 
 
 def observer_gains(omega_o, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -80,19 +86,76 @@ class ADRCParams(ControllerParams):
 
 
 class ADRCState(NamedTuple):
-    """State of :class:`ModelADRC` (arrays (B, n)) and its per-run constants."""
+    """State of :class:`ModelADRC` (arrays (B, n)) and its per-run constants.
+
+    ``K`` (6, B, n) stacks K_p, K_d, L1, L2 (1/s), d_max (rad/s²) and K_p/K_d, in that
+    order; the properties name its rows.
+    """
 
     started: bool            # False before the first measurement
     z1: np.ndarray           # velocity estimate, rad/s
     z2: np.ndarray           # d̂, rad/s²
     a_prev: np.ndarray       # model acceleration commanded over the last period, rad/s²
     T: float                 # control period, s
-    kp: np.ndarray
-    kd: np.ndarray
-    L1: np.ndarray
-    L2: np.ndarray           # 1/s
-    d_max: np.ndarray
-    s_gain: np.ndarray       # K_p / K_d
+    K: np.ndarray
+
+    @property
+    def kp(self) -> np.ndarray:
+        return self.K[0]
+
+    @property
+    def kd(self) -> np.ndarray:
+        return self.K[1]
+
+    @property
+    def L1(self) -> np.ndarray:
+        return self.K[2]
+
+    @property
+    def L2(self) -> np.ndarray:
+        return self.K[3]
+
+    @property
+    def d_max(self) -> np.ndarray:
+        return self.K[4]
+
+    @property
+    def s_gain(self) -> np.ndarray:
+        return self.K[5]
+
+
+@kernel
+def adrc_kernel(q, v, qd, vd, ad, z1, z2, a_prev, K, T, started):
+    """One period of the model-based ADRC for (B, n) arrays (module doc): returns (4, B, n),
+
+    [0] z1 after the correction  (rad/s),
+    [1] d̂ = z2 after the correction, |d̂| <= d_max  (rad/s²),
+    [2] the commanded acceleration  q̈_d − K_d ė − K_p e − d̂  (rad/s²),
+    [3] s = ė + (K_p/K_d) e  (rad/s).
+
+    Before the first measurement (``started`` false) z1 = q̇ and z2 is kept.
+    ``K``: the rows of :class:`ADRCState`; the reference may be (n,) or (B, n).
+    """
+    B, n = q.shape
+    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
+    out = np.empty((4, B, n))
+    for b in range(B):
+        for i in range(n):
+            e = q[b, i] - qd[b, i]
+            ed = v[b, i] - vd[b, i]
+            if started:
+                y1 = z1[b, i] + T * (a_prev[b, i] + z2[b, i])            # predict
+                nu = v[b, i] - y1                                        # velocity innovation
+                y1 = y1 + K[2, b, i] * nu
+                d_max = K[4, b, i]
+                y2 = clip_scalar(z2[b, i] + K[3, b, i] * nu, -d_max, d_max)
+            else:
+                y1, y2 = v[b, i], z2[b, i]
+            out[0, b, i] = y1
+            out[1, b, i] = y2
+            out[2, b, i] = ad[b, i] - K[1, b, i] * ed - K[0, b, i] * e - y2
+            out[3, b, i] = ed + K[5, b, i] * e
+    return out
 
 
 @register_controller
@@ -109,20 +172,12 @@ class ModelADRC(Controller):
         j = partial(joint_constant, B=B, n=self.n)
         L1, L2 = observer_gains(p.omega_o, T)
         zeros = np.zeros((B, self.n))
-        return ADRCState(False, zeros, zeros, zeros, T, j(p.kp), j(p.kd), j(L1), j(L2), j(p.d_max),
-                         j(np.asarray(p.kp) / np.asarray(p.kd)))
+        K = np.stack([j(p.kp), j(p.kd), j(L1), j(L2), j(p.d_max), j(np.asarray(p.kp) / np.asarray(p.kd))])
+        return ADRCState(False, zeros, zeros, zeros, T, K)
 
     def step(self, state: ADRCState, t, q, v, ref):
-        qd, vd, ad = ref
-        e, ed = q - qd, v - vd
-        if state.started:
-            z1 = state.z1 + state.T * (state.a_prev + state.z2)          # predict
-            nu = v - z1                                                   # velocity innovation
-            z1 = z1 + state.L1 * nu
-            z2 = np.minimum(np.maximum(state.z2 + state.L2 * nu, -state.d_max), state.d_max)
-        else:
-            z1, z2 = np.array(v, dtype=float), state.z2
-        a = ad - state.kd * ed - state.kp * e - z2
-        tau = self.arm.rnea_batch(q, v, a)
-        return StepOutput(tau, state._replace(started=True, z1=z1, z2=z2, a_prev=a),
-                          {"s": ed + state.s_gain * e, "d_hat": z2})
+        st = state
+        out = adrc_kernel(q, v, ref[0], ref[1], ref[2], st.z1, st.z2, st.a_prev, st.K, st.T, st.started)
+        tau = self.arm.rnea_batch(q, v, out[2])
+        return StepOutput(tau, ADRCState(True, out[0], out[1], out[2], st.T, st.K),
+                          {"s": out[3], "d_hat": out[1]})

@@ -36,6 +36,10 @@ keeps |z| <= i_max (rad/s², by clamping ξ), the DSMC's |z| <= z_max: a joint t
 follow (a dead actuator) must not wind up an integral whose coupling torques reach the
 other joints.  Discrete form, period T: ξ_{k+1} = ξ_k + T e_k (the clamped ξ_k is used at
 step k).
+
+The per-period arithmetic (errors, bumpless start, anti-windup clamp, integral and the
+law's combination) is one compiled kernel, :func:`pid_kernel`, on (B, n) arrays;
+Pinocchio's RNEA then turns its acceleration into torque.
 """
 
 from __future__ import annotations
@@ -48,10 +52,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
+from ..jit import kernel
 from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .baselines import clip_scalar
 from .registry import register_controller
 
-__all__ = ["ComputedTorquePID", "PIDParams", "PIDState", "gains_from_poles", "slow_factor"]
+__all__ = ["ComputedTorquePID", "PIDParams", "PIDState", "gains_from_poles", "pid_kernel", "slow_factor"]
 
 #: The closed-loop poles of the defaults, rad/s.
 DEFAULT_POLES = (-8.0, -8.0, -30.0)
@@ -142,18 +148,83 @@ def _equal(a, b) -> bool:
 
 
 class PIDState(NamedTuple):
-    """State of :class:`ComputedTorquePID` (arrays (B, n)) and its per-run constants."""
+    """State of :class:`ComputedTorquePID` (arrays (B, n)) and its per-run constants.
+
+    ``K`` (7, B, n) stacks K_p, K_d, K_i, the slow factor's b and c (module doc), i_max
+    (bound on |z|, rad/s²) and K_p/K_d (s = ė + (K_p/K_d) e is reported as the sliding
+    variable), in that order; the properties name its rows.
+    """
 
     started: bool            # False before the first measurement
     xi: np.ndarray           # ξ = ∫ e dt, rad·s
     T: float                 # control period, s
-    kp: np.ndarray
-    kd: np.ndarray
-    ki: np.ndarray
-    b: np.ndarray            # slow factor s² + b s + c (module doc)
-    c: np.ndarray
-    i_max: np.ndarray        # bound on |z|, rad/s²
-    s_gain: np.ndarray       # K_p / K_d: s = ė + (K_p/K_d) e is reported as the sliding variable
+    K: np.ndarray
+
+    @property
+    def kp(self) -> np.ndarray:
+        return self.K[0]
+
+    @property
+    def kd(self) -> np.ndarray:
+        return self.K[1]
+
+    @property
+    def ki(self) -> np.ndarray:
+        return self.K[2]
+
+    @property
+    def b(self) -> np.ndarray:
+        return self.K[3]
+
+    @property
+    def c(self) -> np.ndarray:
+        return self.K[4]
+
+    @property
+    def i_max(self) -> np.ndarray:
+        return self.K[5]
+
+    @property
+    def s_gain(self) -> np.ndarray:
+        return self.K[6]
+
+
+@kernel
+def pid_kernel(q, v, qd, vd, ad, xi, K, T, init):
+    """One period of the computed-torque PID for (B, n) arrays (module doc): returns (4, B, n),
+
+    [0] the commanded acceleration  q̈_d − b ė − c e + z  (rad/s²),
+    [1] ξ_{k+1} = ξ_k + T e_k  (rad·s, from the clamped ξ_k),
+    [2] s = ė + (K_p/K_d) e  (rad/s),
+    [3] z = −(K_d − b) ė − (K_p − c) e − K_i ξ_k  (rad/s²), |z| <= i_max.
+
+    ``init``: the bumpless start, ξ_k = −((K_d − b) ė + (K_p − c) e)/K_i (z = 0; ξ = 0
+    where K_i = 0).  The anti-windup clamps ξ_k to (−pd_extra ± i_max)/K_i where K_i > 0.
+    ``K``: the rows of :class:`PIDState`; the reference may be (n,) or (B, n).
+    """
+    B, n = q.shape
+    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
+    out = np.empty((4, B, n))
+    for b in range(B):
+        for i in range(n):
+            e = q[b, i] - qd[b, i]
+            ed = v[b, i] - vd[b, i]
+            kp, kd, ki, sb, sc, i_max = K[0, b, i], K[1, b, i], K[2, b, i], K[3, b, i], K[4, b, i], K[5, b, i]
+            pd_extra = (kd - sb) * ed + (kp - sc) * e                   # z = −pd_extra − K_i ξ
+            x = xi[b, i]
+            if ki > 0.0:
+                if init:                                                # bumpless start: z(0) = 0
+                    x = -pd_extra / ki
+                # anti-windup: |z| <= i_max  <=>  ξ within (−pd_extra ± i_max) / K_i
+                x = clip_scalar(x, (-pd_extra - i_max) / ki, (-pd_extra + i_max) / ki)
+            elif init:
+                x = 0.0
+            z = -pd_extra - ki * x
+            out[0, b, i] = ad[b, i] - sb * ed - sc * e + z
+            out[1, b, i] = x + T * e
+            out[2, b, i] = ed + K[6, b, i] * e
+            out[3, b, i] = z
+    return out
 
 
 @register_controller
@@ -167,24 +238,13 @@ class ComputedTorquePID(Controller):
     def initial_state(self, q0, v0, period):
         B, p = q0.shape[0], self.params
         j = partial(joint_constant, B=B, n=self.n)
-        kp, kd, ki = j(p.kp), j(p.kd), j(p.ki)
-        b, c = (j(x) for x in slow_factor(p.kp, p.kd, p.ki))
+        b, c = slow_factor(p.kp, p.kd, p.ki)
+        K = np.stack([j(p.kp), j(p.kd), j(p.ki), j(b), j(c), j(p.i_max), j(np.asarray(p.kp) / np.asarray(p.kd))])
         # with ``bumpless`` the first step sets ξ(0) from e(0), ė(0) (not known before it)
-        return PIDState(False, np.zeros((B, self.n)), float(period), kp, kd, ki, b, c, j(p.i_max),
-                        j(np.asarray(p.kp) / np.asarray(p.kd)))
+        return PIDState(False, np.zeros((B, self.n)), float(period), K)
 
     def step(self, state: PIDState, t, q, v, ref):
-        qd, vd, ad = ref
-        e, ed = q - qd, v - vd
         st = state
-        pd_extra = (st.kd - st.b) * ed + (st.kp - st.c) * e            # z = −pd_extra − K_i ξ
-        ki_safe = np.where(st.ki > 0, st.ki, 1.0)
-        xi = st.xi
-        if not st.started and self.params.bumpless:                     # bumpless start: z(0) = 0
-            xi = np.where(st.ki > 0, -pd_extra / ki_safe, 0.0)
-        # anti-windup: |z| <= i_max  <=>  ξ within (−pd_extra ± i_max) / K_i
-        lo, hi = (-pd_extra - st.i_max) / ki_safe, (-pd_extra + st.i_max) / ki_safe
-        xi = np.where(st.ki > 0, np.minimum(np.maximum(xi, lo), hi), xi)
-        z = -pd_extra - st.ki * xi
-        tau = self.arm.rnea_batch(q, v, ad - st.b * ed - st.c * e + z)
-        return StepOutput(tau, st._replace(started=True, xi=xi + st.T * e), {"s": ed + st.s_gain * e, "z": z})
+        out = pid_kernel(q, v, ref[0], ref[1], ref[2], st.xi, st.K, st.T, not st.started and self.params.bumpless)
+        tau = self.arm.rnea_batch(q, v, out[0])
+        return StepOutput(tau, PIDState(True, out[1], st.T, st.K), {"s": out[2], "z": out[3]})

@@ -16,6 +16,11 @@ converge (docs/corrections.md, "Why the printed law does not track").
 
 f(x) = −M⁻¹(C q̇ + G + F) and g(x) = M⁻¹ come from Pinocchio (eq. 3):
 f + g τ = ABA(q, q̇, τ).
+
+The per-period arithmetic is two compiled kernels on (B, n) arrays around the Pinocchio
+calls (ABA for f + g(K̂u + û_d), two ABAs for gᵀLᵀs): :func:`printed_surface_kernel`
+(s, K̂u + û_d, L s) before them and :func:`printed_update_kernel` (u̇, the adaptive laws,
+the integral (15)) after.
 """
 
 from __future__ import annotations
@@ -27,10 +32,12 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant, sat
+from ..jit import kernel
+from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .baselines import sat_scalar
 from .registry import register_controller
 
-__all__ = ["PaperPrintedDSMC", "PrintedParams", "PrintedState"]
+__all__ = ["PaperPrintedDSMC", "PrintedParams", "PrintedState", "printed_surface_kernel", "printed_update_kernel"]
 
 
 @dataclass(frozen=True)
@@ -60,21 +67,97 @@ class PrintedParams(ControllerParams):
 
 
 class PrintedState(NamedTuple):
-    """Evolving state of :class:`PaperPrintedDSMC` and its per-run constants; arrays (B, n)."""
+    """Evolving state of :class:`PaperPrintedDSMC` and its per-run constants; arrays (B, n).
+
+    ``K`` (7, B, n) stacks L, P, ρ1, ρ2, δ, T·Γ and T·η, in that order; the properties
+    name its rows.
+    """
 
     u: np.ndarray        # integrated torque of (15), N·m
     k_hat: np.ndarray
     d_hat: np.ndarray    # N·m
     # constants
     T: float             # control period, s
-    L: np.ndarray
-    P: np.ndarray
-    rho1: np.ndarray
-    rho2: np.ndarray
-    delta: np.ndarray
-    T_gamma: np.ndarray  # T · Γ
-    T_eta: np.ndarray    # T · η
+    K: np.ndarray
     adapt: bool
+
+    @property
+    def L(self) -> np.ndarray:
+        return self.K[0]
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.K[1]
+
+    @property
+    def rho1(self) -> np.ndarray:
+        return self.K[2]
+
+    @property
+    def rho2(self) -> np.ndarray:
+        return self.K[3]
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.K[4]
+
+    @property
+    def T_gamma(self) -> np.ndarray:
+        return self.K[5]
+
+    @property
+    def T_eta(self) -> np.ndarray:
+        return self.K[6]
+
+
+@kernel
+def printed_surface_kernel(v, vd, u, k_hat, d_hat, K):
+    """Before the dynamics, for (B, n) arrays: returns (3, B, n),
+
+    [0] s = L ė + P u  (eq. 4),   [1] K̂ u + û_d  (N·m, the torque ABA is asked about),
+    [2] L s  (what gᵀ Lᵀ s multiplies: g = M⁻¹ is symmetric and L diagonal).
+
+    ``K``: the rows of :class:`PrintedState`; q̇_d may be (n,) or (B, n).
+    """
+    B, n = v.shape
+    vd = np.broadcast_to(vd, (B, n))
+    out = np.empty((3, B, n))
+    for b in range(B):
+        for i in range(n):
+            L = K[0, b, i]
+            s = L * (v[b, i] - vd[b, i]) + K[1, b, i] * u[b, i]
+            out[0, b, i] = s
+            out[1, b, i] = k_hat[b, i] * u[b, i] + d_hat[b, i]
+            out[2, b, i] = L * s
+    return out
+
+
+@kernel
+def printed_update_kernel(s, u, k_hat, d_hat, acc_model, g_ls, ad, K, T, adapt):
+    """After the dynamics, for (B, n) arrays: returns (3, B, n),
+
+    [0] u + T u̇,  u̇ = (−ρ1 s − ρ2 sat(s/δ) − L acc_model + L q̈_d) / P   (eqs. 8, 14, 15),
+    [1] k̂ + T Γ u g_ls,   [2] û_d + T η g_ls   (the adaptive laws; kept if not ``adapt``),
+
+    acc_model = f(x) + g(x)(K̂u + û_d) (rad/s²) and g_ls = gᵀ Lᵀ s from Pinocchio
+    (g_ls is not read when ``adapt`` is false).  ``K``: the rows of :class:`PrintedState`.
+    """
+    B, n = s.shape
+    ad = np.broadcast_to(ad, (B, n))
+    out = np.empty((3, B, n))
+    for b in range(B):
+        for i in range(n):
+            L, sb = K[0, b, i], s[b, i]
+            u_dot = (-K[2, b, i] * sb - K[3, b, i] * sat_scalar(sb, K[4, b, i]) - L * acc_model[b, i]
+                     + L * ad[b, i]) / K[1, b, i]                                   # (8), (14)
+            out[0, b, i] = u[b, i] + T * u_dot                                      # (15): u = ∫ u̇
+            if adapt:
+                out[1, b, i] = k_hat[b, i] + K[5, b, i] * u[b, i] * g_ls[b, i]      # k̂̇ = Γ diag(u) gᵀLᵀs
+                out[2, b, i] = d_hat[b, i] + K[6, b, i] * g_ls[b, i]                # û̇_d = η gᵀLᵀs
+            else:
+                out[1, b, i] = k_hat[b, i]
+                out[2, b, i] = d_hat[b, i]
+    return out
 
 
 @register_controller
@@ -89,22 +172,15 @@ class PaperPrintedDSMC(Controller):
     def initial_state(self, q0, v0, period):
         B, p, T = q0.shape[0], self.params, float(period)
         j = partial(joint_constant, B=B, n=self.n)
-        return PrintedState(np.zeros((B, self.n)), j(p.k_hat0), j(p.d_hat0), T, j(p.L), j(p.P), j(p.rho1),
-                            j(p.rho2), j(p.delta), j(T * np.asarray(p.gamma)), j(T * np.asarray(p.eta)),
-                            bool(p.adapt))
+        K = np.stack([j(p.L), j(p.P), j(p.rho1), j(p.rho2), j(p.delta), j(T * np.asarray(p.gamma)),
+                      j(T * np.asarray(p.eta))])
+        return PrintedState(np.zeros((B, self.n)), j(p.k_hat0), j(p.d_hat0), T, K, bool(p.adapt))
 
     def step(self, state: PrintedState, t, q, v, ref):
         c = state
-        _, vd, ad = ref
-        u, k_hat, d_hat = state.u, state.k_hat, state.d_hat
-        ed = v - vd
-        s = c.L * ed + c.P * u                                        # eq. (4)
-        acc_model = self.arm.aba_batch(q, v, k_hat * u + d_hat)       # f(x) + g(x)(K̂u + û_d)
-        u_dot = (-c.rho1 * s - c.rho2 * sat(s, c.delta) - c.L * acc_model + c.L * ad) / c.P   # (8), (14)
-        if c.adapt:
-            g_ls = self.arm.minv_batch(q, c.L * s)                    # gᵀ Lᵀ s (g = M⁻¹ symmetric)
-            k_hat = k_hat + c.T_gamma * u * g_ls                     # k̂̇ = Γ diag(u) gᵀLᵀs
-            d_hat = d_hat + c.T_eta * g_ls                           # û̇_d = η gᵀLᵀs
-        u_new = u + c.T * u_dot                                       # (15): u = ∫ u̇
-        return StepOutput(u_new, state._replace(u=u_new, k_hat=k_hat, d_hat=d_hat),
-                          {"s": s, "k_hat": k_hat, "d_hat": d_hat})
+        pre = printed_surface_kernel(v, ref[1], c.u, c.k_hat, c.d_hat, c.K)
+        acc_model = self.arm.aba_batch(q, v, pre[1])                  # f(x) + g(x)(K̂u + û_d)
+        g_ls = self.arm.minv_batch(q, pre[2]) if c.adapt else acc_model   # gᵀ Lᵀ s (g = M⁻¹ symmetric)
+        post = printed_update_kernel(pre[0], c.u, c.k_hat, c.d_hat, acc_model, g_ls, ref[2], c.K, c.T, c.adapt)
+        return StepOutput(post[0], PrintedState(post[0], post[1], post[2], c.T, c.K, c.adapt),
+                          {"s": pre[0], "k_hat": post[1], "d_hat": post[2]})

@@ -42,6 +42,9 @@ Until the first velocity difference exists (the first period), Ĥ_0 = h(q0, q̇0
 RNEA(q0, q̇0, 0) of the controller's model (a warm start: with Ĥ_0 = 0, UR5's shoulder
 sags by 4 mrad while the slow estimation mode absorbs its 50 N·m of gravity); TDE uses
 no model afterwards.
+
+The per-period arithmetic (errors, Ĥ and its low-pass, the law) is one compiled
+kernel, :func:`tde_kernel`, on (B, n) arrays; only the warm start calls Pinocchio.
 """
 
 from __future__ import annotations
@@ -52,10 +55,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..jit import kernel
 from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
 from .registry import register_controller
 
-__all__ = ["TDEParams", "TDEState", "TimeDelayEstimation", "default_m_bar", "mass_matrix_batch"]
+__all__ = ["TDEParams", "TDEState", "TimeDelayEstimation", "default_m_bar", "mass_matrix_batch", "tde_kernel"]
 
 
 @dataclass(frozen=True)
@@ -74,18 +78,69 @@ class TDEParams(ControllerParams):
 
 
 class TDEState(NamedTuple):
-    """State of :class:`TimeDelayEstimation` (arrays (B, n)) and its per-run constants."""
+    """State of :class:`TimeDelayEstimation` (arrays (B, n)) and its per-run constants.
+
+    ``K`` (5, B, n) stacks K_p, K_d, M̄ (kg·m²), α = 1 − exp(−ω_f T) (1 without the
+    filter) and K_p/K_d, in that order; the properties name its rows.
+    """
 
     k: int                   # control periods done (0: warm start of Ĥ)
     v_prev: np.ndarray       # q̇ measured one period ago, rad/s
     u_prev: np.ndarray       # torque commanded over the last period, N·m
     h_hat: np.ndarray        # Ĥ, N·m
     T: float                 # control period, s
-    kp: np.ndarray
-    kd: np.ndarray
-    m_bar: np.ndarray        # M̄, kg·m²
-    alpha: np.ndarray        # 1 − exp(−ω_f T) (1 without the filter)
-    s_gain: np.ndarray       # K_p / K_d
+    K: np.ndarray
+
+    @property
+    def kp(self) -> np.ndarray:
+        return self.K[0]
+
+    @property
+    def kd(self) -> np.ndarray:
+        return self.K[1]
+
+    @property
+    def m_bar(self) -> np.ndarray:
+        return self.K[2]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        return self.K[3]
+
+    @property
+    def s_gain(self) -> np.ndarray:
+        return self.K[4]
+
+
+@kernel
+def tde_kernel(q, v, qd, vd, ad, v_prev, u_prev, h, K, T, warm):
+    """One period of TDE for (B, n) arrays (module doc): returns (4, B, n),
+
+    [0] u_k = M̄ (q̈_d − K_d ė − K_p e) + Ĥ_k  (N·m),
+    [1] Ĥ_k = Ĥ_{k−1} + α (u_{k−1} − M̄ (q̇_k − q̇_{k−1})/T − Ĥ_{k−1})  (N·m),
+    [2] s = ė + (K_p/K_d) e  (rad/s),
+    [3] q̇_k (a copy: the next period's q̇_{k−1}).
+
+    ``warm``: the first period, Ĥ_k = ``h`` (the model's h(q, q̇)) with no velocity
+    difference; otherwise ``h`` is Ĥ_{k−1}.  ``K``: the rows of :class:`TDEState`.
+    """
+    B, n = q.shape
+    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
+    out = np.empty((4, B, n))
+    for b in range(B):
+        for i in range(n):
+            e = q[b, i] - qd[b, i]
+            ed = v[b, i] - vd[b, i]
+            m_bar = K[2, b, i]
+            hh = h[b, i]
+            if not warm:
+                h_raw = u_prev[b, i] - m_bar * ((v[b, i] - v_prev[b, i]) / T)   # Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1}
+                hh = hh + K[3, b, i] * (h_raw - hh)        # low-pass from the warm start (α = 1: none)
+            out[0, b, i] = m_bar * (ad[b, i] - K[1, b, i] * ed - K[0, b, i] * e) + hh
+            out[1, b, i] = hh
+            out[2, b, i] = ed + K[4, b, i] * e
+            out[3, b, i] = v[b, i]
+    return out
 
 
 def mass_matrix_batch(arm, q: np.ndarray) -> np.ndarray:
@@ -127,20 +182,15 @@ class TimeDelayEstimation(Controller):
         w = np.asarray(p.estimate_bandwidth, dtype=float)
         alpha = j(np.where(np.isfinite(w), -np.expm1(-np.where(np.isfinite(w), w, 0.0) * T), 1.0))
         zeros = np.zeros((B, self.n))
-        return TDEState(0, np.array(v0, dtype=float), zeros, zeros, T, j(p.kp), j(p.kd), m_bar, alpha,
-                        j(np.asarray(p.kp) / np.asarray(p.kd)))
+        K = np.stack([j(p.kp), j(p.kd), m_bar, alpha, j(np.asarray(p.kp) / np.asarray(p.kd))])
+        return TDEState(0, np.array(v0, dtype=float), zeros, zeros, T, K)
 
     def step(self, state: TDEState, t, q, v, ref):
-        qd, vd, ad = ref
-        e, ed = q - qd, v - vd
-        h = state.h_hat
-        if state.k == 0:
-            # warm start: no velocity difference exists yet, so Ĥ_0 = h(q, q̇) of the model
-            # (gravity, Coriolis); without it a heavy arm sags while the estimate converges
-            h = self.arm.rnea_batch(q, v, np.zeros_like(q))
-        else:
-            h_raw = state.u_prev - state.m_bar * ((v - state.v_prev) / state.T)   # Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1}
-            h = h + state.alpha * (h_raw - h)              # low-pass from the warm start (α = 1: none)
-        tau = state.m_bar * (ad - state.kd * ed - state.kp * e) + h
-        return StepOutput(tau, state._replace(k=state.k + 1, v_prev=v, u_prev=tau, h_hat=h),
-                          {"s": ed + state.s_gain * e, "h_hat": h})
+        st = state
+        warm = st.k == 0
+        # warm start: no velocity difference exists yet, so Ĥ_0 = h(q, q̇) of the model
+        # (gravity, Coriolis); without it a heavy arm sags while the estimate converges
+        h = self.arm.rnea_batch(q, v, np.zeros_like(q)) if warm else st.h_hat
+        out = tde_kernel(q, v, ref[0], ref[1], ref[2], st.v_prev, st.u_prev, h, st.K, st.T, warm)
+        return StepOutput(out[0], TDEState(st.k + 1, out[3], out[0], out[1], st.T, st.K),
+                          {"s": out[2], "h_hat": out[1]})
