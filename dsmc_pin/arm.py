@@ -143,6 +143,7 @@ class Arm:
         self._ee_id = model.getFrameId(self.ee_frame)
         self._pool = None
         self._pool_threads = 0
+        self._massless: tuple | None = None     # gravity-free copy: (model, data, pool, pool threads)
         self.geometry_error: str | None = None
         self._check_mass_matrix()
 
@@ -554,8 +555,35 @@ class Arm:
             res[i] = one(Q[i], V[i], X[i])
         return res
 
+    def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """M(q) x for B states, (B, n): RNEA(q, 0, x) of a gravity-free copy of the model
+        (friction, a function of q̇, is zero at q̇ = 0).  One RNEA, where RNEA(q, 0, x) −
+        RNEA(q, 0, 0) on the model itself takes two."""
+        if getattr(self, "_massless", None) is None:
+            m0 = pin.Model(self.model)
+            m0.gravity = pin.Motion.Zero()
+            self._massless = (m0, m0.createData(), None, 0, np.zeros(self.n))
+        m0, d0, pool, pool_threads, zero = self._massless    # type: ignore[misc]
+        B = Q.shape[0]
+        if B < _PARALLEL_MIN_BATCH:
+            out = np.empty((B, self.n))
+            rnea = pin.rnea
+            for i in range(B):
+                out[i] = rnea(m0, d0, Q[i], zero, X[i])
+            return out
+        t = self._threads(threads)
+        if pool is None or pool_threads != t:
+            pool = pin.ModelPool(m0, t)
+            self._massless = (m0, d0, pool, t, zero)
+        out = np.empty((self.n, B), order="F")
+        pin.rneaInParallel(max(1, min(t, B // _MIN_PER_THREAD)), pool, np.asfortranarray(Q.T),
+                           np.zeros((self.n, B), order="F"), np.asfortranarray(X.T), out)
+        return out.T
+
     def rnea_batch(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray, threads: int | None = None) -> np.ndarray:
         """τ = M q̈ + h + F for B states at once; inputs and output of shape (B, n)."""
+        if Q.shape[0] == 1 and self.friction.is_zero:          # one state: no batch bookkeeping
+            return pin.rnea(self.model, self.data, Q[0], V[0], A[0])[None]
         tau = self._pinocchio_batch("rnea", Q, V, A, self.n, threads)
         if not self.friction.is_zero:
             tau = tau + self.friction.torque(V)

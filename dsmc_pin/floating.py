@@ -313,6 +313,12 @@ class FloatingBaseArm(Arm):
         Tf[:, 6:] = TAU
         return self._aba_full(Qf, Vf, Tf, threads)[:, 6:]
 
+    def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """H*(q) x for B states: RNEA*(q, 0, x) − RNEA*(q, 0, 0) (at rest the reduced dynamics
+        has no velocity terms, and the gravity terms cancel)."""
+        Z = np.zeros_like(Q)
+        return self._reduced_rnea(Q, Z, X, threads) - self._reduced_rnea(Q, Z, Z, threads)
+
     def minv_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
         """H*⁻¹ x = (H⁻¹)_mm x (Schur complement identity), by two full ABAs at rest."""
         Qf = self._full_q(Q)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParameterError
+from .jit import kernel
 
 __all__ = ["MetricsConfig", "MetricsAccumulator", "MetricsBuffer", "metrics_from_result"]
 
@@ -78,16 +79,36 @@ class MetricsBuffer:
         self.has_k_hat = self.has_k_true = False
         self.count = 0
 
-    def store(self, i, t, e, tau, tau_applied, k_hat=None, k_true=None, active=None) -> None:
-        self.t[i], self.E[i], self.TAU[i], self.TAU_A[i] = t, e, tau, tau_applied
-        if k_hat is not None:
-            self.K_HAT[i], self.has_k_hat = k_hat, True
-        if k_true is not None:
-            self.K_TRUE[i], self.has_k_true = k_true, True
-        elif self.has_k_true:
-            self.K_TRUE[i] = 1.0
+    def store(self, i, t, q, q_ref, tau, tau_applied, k_hat=None, k_true=None, active=None) -> None:
+        """Sample i of the block: time t, the error e = q − q_ref, the commanded and applied
+        torques, k̂ and the true effectiveness (None: not known), the activity (B,)."""
+        self.t[i] = t
+        has_k = k_hat is not None
+        if has_k:
+            self.has_k_hat = True
+        has_kt = k_true is not None
+        if has_kt:
+            self.has_k_true = True
+        _store(i, q, q_ref, tau, tau_applied, k_hat if has_k else tau, k_true if has_kt else tau, has_k, has_kt,
+               self.has_k_true, self.E, self.TAU, self.TAU_A, self.K_HAT, self.K_TRUE)
         if active is not None:
             self.ACTIVE[i] = active
+
+
+@kernel
+def _store(i, q, q_ref, tau, tau_a, k_hat, k_true, has_k, has_kt, fill_kt, E, TAU, TAU_A, K_HAT, K_TRUE):
+    """One sample of :meth:`MetricsBuffer.store` (k_true: 1 where not given once it was)."""
+    B, n = q.shape
+    for b in range(B):
+        for j in range(n):
+            E[i, b, j] = q[b, j] - q_ref[b, j]
+            TAU[i, b, j], TAU_A[i, b, j] = tau[b, j], tau_a[b, j]
+            if has_k:
+                K_HAT[i, b, j] = k_hat[b, j]
+            if has_kt:
+                K_TRUE[i, b, j] = k_true[b, j]
+            elif fill_kt:
+                K_TRUE[i, b, j] = 1.0
 
 
 class MetricsAccumulator:

@@ -44,6 +44,8 @@ class Plant:
             self.nq = self.nv = arm.n
             self._fd = arm._forward_dynamics_kernel(B, threads) if B != 1 else _single_fd(arm)
             self._chart = VECTOR_CHART
+        # One scenario on a fixed base: the step runs on the 1-D rows (ABA takes them as they are).
+        self._fd1 = arm._forward_dynamics_kernel(1) if B == 1 and not self.floating else None
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
@@ -68,6 +70,9 @@ class Plant:
         """
         if locked is None or not locked.any():
             self.reaction = None
+            if self._fd1 is not None:
+                q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], [u[0] for u in inputs], self.dt)
+                return q[None], v[None]
             return self.stepper.step(self._fd, self._chart, Q, V, inputs, self.dt)
         if self.floating:
             from .errors import ParameterError

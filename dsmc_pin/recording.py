@@ -5,9 +5,13 @@ hands the recorder what each stage produced; the recorder only copies."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
+from .controllers.base import SlotDiagnostics
 from .faults import FaultBank
+from .jit import kernel
 from .results import SimulationResult
 
 __all__ = ["Recorder"]
@@ -22,22 +26,45 @@ SIGNALS = {
 }
 
 
+@kernel
+def _store_rows(out, i, rows, x0, x1, x2, x3, x4, x5, x6, x7, x8, x9):
+    """out[i, c, r] = x_c[rows[r]] for the ten signals (out: (S, 10, R, n))."""
+    for r in range(rows.size):
+        b = rows[r]
+        for j in range(out.shape[3]):
+            out[i, 0, r, j], out[i, 1, r, j], out[i, 2, r, j] = x0[b, j], x1[b, j], x2[b, j]
+            out[i, 3, r, j], out[i, 4, r, j], out[i, 5, r, j] = x3[b, j], x4[b, j], x5[b, j]
+            out[i, 6, r, j], out[i, 7, r, j], out[i, 8, r, j], out[i, 9, r, j] = x6[b, j], x7[b, j], x8[b, j], x9[b, j]
+
+
+@kernel
+def _store_slots(out, i, rows, X, slots):
+    """out[i, s, r] = X[slots[s], rows[r]] (diagnostics that are slots of one array)."""
+    for s in range(slots.size):
+        for r in range(rows.size):
+            for j in range(out.shape[3]):
+                out[i, s, r, j] = X[slots[s], rows[r], j]
+
+
 class Recorder:
     """Histories (samples, R, ·) of the R recorded scenarios ``idx`` of a batch of B."""
 
     def __init__(self, idx, periods: int, every: int, n: int, n_faults: int, B: int, base: bool = False):
-        self.idx = np.asarray(idx, dtype=np.intp)
+        self.idx = np.asarray(idx, dtype=np.int64)
         self.pos = {int(b): r for r, b in enumerate(idx)}
         self.every = every
         self.on = bool(every) and self.idx.size > 0
         self.all = self.idx.size == B
         S = -(-periods // every) if self.on else 0
         R = self.idx.size
-        self.arrays = {k: np.zeros((S, R, n)) for k in SIGNALS}
+        # One array for the ten signals (one copy per sample), named views of it.
+        self.signals = np.zeros((S, len(SIGNALS), R, n))
+        self.arrays = {k: self.signals[:, c] for c, k in enumerate(SIGNALS)}
         self.base = np.zeros((S, R, 13)) if base and self.on else None   # pose (7) and twist (6)
         self.lock: np.ndarray | None = None  # (S, R, n) reaction torque of locked joints, once one locks
         self.flags = np.zeros((S, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
+        self._slots: tuple[np.ndarray, np.ndarray] | None = None    # (slot indices, (S, k, R, n))
         self.shape = (S, R, n)
         self.stored = 0
         self.frozen: dict[int, int] = {}
@@ -48,13 +75,10 @@ class Recorder:
     def _rows(self, x):
         return x if self.all else x[self.idx]
 
-    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag, lock=None) -> None:
+    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag: Mapping,
+              lock=None) -> None:
         i = k // self.every
-        a = self.arrays
-        for name, x in (("q", q), ("v", v), ("q_meas", qm), ("v_meas", vm), ("q_ref", ref[0]),
-                        ("v_ref", ref[1]), ("tau_cmd", tau), ("tau_sat", u_sat), ("tau_applied", u_applied),
-                        ("disturbance", dist)):
-            a[name][i] = self._rows(x)
+        _store_rows(self.signals, i, self.idx, q, v, qm, vm, ref[0], ref[1], tau, u_sat, u_applied, dist)
         if self.base is not None:
             self.base[i, :, :7] = self._rows(Q[:, :7])
             self.base[i, :, 7:] = self._rows(V[:, :6])
@@ -64,6 +88,14 @@ class Recorder:
             self.lock[i] = self._rows(lock)
         if flags is not None:
             self.flags[i] = flags
+        if isinstance(diag, SlotDiagnostics) and len(diag) and not (self.diag and self._slots is None):
+            if self._slots is None:
+                slots = np.array(list(diag.index.values()), dtype=np.int64)
+                block = np.zeros((self.shape[0], slots.size) + self.shape[1:])
+                self._slots = (slots, block)
+                self.diag.update({name: block[:, s] for s, name in enumerate(diag.index)})
+            _store_slots(self._slots[1], i, self.idx, diag.array, self._slots[0])
+            diag = {}
         for name, x in diag.items():
             d = self.diag.get(name)
             if d is None:

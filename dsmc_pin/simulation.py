@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import time as _time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -42,6 +42,7 @@ from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
 from .faults import Fault, FaultBank
 from .integrators import get_stepper
+from .jit import kernel
 from .metrics import MetricsAccumulator, MetricsConfig
 from .plant import Plant
 from .recording import Recorder
@@ -414,6 +415,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     div_time = np.full(B, np.nan)
     div_reason: list[str | None] = [None] * B
     k_hat_key = "k_hat" if "k_hat" in controller.estimate_keys else None
+    codes_buf = np.zeros(B, dtype=np.int64)
 
     per_period = B * n * (3 + 2 + m * (4 + len(pl.offsets)) + 1)
     Kblk = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
@@ -468,12 +470,12 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 if j == 0:
                     u_applied, lock_torque = u_f, pl.reaction
             # record, measure, watch
-            buf.store(kk, t, q - ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
+            buf.store(kk, t, q, ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
                       None if tab.faults is None else tab.faults.gain[kk * m], active)
             if rec.due(k):
                 rec.store(k, Q_k, V_k, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
                           None if tab.faults is None else tab.faults.flags[kk * m], diag, lock_torque)
-            bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts)
+            bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts, codes_buf)
             if bad is not None:
                 for mask, reason, after_step in bad:
                     _retire(mask, (k + 1) * Tc if after_step else t, reason, not after_step, k, active, div_time,
@@ -617,7 +619,7 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
 def _step_output(controller, out):
     """The controller's (tau, state, diagnostics), or a named error if ``step`` returned
     something else (it must return a StepOutput)."""
-    if not isinstance(out, tuple) or len(out) != 3 or not isinstance(out[2], dict):
+    if not isinstance(out, tuple) or len(out) != 3 or not isinstance(out[2], Mapping):
         raise DimensionError(f"controller {controller.name!r}: step() must return StepOutput(tau, state, "
                              f"diagnostics dict), got {type(out).__name__}"
                              f"{' of length ' + str(len(out)) if isinstance(out, tuple) else ''}")
@@ -632,30 +634,64 @@ def _check_torque(controller, tau, B, n):
                              f"it must return shape (B, n) = ({B}, {n}), one row per scenario, even for one run")
 
 
-def _check_state(pl: Plant, Q, V, qm, vm, tau, u, opts: SimOptions):
-    """None while every scenario is fine, else [(mask (B,), reason, after_step), ...].
+#: Why a scenario is retired, by the code :func:`_state_codes` gives it, and whether the
+#: period's step had been taken (the state after it is bad) or not (a stage's output is).
+_REASONS = {1: ("sensor stage produced non-finite values", False),
+            2: ("controller produced a non-finite torque", False),
+            3: ("actuator or fault stage produced a non-finite torque", False),
+            4: ("non-finite state", True), 5: ("|q| exceeded q_max = {q_max:g} rad", True),
+            6: ("|dq| exceeded v_max = {v_max:g} rad/s", True)}
 
-    One sum of squares per array decides; the exact per-scenario tests run only when it
-    is out of bounds or not finite (the common case costs a few dot products).  The
-    first reason that applies to a scenario is the one recorded: a stage that produced
-    non-finite values is named before the state it then corrupted.
-    """
-    q, v = pl.joints(Q, V)
-    qf, vf, mf, wf, uf = q.ravel(), v.ravel(), qm.ravel(), vm.ravel(), u.ravel()
-    if qf @ qf < opts.q_max ** 2 and vf @ vf < opts.v_max ** 2 and np.isfinite(mf @ mf + wf @ wf + uf @ uf) \
-            and (not pl.floating or np.isfinite(Q.ravel() @ Q.ravel() + V.ravel() @ V.ravel())):
+
+@kernel
+def _all_finite(x, b):
+    for j in range(x.shape[1]):
+        if not np.isfinite(x[b, j]):
+            return False
+    return True
+
+
+@kernel
+def _row_code(Q, V, n, qm, vm, tau, u, q_max, v_max, b):
+    """The first reason of :data:`_REASONS` that applies to scenario b, 0 if none."""
+    if not (_all_finite(qm, b) and _all_finite(vm, b)):
+        return 1
+    if not _all_finite(tau, b):
+        return 2
+    if not _all_finite(u, b):
+        return 3
+    if not (_all_finite(Q, b) and _all_finite(V, b)):
+        return 4
+    nq, nv = Q.shape[1], V.shape[1]
+    for j in range(n):
+        if abs(Q[b, nq - n + j]) > q_max:
+            return 5
+    for j in range(n):
+        if abs(V[b, nv - n + j]) > v_max:
+            return 6
+    return 0
+
+
+@kernel
+def _state_codes(Q, V, n, qm, vm, tau, u, q_max, v_max, codes):
+    """codes[b] = the first reason (see _REASONS) that applies to scenario b, 0 if none;
+    returns whether any applies.  The joints are the last n columns of Q and V."""
+    bad = False
+    for b in range(Q.shape[0]):
+        codes[b] = _row_code(Q, V, n, qm, vm, tau, u, q_max, v_max, b)
+        if codes[b]:
+            bad = True
+    return bad
+
+
+def _check_state(pl: Plant, Q, V, qm, vm, tau, u, opts: SimOptions, codes: np.ndarray):
+    """None while every scenario is fine, else [(mask (B,), reason, after_step), ...] in
+    the order of :data:`_REASONS`: a stage that produced non-finite values is named
+    before the state it then corrupted (the first reason of a scenario is recorded)."""
+    if not _state_codes(Q, V, pl.n, qm, vm, tau, u, opts.q_max, opts.v_max, codes):
         return None
-    fin = lambda x: np.isfinite(x).all(axis=1)  # noqa: E731
-    out = [
-        (~(fin(qm) & fin(vm)), "sensor stage produced non-finite values", False),
-        (~fin(tau), "controller produced a non-finite torque", False),
-        (~fin(u), "actuator or fault stage produced a non-finite torque", False),
-        (~(fin(Q) & fin(V)), "non-finite state", True),
-        (fin(q) & (np.abs(q) > opts.q_max).any(axis=1), f"|q| exceeded q_max = {opts.q_max:g} rad", True),
-        (fin(v) & (np.abs(v) > opts.v_max).any(axis=1), f"|dq| exceeded v_max = {opts.v_max:g} rad/s", True),
-    ]
-    out = [x for x in out if x[0].any()]
-    return out or None
+    return [(codes == c, text.format(q_max=opts.q_max, v_max=opts.v_max), after)
+            for c, (text, after) in _REASONS.items() if (codes == c).any()]
 
 
 def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, wall: float) -> dict:

@@ -32,6 +32,7 @@ import math
 import re
 import warnings
 from abc import ABC, abstractmethod
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -39,7 +40,8 @@ import numpy as np
 from ..errors import DimensionError, ParameterError, UnknownNameError
 from ..signals import as_joint_array
 
-__all__ = ["Controller", "ControllerParams", "StepOutput", "gain", "gravity_batch", "joint_constant", "sat"]
+__all__ = ["Controller", "ControllerParams", "SlotDiagnostics", "StepOutput", "gain", "gravity_batch",
+           "joint_constant", "sat"]
 
 
 _MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
@@ -137,12 +139,33 @@ def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool 
                                                         "optional": bool(optional), "doc": doc})
 
 
+class SlotDiagnostics(Mapping):
+    """Diagnostics that are slots of one array: ``d[name]`` is ``array[index[name]]``, a
+    (B, n) view.  A compiled controller keeps its state and diagnostics in one (S, B, n)
+    array; this mapping names its slots without building a dict of views every period
+    (the recorder stores the slots it needs in one copy)."""
+
+    __slots__ = ("array", "index")
+
+    def __init__(self, array: np.ndarray, index: Mapping[str, int]):
+        self.array, self.index = array, index
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.array[self.index[name]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.index)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
 class StepOutput(NamedTuple):
     """What :meth:`Controller.step` returns."""
 
     tau: np.ndarray          # (B, n) commanded torque for the next control period, N·m
     state: Any               # the controller's new state
-    diagnostics: dict        # name -> (B, n): sliding variables, estimates
+    diagnostics: Mapping     # name -> (B, n): sliding variables, estimates (a dict, or SlotDiagnostics)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -52,7 +52,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant, sat
+from ..jit import kernel
+from .base import Controller, ControllerParams, SlotDiagnostics, StepOutput, gain, joint_constant
 from .registry import register_controller, register_preset
 
 __all__ = ["AdaptiveDSMC", "DSMCParams", "DSMCState", "NonAdaptiveDSMC"]
@@ -164,56 +165,69 @@ class DSMCParams(ControllerParams):
             raise ParameterError(f"DSMCParams.observer_bandwidth must be finite and > 0 rad/s, got {w!r}")
 
 
+# Slots of the state array X (S, B, n) of AdaptiveDSMC (one array: the kernels write a
+# new one each period, and the diagnostics are views of it).
+_E0, _ED0, _I, _Z, _SIG, _QH, _VH, _P, _BETA, _R, _PHI = range(11)
+_K, _B, _BD, _P00, _P01, _P02, _P11, _P12, _P22, _CUS, _HOLD, _RVAR = range(11, 23)
+_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT = range(23, 29)
+_NX = 29
+#: Diagnostics of AdaptiveDSMC: name -> slot of X.
+_DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R}
+# Rows of the work array W (6, B, n) (scratch, rewritten every period).
+_QN, _VN, _ACMD, _EE = range(4)
+#: ε of the momentum's central difference along the commanded motion, s.
+_EPS = 1e-5
+
+
 class _Constants(NamedTuple):
     """Per-run constants, computed once in :meth:`AdaptiveDSMC.initial_state`."""
 
     T: float
-    lam_sum: np.ndarray       # Λ + λ, (B, n)
-    lam_prod: np.ndarray      # λΛ
-    lam_e: np.ndarray
-    rho1: np.ndarray
-    rho2: np.ndarray
-    delta: np.ndarray
-    i_gain: np.ndarray        # ρ1 λΛ
-    u_max: np.ndarray
-    a: float                  # observer pole 1 − K_O T
-    F: np.ndarray             # (3, 3) KF transition
-    Qn: np.ndarray            # (3, 3) process noise
-    r_var: float
-    lat: np.ndarray           # (B, 1) latency of each scenario, periods (int)
+    G: np.ndarray             # (8, B, n) gains: Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max
+    S: np.ndarray             # (20,) scalar settings of the kernels (see _settings)
+    lat: np.ndarray           # (B,) latency of each scenario, periods (int)
     Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
     observe: bool             # False: no scenario has an observer
     observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
+    Lmax: int                 # the largest latency, periods
+    W: np.ndarray             # (4, B, n) scratch of the kernels
+    PQ: np.ndarray            # (2B, n) the momentum's two configurations q̂ ± ε q̂̇ ...
+    PV: np.ndarray            # (2B, n) ... and rates q̂̇ ± ε a_cmd (scratch)
 
 
 class DSMCState(NamedTuple):
-    """Evolving state of :class:`AdaptiveDSMC`; arrays are (B, n) unless said otherwise."""
+    """Evolving state of :class:`AdaptiveDSMC`.
+
+    ``X`` (29, B, n) holds, per joint: e(0), ė(0) (z(0) = 0); the integral part I of z and
+    z (rad/s²); ∫σ at the last period; the kinematic observer's q̂, q̂̇; the generalized
+    momentum p and β = Ṁq̇ − h at the last period; the residual r and the filtered
+    regressor φ (N·m); the Kalman state (k, b, ḃ) and covariance (p00, p01, p02, p11,
+    p12, p22); the CUSUM statistic, the periods left of the re-learning window, the
+    residual's noise variance; the running mean and variance of φ (excitation); whether
+    the estimator runs (armed); and the diagnostics s, σ̂, k̂.  ``H`` (L + 1, 2, B, n)
+    holds the last L + 1 accelerations a_r + z commanded and commands after saturation,
+    newest last.  ``passive`` and ``locked`` (B, n) mark accommodated joints.
+    """
 
     c: _Constants
     started: bool
-    e0: np.ndarray            # e(0), ė(0): z(0) = 0
-    ed0: np.ndarray
-    I: np.ndarray             # integral part of z, rad/s²
-    z: np.ndarray             # sliding integrator, rad/s²
-    Sigma_prev: np.ndarray    # ∫σ at the last period (for σ̂ in sat)
-    q_hat: np.ndarray         # kinematic observer: position and velocity fed back
-    v_hat: np.ndarray
-    a_hist: np.ndarray        # (L + 1, B, n) accelerations a_r + z commanded, newest last
-    u_hist: np.ndarray        # (L + 1, B, n) commands after saturation, N·m, newest last
-    p_prev: np.ndarray        # generalized momentum at the last period, N·m·s
-    beta_prev: np.ndarray     # Ṁq̇ − h at the last period, N·m
-    r: np.ndarray             # momentum residual, N·m
-    phi: np.ndarray           # filtered regressor F[u_c], N·m
-    x: tuple                  # Kalman state (k, b, ḃ), each (B, n)
-    P: tuple                  # its covariance, entries (p00, p01, p02, p11, p12, p22), each (B, n)
-    cusum: np.ndarray         # CUSUM statistic
-    hold: np.ndarray          # periods left of the post-alarm re-learning window
-    r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
-    armed: np.ndarray         # (B, 1) bool: the start-up transient is over, the estimator runs
-    phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
-    phi_var: np.ndarray
-    passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
-    locked: np.ndarray        # (B, n) bool: joints accommodated as locked
+    X: np.ndarray
+    H: np.ndarray
+    passive: np.ndarray
+    locked: np.ndarray
+    accommodated: bool = False        # any joint passive or locked
+
+    def slot(self, name: str) -> np.ndarray:
+        """A named per-joint slot of ``X`` (the diagnostics' names, plus "q_hat", "v_hat")."""
+        return self.X[{**_DIAG, "q_hat": _QH, "v_hat": _VH}[name]]
+
+
+def _settings(p: DSMCParams, T: float) -> np.ndarray:
+    """The scalar settings the kernels read, in the order _estimate unpacks them."""
+    return np.array([T, p.z_max, 1.0 - p.observer_gain * T, float(p.adapt), p.k_min, p.k_max,
+                     T / p.excitation_time, p.arm_error, p.u_gate ** 2, p.k_rate ** 2 * T, p.b_jerk ** 2 * T,
+                     p.k_rate_alarm ** 2 * T, float(np.round(p.alarm_hold / T)), p.sigma_r ** 2, p.cusum_drift,
+                     p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS])
 
 
 @register_controller
@@ -231,146 +245,74 @@ class AdaptiveDSMC(Controller):
             raise ParameterError(f"DSMCParams.observer_gain · control period = {p.observer_gain * T:g} must be < 1 "
                                  f"(observer_gain < {1.0 / T:g} 1/s at T = {T:g} s)")
         j = lambda x: joint_constant(x, B, n)  # noqa: E731
-        a = 1.0 - p.observer_gain * T
-        F = np.array([[1.0, 0.0, 0.0],
-                      [0.0, 1.0, T],
-                      [0.0, 0.0, 1.0]])
-        Qn = np.diag([p.k_rate ** 2 * T, 0.0, p.b_jerk ** 2 * T])
-        c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
-                       j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
-                       j(p.latency)[:, :1].astype(np.intp),
-                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
-        zeros = np.zeros((B, n))
-        x = (np.ones((B, n)), zeros, zeros)
-        # covariance entries (p00, p01, p02, p11, p12, p22): k certain-ish, b a few N·m
-        P = (np.full((B, n), p.p_k0), zeros, zeros, np.full((B, n), 4.0), zeros, np.full((B, n), 4.0))
-        p0, beta0 = self._momentum_terms(q0, v0)
-        hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
-        return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
-                         zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
-                         np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+        G = np.stack([j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
+                      j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max)])
+        lat = np.ascontiguousarray(j(p.latency)[:, 0].astype(np.int64))
+        Ko, observe, observed = _observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T)
+        Lmax = int(lat.max())
+        c = _Constants(T, G, _settings(p, T), lat, np.ascontiguousarray(Ko), observe, observed, Lmax,
+                       np.zeros((4, B, n)), np.zeros((2 * B, n)), np.zeros((2 * B, n)))
+        X = np.zeros((_NX, B, n))
+        X[_QH], X[_VH] = q0, v0
+        X[_K] = X[_KHAT] = 1.0
+        # covariance: k certain-ish, b and ḃ a few N·m
+        X[_P00], X[_P11], X[_P22] = p.p_k0, 4.0, 4.0
+        X[_RVAR] = p.sigma_r ** 2
+        X[_P], X[_BETA], _ = self._momentum(c, np.asarray(q0, dtype=float), np.asarray(v0, dtype=float),
+                                            np.zeros((B, n)))
+        H = np.zeros((Lmax + 1, 2, B, n))
+        return DSMCState(c, False, X, H, np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
 
-    def _momentum_terms(self, q, v):
-        """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇), from five RNEA evaluations.
+    def _momentum(self, c: _Constants, q, v, a):
+        """p = M(q) q̇, β = Ṁ q̇ − h(q, q̇) and RNEA(q, q̇, a), from three RNEA evaluations.
 
-        M(q') q̇ = RNEA(q', 0, q̇) − RNEA(q', 0, 0) at q' = q ± ε q̇/|q̇|: their mean is
-        M(q) q̇ + O(ε²) and their difference / (2ε/|q̇|) is Ṁ q̇ + O(ε²) (Ṁ q̇ = Σ_i ∂M/∂q_i q̇_i q̇).
+        Along the motion (q, q̇, q̈ = a): with q± = q ± ε q̇ and q̇± = q̇ ± ε a,
+        R± = M(q±) q̇± = p(t ± ε) + O(ε²), so (R+ + R−)/2 = M q̇ + O(ε²) and
+        (R+ − R−)/(2ε) = ṗ = Ṁ q̇ + M a + O(ε²); with RNEA(q, q̇, a) = M a + h,
+        β = (R+ − R−)/(2ε) − RNEA(q, q̇, a) for any a.  R± are RNEA(q±, 0, q̇±) of the
+        gravity-free model (one call for both, 2B rows).
         """
-        arm = self.arm
-        speed = np.sqrt((v * v).sum(axis=1, keepdims=True))
-        eps = 1e-5
-        d = np.where(speed > 0, eps * v / np.where(speed > 0, speed, 1.0), 0.0)
-        zero = np.zeros_like(q)
-        qp, qm = q + d, q - d
-        mp = arm.rnea_batch(qp, zero, v) - arm.rnea_batch(qp, zero, zero)
-        mm = arm.rnea_batch(qm, zero, v) - arm.rnea_batch(qm, zero, zero)
-        p = 0.5 * (mp + mm)
-        mdot_v = (mp - mm) * (speed / (2.0 * eps))
-        h = arm.rnea_batch(q, v, zero)
-        return p, mdot_v - h
+        B = q.shape[0]
+        eps = _EPS
+        c.PQ[:B], c.PQ[B:] = q + eps * v, q - eps * v
+        c.PV[:B], c.PV[B:] = v + eps * a, v - eps * a
+        R = self.arm.mass_product_batch(c.PQ, c.PV)
+        law = self.arm.rnea_batch(q, v, a)
+        return 0.5 * (R[:B] + R[B:]), (R[:B] - R[B:]) / (2.0 * eps) - law, law
 
     def step(self, state: DSMCState, t, q, v, ref):
         c, prm = state.c, self.params
         qd, vd, ad = ref
-        T = c.T
-        # The measurement (q, v) is of time t − L T; u_del is the command of its period.
-        # The histories hold the last Lmax + 1 periods, newest last; a scenario with
-        # latency L reads entry Lmax − L (the same numbers alone and in a batch).
-        a_hist, u_hist = state.a_hist, state.u_hist
-        Lmax = a_hist.shape[0] - 1
-        first = Lmax - c.lat                                   # (B, 1)
-        rows = np.arange(q.shape[0])[:, None]
-        u_del = u_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else u_hist[0]
-        if state.started and c.observe:
-            # Kinematic observer at the measurement's time: predict with the acceleration
-            # commanded then, correct with the measured position and velocity.
-            a_del = a_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else a_hist[0]
-            qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
-            vp = state.v_hat + T * a_del
-            iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
-            # Joints with ideal sensors are fed back exactly as measured (alone or batched).
-            q_hat = np.where(c.observed, qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv, q)
-            v_hat = np.where(c.observed, vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv, v)
+        B = q.shape[0]
+        X, H, W = state.X, state.H, c.W
+        Xn, Hn = np.empty_like(X), np.empty_like(H)
+        _observe(state.started, c.observe, X, H, q, v, qd, vd, ad, c.G, c.S, c.lat, c.Ko, c.observed, Xn, W,
+                 c.PQ, c.PV)
+        # Dynamics (Pinocchio): the momentum pair and the inverse dynamics at the
+        # observer's state (their difference is β), the law at the latency-compensated one.
+        q_hat, v_hat, a_cmd = Xn[_QH], Xn[_VH], W[_ACMD]
+        estimate = state.started and prm.adapt
+        R = self.arm.mass_product_batch(c.PQ, c.PV) if estimate else None
+        if c.Lmax == 0:                      # q_now = q̂: one inverse dynamics serves both
+            law = law_hat = self.arm.rnea_batch(q_hat, v_hat, a_cmd)
         else:
-            q_hat, v_hat = q, v
-        # ... and forward over the latency with the accelerations commanded since.
-        q_now, v_now = q_hat, v_hat
-        for i in range(1, Lmax + 1):
-            late = i > first                                   # this step is within the row's latency
-            q_now = np.where(late, q_now + T * v_now + (0.5 * T * T) * a_hist[i], q_now)
-            v_now = np.where(late, v_now + T * a_hist[i], v_now)
-        e, ed = q_now - qd, v_now - vd
-        if not state.started:
-            e0, ed0 = e, ed
+            law = self.arm.rnea_batch(W[_QN], W[_VN], a_cmd)
+            law_hat = self.arm.rnea_batch(q_hat, v_hat, a_cmd) if estimate else law
+        tau = np.empty((B, self.n))
+        if R is None:
+            R = c.PQ                        # not read (no estimate this period)
+        if not state.accommodated:
+            saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat, law, a_cmd, c.G, c.S, c.lat, tau)
         else:
-            e0, ed0 = state.e0, state.ed0
-        a_r = ad - c.lam_sum * ed - c.lam_prod * e
-        s = ed + c.lam_e * e
-        # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
-        Sigma_pd = (ed - ed0) + c.lam_sum * (e - e0)
-        x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
-                                            state.r_var)
-        armed = state.armed
-        phi_mean, phi_var = state.phi_mean, state.phi_var
-        I = state.I
-        if state.started:
-            sigma_hat = (Sigma_pd - state.Sigma_prev) / c.T + c.lam_prod * e
-            # Anti-windup: integrate only where the last command was not saturated, or
-            # where integrating moves the command back from the limit.
-            dI = c.T * (c.i_gain * e + c.rho2 * sat(sigma_hat, c.delta))
-            u_last = u_hist[-1]
-            pushing = (np.abs(u_last) >= c.u_max) & (np.sign(dI) == -np.sign(u_last))
-            I = np.where(pushing, I, I + dI)
-            if prm.adapt:
-                # The momentum is taken of the observer's (q̂, q̂̇) at the measurement's time:
-                # with raw sensors (ideal, or no observer) these are the measurements.
-                pk, beta = self._momentum_terms(q_hat, v_hat)
-                rho = (pk - state.p_prev) / c.T - u_del - 0.5 * (beta + state.beta_prev)
-                r = c.a * r + (1.0 - c.a) * rho
-                phi = c.a * phi + (1.0 - c.a) * u_del
-                w_ex = c.T / prm.excitation_time
-                phi_mean = phi_mean + w_ex * (phi - phi_mean)
-                phi_var = (1.0 - w_ex) * phi_var + w_ex * (phi - phi_mean) ** 2
-                armed = state.armed | (np.abs(e) < prm.arm_error).all(axis=1, keepdims=True)
-                if armed.any():
-                    xn, Pn, cn, hn, rn = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm,
-                                                      phi_var > prm.u_gate ** 2)
-                    if armed.all():
-                        x, P, cusum, hold, r_var = xn, Pn, cn, hn, rn
-                    else:
-                        x = tuple(np.where(armed, a, b) for a, b in zip(xn, x, strict=True))
-                        P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P, strict=True))
-                        cusum, hold, r_var = (np.where(armed, a, b) for a, b in ((cn, cusum), (hn, hold),
-                                                                                  (rn, r_var)))
-            else:
-                pk, beta = state.p_prev, state.beta_prev
-        else:
-            sigma_hat = np.zeros_like(q)
-            pk, beta = state.p_prev, state.beta_prev
-        z = -c.rho1 * Sigma_pd - I
-        # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
-        z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
-        I = I + (z - z_cl)
-        z = z_cl
-        k_hat = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max) if prm.adapt else np.ones_like(q)
-        b_hat = x[1] if prm.adapt else np.zeros_like(q)
-        if state.passive.any() or state.locked.any():
-            tau, a_acc = self._accommodated(state, q_now, v_now, a_r + z, k_hat, b_hat, r + phi)
-        else:
-            tau, a_acc = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat, None
-        u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
-        # The observer predicts with the acceleration the *saturated* command gives in the
-        # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
-        a_pred = a_r + z if a_acc is None else a_acc
-        if c.observe and np.any(u_c != tau):
-            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
-        a_hist = np.concatenate([a_hist[1:], a_pred[None]])
-        u_hist = np.concatenate([u_hist[1:], u_c[None]])
-        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
-                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked)
-        return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
-                                     "k_var": P[0], "residual": r})
+            _estimate(1 if estimate else 0, X, H, Xn, Hn, W, R, law_hat, law, a_cmd, c.G, c.S, c.lat, tau)
+            u_acc, a_acc = self._accommodated(state, W[_QN], W[_VN], a_cmd, Xn[_KHAT], Xn[_B], Xn[_R] + Xn[_PHI])
+            saturated = _estimate(4, X, H, Xn, Hn, W, R, law_hat, u_acc, a_acc, c.G, c.S, c.lat, tau)
+        if saturated and c.observe:
+            # The observer predicts with the acceleration the *saturated* command gives in
+            # the model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
+            Hn[-1, 0] += np.where(c.observed, self.arm.minv_batch(W[_QN], Xn[_KHAT] * (Hn[-1, 1] - tau)), 0.0)
+        new = DSMCState(c, True, Xn, Hn, state.passive, state.locked, state.accommodated)
+        return StepOutput(tau, new, SlotDiagnostics(Xn, _DIAG))
 
     # ------------------------------------------------------------------ accommodation
     #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.
@@ -394,7 +336,7 @@ class AdaptiveDSMC(Controller):
         passive, locked = passive & ~keep, locked & ~keep
         if np.array_equal(passive, state.passive) and np.array_equal(locked, state.locked):
             return state
-        return state._replace(passive=passive, locked=locked)
+        return state._replace(passive=passive, locked=locked, accommodated=bool(passive.any() or locked.any()))
 
     def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
         """Torques with passive and locked joints (see :meth:`accommodate`).
@@ -406,7 +348,8 @@ class AdaptiveDSMC(Controller):
 
         with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
         Returns the commands u (passive and locked joints 0) and the accelerations the
-        model then predicts (for the kinematic observer).
+        model then predicts (for the kinematic observer).  A rare path (after a
+        diagnosis), in numpy: per scenario, a few small solves.
         """
         B, n = q.shape
         v = np.where(state.locked, 0.0, v)
@@ -428,53 +371,185 @@ class AdaptiveDSMC(Controller):
         tau = np.where(state.passive | state.locked, 0.0, tau)
         return tau, acc
 
-    @staticmethod
-    def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
-        """One predict/update of the per-joint filter on y = k φ + b (module doc).
 
-        Written out entry by entry on (B, n) arrays, with F = [[1, 0, 0], [0, 1, T],
-        [0, 0, 1]] and H = [φ, 1, 0]: elementwise arithmetic gives every scenario the same
-        numbers alone and in any batch (a stacked matmul need not).
-        """
-        T = c.T
-        k, b, bd = x
-        p00, p01, p02, p11, p12, p22 = P
-        # predict
-        b = b + T * bd
-        p00 = p00 + c.Qn[0, 0]
-        p01 = p01 + T * p02
-        p11 = p11 + 2.0 * T * p12 + T * T * p22
-        p12 = p12 + T * p22
-        p22 = p22 + c.Qn[2, 2]
-        relearn = hold > 0
-        if relearn.any():
-            p00 = p00 + np.where(relearn, prm.k_rate_alarm ** 2 * T, 0.0)
-            hold = np.maximum(hold - 1.0, 0.0)
-        # update; k is not updated while it is not excited (φ too steady): H[0] = 0
-        h0 = np.where(excited, phi, 0.0)
-        ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
-        R = np.maximum(r_var, c.r_var)
-        S = h0 * ph0 + ph1 + R
-        innov = y - (k * phi + b)
-        g0, g1, g2 = ph0 / S, ph1 / S, ph2 / S
-        k, b, bd = k + g0 * innov, b + g1 * innov, bd + g2 * innov
-        p00, p01, p02 = p00 - g0 * ph0, p01 - g0 * ph1, p02 - g0 * ph2
-        p11, p12, p22 = p11 - g1 * ph1, p12 - g1 * ph2, p22 - g2 * ph2
-        # CUSUM on the normalised innovation: a fault makes the residual stop fitting;
-        # then k's variance is inflated so that k̂ re-converges quickly.
-        zn = np.abs(innov) / np.sqrt(S)
-        cusum = np.maximum(0.0, cusum + zn - prm.cusum_drift)
-        # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
-        w = T / prm.r_tau
-        r_var = np.where(zn < 3.0, (1.0 - w) * r_var + w * np.maximum(innov * innov - (S - R), 0.0), r_var)
-        alarm = (cusum > prm.cusum_threshold) & excited
-        if alarm.any():
-            p00 = np.where(alarm, p00 + prm.p_k_jump, p00)
-            p11 = np.where(alarm, p11 + prm.p_b_jump, p11)
-            cusum = np.where(alarm, 0.0, cusum)
-            hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
-        k = np.minimum(np.maximum(k, prm.k_min), prm.k_max)
-        return (k, b, bd), (p00, p01, p02, p11, p12, p22), cusum, hold, r_var
+@kernel
+def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, lat, Ko, observed, Xn, W, PQ, PV):  # noqa: C901
+    """The first half of a period, per scenario b and joint i (writes Xn's e0, ė0, I, z,
+    ∫σ, q̂, q̂̇, s, σ̂ and W's q_now, q̇_now, a_cmd, e; and the momentum's PQ, PV).
+
+    The measurement (q, q̇) is of time t − L T; the histories H hold the last Lmax + 1
+    periods, newest last, and a scenario with latency L reads entry Lmax − L (the same
+    numbers alone and in a batch).  The kinematic observer estimates the state at the
+    measurement's time (predict with the acceleration commanded then, correct with the
+    measured q, q̇; joints with ideal sensors are fed back as measured); the state is
+    then carried forward over the latency with the accelerations commanded since.
+    """
+    T, z_max, eps = S[0], S[1], S[19]
+    Lmax = H.shape[0] - 1
+    B, n = q.shape
+    for b in range(B):
+        first = Lmax - lat[b]
+        for i in range(n):
+            if started and observe and observed[b, i]:
+                a_del = H[first, 0, b, i]
+                qp = X[_QH, b, i] + T * X[_VH, b, i] + (0.5 * T * T) * a_del
+                vp = X[_VH, b, i] + T * a_del
+                iq = q[b, i] - qp
+                iv = v[b, i] - vp if np.isfinite(v[b, i]) else 0.0
+                qh = qp + Ko[b, i, 0, 0] * iq + Ko[b, i, 0, 1] * iv
+                vh = vp + Ko[b, i, 1, 0] * iq + Ko[b, i, 1, 1] * iv
+            else:
+                qh, vh = q[b, i], v[b, i]
+            Xn[_QH, b, i], Xn[_VH, b, i] = qh, vh
+            qn, vn = qh, vh
+            for k in range(1, Lmax + 1):
+                if k > first:
+                    qn, vn = qn + T * vn + (0.5 * T * T) * H[k, 0, b, i], vn + T * H[k, 0, b, i]
+            e, ed = qn - qd[b, i], vn - vd[b, i]
+            if started:
+                e0, ed0 = X[_E0, b, i], X[_ED0, b, i]
+            else:
+                e0, ed0 = e, ed
+            lam_sum, lam_prod, lam_e = G[0, b, i], G[1, b, i], G[2, b, i]
+            rho1, rho2, delta, i_gain, u_max = G[3, b, i], G[4, b, i], G[5, b, i], G[6, b, i], G[7, b, i]
+            a_r = ad[b, i] - lam_sum * ed - lam_prod * e
+            # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
+            sig_pd = (ed - ed0) + lam_sum * (e - e0)
+            I = X[_I, b, i]
+            sigma_hat = 0.0
+            if started:
+                sigma_hat = (sig_pd - X[_SIG, b, i]) / T + lam_prod * e
+                # Anti-windup: integrate only where the last command was not saturated, or
+                # where integrating moves the command back from the limit.
+                dI = T * (i_gain * e + rho2 * min(max(sigma_hat / delta, -1.0), 1.0))
+                u_last = H[Lmax, 1, b, i]
+                if not (abs(u_last) >= u_max and np.sign(dI) == -np.sign(u_last)):
+                    I = I + dI
+            z = -rho1 * sig_pd - I
+            # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
+            z_cl = min(max(z, -z_max), z_max)
+            I = I + (z - z_cl)
+            a_cmd = a_r + z_cl
+            Xn[_E0, b, i], Xn[_ED0, b, i], Xn[_I, b, i], Xn[_Z, b, i] = e0, ed0, I, z_cl
+            Xn[_SIG, b, i], Xn[_S, b, i], Xn[_SIGMA, b, i] = sig_pd, ed + lam_e * e, sigma_hat
+            W[_QN, b, i], W[_VN, b, i], W[_ACMD, b, i], W[_EE, b, i] = qn, vn, a_cmd, e
+            PQ[b, i], PQ[B + b, i] = qh + eps * vh, qh - eps * vh
+            PV[b, i], PV[B + b, i] = vh + eps * a_cmd, vh - eps * a_cmd
+
+
+@kernel
+def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, a_pred, G, S, lat, tau):  # noqa: C901
+    """The second half of a period.  ``mode`` bits: 1 — the estimator (momentum
+    residual, excitation, start gate, Kalman filter, CUSUM; otherwise its slots are
+    carried over); 2 — the command τ = (law − b̂)/k̂ from the inverse dynamics ``law``,
+    4 — the command given in ``law`` (an accommodated one); with 2 or 4, the command
+    after saturation and ``a_pred`` enter the histories (module doc for the filter).
+    ``R`` (2B, n): the momentum pair M(q±) q̇± (rows b and B + b).  Returns whether any
+    command saturated.
+    """
+    T, a, adapt, k_min, k_max = S[0], S[2], S[3] > 0.0, S[4], S[5]
+    w_ex, arm_error, gate2, q_k, q_bd = S[6], S[7], S[8], S[9], S[10]
+    q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump, pb_jump, eps = (S[11], S[12], S[13], S[14], S[15],
+                                                                           S[16], S[17], S[18], S[19])
+    Lmax = H.shape[0] - 1
+    B, n = W.shape[1], W.shape[2]
+    saturated = False
+    for b in range(B):
+        first = Lmax - lat[b]
+        if mode & 1:
+            armed = X[_ARMED, b, 0] > 0.0
+            if not armed:
+                armed = True
+                for i in range(n):
+                    if not abs(W[_EE, b, i]) < arm_error:
+                        armed = False
+        for i in range(n):
+            if mode & 1:
+                u_del = H[first, 1, b, i]
+                rp, rm = R[b, i], R[B + b, i]
+                pk = 0.5 * (rp + rm)
+                beta = (rp - rm) / (2.0 * eps) - law_hat[b, i]
+                rho = (pk - X[_P, b, i]) / T - u_del - 0.5 * (beta + X[_BETA, b, i])
+                r = a * X[_R, b, i] + (1.0 - a) * rho
+                phi = a * X[_PHI, b, i] + (1.0 - a) * u_del
+                phi_mean = X[_PMEAN, b, i] + w_ex * (phi - X[_PMEAN, b, i])
+                phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
+                Xn[_P, b, i], Xn[_BETA, b, i], Xn[_R, b, i], Xn[_PHI, b, i] = pk, beta, r, phi
+                Xn[_PMEAN, b, i], Xn[_PVAR, b, i], Xn[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
+                if armed:
+                    _kalman(X, Xn, b, i, phi, r + phi, phi_var > gate2, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
+                            threshold, w_r, pk_jump, pb_jump, k_min, k_max)
+                else:
+                    for s in range(_K, _RVAR + 1):
+                        Xn[s, b, i] = X[s, b, i]
+            elif not (mode & 4):          # no estimate this period: carry its slots over
+                for s in range(_P, _PHI + 1):
+                    Xn[s, b, i] = X[s, b, i]
+                for s in range(_K, _ARMED + 1):
+                    Xn[s, b, i] = X[s, b, i]
+            k_hat = min(max(Xn[_K, b, i], k_min), k_max) if adapt else 1.0
+            Xn[_KHAT, b, i] = k_hat
+            if mode & 6:
+                b_hat = Xn[_B, b, i] if adapt else 0.0
+                u = (law[b, i] - b_hat) / k_hat if mode & 2 else law[b, i]
+                tau[b, i] = u
+                u_max = G[7, b, i]
+                u_c = min(max(u, -u_max), u_max)
+                if u_c != u:
+                    saturated = True
+                for k in range(Lmax):
+                    Hn[k, 0, b, i], Hn[k, 1, b, i] = H[k + 1, 0, b, i], H[k + 1, 1, b, i]
+                Hn[Lmax, 0, b, i], Hn[Lmax, 1, b, i] = a_pred[b, i], u_c
+    return saturated
+
+
+@kernel
+def _kalman(X, Xn, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump,
+            pb_jump, k_min, k_max):
+    """One predict/update of joint i's filter on y = k φ + b (module doc), with
+    F = [[1, 0, 0], [0, 1, T], [0, 0, 1]] and H = [φ, 1, 0]; k is not updated while φ
+    is not excited (H[0] = 0).  Reads X, writes Xn at (b, i)."""
+    k, bb, bd = X[_K, b, i], X[_B, b, i], X[_BD, b, i]
+    p00, p01, p02 = X[_P00, b, i], X[_P01, b, i], X[_P02, b, i]
+    p11, p12, p22 = X[_P11, b, i], X[_P12, b, i], X[_P22, b, i]
+    cusum, hold, r_var = X[_CUS, b, i], X[_HOLD, b, i], X[_RVAR, b, i]
+    # predict
+    bb = bb + T * bd
+    p00 = p00 + q_k
+    p01 = p01 + T * p02
+    p11 = p11 + 2.0 * T * p12 + T * T * p22
+    p12 = p12 + T * p22
+    p22 = p22 + q_bd
+    if hold > 0:
+        p00 = p00 + q_alarm
+        hold = max(hold - 1.0, 0.0)
+    # update
+    h0 = phi if excited else 0.0
+    ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
+    R = max(r_var, r_var0)
+    Sv = h0 * ph0 + ph1 + R
+    innov = y - (k * phi + bb)
+    g0, g1, g2 = ph0 / Sv, ph1 / Sv, ph2 / Sv
+    k, bb, bd = k + g0 * innov, bb + g1 * innov, bd + g2 * innov
+    p00, p01, p02 = p00 - g0 * ph0, p01 - g0 * ph1, p02 - g0 * ph2
+    p11, p12, p22 = p11 - g1 * ph1, p12 - g1 * ph2, p22 - g2 * ph2
+    # CUSUM on the normalised innovation: a fault makes the residual stop fitting; then
+    # k's variance is inflated so that k̂ re-converges quickly.
+    zn = abs(innov) / np.sqrt(Sv)
+    cusum = max(0.0, cusum + zn - drift)
+    # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
+    if zn < 3.0:
+        r_var = (1.0 - w_r) * r_var + w_r * max(innov * innov - (Sv - R), 0.0)
+    if cusum > threshold and excited:
+        p00 = p00 + pk_jump
+        p11 = p11 + pb_jump
+        cusum = 0.0
+        hold = hold_n
+    k = min(max(k, k_min), k_max)
+    Xn[_K, b, i], Xn[_B, b, i], Xn[_BD, b, i] = k, bb, bd
+    Xn[_P00, b, i], Xn[_P01, b, i], Xn[_P02, b, i] = p00, p01, p02
+    Xn[_P11, b, i], Xn[_P12, b, i], Xn[_P22, b, i] = p11, p12, p22
+    Xn[_CUS, b, i], Xn[_HOLD, b, i], Xn[_RVAR, b, i] = cusum, hold, r_var
 
 
 def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):

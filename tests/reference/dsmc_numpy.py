@@ -1,0 +1,418 @@
+"""Test reference (plain numpy, the package's implementation before the compiled kernel):
+the corrected adaptive dynamic sliding-mode fault-tolerant controller (the default).
+
+Derivation, stability argument and every difference from the paper:
+docs/corrections.md.  For the plant (2), M(q) q̈ + C q̇ + G + F = K u + u_d, with
+e = q − q_d:
+
+* first-order surface      s = ė + Λ e                                  (replaces eq. 4)
+* dynamic sliding variable σ = ṡ + λ s = ë + (Λ + λ) ė + λΛ e
+* reaching law             σ̇ = −ρ1 σ − ρ2 sat(σ/δ)                      (eqs. 6, 14)
+* control, integral form   u = K̂⁻¹ [ M(q)(a_r + z) + h(q, q̇) − b̂ ],
+                            a_r = q̈_d − (Λ + λ) ė − λΛ e,   z = ∫(−ρ1 σ − ρ2 sat(σ/δ)) dt
+
+No acceleration is measured or differenced.  The ρ1 part of z is an exact integral,
+    ∫σ dt = ė + (Λ + λ) e + λΛ ∫e dt,
+so z = −ρ1 (ė − ė(0) + (Λ + λ)(e − e(0))) − I with the integral state
+I = ∫(ρ1 λΛ e + ρ2 sat(σ̂/δ)) dt; σ̂ (inside sat only, a term bounded by ρ2) is the
+change of ∫σ over one period.  Inside the boundary layer this is a computed-torque PID
+with closed-loop poles −Λ, −λ, −ρ1 (docs/corrections.md says so plainly).
+
+Estimation (K̂, b̂) rests on the generalized-momentum residual (De Luca and Mattone,
+2003): with p = M(q) q̇ and ṗ = τ − h + Ṁ q̇ (from Ṁ = C + Cᵀ),
+
+    r_k = (1 − K_O T) r_{k−1} + K_O T ρ_k,    ρ_k = (p_k − p_{k−1})/T − u_{k−1} − ½(β_k + β_{k−1}),
+    β = Ṁ q̇ − h,
+
+the discrete form of r = K_O (p − ∫(u + β + r)), a first-order filter (bandwidth K_O)
+of the torque discrepancy (K − I) u + b; Ṁ q̇ is the derivative of the *model* M(q)
+along q̇ (a central difference in configuration space, not of the measurements).
+Both sides of y = k u + b pass through the observer's filter F (pole a = 1 − K_O T):
+r = F[(k − 1) u_c] + F[b], so with the filtered regressor φ = F[u_c] (the same
+recursion, φ_k = a φ_{k−1} + (1 − a) u_{k−1}), per joint
+
+    r_k + φ_k = k φ_k + b_k + v_r,      k⁺ = k + w_k,   b⁺ = b + T ḃ,   ḃ⁺ = ḃ + w_b,
+
+a 3-state Kalman filter on x = (k, b, ḃ) (b is the disturbance seen through F, a lag of
+1/K_O).  u_c is the command after saturation (what the actuator was actually asked
+for: the estimator does not read saturation as a fault).  b is an integrated random walk, so a
+lasting offset stays a disturbance (a bias is not a gain change); k is updated only
+while |u_c| > u_gate (otherwise K and b cannot be told apart); a CUSUM on the
+normalised innovation inflates k's variance when the residual stops fitting (a fault),
+so k̂ re-converges in tens of milliseconds.  k̂ is projected onto [k_min, 1].
+
+k̂ is the actuator gain *relative to the controller's model*: a plant whose masses are
+all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from dsmc_pin.controllers.base import Controller, StepOutput, joint_constant, sat
+from dsmc_pin.controllers.dsmc import DSMCParams
+from dsmc_pin.errors import ParameterError
+
+__all__ = ["ReferenceDSMC"]
+
+
+class _Constants(NamedTuple):
+    """Per-run constants, computed once in :meth:`AdaptiveDSMC.initial_state`."""
+
+    T: float
+    lam_sum: np.ndarray       # Λ + λ, (B, n)
+    lam_prod: np.ndarray      # λΛ
+    lam_e: np.ndarray
+    rho1: np.ndarray
+    rho2: np.ndarray
+    delta: np.ndarray
+    i_gain: np.ndarray        # ρ1 λΛ
+    u_max: np.ndarray
+    a: float                  # observer pole 1 − K_O T
+    F: np.ndarray             # (3, 3) KF transition
+    Qn: np.ndarray            # (3, 3) process noise
+    r_var: float
+    lat: np.ndarray           # (B, 1) latency of each scenario, periods (int)
+    Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
+    observe: bool             # False: no scenario has an observer
+    observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
+
+
+class DSMCState(NamedTuple):
+    """Evolving state of :class:`AdaptiveDSMC`; arrays are (B, n) unless said otherwise."""
+
+    c: _Constants
+    started: bool
+    e0: np.ndarray            # e(0), ė(0): z(0) = 0
+    ed0: np.ndarray
+    I: np.ndarray             # integral part of z, rad/s²
+    z: np.ndarray             # sliding integrator, rad/s²
+    Sigma_prev: np.ndarray    # ∫σ at the last period (for σ̂ in sat)
+    q_hat: np.ndarray         # kinematic observer: position and velocity fed back
+    v_hat: np.ndarray
+    a_hist: np.ndarray        # (L + 1, B, n) accelerations a_r + z commanded, newest last
+    u_hist: np.ndarray        # (L + 1, B, n) commands after saturation, N·m, newest last
+    p_prev: np.ndarray        # generalized momentum at the last period, N·m·s
+    beta_prev: np.ndarray     # Ṁq̇ − h at the last period, N·m
+    r: np.ndarray             # momentum residual, N·m
+    phi: np.ndarray           # filtered regressor F[u_c], N·m
+    x: tuple                  # Kalman state (k, b, ḃ), each (B, n)
+    P: tuple                  # its covariance, entries (p00, p01, p02, p11, p12, p22), each (B, n)
+    cusum: np.ndarray         # CUSUM statistic
+    hold: np.ndarray          # periods left of the post-alarm re-learning window
+    r_var: np.ndarray         # innovation-based estimate of the residual's noise variance
+    armed: np.ndarray         # (B, 1) bool: the start-up transient is over, the estimator runs
+    phi_mean: np.ndarray      # running mean and variance of φ over excitation_time (excitation)
+    phi_var: np.ndarray
+    passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
+    locked: np.ndarray        # (B, n) bool: joints accommodated as locked
+
+
+class ReferenceDSMC(Controller):
+    """Corrected adaptive dynamic sliding-mode fault-tolerant controller (see module doc)."""
+
+    name = "dsmc-numpy-reference"
+    Params = DSMCParams
+    params: DSMCParams
+    estimate_keys = ("k_hat", "d_hat", "k_var")
+
+    def initial_state(self, q0, v0, period):
+        p, B, n, T = self.params, q0.shape[0], self.n, float(period)
+        if p.observer_gain * T >= 1.0:
+            raise ParameterError(f"DSMCParams.observer_gain · control period = {p.observer_gain * T:g} must be < 1 "
+                                 f"(observer_gain < {1.0 / T:g} 1/s at T = {T:g} s)")
+        j = lambda x: joint_constant(x, B, n)  # noqa: E731
+        a = 1.0 - p.observer_gain * T
+        F = np.array([[1.0, 0.0, 0.0],
+                      [0.0, 1.0, T],
+                      [0.0, 0.0, 1.0]])
+        Qn = np.diag([p.k_rate ** 2 * T, 0.0, p.b_jerk ** 2 * T])
+        c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
+                       j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
+                       j(p.latency)[:, :1].astype(np.intp),
+                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
+        zeros = np.zeros((B, n))
+        x = (np.ones((B, n)), zeros, zeros)
+        # covariance entries (p00, p01, p02, p11, p12, p22): k certain-ish, b a few N·m
+        P = (np.full((B, n), p.p_k0), zeros, zeros, np.full((B, n), 4.0), zeros, np.full((B, n), 4.0))
+        p0, beta0 = self._momentum_terms(q0, v0, np.zeros_like(q0))
+        hist = np.zeros((int(np.max(p.latency)) + 1, B, n))
+        return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
+                         zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
+                         np.zeros((B, 1), dtype=bool), zeros, zeros,
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+
+    def _momentum_terms(self, q, v, a):
+        """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇) by a central difference along the motion
+        (q ± ε q̇, q̇ ± ε a): M(q±) q̇± from RNEA(q±, 0, q̇±) − RNEA(q±, 0, 0) of the full model."""
+        arm, eps = self.arm, 1e-5
+        zero = np.zeros_like(q)
+        qp, qm, vp, vm = q + eps * v, q - eps * v, v + eps * a, v - eps * a
+        Rp = arm.rnea_batch(qp, zero, vp) - arm.rnea_batch(qp, zero, zero)
+        Rm = arm.rnea_batch(qm, zero, vm) - arm.rnea_batch(qm, zero, zero)
+        return 0.5 * (Rp + Rm), (Rp - Rm) / (2.0 * eps) - arm.rnea_batch(q, v, a)
+
+    def step(self, state: DSMCState, t, q, v, ref):
+        c, prm = state.c, self.params
+        qd, vd, ad = ref
+        T = c.T
+        # The measurement (q, v) is of time t − L T; u_del is the command of its period.
+        # The histories hold the last Lmax + 1 periods, newest last; a scenario with
+        # latency L reads entry Lmax − L (the same numbers alone and in a batch).
+        a_hist, u_hist = state.a_hist, state.u_hist
+        Lmax = a_hist.shape[0] - 1
+        first = Lmax - c.lat                                   # (B, 1)
+        rows = np.arange(q.shape[0])[:, None]
+        u_del = u_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else u_hist[0]
+        if state.started and c.observe:
+            # Kinematic observer at the measurement's time: predict with the acceleration
+            # commanded then, correct with the measured position and velocity.
+            a_del = a_hist[first, rows, np.arange(self.n)[None, :]] if Lmax else a_hist[0]
+            qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
+            vp = state.v_hat + T * a_del
+            iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
+            # Joints with ideal sensors are fed back exactly as measured (alone or batched).
+            q_hat = np.where(c.observed, qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv, q)
+            v_hat = np.where(c.observed, vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv, v)
+        else:
+            q_hat, v_hat = q, v
+        # ... and forward over the latency with the accelerations commanded since.
+        q_now, v_now = q_hat, v_hat
+        for i in range(1, Lmax + 1):
+            late = i > first                                   # this step is within the row's latency
+            q_now = np.where(late, q_now + T * v_now + (0.5 * T * T) * a_hist[i], q_now)
+            v_now = np.where(late, v_now + T * a_hist[i], v_now)
+        e, ed = q_now - qd, v_now - vd
+        if not state.started:
+            e0, ed0 = e, ed
+        else:
+            e0, ed0 = state.e0, state.ed0
+        a_r = ad - c.lam_sum * ed - c.lam_prod * e
+        s = ed + c.lam_e * e
+        # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
+        Sigma_pd = (ed - ed0) + c.lam_sum * (e - e0)
+        x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
+                                            state.r_var)
+        armed = state.armed
+        phi_mean, phi_var = state.phi_mean, state.phi_var
+        I = state.I
+        if state.started:
+            sigma_hat = (Sigma_pd - state.Sigma_prev) / c.T + c.lam_prod * e
+            # Anti-windup: integrate only where the last command was not saturated, or
+            # where integrating moves the command back from the limit.
+            dI = c.T * (c.i_gain * e + c.rho2 * sat(sigma_hat, c.delta))
+            u_last = u_hist[-1]
+            pushing = (np.abs(u_last) >= c.u_max) & (np.sign(dI) == -np.sign(u_last))
+            I = np.where(pushing, I, I + dI)
+            if prm.adapt:
+                # The momentum is taken of the observer's (q̂, q̂̇) at the measurement's time:
+                # with raw sensors (ideal, or no observer) these are the measurements; along
+                # the commanded acceleration a_r + z (z does not depend on the estimates).
+                z_a = -c.rho1 * Sigma_pd - I
+                z_a = np.minimum(np.maximum(z_a, -prm.z_max), prm.z_max)
+                pk, beta = self._momentum_terms(q_hat, v_hat, a_r + z_a)
+                rho = (pk - state.p_prev) / c.T - u_del - 0.5 * (beta + state.beta_prev)
+                r = c.a * r + (1.0 - c.a) * rho
+                phi = c.a * phi + (1.0 - c.a) * u_del
+                w_ex = c.T / prm.excitation_time
+                phi_mean = phi_mean + w_ex * (phi - phi_mean)
+                phi_var = (1.0 - w_ex) * phi_var + w_ex * (phi - phi_mean) ** 2
+                armed = state.armed | (np.abs(e) < prm.arm_error).all(axis=1, keepdims=True)
+                if armed.any():
+                    xn, Pn, cn, hn, rn = self._kalman(x, P, cusum, hold, r_var, phi, r + phi, c, prm,
+                                                      phi_var > prm.u_gate ** 2)
+                    if armed.all():
+                        x, P, cusum, hold, r_var = xn, Pn, cn, hn, rn
+                    else:
+                        x = tuple(np.where(armed, a, b) for a, b in zip(xn, x, strict=True))
+                        P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P, strict=True))
+                        cusum, hold, r_var = (np.where(armed, a, b) for a, b in ((cn, cusum), (hn, hold),
+                                                                                  (rn, r_var)))
+            else:
+                pk, beta = state.p_prev, state.beta_prev
+        else:
+            sigma_hat = np.zeros_like(q)
+            pk, beta = state.p_prev, state.beta_prev
+        z = -c.rho1 * Sigma_pd - I
+        # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
+        z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
+        I = I + (z - z_cl)
+        z = z_cl
+        k_hat = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max) if prm.adapt else np.ones_like(q)
+        b_hat = x[1] if prm.adapt else np.zeros_like(q)
+        if state.passive.any() or state.locked.any():
+            tau, a_acc = self._accommodated(state, q_now, v_now, a_r + z, k_hat, b_hat, r + phi)
+        else:
+            tau, a_acc = (self.arm.rnea_batch(q_now, v_now, a_r + z) - b_hat) / k_hat, None
+        u_c = np.minimum(np.maximum(tau, -c.u_max), c.u_max)
+        # The observer predicts with the acceleration the *saturated* command gives in the
+        # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
+        a_pred = a_r + z if a_acc is None else a_acc
+        if c.observe and np.any(u_c != tau):
+            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
+        a_hist = np.concatenate([a_hist[1:], a_pred[None]])
+        u_hist = np.concatenate([u_hist[1:], u_c[None]])
+        new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked)
+        return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
+                                     "k_var": P[0], "residual": r})
+
+    # ------------------------------------------------------------------ accommodation
+    #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.
+    PASSIVE_CODES = (2, 4)      # free swing, stuck actuator
+    LOCKED_CODES = (3,)         # locked joint
+
+    def accommodate(self, state: DSMCState, codes: np.ndarray) -> DSMCState:
+        """Reconfigure on a diagnosis (codes (B, n), see :mod:`dsmc_pin.diagnosis`).
+
+        A free-swinging or stuck joint becomes *passive*: its command is 0 and the other
+        joints are controlled by collocated partial feedback linearisation on the full
+        coupled dynamics; a locked joint is held in the model (q̇ = q̈ = 0) and the others
+        keep tracking on the reduced dynamics.  Partial losses and biases need no
+        reconfiguration (the estimator handles them).  At least one joint must stay
+        active per scenario; otherwise nothing is changed (there is nothing to control).
+        """
+        passive = np.isin(codes, self.PASSIVE_CODES)
+        locked = np.isin(codes, self.LOCKED_CODES)
+        lost = passive | locked
+        keep = lost.all(axis=1, keepdims=True)         # no joint left: do not reconfigure
+        passive, locked = passive & ~keep, locked & ~keep
+        if np.array_equal(passive, state.passive) and np.array_equal(locked, state.locked):
+            return state
+        return state._replace(passive=passive, locked=locked)
+
+    def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
+        """Torques with passive and locked joints (see :meth:`accommodate`).
+
+        Partition the joints into active A, passive P (delivering τ_P, estimated as the
+        residual plus the filtered command, ``delivered``) and locked L (q̇_L = q̈_L = 0):
+
+            q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
+
+        with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
+        Returns the commands u (passive and locked joints 0) and the accelerations the
+        model then predicts (for the kinematic observer).
+        """
+        B, n = q.shape
+        v = np.where(state.locked, 0.0, v)
+        a_cmd = np.where(state.locked, 0.0, a_des)
+        tau = (self.arm.rnea_batch(q, v, a_cmd) - b_hat) / k_hat
+        acc = a_cmd.copy()
+        rows = np.flatnonzero(state.passive.any(axis=1))
+        if rows.size:
+            h = self.arm.rnea_batch(q[rows], v[rows], np.zeros((rows.size, n)))
+            for r_i, b in enumerate(rows):
+                P = np.flatnonzero(state.passive[b])
+                A = np.flatnonzero(~state.passive[b] & ~state.locked[b])
+                M = self.arm.mass_matrix(q[b])
+                aA = a_cmd[b, A]
+                aP = np.linalg.solve(M[np.ix_(P, P)], delivered[b, P] - h[r_i, P] - M[np.ix_(P, A)] @ aA)
+                tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
+                tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
+                acc[b, P] = aP
+        tau = np.where(state.passive | state.locked, 0.0, tau)
+        return tau, acc
+
+    @staticmethod
+    def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
+        """One predict/update of the per-joint filter on y = k φ + b (module doc).
+
+        Written out entry by entry on (B, n) arrays, with F = [[1, 0, 0], [0, 1, T],
+        [0, 0, 1]] and H = [φ, 1, 0]: elementwise arithmetic gives every scenario the same
+        numbers alone and in any batch (a stacked matmul need not).
+        """
+        T = c.T
+        k, b, bd = x
+        p00, p01, p02, p11, p12, p22 = P
+        # predict
+        b = b + T * bd
+        p00 = p00 + c.Qn[0, 0]
+        p01 = p01 + T * p02
+        p11 = p11 + 2.0 * T * p12 + T * T * p22
+        p12 = p12 + T * p22
+        p22 = p22 + c.Qn[2, 2]
+        relearn = hold > 0
+        if relearn.any():
+            p00 = p00 + np.where(relearn, prm.k_rate_alarm ** 2 * T, 0.0)
+            hold = np.maximum(hold - 1.0, 0.0)
+        # update; k is not updated while it is not excited (φ too steady): H[0] = 0
+        h0 = np.where(excited, phi, 0.0)
+        ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
+        R = np.maximum(r_var, c.r_var)
+        S = h0 * ph0 + ph1 + R
+        innov = y - (k * phi + b)
+        g0, g1, g2 = ph0 / S, ph1 / S, ph2 / S
+        k, b, bd = k + g0 * innov, b + g1 * innov, bd + g2 * innov
+        p00, p01, p02 = p00 - g0 * ph0, p01 - g0 * ph1, p02 - g0 * ph2
+        p11, p12, p22 = p11 - g1 * ph1, p12 - g1 * ph2, p22 - g2 * ph2
+        # CUSUM on the normalised innovation: a fault makes the residual stop fitting;
+        # then k's variance is inflated so that k̂ re-converges quickly.
+        zn = np.abs(innov) / np.sqrt(S)
+        cusum = np.maximum(0.0, cusum + zn - prm.cusum_drift)
+        # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
+        w = T / prm.r_tau
+        r_var = np.where(zn < 3.0, (1.0 - w) * r_var + w * np.maximum(innov * innov - (S - R), 0.0), r_var)
+        alarm = (cusum > prm.cusum_threshold) & excited
+        if alarm.any():
+            p00 = np.where(alarm, p00 + prm.p_k_jump, p00)
+            p11 = np.where(alarm, p11 + prm.p_b_jump, p11)
+            cusum = np.where(alarm, 0.0, cusum)
+            hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
+        k = np.minimum(np.maximum(k, prm.k_min), prm.k_max)
+        return (k, b, bd), (p00, p01, p02, p11, p12, p22), cusum, hold, r_var
+
+
+def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):
+    """Steady-state Kalman gain (B, n, 2, 2) of the per-joint kinematic observer.
+
+    State (q, q̇), q⁺ = q + T q̇ + ½T²(a_cmd + w), q̇⁺ = q̇ + T (a_cmd + w), w ~ N(0, σ_a²) with
+    σ_a = ω_o σ_v (velocity measured) or ω_o² σ_q (positions only), so that the velocity
+    estimate's bandwidth is about ω_o whatever the sensors' noise;
+    measured q (std q_noise) and q̇ (std v_noise; inf: not measured).  The Riccati
+    recursion is iterated to its fixed point.  Returns (gain, observe); observe is False
+    when every joint has q_noise = v_noise = 0 (ideal sensors: nothing to filter).
+    """
+    B, n = q_noise.shape
+    observed = (q_noise > 0) | ((v_noise > 0) & np.isfinite(v_noise)) | np.isinf(v_noise)
+    K = np.zeros((B, n, 2, 2))
+    K[..., 0, 0] = K[..., 1, 1] = 1.0
+    if not observed.any():
+        return K, False, observed
+    solved: dict[tuple[float, float], np.ndarray] = {}   # one Riccati solve per distinct noise pair
+    for b in range(B):
+        for i in range(n):
+            if not observed[b, i]:
+                continue
+            key = (float(q_noise[b, i]), float(v_noise[b, i]))
+            if key not in solved:
+                solved[key] = _steady_gain(*key, bandwidth, T)
+            K[b, i] = solved[key]
+    return K, True, observed
+
+
+def _steady_gain(q_noise: float, v_noise: float, bandwidth: float, T: float) -> np.ndarray:
+    """The (2, 2) steady-state gain of :func:`_observer_gains` for one joint's noise."""
+    A = np.array([[1.0, T], [0.0, 1.0]])
+    G = np.array([0.5 * T * T, T])
+    rq = max(q_noise, 1e-12) ** 2
+    use_v = bool(np.isfinite(v_noise))
+    sigma_a = bandwidth * max(v_noise, 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
+    Qw = sigma_a ** 2 * np.outer(G, G)
+    H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
+    R = np.diag([rq, max(v_noise, 1e-12) ** 2]) if use_v else np.array([[rq]])
+    P = np.eye(2)
+    for _ in range(5000):
+        Pp = A @ P @ A.T + Qw
+        S = H @ Pp @ H.T + R
+        Kg = Pp @ H.T @ np.linalg.inv(S)
+        P_new = (np.eye(2) - Kg @ H) @ Pp
+        if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
+            break
+        P = P_new
+    K = np.zeros((2, 2))
+    K[:, :Kg.shape[1]] = Kg
+    return K
+
+
