@@ -27,6 +27,12 @@ so each fault type contributes the product of *its* axes.  Random mode draws
 ``samples`` scenarios, scenario i from its own generator seeded by (seed, i), so the
 first N samples do not depend on how many are drawn.
 
+The file's own keys are the typed tables :class:`~dsmc_pin.config.CampaignFile`,
+:class:`~dsmc_pin.config.OutputTable` and :class:`~dsmc_pin.config.RunTable` (types,
+bounds, unknown keys refused; the JSON Schema ``schemas/campaign.schema.json`` and the
+reference in ``docs/file_formats.md`` are generated from them); the rules between keys
+(``samples`` only in random mode, axes, ranges) are checked here.
+
 Every scenario is validated (:class:`~dsmc_pin.scenarios.Scenario` checks every value)
 when the campaign is expanded, before anything runs; a bad value is reported with the
 scenario's index and its axis values.  A scenario is the base with its axis values set
@@ -39,7 +45,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import itertools
-import json
 import math
 import os
 from collections.abc import Iterator, Mapping
@@ -49,12 +54,13 @@ from typing import Any
 
 import numpy as np
 
+from ..config import MODES, WORST_BY, CampaignFile, RunTable, decode
 from ..errors import DsmcError, ScenarioError
 from ..metrics import MetricsConfig
 from ..scenarios import (
     BUILTIN_SCENARIOS,
     Scenario,
-    check_table,
+    content_key,
     load_scenario,
     load_toml,
 )
@@ -73,7 +79,6 @@ __all__ = [
 #: Bumped whenever the expansion (order, seeding, sampling) changes, so results of an
 #: older expansion are never mixed with a newer one (it is part of the identity hash).
 EXPANSION_VERSION = 1
-MODES = ("grid", "random")
 #: Ranges for ``mode = "random"``: name -> what the two-element (or list) argument means.
 DISTRIBUTIONS = {
     "uniform": "[low, high]: a float drawn uniformly, low < high",
@@ -85,14 +90,7 @@ DISTRIBUTIONS = {
 #: Generators allowed in both modes (in random mode: a choice among the points).
 GENERATORS = {"linspace": "[start, stop, n]: n evenly spaced numbers, n >= 1"}
 
-_TOP = {"name": str, "description": str, "mode": str, "seed": int, "samples": int, "base": (dict, str),
-        "fault": dict, "vary": dict, "output": dict, "run": dict}
-_OUTPUT = {"save_trajectories": list, "worst": int, "worst_by": str, "plots": bool}
-_RUN = {"chunk_size": int}
 _FAULT_COMMON = ("type", "joint", "onset", "end")
-#: Columns a campaign can rank its worst cases by (``[output] worst_by``).
-WORST_BY = ("fault_peak_error", "fault_recovery_time", "rms_error_max", "steady_max_error_max",
-            "max_abs_torque_max", "torque_total_variation_max")
 
 
 def _fault_types() -> dict:
@@ -114,13 +112,6 @@ def scenario_seed(campaign_seed: int, index: int) -> int:
     return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
-def _sha(obj: Any) -> str:
-    # The same canonical JSON as Scenario.canonical_json() (which only hashes a
-    # scenario's own spec); to be replaced by a module-level helper in scenarios.py.
-    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def batch_group_key(spec: Mapping) -> str:
     """The key of the batch a scenario can run in, computed from its spec alone.
 
@@ -139,7 +130,7 @@ def batch_group_key(spec: Mapping) -> str:
     non_gain = {k: v for k, v in ctrl.get("gains", {}).items() if k not in joint_fields}
     opts = {k: spec.get(k) for k in ("duration", "dt", "control_dt", "integrator", "record_every",
                                      "bounds", "metrics")}
-    return _sha([arm, carm, name, non_gain, opts])
+    return content_key([arm, carm, name, non_gain, opts])
 
 
 # ---------------------------------------------------------------------------- axes
@@ -298,11 +289,6 @@ def _merge(base: dict, over: Mapping) -> dict:
     return out
 
 
-def _check_keys(where: str, table: Mapping, schema: Mapping) -> None:
-    # The scenario files' checker; campaign arrays may hold tables and names.
-    check_table(where, table, schema, numeric_lists=False)
-
-
 # ---------------------------------------------------------------------------- the campaign
 class Campaign:
     """A validated campaign description.
@@ -327,7 +313,7 @@ class Campaign:
     base_dir : where relative paths in the campaign (base scenario file, URDFs) start.
     """
 
-    DEFAULT_CHUNK = 32
+    DEFAULT_CHUNK = RunTable().chunk_size
 
     def __init__(self, base: Any = "paper-fault-free", fault: Mapping | None = None,
                  vary: Mapping | None = None, *, mode: str = "grid", samples: int | None = None,
@@ -362,7 +348,7 @@ class Campaign:
         """A campaign from the TOML layout (a dict as :mod:`tomllib` returns it)."""
         if not isinstance(data, Mapping):
             raise ScenarioError(f"a campaign is a table, got {type(data).__name__}")
-        _check_keys("", data, _TOP)
+        decode(data, CampaignFile)        # the keys and their types, before anything is built
         d = dict(data)
         return cls(d.get("base", "paper-fault-free"), d.get("fault"), d.get("vary"), mode=d.get("mode", "grid"),
                    samples=d.get("samples"), seed=d.get("seed", 0), name=d.get("name", default_name),
@@ -388,23 +374,16 @@ class Campaign:
         return out
 
     def _validate_structure(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ScenarioError(f"name must be a non-empty string, got {self.name!r}")
-        if self.mode not in MODES:
-            raise ScenarioError(f"mode must be one of {list(MODES)}, got {self.mode!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ScenarioError(f"seed must be an integer >= 0, got {self.seed!r}")
-        if self.mode == "random":
-            if self.samples is None:
-                raise ScenarioError('mode = "random" needs samples = N (the number of scenarios to draw)')
-            if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-                raise ScenarioError(f"samples must be an integer >= 1, got {self.samples!r}")
-        elif self.samples is not None:
+        # The types and bounds of every key but the base (which may be a Scenario object).
+        decode({"name": self.name, "description": self.description, "mode": self.mode, "seed": self.seed,
+                "samples": self.samples, "fault": self.fault, "vary": self.vary, "output": self.output,
+                "run": self.run}, CampaignFile)
+        if self.mode == "random" and self.samples is None:
+            raise ScenarioError('mode = "random" needs samples = N (the number of scenarios to draw)')
+        if self.mode != "random" and self.samples is not None:
             raise ScenarioError('samples is only for mode = "random"; a grid runs every combination')
-        if self.fault is not None and not isinstance(self.fault, dict):
-            raise ScenarioError(f"fault must be a table, got {type(self.fault).__name__}")
         self._validate_vary_keys()
-        self._validate_output_and_run()
+        self._validate_output()
 
     def _validate_vary_keys(self) -> None:
         for k in self.vary:
@@ -416,22 +395,12 @@ class Campaign:
                 raise ScenarioError(f"[vary] key {k!r}: vary the fault in the [fault] table "
                                     "(e.g. factor = [0.2, 0.5])")
 
-    def _validate_output_and_run(self) -> None:
-        _check_keys("output", self.output, _OUTPUT)
-        _check_keys("run", self.run, _RUN)
-        cs = self.run.get("chunk_size", self.DEFAULT_CHUNK)
-        if cs < 1:
-            raise ScenarioError(f"run.chunk_size must be >= 1, got {cs!r}")
-        worst = self.output.get("worst", 5)
-        if worst < 0:
-            raise ScenarioError(f"output.worst must be >= 0, got {worst!r}")
+    def _validate_output(self) -> None:
         wb = self.output.get("worst_by")
         if wb is not None and wb not in WORST_BY:
             raise ScenarioError(f"output.worst_by {wb!r} is not a metric column; valid: {list(WORST_BY)}")
         for item in self.output.get("save_trajectories", []):
-            ok = (isinstance(item, int) and not isinstance(item, bool) and item >= 0) or (
-                isinstance(item, str) and item.startswith("worst:") and item[6:].isdigit())
-            if not ok:
+            if isinstance(item, str) and not (item.startswith("worst:") and item[6:].isdigit()):
                 raise ScenarioError(f"output.save_trajectories entries are scenario indices (>= 0) or "
                                     f"'worst:N', got {item!r}")
 
@@ -559,7 +528,7 @@ class Campaign:
                 f"after {steady:g} s" for steady, (n, onsets) in sorted(hits.items())]
 
     def identity_hash(self) -> str:
-        return _sha(self.identity())
+        return content_key(self.identity())
 
     @property
     def chunk_size(self) -> int:
