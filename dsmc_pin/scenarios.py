@@ -163,7 +163,10 @@ def _arm_cached(source_json: str) -> Arm:
 def build_arm(spec: Mapping, base_dir: Path | None = None, where: str = "arm") -> Arm:
     """Build (and cache per process) the arm of an ``[arm]`` table (a dict, checked as
     :class:`~dsmc_pin.config.ArmTable`; ``where`` names it in errors)."""
-    table = decode(spec, ArmTable, where)
+    return _build_arm(decode(spec, ArmTable, where), base_dir)
+
+
+def _build_arm(table: ArmTable, base_dir: Path | None) -> Arm:
     return _arm_cached(json.dumps(_arm_source(table, base_dir).to_dict(), sort_keys=True))
 
 
@@ -255,6 +258,7 @@ class Scenario:
     (:class:`~dsmc_pin.config.ScenarioFile`, defaults filled in)."""
 
     config: ScenarioFile
+    _controller_arm: ArmTable
 
     def __init__(self, spec: Mapping, base_dir: str | os.PathLike | None = None):
         self.spec = copy.deepcopy(dict(spec))
@@ -289,6 +293,9 @@ class Scenario:
         s = self.spec
         check_finite(s)
         self.config = c = decode(s, ScenarioFile)      # every key's type and bounds, unknown keys
+        # The controller's arm: the keys of [controller_arm] over those of [arm].
+        self._controller_arm = c.arm if c.controller_arm is None else \
+            decode({**s.get("arm", {}), **s["controller_arm"]}, ArmTable, "controller_arm")
         if c.controller.name not in CONTROLLERS:
             raise ScenarioError(f"controller.name {c.controller.name!r} is unknown; valid: {sorted(CONTROLLERS)}")
         if c.sensors is not None and c.sensor_noise is not None:
@@ -344,13 +351,10 @@ class Scenario:
                           metrics=MetricsConfig(steady_from=c.metrics.steady_from, threshold=c.metrics.threshold))
 
     def plant(self) -> Arm:
-        return build_arm(self.spec.get("arm", {}), self.base_dir)
+        return _build_arm(self.config.arm, self.base_dir)
 
     def controller_arm(self) -> Arm:
-        if "controller_arm" not in self.spec:
-            return self.plant()
-        merged = {**self.spec.get("arm", {}), **self.spec["controller_arm"]}
-        return build_arm(merged, self.base_dir, "controller_arm")
+        return _build_arm(self._controller_arm, self.base_dir)
 
     def build(self, record: bool = True) -> tuple[Arm, Case, SimOptions]:
         """The plant arm, the engine case and the options of this scenario."""
