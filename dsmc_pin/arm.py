@@ -555,14 +555,19 @@ class Arm:
             res[i] = one(Q[i], V[i], X[i])
         return res
 
-    def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
-        """M(q) x for B states, (B, n): RNEA(q, 0, x) of a gravity-free copy of the model
-        (friction, a function of q̇, is zero at q̇ = 0).  One RNEA, where RNEA(q, 0, x) −
-        RNEA(q, 0, 0) on the model itself takes two."""
+    def gravity_free(self) -> tuple:
+        """(model, data) of a copy of the model without gravity: RNEA(q, 0, x) = M(q) x."""
         if getattr(self, "_massless", None) is None:
             m0 = pin.Model(self.model)
             m0.gravity = pin.Motion.Zero()
             self._massless = (m0, m0.createData(), None, 0, np.zeros(self.n))
+        return self._massless[0], self._massless[1]   # type: ignore[index]
+
+    def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """M(q) x for B states, (B, n): RNEA(q, 0, x) of a gravity-free copy of the model
+        (friction, a function of q̇, is zero at q̇ = 0).  One RNEA, where RNEA(q, 0, x) −
+        RNEA(q, 0, 0) on the model itself takes two."""
+        self.gravity_free()
         m0, d0, pool, pool_threads, zero = self._massless    # type: ignore[misc]
         B = Q.shape[0]
         if B < _PARALLEL_MIN_BATCH:

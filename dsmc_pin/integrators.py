@@ -47,38 +47,67 @@ class Chart(NamedTuple):
 VECTOR_CHART = Chart(lambda Q0, U: Q0 + U, lambda Q0, U, V: V, True)
 
 
-@kernel
-def _rk4_kernel(i, base, V, KU, KV, dt, work, Xs, Vs):
-    """Stage i = 1, 2, 3 of RK4: store the stage's rates (KU, KV) and write the next
-    stage's point Xs = base + h·KU and rate Vs = V + h·KV (h = dt/2, dt/2, dt); i = 4:
-    the step, Xs = base + dt/6 (KU1 + 2 KU2 + 2 KU3 + KU4), Vs = V + dt/6 (KV1 + ...).
-
-    ``base`` is Q0 on a vector space (Xs is then the point) and 0 on a manifold (Xs is
-    the chart coordinate U).  Any shapes, C-contiguous; elementwise, so Xs and Vs may be
-    the arrays KU and KV themselves.  ``work`` (2, 4, size) holds the rates.
-    """
-    x0, v0, ku, kv = base.reshape(-1), V.reshape(-1), KU.reshape(-1), KV.reshape(-1)
-    xs, vs = Xs.reshape(-1), Vs.reshape(-1)
-    if i < 4:
-        h = 0.5 * dt if i < 3 else dt
-        for j in range(x0.size):
-            work[0, i - 1, j], work[1, i - 1, j] = ku[j], kv[j]
-            xs[j] = x0[j] + h * ku[j]
-            vs[j] = v0[j] + h * kv[j]
-    else:
-        h6 = dt / 6.0
-        for j in range(x0.size):
-            xs[j] = x0[j] + h6 * (work[0, 0, j] + 2.0 * work[0, 1, j] + 2.0 * work[0, 2, j] + ku[j])
-            vs[j] = v0[j] + h6 * (work[1, 0, j] + 2.0 * work[1, 1, j] + 2.0 * work[1, 2, j] + kv[j])
+# Rows of an integrator workspace (:class:`Workspace`), each of B·nv floats.
+_X0, _V0, _XS, _VS, _KU, _KV, _KU_IN = 0, 1, 2, 3, 4, 8, 12
 
 
 @kernel
-def _euler_kernel(base, V, A, dt, Xs, Vs):
-    """Semi-implicit Euler: Vs = V + dt·A, Xs = base + dt·Vs (base as in _rk4_kernel)."""
-    x0, v0, a, xs, vs = base.reshape(-1), V.reshape(-1), A.reshape(-1), Xs.reshape(-1), Vs.reshape(-1)
-    for j in range(x0.size):
-        vs[j] = v0[j] + dt * a[j]
-        xs[j] = x0[j] + dt * vs[j]
+def _rk4_stage(i, A, ws, dt, vec):
+    """RK4 after the stage-i rate A = fd(...) (i = 1, 2, 3): store the stage's rates and
+    write the next stage's point ws[XS] = x0 + h·KU and rate ws[VS] = v0 + h·A (h = dt/2,
+    dt/2, dt).  KU is the stage's velocity on a vector space (``vec``: x0 = Q0, so XS is
+    the point) and ws[KU_IN] on a manifold (x0 = 0: XS is the chart coordinate U)."""
+    a = A.reshape(-1)
+    h = 0.5 * dt if i < 3 else dt
+    ku_row = (_V0 if i == 1 else _VS) if vec else _KU_IN
+    for j in range(a.size):
+        ku = ws[ku_row, j]
+        ws[_KU + i - 1, j], ws[_KV + i - 1, j] = ku, a[j]
+        ws[_XS, j] = ws[_X0, j] + h * ku
+        ws[_VS, j] = ws[_V0, j] + h * a[j]
+
+
+@kernel
+def _rk4_first(Q, V, A, ws, dt, vec):
+    """Load the step's start (x0 = Q on a vector space, 0 on a manifold; v0 = V) into the
+    workspace, then stage 1 (:func:`_rk4_stage`)."""
+    q, v = Q.reshape(-1), V.reshape(-1)
+    for j in range(v.size):
+        ws[_X0, j] = q[j] if vec else 0.0
+        ws[_V0, j] = v[j]
+    _rk4_stage(1, A, ws, dt, vec)
+
+
+@kernel
+def _rk4_last(A, ws, dt, vec, Xn, Vn):
+    """The step: Xn = x0 + dt/6 (KU1 + 2 KU2 + 2 KU3 + KU4), Vn = v0 + dt/6 (KV1 + ... + A)."""
+    a, xn, vn = A.reshape(-1), Xn.reshape(-1), Vn.reshape(-1)
+    ku_row = _VS if vec else _KU_IN
+    h6 = dt / 6.0
+    for j in range(a.size):
+        xn[j] = ws[_X0, j] + h6 * (ws[_KU, j] + 2.0 * ws[_KU + 1, j] + 2.0 * ws[_KU + 2, j] + ws[ku_row, j])
+        vn[j] = ws[_V0, j] + h6 * (ws[_KV, j] + 2.0 * ws[_KV + 1, j] + 2.0 * ws[_KV + 2, j] + a[j])
+
+
+@kernel
+def _euler_kernel(Q, V, A, dt, vec, Xn, Vn):
+    """Semi-implicit Euler: Vn = V + dt·A, Xn = x0 + dt·Vn (x0 = Q on a vector space, 0 on
+    a manifold)."""
+    q, v, a, xn, vn = Q.reshape(-1), V.reshape(-1), A.reshape(-1), Xn.reshape(-1), Vn.reshape(-1)
+    for j in range(v.size):
+        vn[j] = v[j] + dt * a[j]
+        xn[j] = (q[j] if vec else 0.0) + dt * vn[j]
+
+
+class Workspace:
+    """Preallocated arrays of a step for B states of nv rates: the stage point and rate
+    as (B, nv) views (or 1-D for ``rows``: one state given as its 1-D row)."""
+
+    def __init__(self, B: int, nv: int, rows: bool = False):
+        self.ws = np.zeros((14, B * nv))
+        shape = (B * nv,) if rows else (B, nv)
+        self.xs, self.vs = self.ws[_XS].reshape(shape), self.ws[_VS].reshape(shape)
+        self.ku_in = self.ws[_KU_IN].reshape((B, nv))
 
 
 class Stepper(NamedTuple):
@@ -94,47 +123,43 @@ class Stepper(NamedTuple):
     step: Callable
 
 
-def _rk4_step(fd, chart: Chart, Q, V, inputs, dt):
+def _rk4_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = None):
     """Classical RK4 on x = (U, v) in the chart around Q (module doc); the arithmetic is
-    :func:`_rk4_kernel`, the dynamics ``fd`` and, on a manifold, the chart's maps."""
+    :func:`_rk4_first`, :func:`_rk4_stage`, :func:`_rk4_last`, the dynamics ``fd`` and,
+    on a manifold, the chart's maps.  ``work``: a :class:`Workspace` reused between
+    steps (None: one is made)."""
     u1, u2, u4 = inputs           # at t, t + dt/2 (stages 2 and 3) and t + dt
-    work = np.empty((2, 4, V.size))
-    Xs, Vs = np.empty_like(V), np.empty_like(V)
+    w = work or Workspace(V.shape[0] if V.ndim == 2 else 1, V.shape[-1], V.ndim == 1)
+    ws, xs, vs = w.ws, w.xs, w.vs
     if chart.vector:
-        A = fd(Q, V, u1)
-        _rk4_kernel(1, Q, V, V, A, dt, work, Xs, Vs)
-        A = fd(Xs, Vs, u2)
-        _rk4_kernel(2, Q, V, Vs, A, dt, work, Xs, Vs)
-        A = fd(Xs, Vs, u2)
-        _rk4_kernel(3, Q, V, Vs, A, dt, work, Xs, Vs)
-        A = fd(Xs, Vs, u4)
+        _rk4_first(Q, V, fd(Q, V, u1), ws, dt, True)
+        _rk4_stage(2, fd(xs, vs, u2), ws, dt, True)
+        _rk4_stage(3, fd(xs, vs, u2), ws, dt, True)
         Qn, Vn = np.empty_like(Q), np.empty_like(V)
-        _rk4_kernel(4, Q, V, Vs, A, dt, work, Qn, Vn)
+        _rk4_last(fd(xs, vs, u4), ws, dt, True, Qn, Vn)
         return Qn, Vn
     point, rate = chart.point, chart.rate
-    zero = np.zeros_like(V)
-    KU, A = rate(Q, zero, V), fd(Q, V, u1)
-    _rk4_kernel(1, zero, V, KU, A, dt, work, Xs, Vs)
-    KU, A = rate(Q, Xs, Vs), fd(point(Q, Xs), Vs, u2)
-    _rk4_kernel(2, zero, V, KU, A, dt, work, Xs, Vs)
-    KU, A = rate(Q, Xs, Vs), fd(point(Q, Xs), Vs, u2)
-    _rk4_kernel(3, zero, V, KU, A, dt, work, Xs, Vs)
-    KU, A = rate(Q, Xs, Vs), fd(point(Q, Xs), Vs, u4)
+    w.ku_in[...] = rate(Q, np.zeros_like(V), V)
+    _rk4_first(V, V, fd(Q, V, u1), ws, dt, False)
+    for i, u in ((2, u2), (3, u2)):
+        w.ku_in[...] = rate(Q, xs, vs)
+        _rk4_stage(i, fd(point(Q, xs), vs, u), ws, dt, False)
+    w.ku_in[...] = rate(Q, xs, vs)
     Un, Vn = np.empty_like(V), np.empty_like(V)
-    _rk4_kernel(4, zero, V, KU, A, dt, work, Un, Vn)
+    _rk4_last(fd(point(Q, xs), vs, u4), ws, dt, False, Un, Vn)
     return point(Q, Un), Vn
 
 
-def _euler_step(fd, chart: Chart, Q, V, inputs, dt):
+def _euler_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = None):
     """Semi-implicit Euler: v⁺ = v + dt·a(t, q, v), q⁺ = Q ⊕ dt·v⁺ (:func:`_euler_kernel`)."""
     A = fd(Q, V, inputs[0])
     Vn = np.empty_like(V)
     if chart.vector:
         Qn = np.empty_like(Q)
-        _euler_kernel(Q, V, A, dt, Qn, Vn)
+        _euler_kernel(Q, V, A, dt, True, Qn, Vn)
         return Qn, Vn
     Un = np.empty_like(V)
-    _euler_kernel(np.zeros_like(V), V, A, dt, Un, Vn)
+    _euler_kernel(V, V, A, dt, False, Un, Vn)
     return chart.point(Q, Un), Vn
 
 

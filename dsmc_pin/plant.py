@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .integrators import VECTOR_CHART, Chart, get_stepper
+from .integrators import VECTOR_CHART, Chart, Workspace, get_stepper
 
 __all__ = ["Plant"]
 
@@ -46,6 +46,11 @@ class Plant:
             self._chart = VECTOR_CHART
         # One scenario on a fixed base: the step runs on the 1-D rows (ABA takes them as they are).
         self._fd1 = arm._forward_dynamics_kernel(1) if B == 1 and not self.floating else None
+        #: The input torques at the stage offsets, (stages, B, n), N·m: the loop writes them,
+        #: :meth:`step` reads them (``inputs=None``).
+        self.inputs = np.zeros((len(self.offsets), B, self.n))
+        self._rows = [self.inputs[s, 0] for s in range(len(self.offsets))]
+        self._work = Workspace(B, self.nv, rows=self._fd1 is not None)
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
@@ -60,9 +65,10 @@ class Plant:
             return Q[:, 7:], V[:, 6:]
         return Q, V
 
-    def step(self, Q: np.ndarray, V: np.ndarray, inputs, locked: np.ndarray | None = None
+    def step(self, Q: np.ndarray, V: np.ndarray, inputs=None, locked: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray]:
-        """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets;
+        """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets
+        (None: :attr:`inputs`);
         ``locked`` (B, n) bool marks joints held by a position fault (None: none).
 
         After a step with locks, :attr:`reaction` holds the locks' reaction torques at the
@@ -71,9 +77,13 @@ class Plant:
         if locked is None or not locked.any():
             self.reaction = None
             if self._fd1 is not None:
-                q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], [u[0] for u in inputs], self.dt)
+                rows = self._rows if inputs is None else [u[0] for u in inputs]
+                q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], rows, self.dt, self._work)
                 return q[None], v[None]
-            return self.stepper.step(self._fd, self._chart, Q, V, inputs, self.dt)
+            return self.stepper.step(self._fd, self._chart, Q, V, self.inputs if inputs is None else inputs,
+                                     self.dt, self._work)
+        if inputs is None:
+            inputs = self.inputs
         if self.floating:
             from .errors import ParameterError
 

@@ -64,7 +64,7 @@ class Recorder:
         self.lock: np.ndarray | None = None  # (S, R, n) reaction torque of locked joints, once one locks
         self.flags = np.zeros((S, n_faults), dtype=bool)
         self.diag: dict[str, np.ndarray] = {}
-        self._slots: tuple[np.ndarray, np.ndarray] | None = None    # (slot indices, (S, k, R, n))
+        self._slots: tuple | None = None    # (slot indices, (S, k, R, n) block, the diagnostics' index)
         self.shape = (S, R, n)
         self.stored = 0
         self.frozen: dict[int, int] = {}
@@ -88,20 +88,26 @@ class Recorder:
             self.lock[i] = self._rows(lock)
         if flags is not None:
             self.flags[i] = flags
-        if isinstance(diag, SlotDiagnostics) and len(diag) and not (self.diag and self._slots is None):
-            if self._slots is None:
-                slots = np.array(list(diag.index.values()), dtype=np.int64)
-                block = np.zeros((self.shape[0], slots.size) + self.shape[1:])
-                self._slots = (slots, block)
-                self.diag.update({name: block[:, s] for s, name in enumerate(diag.index)})
-            _store_slots(self._slots[1], i, self.idx, diag.array, self._slots[0])
-            diag = {}
+        slots = self._slots
+        if slots is not None and diag.__class__ is SlotDiagnostics and diag.index is slots[2]:
+            _store_slots(slots[1], i, self.idx, diag.array, slots[0])       # the same slots as before
+        else:
+            self._store_diag(i, diag)
+        self.stored = i + 1
+
+    def _store_diag(self, i: int, diag: Mapping) -> None:
+        if isinstance(diag, SlotDiagnostics) and len(diag) and self._slots is None and not self.diag:
+            slots = np.array(list(diag.index.values()), dtype=np.int64)
+            block = np.zeros((self.shape[0], slots.size) + self.shape[1:])
+            self._slots = (slots, block, diag.index)
+            self.diag.update({name: block[:, s] for s, name in enumerate(diag.index)})
+            _store_slots(block, i, self.idx, diag.array, slots)
+            return
         for name, x in diag.items():
             d = self.diag.get(name)
             if d is None:
                 d = self.diag[name] = np.zeros(self.shape)
             d[i] = self._rows(x)
-        self.stored = i + 1
 
     def freeze(self, b: int, drop_last: bool = False) -> None:
         """Scenario b retired: its history ends with the samples stored so far (without

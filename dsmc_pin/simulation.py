@@ -37,10 +37,10 @@ from typing import cast
 import numpy as np
 
 from .actuators import ActuatorBank, Actuators
-from .controllers.base import Controller, ControllerParams
+from .controllers.base import Controller, ControllerParams, SlotDiagnostics, StepOutput
 from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
-from .faults import Fault, FaultBank
+from .faults import Fault, FaultBank, fault_effect
 from .integrators import get_stepper
 from .jit import kernel
 from .metrics import MetricsAccumulator, MetricsConfig
@@ -371,6 +371,37 @@ class _Tables:
             self.dist = [_batch(disturbance_table(disturbance, tj if off == 0.0 else tj + off), B) for off in offsets]
             self.dist_k = self.dist[0][::m] if offsets[0] == 0.0 else _batch(disturbance_table(disturbance, tk), B)
         self.k0 = k0
+        # What _plant_inputs reads: the faults' effect tables (an empty one without faults)
+        # and one disturbance table per stage offset.
+        f = self.faults
+        self.locked = None if f is None else f.locked
+        self.effect = (np.ones((0, B, 1)), np.zeros((0, B, 1)), None, np.zeros((0, B, 1))) if f is None else \
+            (f.gain, f.bias, f.stuck, f.stuck_torque)
+        d = self.dist if self.dist is not None else [np.zeros((1, B, 1))]
+        self.dist3 = (d[0], d[min(1, len(d) - 1)], d[min(2, len(d) - 1)])
+        self.n_dist = 0 if self.dist is None else len(d)
+
+
+@kernel
+def _plant_inputs(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_f, U):
+    """The plant's input torques of step jj of the block: u_f = the faults' effect on the
+    actuator torque u (:func:`~dsmc_pin.faults.fault_effect`; no table rows: no faults)
+    and U[s] = u_f + u_d at the step's stage offset s (d_s: the disturbance tables)."""
+    B, n = u.shape
+    if gain.shape[0]:
+        e = fault_effect(gain, bias, stuck, stuck_torque, jj, u)
+        for b in range(B):
+            for i in range(n):
+                u_f[b, i] = e[b, i]
+    else:
+        for b in range(B):
+            for i in range(n):
+                u_f[b, i] = u[b, i]
+    for s in range(U.shape[0]):
+        d = d0 if s == 0 else (d1 if s == 1 else d2)
+        for b in range(B):
+            for i in range(n):
+                U[s, b, i] = u_f[b, i] + d[jj, b, i] if s < n_dist else u_f[b, i]
 
 
 def _batch(x: np.ndarray, B: int) -> np.ndarray:
@@ -421,12 +452,18 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     Kblk = max(1, min(N, _TABLE_BUDGET // max(per_period, 1)))
     tab = _Tables(0, Kblk, reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
     buf = metrics.buffer(Kblk)
-    n_stages = len(pl.offsets)
     diagnoser, d_state, codes, code_log = _diagnosis_stage(cases, n, B, Tc)
     threshold = opts.metrics.threshold
     accommodate = [c.accommodate for c in cases]
     can_accommodate = diagnoser is not None and hasattr(controller, "accommodate") and any(accommodate)
 
+    # Per-run constants of the loop (attribute lookups taken once).
+    floating, ideal_sensors, ideal_actuators = pl.floating, sensors.ideal, actuators.ideal
+    step, pl_step, shape = controller.step, pl.step, (B, n)
+    rec_on, rec_every = rec.on, max(rec.every, 1)
+    # Every scenario recorded at every period: the metrics read the recorded block (no buffer).
+    direct = rec_on and rec.all and rec.every == 1
+    ref_q, ref_v, ref_a = tab.ref
     with plant.batch_threads(threads), controller.arm.batch_threads(threads), np.errstate(all="ignore"):
         q, v = pl.joints(Q, V)
         s_state, qm, vm = sensors.initial_state(q, v, None if tab.noise is None else (tab.noise[0][0], tab.noise[1][0]))
@@ -435,24 +472,24 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
         for k in range(N):
             kk = k - tab.k0
             if kk == Kblk:                                            # next block of tables
-                metrics.update_buffer(buf, active)
+                _flush_metrics(metrics, buf, active, rec if direct else None, tab, k_hat_key, m)
                 tab = _Tables(k, min(N, k + Kblk), reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
+                ref_q, ref_v, ref_a = tab.ref
                 kk = 0
             t = k * Tc
-            ref = (tab.ref[0][kk], tab.ref[1][kk], tab.ref[2][kk])
+            ref = (ref_q[kk], ref_v[kk], ref_a[kk])
             # sensors (Q_k, V_k: the state at the period's start, recorded with it)
             Q_k, V_k = Q, V
-            q, v = pl.joints(Q, V)
-            if sensors.ideal:                                         # an identity stage
+            q, v = (Q[:, 7:], V[:, 6:]) if floating else (Q, V)
+            if ideal_sensors:                                         # an identity stage
                 qm, vm = q, v
             elif k > 0:
                 noise = None if tab.noise is None else (tab.noise[0][kk], tab.noise[1][kk])
                 qm, vm, s_state = sensors.measure(s_state, q, v, noise)
             # controller
-            tau, c_state, diag = _step_output(controller, controller.step(c_state, t, qm, vm, ref))
-            _check_torque(controller, tau, B, n)
+            tau, c_state, diag = _checked(controller, step(c_state, t, qm, vm, ref), shape)
             # actuators, faults, disturbance, plant
-            u_sat, a_state = (tau, a_state) if actuators.ideal else actuators.command(a_state, tau)
+            u_sat, a_state = (tau, a_state) if ideal_actuators else actuators.command(a_state, tau)
             # diagnosis beside the controller (on what the controller has: its command after
             # saturation, the measured velocity, its residual), and accommodation next period
             if diagnoser is not None and k == 0 and "residual" not in diag:
@@ -461,25 +498,23 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 d_state, codes, c_state, diag = _diagnose(diagnoser, d_state, codes, code_log, controller, c_state,
                                                           t, u_sat, vm, diag, accommodate, can_accommodate)
             for j in range(m):
-                u_act, a_state = actuators.deliver(a_state, u_sat)
+                u_act, a_state = (u_sat, a_state) if ideal_actuators else actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
-                u_f = u_act if tab.faults is None else FaultBank.apply_effect(tab.faults, jj, u_act)
-                locked = None if tab.faults is None or tab.faults.locked is None else tab.faults.locked[jj]
-                Q, V = pl.step(Q, V, [u_f] * n_stages if tab.dist is None else [u_f + d[jj] for d in tab.dist],
-                               locked)
+                u_f = np.empty(shape)
+                _plant_inputs(jj, u_act, *tab.effect, *tab.dist3, tab.n_dist, u_f, pl.inputs)
+                Q, V = pl_step(Q, V, None, None if tab.locked is None else tab.locked[jj])
                 if j == 0:
                     u_applied, lock_torque = u_f, pl.reaction
             # record, measure, watch
-            buf.store(kk, t, q, ref[0], tau, u_applied, diag.get(k_hat_key) if k_hat_key else None,
-                      None if tab.faults is None else tab.faults.gain[kk * m], active)
-            if rec.due(k):
+            if not direct:
+                buf.store(kk, t, q, ref[0], tau, u_applied, diag[k_hat_key] if k_hat_key else None,
+                          None if tab.faults is None else tab.faults.gain[kk * m], None)
+            if rec_on and k % rec_every == 0:
                 rec.store(k, Q_k, V_k, q, v, qm, vm, ref, tau, u_sat, u_applied, tab.dist_k[kk],
                           None if tab.faults is None else tab.faults.flags[kk * m], diag, lock_torque)
             bad = _check_state(pl, Q, V, qm, vm, tau, u_applied, opts, codes_buf)
             if bad is not None:
-                for mask, reason, after_step in bad:
-                    _retire(mask, (k + 1) * Tc if after_step else t, reason, not after_step, k, active, div_time,
-                            div_reason, rec)
+                _retire_all(bad, k, kk, Tc, active, div_time, div_reason, rec, buf)
                 if not active.any():
                     buf.count = kk + 1
                     break
@@ -488,12 +523,39 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1, N)
             buf.count = kk + 1
-        metrics.update_buffer(buf, active)
+        _flush_metrics(metrics, buf, active, rec if direct else None, tab, k_hat_key, m)
     if progress is not None:
         progress(N, N)
     wall = _time.perf_counter() - t_wall
     return _outcomes(plant, cases, opts, metrics, rec, bank, div_time, div_reason, wall,
                      code_log if diagnoser is not None else None, accommodate, can_accommodate, threshold)
+
+
+def _flush_metrics(metrics: MetricsAccumulator, buf, active, rec: Recorder | None, tab: _Tables, k_hat_key, m):
+    """Hand the block's ``buf.count`` samples to the metrics: from the buffer, or with
+    ``rec`` from the recorded histories of the block (the same numbers); then reset."""
+    c = buf.count
+    if rec is None or not c:
+        metrics.update_buffer(buf, active)
+        return
+    i0 = tab.k0
+    sig = rec.signals[i0:i0 + c]
+    k_hat = rec.diag[k_hat_key][i0:i0 + c] if k_hat_key and k_hat_key in rec.diag else None
+    act = buf.ACTIVE[:c]
+    metrics.update_block(np.arange(i0, i0 + c) * metrics.T, sig[:, 0] - sig[:, 4], sig[:, 6],
+                         None if act.all() else act, k_hat, tau_applied=sig[:, 8],
+                         k_true=None if tab.faults is None else tab.faults.gain[0:c * m:m])
+    buf.count = 0
+    buf.ACTIVE[:] = active[None, :]
+
+
+def _retire_all(bad, k, kk, Tc, active, div_time, div_reason, rec, buf) -> None:
+    """Retire the scenarios of ``bad`` (:func:`_check_state`) at period k (row kk of the
+    metrics buffer): the period's sample still counts for them, the block's later ones not."""
+    for mask, reason, after_step in bad:
+        _retire(mask, (k + 1) * Tc if after_step else k * Tc, reason, not after_step, k, active, div_time,
+                div_reason, rec)
+    buf.ACTIVE[kk + 1:] = active
 
 
 def _retire(mask, t, reason, drop_current, k, active, div_time, div_reason, rec) -> None:
@@ -614,6 +676,20 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
                                       all(fin[j] <= threshold for j in keep))
     else:
         mt["outcome"] = "ok"
+
+
+_DIAG_TYPES = (dict, SlotDiagnostics)
+
+
+def _checked(controller, out, shape):
+    """The controller's output at the boundary (:func:`_step_output`, :func:`_check_torque`),
+    the common case first."""
+    if out.__class__ is StepOutput and out[0].__class__ is np.ndarray and out[0].shape == shape \
+            and out[2].__class__ in _DIAG_TYPES:
+        return out
+    out = _step_output(controller, out)
+    _check_torque(controller, out[0], *shape)
+    return out
 
 
 def _step_output(controller, out):

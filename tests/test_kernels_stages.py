@@ -23,6 +23,7 @@ from dsmc_pin.faults import (
     BiasFault,
     DriftFault,
     FaultBank,
+    FaultEffect,
     IntermittentFault,
     LockedJoint,
     LossOfEffectiveness,
@@ -288,15 +289,18 @@ class _Calls:
                 calls["deliver"] += 1
                 return super().deliver(*a, **kw)
 
-        class Faults(FaultBank):
-            @staticmethod
-            def apply_effect(effect, i, u):
-                calls["apply_effect"] += 1
-                return ref_apply_effect(effect, i, u)
+        def plant_inputs(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_f, U):
+            # the loop's kernel (faults' effect, then + u_d at each stage offset), with the
+            # reference fault rule
+            calls["apply_effect"] += 1
+            effect = FaultEffect(gain, bias, stuck, stuck_torque, np.zeros((0, 0), bool))
+            u_f[...] = ref_apply_effect(effect, jj, u) if gain.shape[0] else u
+            for s, d in enumerate((d0, d1, d2)[:U.shape[0]]):
+                U[s] = u_f + d[jj] if s < n_dist else u_f
 
         monkeypatch.setattr(simulation, "SensorBank", Sens)
         monkeypatch.setattr(simulation, "ActuatorBank", Act)
-        monkeypatch.setattr(simulation, "FaultBank", Faults)
+        monkeypatch.setattr(simulation, "_plant_inputs", plant_inputs)
 
 
 def _realistic_cases(B):

@@ -46,10 +46,12 @@ all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from ..errors import ParameterError
 from ..jit import kernel
@@ -193,6 +195,8 @@ class _Constants(NamedTuple):
     W: np.ndarray             # (4, B, n) scratch of the kernels
     PQ: np.ndarray            # (2B, n) the momentum's two configurations q̂ ± ε q̂̇ ...
     PV: np.ndarray            # (2B, n) ... and rates q̂̇ ± ε a_cmd (scratch)
+    pair: Callable            # () -> (2B, n): M(q) q̇ at the rows of PQ, PV (Pinocchio)
+    law: Callable             # () -> (B, n): RNEA(q_now, q̇_now, a_cmd) from the rows of W
 
 
 class DSMCState(NamedTuple):
@@ -250,8 +254,9 @@ class AdaptiveDSMC(Controller):
         lat = np.ascontiguousarray(j(p.latency)[:, 0].astype(np.int64))
         Ko, observe, observed = _observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T)
         Lmax = int(lat.max())
-        c = _Constants(T, G, _settings(p, T), lat, np.ascontiguousarray(Ko), observe, observed, Lmax,
-                       np.zeros((4, B, n)), np.zeros((2 * B, n)), np.zeros((2 * B, n)))
+        W, PQ, PV = np.zeros((4, B, n)), np.zeros((2 * B, n)), np.zeros((2 * B, n))
+        c = _Constants(T, G, _settings(p, T), lat, np.ascontiguousarray(Ko), observe, observed, Lmax, W, PQ, PV,
+                       *self._dynamics(W, PQ, PV))
         X = np.zeros((_NX, B, n))
         X[_QH], X[_VH] = q0, v0
         X[_K] = X[_KHAT] = 1.0
@@ -262,6 +267,25 @@ class AdaptiveDSMC(Controller):
                                             np.zeros((B, n)))
         H = np.zeros((Lmax + 1, 2, B, n))
         return DSMCState(c, False, X, H, np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+
+    def _dynamics(self, W, PQ, PV):
+        """The two Pinocchio evaluations of a period, bound to the scratch arrays: the
+        momentum pair M(q±) q̇± at the rows of PQ, PV and the law RNEA(q_now, q̇_now, a_cmd)
+        at W's.  One state of a plain arm calls Pinocchio on the rows directly."""
+        arm = self.arm
+        gf = getattr(arm, "gravity_free", None)
+        if W.shape[1] != 1 or gf is None or not arm.friction.is_zero:
+            return (lambda: arm.mass_product_batch(PQ, PV)), (lambda: arm.rnea_batch(W[_QN], W[_VN], W[_ACMD]))
+        m0, d0 = gf()
+        m, d, rnea, zero = arm.model, arm.data, pin.rnea, np.zeros(self.n)
+        R = np.empty((2, self.n))
+        pq0, pq1, pv0, pv1 = PQ[0], PQ[1], PV[0], PV[1]
+        wq, wv, wa = W[_QN, 0], W[_VN, 0], W[_ACMD, 0]
+
+        def pair():
+            R[0], R[1] = rnea(m0, d0, pq0, zero, pv0), rnea(m0, d0, pq1, zero, pv1)
+            return R
+        return pair, (lambda: rnea(m, d, wq, wv, wa)[None])
 
     def _momentum(self, c: _Constants, q, v, a):
         """p = M(q) q̇, β = Ṁ q̇ − h(q, q̇) and RNEA(q, q̇, a), from three RNEA evaluations.
@@ -290,14 +314,14 @@ class AdaptiveDSMC(Controller):
                  c.PQ, c.PV)
         # Dynamics (Pinocchio): the momentum pair and the inverse dynamics at the
         # observer's state (their difference is β), the law at the latency-compensated one.
-        q_hat, v_hat, a_cmd = Xn[_QH], Xn[_VH], W[_ACMD]
+        a_cmd = W[_ACMD]
         estimate = state.started and prm.adapt
-        R = self.arm.mass_product_batch(c.PQ, c.PV) if estimate else None
-        if c.Lmax == 0:                      # q_now = q̂: one inverse dynamics serves both
-            law = law_hat = self.arm.rnea_batch(q_hat, v_hat, a_cmd)
+        R = c.pair() if estimate else None
+        law = c.law()
+        if c.Lmax == 0 or not estimate:      # q_now = q̂: one inverse dynamics serves both
+            law_hat = law
         else:
-            law = self.arm.rnea_batch(W[_QN], W[_VN], a_cmd)
-            law_hat = self.arm.rnea_batch(q_hat, v_hat, a_cmd) if estimate else law
+            law_hat = self.arm.rnea_batch(Xn[_QH], Xn[_VH], a_cmd)
         tau = np.empty((B, self.n))
         if R is None:
             R = c.PQ                        # not read (no estimate this period)
