@@ -751,8 +751,11 @@ def campaign_markdown() -> str:
 
 
 # ----------------------------------------------------------------------------- JSON Schemas
+#: The repository the package sits in (a source checkout), else the working folder.
+_SOURCE = Path(__file__).resolve().parents[1]
+REPO_ROOT = _SOURCE if (_SOURCE / "pyproject.toml").is_file() else Path.cwd()
 #: Where the generated JSON Schemas are committed (the repository's ``schemas/``).
-SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas"
+SCHEMA_DIR = REPO_ROOT / "schemas"
 
 
 def json_schemas() -> dict[str, dict]:
@@ -798,7 +801,7 @@ REFERENCE_BLOCKS = (("README.md", "scenario-reference", "schema_markdown"),
                     ("docs/file_formats.md", "campaign-keys", "campaign_markdown"))
 
 
-def write_references(root: str | Path = SCHEMA_DIR.parent) -> list[Path]:
+def write_references(root: str | Path = REPO_ROOT) -> list[Path]:
     """Rewrite the generated key references between their ``<!-- name:begin ... -->`` and
     ``<!-- name:end -->`` markers (:data:`REFERENCE_BLOCKS`); returns the files changed."""
     from .atomic import atomic_write_text
@@ -821,20 +824,22 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="python -m dsmc_pin.config", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--write-schemas", action="store_true", help=f"write the JSON Schemas into {SCHEMA_DIR}")
+    ap.add_argument("--root", type=Path, default=REPO_ROOT,
+                    help="the repository (default: the checkout the package is in, else the working folder)")
+    ap.add_argument("--write-schemas", action="store_true", help="write the JSON Schemas into ROOT/schemas")
     ap.add_argument("--check", action="store_true", help="exit 1 when the committed JSON Schemas are stale")
     ap.add_argument("--write-references", action="store_true",
                     help="rewrite the generated key references in README.md and docs/file_formats.md")
     ap.add_argument("--markdown", choices=("scenario", "campaign"), help="print a key reference")
     args = ap.parse_args(argv)
     if args.write_schemas:
-        for p in write_schemas():
+        for p in write_schemas(args.root / "schemas"):
             print(p)
     if args.write_references:
-        for p in write_references():
+        for p in write_references(args.root):
             print(p)
     if args.check:
-        stale = stale_schemas()
+        stale = stale_schemas(args.root / "schemas")
         if stale:
             print(f"stale: {stale}; run python -m dsmc_pin.config --write-schemas", file=sys.stderr)
             return 1

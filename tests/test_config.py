@@ -88,14 +88,17 @@ def test_committed_json_schemas_are_what_the_structs_generate():
 
 
 def test_the_check_command_finds_a_stale_schema(tmp_path):
-    config.write_schemas(tmp_path)
-    assert config.stale_schemas(tmp_path) == []
-    p = tmp_path / "campaign.schema.json"
+    folder = tmp_path / "schemas"
+    config.write_schemas(folder)
+    assert config.stale_schemas(folder) == []
+    p = folder / "campaign.schema.json"
     p.write_text(p.read_text().replace('"grid"', '"lattice"'))
-    assert config.stale_schemas(tmp_path) == ["campaign.schema.json"]
-    r = subprocess.run([sys.executable, "-m", "dsmc_pin.config", "--check"], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)
+    assert config.stale_schemas(folder) == ["campaign.schema.json"]
+    run = [sys.executable, "-m", "dsmc_pin.config", "--check", "--root"]
+    r = subprocess.run([*run, str(ROOT)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+    r = subprocess.run([*run, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "stale: ['campaign.schema.json']" in r.stderr, r.stderr
 
 
 def test_schemas_carry_the_rules_and_a_description_of_every_key():
