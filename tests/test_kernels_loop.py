@@ -1,0 +1,155 @@
+"""The compiled DSMC, integrator and loop kernels against independent plain-numpy references.
+
+* ``tests/reference/dsmc_numpy.py`` is the corrected DSMC written with whole-array numpy
+  operations (the package's implementation before its kernels, with the momentum taken
+  along the commanded motion and M(q±) q̇± from RNEA differences of the full model, not
+  the gravity-free copy the package uses): closed-loop runs with ideal sensors, with the
+  paper-realistic sensors and limits, with latency, and with a diagnosed free swing
+  (the accommodated path) agree to 1e-9;
+* RK4 and semi-implicit Euler against the textbook formulas written here with ``pin.aba``;
+* the divergence test against a numpy statement of its rules;
+* metrics read from the recorded histories equal those of the metrics buffer exactly.
+"""
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from reference.dsmc_numpy import ReferenceDSMC
+
+from dsmc_pin import Arm
+from dsmc_pin.controllers import make_controller
+from dsmc_pin.plant import Plant
+from dsmc_pin.scenarios import builtin_scenario
+from dsmc_pin.sensors import Sensors
+from dsmc_pin.simulation import SimOptions, _state_codes, simulate_batch
+
+TOL = 1e-9
+
+
+def _short(name: str, D: float = 1.0, **changes):
+    """A built-in scenario shortened to D s, its faults moved into the run."""
+    faults = {"paper-fault": [{"type": "loss", "joint": 1, "onset": 0.5 * D, "factor": 0.5},
+                              {"type": "loss", "joint": 0, "onset": 0.75 * D, "factor": 0.6}],
+              "paper-realistic": [{"type": "loss", "joint": 1, "onset": 0.5 * D, "factor": 0.5},
+                                  {"type": "loss", "joint": 0, "onset": 0.75 * D, "factor": 0.6}],
+              "paper-free-swing": [{"type": "loss", "joint": 1, "onset": 0.4 * D, "factor": 0.0}]}[name]
+    return builtin_scenario(name, duration=D, faults=faults, **changes).build()
+
+
+def _compare(a, b, tol=TOL):
+    for name in ("q", "v", "tau_cmd", "tau_applied"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape and x.shape[0] > 0, name
+        np.testing.assert_allclose(x, y, rtol=tol, atol=tol, err_msg=name)
+    for k in a.estimates:
+        np.testing.assert_allclose(a.estimates[k], b.estimates[k], rtol=tol, atol=tol, err_msg=k)
+    for k in a.sliding:
+        np.testing.assert_allclose(a.sliding[k], b.sliding[k], rtol=tol, atol=tol, err_msg=k)
+
+
+def _run(plant, case, opts, controller=None):
+    c = dataclasses.replace(case) if controller is None else dataclasses.replace(case, controller=controller)
+    return simulate_batch(plant, [c], opts)[0]
+
+
+@pytest.mark.parametrize("name", ["paper-fault", "paper-realistic", "paper-free-swing"])
+def test_dsmc_kernel_equals_the_numpy_reference_in_closed_loop(name):
+    plant, case, opts = _short(name)
+    ctrl = case.controller
+    ref = ReferenceDSMC(ctrl.arm, ctrl.params)
+    a, b = _run(plant, case, opts), _run(plant, case, opts, ref)
+    _compare(a.result, b.result)
+    if name == "paper-free-swing":
+        # the accommodated path ran: the joint was diagnosed and made passive
+        assert a.metrics["lost_joints"] == b.metrics["lost_joints"] == ["joint2"]
+
+
+def test_dsmc_kernel_equals_the_reference_with_latency_and_a_batch():
+    plant, case, opts = _short("paper-realistic")
+    sens = [dataclasses.replace(case.sensors, latency=L, seed=3 + L) for L in (0, 2, 3)]
+    cases = [dataclasses.replace(case, sensors=s) for s in sens]
+    kern = simulate_batch(plant, [dataclasses.replace(c) for c in cases], opts)
+    for c, k in zip(cases, kern, strict=True):
+        ref = ReferenceDSMC(c.controller.arm, c.controller.params)
+        r = _run(plant, c, opts, ref)
+        _compare(k.result, r.result)
+        alone = _run(plant, c, opts)       # one scenario alone = the same scenario in the batch
+        _compare(alone.result, k.result, tol=1e-12)
+
+
+def _textbook_rk4(arm, q, v, us, dt):
+    f = lambda q, v, u: pin.aba(arm.model, arm.data, q, v, u, pin.Convention.WORLD)  # noqa: E731
+    a1 = f(q, v, us[0])
+    q2, v2 = q + 0.5 * dt * v, v + 0.5 * dt * a1
+    a2 = f(q2, v2, us[1])
+    q3, v3 = q + 0.5 * dt * v2, v + 0.5 * dt * a2
+    a3 = f(q3, v3, us[1])
+    q4, v4 = q + dt * v3, v + dt * a3
+    a4 = f(q4, v4, us[2])
+    return q + dt / 6 * (v + 2 * v2 + 2 * v3 + v4), v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+@pytest.mark.parametrize("B", [1, 3, 40])
+def test_integrator_kernels_equal_the_textbook_formulas(B):
+    arm = Arm.paper()
+    rng = np.random.default_rng(B)
+    dt = 1e-3
+    for integ in ("rk4", "euler"):
+        pl = Plant(arm, integ, dt, B)
+        Q, V = rng.normal(size=(B, 2)), rng.normal(size=(B, 2))
+        for _ in range(20):
+            U = rng.normal(scale=20.0, size=(len(pl.offsets), B, 2))
+            Qn, Vn = pl.step(Q, V, list(U))
+            for b in range(B):
+                if integ == "rk4":
+                    qr, vr = _textbook_rk4(arm, Q[b], V[b], U[:, b], dt)
+                else:
+                    vr = V[b] + dt * pin.aba(arm.model, arm.data, Q[b], V[b], U[0, b], pin.Convention.WORLD)
+                    qr = Q[b] + dt * vr
+                np.testing.assert_allclose(Qn[b], qr, rtol=0, atol=1e-13)
+                np.testing.assert_allclose(Vn[b], vr, rtol=0, atol=1e-12)
+            Q, V = Qn, Vn
+
+
+def test_the_divergence_codes_follow_their_rules():
+    rng = np.random.default_rng(0)
+    B, n = 200, 2
+    arrs = [rng.normal(size=(B, n)) for _ in range(6)]
+    for x in arrs:                       # sprinkle non-finite and large values
+        x[rng.random((B, n)) < 0.05] = np.nan
+        x[rng.random((B, n)) < 0.03] = np.inf
+    Q, V, qm, vm, tau, u = arrs
+    Q[rng.random((B, n)) < 0.05] = 5e3
+    V[rng.random((B, n)) < 0.05] = -5e4
+    codes = np.zeros(B, dtype=np.int64)
+    any_bad = _state_codes(Q, V, n, qm, vm, tau, u, 1e3, 1e4, codes)
+    fin = lambda x: np.isfinite(x).all(axis=1)  # noqa: E731
+    rules = [~(fin(qm) & fin(vm)), ~fin(tau), ~fin(u), ~(fin(Q) & fin(V)),
+             (np.abs(Q) > 1e3).any(axis=1), (np.abs(V) > 1e4).any(axis=1)]
+    expect = np.zeros(B, dtype=np.int64)
+    for c, r in reversed(list(enumerate(rules, start=1))):
+        expect[r] = c                    # the first rule that applies wins
+    np.testing.assert_array_equal(codes, expect)
+    assert any_bad == bool(expect.any()) and set(expect) >= {0, 1, 2, 3, 4}
+
+
+def test_metrics_from_the_recorded_block_equal_the_buffered_ones():
+    plant, case, opts = _short("paper-realistic", 2.0)
+    # blocks of tables are short at B = 64: several blocks, a scenario that diverges
+    cases = [dataclasses.replace(case, sensors=dataclasses.replace(case.sensors, seed=s)) for s in range(3)]
+    bad = dataclasses.replace(case, controller=make_controller("ctc-pd", plant), sensors=Sensors())
+    rec = simulate_batch(plant, [dataclasses.replace(c) for c in cases], opts)
+    norec = simulate_batch(plant, [dataclasses.replace(c, record=False) for c in cases], opts)
+    for a, b in zip(rec, norec, strict=True):
+        ma, mb = dict(a.metrics), dict(b.metrics)
+        ma.pop("wall_time_s"), mb.pop("wall_time_s")
+        assert ma == mb
+    one = SimOptions(duration=2.0, dt=1e-3, q_max=0.9)      # the reference reaches 1 rad: retired
+    d1 = simulate_batch(plant, [dataclasses.replace(bad)], one)[0]
+    d2 = simulate_batch(plant, [dataclasses.replace(bad, record=False)], one)[0]
+    assert d1.diverged and d2.diverged
+    m1, m2 = dict(d1.metrics), dict(d2.metrics)
+    m1.pop("wall_time_s"), m2.pop("wall_time_s")
+    assert m1 == m2
