@@ -175,8 +175,12 @@ _PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT = range(23, 29)
 _NX = 29
 #: Diagnostics of AdaptiveDSMC: name -> slot of X.
 _DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R}
-# Rows of the work array W (6, B, n) (scratch, rewritten every period).
-_QN, _VN, _ACMD, _EE = range(4)
+# Rows of the work array W (9, B, n) (scratch, rewritten every period): q_now, q̇_now,
+# a_cmd, e; rows 4-5 and 6-7 are PQ and PV as (2B, n); 8 the accommodated a_pred.
+_QN, _VN, _ACMD, _EE, _PQ, _PV, _APRED = 0, 1, 2, 3, 4, 6, 8
+# Rows of G (14, B, n) past the gains: the kinematic observer's gain (00, 01, 10, 11),
+# whether a joint is observed (1/0), the latency in periods.
+_KO, _OBS, _LAT = 8, 12, 13
 #: ε of the momentum's central difference along the commanded motion, s.
 _EPS = 1e-5
 
@@ -185,14 +189,14 @@ class _Constants(NamedTuple):
     """Per-run constants, computed once in :meth:`AdaptiveDSMC.initial_state`."""
 
     T: float
-    G: np.ndarray             # (8, B, n) gains: Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max
+    G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
     S: np.ndarray             # (20,) scalar settings of the kernels (see _settings)
     lat: np.ndarray           # (B,) latency of each scenario, periods (int)
     Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
     observe: bool             # False: no scenario has an observer
     observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
     Lmax: int                 # the largest latency, periods
-    W: np.ndarray             # (4, B, n) scratch of the kernels
+    W: np.ndarray             # (9, B, n) scratch of the kernels (see _QN)
     PQ: np.ndarray            # (2B, n) the momentum's two configurations q̂ ± ε q̂̇ ...
     PV: np.ndarray            # (2B, n) ... and rates q̂̇ ± ε a_cmd (scratch)
     pair: Callable            # () -> (2B, n): M(q) q̇ at the rows of PQ, PV (Pinocchio)
@@ -249,12 +253,14 @@ class AdaptiveDSMC(Controller):
             raise ParameterError(f"DSMCParams.observer_gain · control period = {p.observer_gain * T:g} must be < 1 "
                                  f"(observer_gain < {1.0 / T:g} 1/s at T = {T:g} s)")
         j = lambda x: joint_constant(x, B, n)  # noqa: E731
-        G = np.stack([j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
-                      j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max)])
         lat = np.ascontiguousarray(j(p.latency)[:, 0].astype(np.int64))
         Ko, observe, observed = _observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T)
+        G = np.stack([j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
+                      j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), Ko[..., 0, 0], Ko[..., 0, 1], Ko[..., 1, 0],
+                      Ko[..., 1, 1], observed.astype(float), np.repeat(lat[:, None].astype(float), n, axis=1)])
         Lmax = int(lat.max())
-        W, PQ, PV = np.zeros((4, B, n)), np.zeros((2 * B, n)), np.zeros((2 * B, n))
+        W = np.zeros((9, B, n))
+        PQ, PV = W[_PQ:_PQ + 2].reshape(2 * B, n), W[_PV:_PV + 2].reshape(2 * B, n)
         c = _Constants(T, G, _settings(p, T), lat, np.ascontiguousarray(Ko), observe, observed, Lmax, W, PQ, PV,
                        *self._dynamics(W, PQ, PV))
         X = np.zeros((_NX, B, n))
@@ -310,8 +316,7 @@ class AdaptiveDSMC(Controller):
         B = q.shape[0]
         X, H, W = state.X, state.H, c.W
         Xn, Hn = np.empty_like(X), np.empty_like(H)
-        _observe(state.started, c.observe, X, H, q, v, qd, vd, ad, c.G, c.S, c.lat, c.Ko, c.observed, Xn, W,
-                 c.PQ, c.PV)
+        _observe(state.started, c.observe, X, H, q, v, qd, vd, ad, c.G, c.S, Xn, W)
         # Dynamics (Pinocchio): the momentum pair and the inverse dynamics at the
         # observer's state (their difference is β), the law at the latency-compensated one.
         a_cmd = W[_ACMD]
@@ -326,11 +331,12 @@ class AdaptiveDSMC(Controller):
         if R is None:
             R = c.PQ                        # not read (no estimate this period)
         if not state.accommodated:
-            saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat, law, a_cmd, c.G, c.S, c.lat, tau)
+            saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat, law, c.G, c.S, tau)
         else:
-            _estimate(1 if estimate else 0, X, H, Xn, Hn, W, R, law_hat, law, a_cmd, c.G, c.S, c.lat, tau)
+            _estimate(1 if estimate else 0, X, H, Xn, Hn, W, R, law_hat, law, c.G, c.S, tau)
             u_acc, a_acc = self._accommodated(state, W[_QN], W[_VN], a_cmd, Xn[_KHAT], Xn[_B], Xn[_R] + Xn[_PHI])
-            saturated = _estimate(4, X, H, Xn, Hn, W, R, law_hat, u_acc, a_acc, c.G, c.S, c.lat, tau)
+            W[_APRED] = a_acc
+            saturated = _estimate(4, X, H, Xn, Hn, W, R, law_hat, u_acc, c.G, c.S, tau)
         if saturated and c.observe:
             # The observer predicts with the acceleration the *saturated* command gives in
             # the model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
@@ -397,7 +403,7 @@ class AdaptiveDSMC(Controller):
 
 
 @kernel
-def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, lat, Ko, observed, Xn, W, PQ, PV):  # noqa: C901
+def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, Xn, W):  # noqa: C901
     """The first half of a period, per scenario b and joint i (writes Xn's e0, ė0, I, z,
     ∫σ, q̂, q̂̇, s, σ̂ and W's q_now, q̇_now, a_cmd, e; and the momentum's PQ, PV).
 
@@ -412,16 +418,16 @@ def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, lat, Ko, observed, 
     Lmax = H.shape[0] - 1
     B, n = q.shape
     for b in range(B):
-        first = Lmax - lat[b]
+        first = Lmax - int(G[_LAT, b, 0])
         for i in range(n):
-            if started and observe and observed[b, i]:
+            if started and observe and G[_OBS, b, i] > 0.0:
                 a_del = H[first, 0, b, i]
                 qp = X[_QH, b, i] + T * X[_VH, b, i] + (0.5 * T * T) * a_del
                 vp = X[_VH, b, i] + T * a_del
                 iq = q[b, i] - qp
                 iv = v[b, i] - vp if np.isfinite(v[b, i]) else 0.0
-                qh = qp + Ko[b, i, 0, 0] * iq + Ko[b, i, 0, 1] * iv
-                vh = vp + Ko[b, i, 1, 0] * iq + Ko[b, i, 1, 1] * iv
+                qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
+                vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
             else:
                 qh, vh = q[b, i], v[b, i]
             Xn[_QH, b, i], Xn[_VH, b, i] = qh, vh
@@ -457,12 +463,12 @@ def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, lat, Ko, observed, 
             Xn[_E0, b, i], Xn[_ED0, b, i], Xn[_I, b, i], Xn[_Z, b, i] = e0, ed0, I, z_cl
             Xn[_SIG, b, i], Xn[_S, b, i], Xn[_SIGMA, b, i] = sig_pd, ed + lam_e * e, sigma_hat
             W[_QN, b, i], W[_VN, b, i], W[_ACMD, b, i], W[_EE, b, i] = qn, vn, a_cmd, e
-            PQ[b, i], PQ[B + b, i] = qh + eps * vh, qh - eps * vh
-            PV[b, i], PV[B + b, i] = vh + eps * a_cmd, vh - eps * a_cmd
+            W[_PQ, b, i], W[_PQ + 1, b, i] = qh + eps * vh, qh - eps * vh
+            W[_PV, b, i], W[_PV + 1, b, i] = vh + eps * a_cmd, vh - eps * a_cmd
 
 
 @kernel
-def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, a_pred, G, S, lat, tau):  # noqa: C901
+def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, G, S, tau):  # noqa: C901
     """The second half of a period.  ``mode`` bits: 1 — the estimator (momentum
     residual, excitation, start gate, Kalman filter, CUSUM; otherwise its slots are
     carried over); 2 — the command τ = (law − b̂)/k̂ from the inverse dynamics ``law``,
@@ -478,8 +484,9 @@ def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, a_pred, G, S, lat, tau):  
     Lmax = H.shape[0] - 1
     B, n = W.shape[1], W.shape[2]
     saturated = False
+    a_row = _APRED if mode & 4 else _ACMD      # what the observer predicts with
     for b in range(B):
-        first = Lmax - lat[b]
+        first = Lmax - int(G[_LAT, b, 0])
         if mode & 1:
             armed = X[_ARMED, b, 0] > 0.0
             if not armed:
@@ -523,7 +530,7 @@ def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, a_pred, G, S, lat, tau):  
                     saturated = True
                 for k in range(Lmax):
                     Hn[k, 0, b, i], Hn[k, 1, b, i] = H[k + 1, 0, b, i], H[k + 1, 1, b, i]
-                Hn[Lmax, 0, b, i], Hn[Lmax, 1, b, i] = a_pred[b, i], u_c
+                Hn[Lmax, 0, b, i], Hn[Lmax, 1, b, i] = W[a_row, b, i], u_c
     return saturated
 
 
