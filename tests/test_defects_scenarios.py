@@ -9,7 +9,7 @@ import pytest
 
 from dsmc_pin import scenarios
 from dsmc_pin.errors import ScenarioError
-from dsmc_pin.scenarios import Scenario, builtin_scenario, check_table, load_scenario, load_toml
+from dsmc_pin.scenarios import Scenario, builtin_scenario, load_scenario, load_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,22 +173,26 @@ def test_readme_scenario_reference_is_the_rendered_schema():
 
 
 def test_reference_names_every_key_selector_and_fault_key():
+    import msgspec
+
+    from dsmc_pin import config
     from dsmc_pin.faults import FAULT_TYPES
-    from dsmc_pin.scenarios import _ARM, _BOUNDS, _DISTURBANCE, _METRICS, _NOISE, _REFERENCE, _TOP
 
     md = scenarios.schema_markdown()
-    for schema in (_TOP, _ARM, _NOISE, _BOUNDS, _METRICS):
-        for k in schema:
-            assert f"`{k}`" in md, k
+    for table in (config.ScenarioFile, config.ArmTable, config.SensorNoiseTable, config.BoundsTable,
+                  config.MetricsTable, config.SensorsTable, config.ActuatorsTable, config.DiagnosisTable):
+        for f in msgspec.structs.fields(table):
+            assert f"`{f.encode_name}`" in md, (table, f.name)
     assert "`[reference]`: the selector key is `type`" in md
     assert "`[disturbance]`: the selector key is `type`" in md
-    for where, kinds in (("reference", _REFERENCE), ("disturbance", _DISTURBANCE)):
+    for where, kinds in (("reference", config.REFERENCE_TYPES), ("disturbance", config.DISTURBANCE_TYPES)):
         section = md[md.index(f"`[{where}]`: the selector"):]
         section = section[:section.index("\n\n", section.index("|---"))]
-        for kind, keys in kinds.items():
+        for cls in kinds:
+            kind = cls.__struct_config__.tag
             row = next(line for line in section.splitlines() if line.startswith(f"| `{kind}` |"))
-            for k in keys:
-                assert f"`{k}`" in row, (kind, k)
+            for f in msgspec.structs.fields(cls):
+                assert f"`{f.encode_name}`" in row, (kind, f.name)
     import dataclasses
 
     for kind, cls in FAULT_TYPES.items():
@@ -196,16 +200,3 @@ def test_reference_names_every_key_selector_and_fault_key():
         for f in dataclasses.fields(cls):
             if f.name not in ("joint", "onset", "end"):
                 assert f"`{f.name}`" in row, (kind, f.name)
-
-
-def test_a_new_table_is_a_few_lines(monkeypatch):
-    """The schema stays a dict of tables checked by check_table (the lead adds [sensors])."""
-    from dsmc_pin.scenarios import Key
-
-    demo = {"delay": Key((int, float), "measurement delay, s")}
-    monkeypatch.setitem(scenarios._TOP, "sensors", Key(dict, "sensor models"))
-    monkeypatch.setitem(scenarios._TABLES, "sensors", demo)
-    Scenario(_spec(sensors={"delay": 0.001}))
-    with pytest.raises(ScenarioError, match=r"unknown key 'sensors\.dealy'"):
-        Scenario(_spec(sensors={"dealy": 0.001}))
-    check_table("x", {"a": 1}, {"a": int})          # plain types still work (campaign files)

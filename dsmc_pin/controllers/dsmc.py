@@ -280,7 +280,7 @@ class AdaptiveDSMC(Controller):
         at W's.  One state of a plain arm calls Pinocchio on the rows directly."""
         arm = self.arm
         gf = getattr(arm, "gravity_free", None)
-        if W.shape[1] != 1 or gf is None or not arm.friction.is_zero:
+        if W.shape[1] != 1 or gf is None or not arm.friction.is_zero or getattr(arm, "floating", False):
             return (lambda: arm.mass_product_batch(PQ, PV)), (lambda: arm.rnea_batch(W[_QN], W[_VN], W[_ACMD]))
         m0, d0 = gf()
         m, d, rnea, zero = arm.model, arm.data, pin.rnea, np.zeros(self.n)
