@@ -54,6 +54,7 @@ nav:
       - Fault campaigns: campaigns.md
       - Replays: replay.md
       - Performance: performance.md
+      - Scenario and campaign files: file_formats.md
   - API reference:
       - Arms and models: api/arms.md
       - Controllers: api/controllers.md

@@ -36,7 +36,8 @@ def run_example(name: str, *args: str, timeout: float = 300) -> str:
 def test_every_example_has_a_main_and_a_test():
     scripts = sorted(p.name for p in EXAMPLES.glob("*.py"))
     tested = {"ur5_fault.py", "use_my_controller.py", "dask_campaign.py", "replay_html.py",
-              "my_controller.py"}          # my_controller.py: run through use_my_controller.py
+              "my_controller.py",          # my_controller.py: run through use_my_controller.py
+              "compiled_controller.py"}    # tested in test_example_compiled.py
     assert set(scripts) == tested, f"examples without a test here: {set(scripts) - tested}"
     for name in scripts:
         if name != "my_controller.py":      # a module to import, not a script
