@@ -1,28 +1,34 @@
 #!/usr/bin/env python
-"""Throughput of the dsmc-pin engine, measured on the machine it runs on (issue 6).
+"""Speed of the dsmc-pin engine, measured on the machine it runs on (issues 6 and 14).
 
-    python scripts/benchmark.py            # full run, a few minutes
-    python scripts/benchmark.py --quick    # smoke run, well under a minute
+    python scripts/benchmark.py            # full run, about ten minutes
+    python scripts/benchmark.py --quick    # smoke run, about a minute
 
-Sections:
+Every target is a ratio of two times measured in this process (or, for batches, in one
+child process), so that a slower or busier machine moves both sides:
 
-(a) the paper experiment (40 s, dt = 1 ms, 40 000 steps, corrected controller
-    ``dsmc``) through the single-scenario path, RK4 and semi-implicit Euler: wall time,
-    CPU time and real-time factor;
-(b) baselines timed in the same run: the bare Pinocchio loop (4 ``pin.aba`` per RK4
-    step, nothing else) and computed-torque PD written as a plain numpy/Pinocchio loop,
-    against the engine running the same ``ctc-pd`` (they agree to round-off): the
-    engine's loop overhead as a ratio, and every time as a ratio to the bare loop;
+(a) the paper experiment (40 s, dt = 1 ms, 40 000 steps, ``dsmc``) through the engine,
+    RK4 and semi-implicit Euler, and the first-call compilation of the kernels (a fresh
+    numba cache in a child process, then the same run with that cache warm);
+(b) in the same process, interleaved, best of a few: the bare Pinocchio loop (4 ``pin.aba``
+    per RK4 step, nothing else), the same experiment written on MuJoCo (``mj_step`` RK4
+    with a numpy computed-torque PID, scripts/mujoco_loop.py; needs the ``bench`` extra)
+    and the engine (``dsmc``, and ``ctc-pid``, the MuJoCo loop's law: they agree);
+    targets: engine dsmc <= 1.5x the bare loop and <= 0.8x the MuJoCo loop;
 (c) batched throughput (scenario-steps per second) for B = 1, 16, 256, 1024 on 1 and 2
-    OpenMP threads, each in a fresh process so that its peak memory (ru_maxrss) is its own;
-(d) a 1000-scenario, 40 s campaign end to end through ``simulate_batch`` in chunks with
-    ``record=False`` on worker processes (one thread each), with peak memory, and a
-    cProfile summary of batch steps: where the time goes.
+    threads, each in a fresh process (its own peak memory), with Pinocchio's parallel
+    floor measured in the same process: 4 ``abaInParallel`` + 2 ``rneaInParallel`` per
+    RK4 step (1 + 2 for Euler), the issue's floor; and the floor of the calls the
+    engine's dsmc makes (4 + 3: its momentum pair is one call on 2B rows, its law one);
+    target: >= 0.9x the issue's floor at B = 1024 on 2 threads, both integrators;
+(d) a 1000-scenario, 40 s campaign through ``simulate_batch`` chunks with
+    ``record=False`` on worker processes; target: within 1.2x the time the floor of (c)
+    implies (40 M scenario-steps at the B = 1024, 2-thread floor rate);
+(e) where the time goes: a cProfile of batch steps and the single path's parts.
 
-Each figure is printed with the target it is measured against.  Wall time is what the
-targets are about; CPU time is printed beside it because on a shared virtual machine
-the hypervisor can take ("steal") a large share of the cores, which wall time includes.
-The steal share measured during each measurement is printed too.
+Wall time is what the targets are about; CPU time is printed beside it because on a
+shared virtual machine the hypervisor can take ("steal") a share of the cores.  No test
+ever fails on time: this script reports "met" or "MISSED" with the measured figure.
 """
 
 from __future__ import annotations
@@ -56,9 +62,10 @@ from dsmc_pin.faults import LossOfEffectiveness  # noqa: E402
 from dsmc_pin.scenarios import builtin_scenario  # noqa: E402
 from dsmc_pin.simulation import SimOptions, simulate_batch  # noqa: E402
 
-TARGET_PAPER_WALL = 0.4          # s for the 40 s paper run (>= 100x real time)
-TARGET_THROUGHPUT = 1_000_000    # scenario-steps per second, batched
-TARGET_CAMPAIGN_WALL = 60.0      # s for 1000 scenarios x 40 s
+TARGET_VS_BARE = 1.5             # paper run / bare Pinocchio loop (issue 14)
+TARGET_VS_MUJOCO = 0.8           # paper run / MuJoCo + numpy computed-torque PID loop
+TARGET_VS_FLOOR = 0.9            # batched throughput / Pinocchio's parallel floor, B = 1024, 2 threads
+TARGET_CAMPAIGN_VS_FLOOR = 1.2   # 1000 x 40 s campaign / the time the floor implies
 
 
 # ------------------------------------------------------------------ measuring
@@ -222,25 +229,53 @@ def plain_ctc_pd_loop(arm: Arm, duration: float, dt: float = 1e-3):
 
 
 # ------------------------------------------------------------------ children
-def child_batch(B: int, threads: int, duration: float) -> dict:
+def parallel_floor(plant: Arm, B: int, threads: int, steps: int, n_aba: int, n_rnea: int) -> float:
+    """Seconds per step of ``n_aba`` abaInParallel + ``n_rnea`` rneaInParallel on B states
+    (best of three runs of ``steps`` steps): Pinocchio's own floor for a batch."""
+    pool = pin.ModelPool(plant.model, threads)
+    rng = np.random.default_rng(0)
+    Q, V, U = (np.asfortranarray(rng.normal(size=(plant.n, B))) for _ in range(3))
+    out = np.empty((plant.n, B), order="F")
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            for _ in range(n_aba):
+                pin.abaInParallel(threads, pool, Q, V, U, out)
+            for _ in range(n_rnea):
+                pin.rneaInParallel(threads, pool, Q, V, U, out)
+        best = min(best, time.perf_counter() - t0)
+    return best / steps
+
+
+def child_batch(B: int, threads: int, duration: float, integrator: str = "rk4") -> dict:
     """(c) in a fresh process: one batch, its time and memory (ru_maxrss of the process,
-    and the peak of what the run itself allocates, by tracemalloc on a second run)."""
+    and the peak of what the run itself allocates, by tracemalloc on a second run), and
+    Pinocchio's parallel floors measured in the same process."""
     plant, cases = varied_cases(B, duration)
-    opts = SimOptions(duration=duration, dt=1e-3)
+    opts = SimOptions(duration=duration, dt=1e-3, integrator=integrator)
     warm = [dataclasses.replace(c, faults=[]) for c in cases[:16]]     # the thread pool, caches
-    simulate_batch(plant, warm, SimOptions(duration=0.01, dt=1e-3), threads=threads)
+    simulate_batch(plant, warm, SimOptions(duration=0.01, dt=1e-3, integrator=integrator), threads=threads)
     before = rss_mib()
     outs, wall, cpu, st = timed(simulate_batch, plant, cases, opts, threads=threads)
     assert not any(o.diverged for o in outs) and all(o.result is None for o in outs)
     peak = rss_mib()
+    n_aba = 4 if integrator == "rk4" else 1
+    floor = issue = own = None
+    if B >= 8:           # smaller batches run the single-state calls, not the OpenMP ones
+        steps = max(20, min(2000, int(2e6 // (B * 6))))
+        floor = parallel_floor(plant, B, threads, steps, n_aba, 2)
+        own = parallel_floor(plant, B, threads, steps, n_aba, 3)
+        issue = floor
     # The same run again under tracemalloc (slower, not timed): the peak of the memory
     # it allocates (numpy arrays included), independent of what the imports left behind.
     tracemalloc.start()
     simulate_batch(plant, cases, opts, threads=threads)
     traced = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    return {"B": B, "threads": threads, "wall": wall, "cpu": cpu, "steal": st.share,
-            "steps": opts.periods, "rss_before": before, "rss_peak": peak, "traced_peak": traced}
+    return {"B": B, "threads": threads, "integrator": integrator, "wall": wall, "cpu": cpu, "steal": st.share,
+            "steps": opts.periods, "rss_before": before, "rss_peak": peak, "traced_peak": traced,
+            "floor_step": issue, "own_floor_step": own}
 
 
 def campaign_chunk(args) -> dict:
@@ -276,80 +311,132 @@ def section_paper(duration: float) -> dict:
               f"   CPU {cpu:7.3f} s ({cpu / steps * 1e6:6.1f} us/step, {duration / cpu:6.1f}x)   "
               f"steal {st.text()}"
               f"   rms error {max(o.metrics['rms_error']):.2e} rad")
-    if duration >= 40.0:
-        w = res["rk4"]["wall"]
-        print(f"  target: 40 s run in < {TARGET_PAPER_WALL} s wall (>= 100x real time): "
-              f"{verdict(w < TARGET_PAPER_WALL)}"
-              f" (measured {w:.2f} s, {40.0 / w:.1f}x; CPU {res['rk4']['cpu']:.2f} s)")
     return res
 
 
-def section_naive(duration: float, engine: dict) -> float:
-    header(f"(b) baselines in the same process ({duration:g} s, RK4): the bare Pinocchio loop, and "
-           "computed-torque PD written plainly against the engine running ctc-pd")
-    arm = Arm.paper()
-    bare_pinocchio_loop(arm, 0.05)
-    plain_ctc_pd_loop(arm, 0.05)
-    reps = 2 if duration >= 20 else 3
-    bare = min(timed(bare_pinocchio_loop, arm, duration)[1] for _ in range(reps))
-    best = None
-    for _ in range(reps):
-        (lq, lu), wall, cpu, st = timed(plain_ctc_pd_loop, arm, duration)
-        if best is None or wall < best[0]:
-            best = (wall, lq, lu)
-    plain, lq, lu = best
-    plant, case, opts = paper_case(duration)
-    from dsmc_pin.controllers import make_controller
+def _mujoco_loop():
+    """scripts/mujoco_loop.py's loop, or None when mujoco is not installed."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return None
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from mujoco_loop import mujoco_ctc_pid_loop
+    return mujoco_ctc_pid_loop
 
-    case = dataclasses.replace(case, controller=make_controller("ctc-pd", plant))
+
+def section_compare(duration: float, reps: int) -> dict:
+    header(f"(b) in one process, interleaved, best of {reps}: the bare Pinocchio loop, the MuJoCo loop and the "
+           f"engine ({duration:g} s, RK4, 1 ms)")
+    from dsmc_pin.controllers import make_controller
+    from dsmc_pin.urdf import paper_urdf_path
+
+    arm = Arm.paper()
+    mj = _mujoco_loop()
+    plant, case, opts = paper_case(duration)
+    pid_case = dataclasses.replace(case, controller=make_controller("ctc-pid", plant))
+    runs = {"bare Pinocchio loop (4 aba per step, no controller)": lambda: bare_pinocchio_loop(arm, duration),
+            "engine, dsmc (the paper run)": lambda: simulate_batch(plant, [dataclasses.replace(case)], opts),
+            "engine, ctc-pid (the MuJoCo loop's law)":
+                lambda: simulate_batch(plant, [dataclasses.replace(pid_case)], opts)}
+    if mj is not None:
+        runs["MuJoCo mj_step RK4 + numpy computed-torque PID"] = lambda: mj(paper_urdf_path(), duration)
     simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
-    eng = None
+    simulate_batch(plant, [dataclasses.replace(pid_case, faults=[])], SimOptions(duration=0.05))
+    if mj is not None:
+        mj(paper_urdf_path(), 0.05)
+    best = {k: (math.inf, math.inf) for k in runs}
+    outs = {}
     for _ in range(reps):
-        out, wall, cpu, st = timed(simulate_batch, plant, [dataclasses.replace(case)], opts)
-        if eng is None or wall < eng[0]:
-            eng = (wall, out[0].result)
-    r = eng[1]
-    dq = float(np.abs(r.q - lq).max())
-    w_dsmc = engine["rk4"]["wall"]
-    print(f"  bare Pinocchio loop (4 aba per step, no controller): {bare:6.3f} s  "
-          f"({bare / opts.periods * 1e6:5.1f} us/step)")
-    print(f"  plain ctc-pd loop: {plain:6.3f} s;  engine ctc-pd: {eng[0]:6.3f} s (agree to {dq:.1e} rad); "
-          f"engine / plain = {eng[0] / plain:.2f}")
-    print(f"  ratios to the bare loop: plain ctc-pd {plain / bare:.2f}, engine ctc-pd {eng[0] / bare:.2f}, "
-          f"engine dsmc {w_dsmc / bare:.2f}")
-    return eng[0] / plain
+        for k, f in runs.items():
+            out, wall, cpu, _ = timed(f)
+            outs[k] = out
+            best[k] = (min(best[k][0], wall), min(best[k][1], cpu))
+    bare_key = next(iter(runs))
+    bw, bc = best[bare_key]
+    for k, (w, c) in best.items():
+        print(f"  {k:52s} wall {w:6.3f} s ({w / bw:5.2f}x bare)   CPU {c:6.3f} s ({c / bc:5.2f}x bare)")
+    res = {"bare": best[bare_key], "dsmc": best["engine, dsmc (the paper run)"]}
+    dw, dc = res["dsmc"]
+    print(f"  target: paper run <= {TARGET_VS_BARE}x the bare Pinocchio loop: {verdict(dw / bw <= TARGET_VS_BARE)}"
+          f" (wall {dw / bw:.2f}x, CPU {dc / bc:.2f}x)")
+    if mj is None:
+        print("  MuJoCo loop: skipped (pip install '.[bench]')")
+        return res
+    mkey = "MuJoCo mj_step RK4 + numpy computed-torque PID"
+    mw, mc = best[mkey]
+    res["mujoco"] = best[mkey]
+    lq, _ = outs[mkey]
+    rq = outs["engine, ctc-pid (the MuJoCo loop's law)"][0].result.q
+    print(f"  MuJoCo loop and engine ctc-pid agree to {float(np.abs(lq - rq).max()):.1e} rad (the engine samples "
+          "u_d at the RK4 stage times, MuJoCo holds it over the step)")
+    print(f"  target: paper run <= {TARGET_VS_MUJOCO}x the MuJoCo loop: {verdict(dw / mw <= TARGET_VS_MUJOCO)}"
+          f" (wall {dw / mw:.2f}x, CPU {dc / mc:.2f}x; the MuJoCo loop itself is {mw / bw:.2f}x the bare loop)")
+    return res
+
+
+def section_compile() -> dict:
+    header("(a') first-call compilation of the kernels: a child process with an empty numba cache, then "
+           "the same with that cache")
+    import tempfile
+
+    code = ("import time; t0 = time.perf_counter(); import dataclasses; "
+            "from dsmc_pin.scenarios import builtin_scenario; from dsmc_pin.simulation import simulate_batch, "
+            "SimOptions; p, c, o = builtin_scenario('paper-realistic').build(); "
+            "t1 = time.perf_counter(); simulate_batch(p, [dataclasses.replace(c, faults=[])], "
+            "SimOptions(duration=0.01)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)")
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT)}
+        for label in ("cold cache", "warm cache"):
+            proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+            if proc.returncode:
+                print(f"  {label}: FAILED\n{proc.stderr[-1500:]}")
+                return out
+            imp, first = (float(x) for x in proc.stdout.split())
+            out[label] = first
+            print(f"  {label}: import {imp:5.2f} s, first 10 ms run (compiling or loading the kernels) {first:6.2f} s")
+    return out
 
 
 def section_batches(sizes, duration: float, threads_list) -> list[dict]:
     header(f"(c) batched throughput: paper scenario, varied fault factors, {duration:g} s runs, record=False "
-           "(one fresh process per line)")
+           "(one fresh process per line); floor = 4 abaInParallel + 2 rneaInParallel per RK4 step (1 + 2 Euler), "
+           "dsmc's calls = 4 (1) + 3")
     rows = []
-    for B in sizes:
-        for th in threads_list:
-            if B == 1 and th > 1:
-                continue   # a single scenario never uses the OpenMP routines
-            cmd = [sys.executable, str(Path(__file__).resolve()), "--child-batch", str(B), str(th), str(duration)]
-            proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-            if proc.returncode:
-                print(f"  B={B} threads={th}: FAILED\n{proc.stderr[-2000:]}")
-                continue
-            row = json.loads(proc.stdout.strip().splitlines()[-1])
-            rate, rate_cpu = B * row["steps"] / row["wall"], B * row["steps"] / row["cpu"]
-            row.update(rate=rate, rate_cpu=rate_cpu)
-            rows.append(row)
-            steal = "n/a" if row["steal"] is None else f"{100 * row['steal']:.0f} %"
-            print(f"  B={B:5d} threads={th}: {rate:10,.0f} scenario-steps/s wall ({row['wall']:6.2f} s)"
-                  f"   {rate_cpu:10,.0f} per CPU-second   steal {steal:>4s}"
-                  f"   peak RSS {row['rss_peak']:4.0f} MiB, run allocations peak {row['traced_peak']:5.1f} MiB",
-                  flush=True)
-    if rows:
-        best = max(rows, key=lambda r: r["rate"])
-        print(f"  target: >= {TARGET_THROUGHPUT:,} scenario-steps/s: {verdict(best['rate'] >= TARGET_THROUGHPUT)}"
-              f" (best {best['rate']:,.0f} at B={best['B']}, {best['threads']} thread(s))")
+    jobs = [(B, th, "rk4") for B in sizes for th in threads_list if not (B == 1 and th > 1)]
+    jobs.append((max(sizes), max(threads_list), "euler"))
+    for B, th, integ in jobs:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--child-batch", str(B), str(th), str(duration), integ]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        if proc.returncode:
+            print(f"  B={B} threads={th} {integ}: FAILED\n{proc.stderr[-2000:]}")
+            continue
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        rate, rate_cpu = B * row["steps"] / row["wall"], B * row["steps"] / row["cpu"]
+        row.update(rate=rate, rate_cpu=rate_cpu)
+        rows.append(row)
+        steal = "n/a" if row["steal"] is None else f"{100 * row['steal']:.0f} %"
+        fl = ""
+        if row["floor_step"]:
+            floor_rate, own_rate = B / row["floor_step"], B / row["own_floor_step"]
+            row.update(floor_rate=floor_rate, own_rate=own_rate)
+            fl = f"   floor {floor_rate:10,.0f} ({rate / floor_rate:4.2f}x), dsmc's calls {own_rate:10,.0f} " \
+                 f"({rate / own_rate:4.2f}x)"
+        print(f"  B={B:5d} threads={th} {integ:5s}: {rate:10,.0f} scenario-steps/s wall ({row['wall']:6.2f} s)"
+              f"   {rate_cpu:10,.0f} per CPU-second   steal {steal:>4s}{fl}"
+              f"   peak RSS {row['rss_peak']:4.0f} MiB, run allocations peak {row['traced_peak']:5.1f} MiB",
+              flush=True)
+    for r in rows:
+        if r["B"] == max(sizes) and r["threads"] == max(threads_list) and "floor_rate" in r:
+            q = r["rate"] / r["floor_rate"]
+            print(f"  target: B = {r['B']}, {r['threads']} threads, {r['integrator']}: >= {TARGET_VS_FLOOR}x the "
+                  f"floor: {verdict(q >= TARGET_VS_FLOOR)} (measured {q:.2f}x; {r['rate'] / r['own_rate']:.2f}x the "
+                  f"floor of the calls dsmc makes)")
     return rows
 
 
-def section_campaign(n: int, duration: float, workers: int, chunk: int) -> float:
+def section_campaign(n: int, duration: float, workers: int, chunk: int, floor_rate: float | None) -> float:
     header(f"(d) campaign: {n} scenarios x {duration:g} s (dt = 1 ms) through simulate_batch chunks of "
            f"{chunk}, record=False, {workers} worker process(es) x 1 thread")
     jobs = [(lo, min(n, lo + chunk), n, duration, 1) for lo in range(0, n, chunk)]
@@ -368,20 +455,22 @@ def section_campaign(n: int, duration: float, workers: int, chunk: int) -> float
           f"   (worker CPU {sum(r['cpu'] for r in rows):.1f} s, steal {st.text()})")
     print(f"  diverged: {sum(r['diverged'] for r in rows)}; worst rms error {max(r['rms_max'] for r in rows):.3e} rad;"
           f" peak RSS per worker {max(r['rss_peak'] for r in rows):.0f} MiB, parent {rss_mib():.0f} MiB")
-    if n >= 1000 and duration >= 40.0:
-        print(f"  target: 1000 x 40 s in < {TARGET_CAMPAIGN_WALL:.0f} s: {verdict(wall < TARGET_CAMPAIGN_WALL)}"
-              f" (measured {wall:.1f} s)")
+    if floor_rate:
+        implied = steps / floor_rate
+        print(f"  target: within {TARGET_CAMPAIGN_VS_FLOOR}x of the time the floor implies ({steps:,} scenario-steps "
+              f"at {floor_rate:,.0f}/s = {implied:.1f} s): {verdict(wall <= TARGET_CAMPAIGN_VS_FLOOR * implied)} "
+              f"(measured {wall / implied:.2f}x)")
     return wall
 
 
-_GROUPS = {"Pinocchio ABA (plant, RK4: 4 per step)": ("arm.py", ("aba_batch", "<lambda>")),
-           "Pinocchio RNEA (controller: 2 per step)": ("arm.py", ("rnea_batch",)),
-           "controller arithmetic (numpy)": ("controllers", None),
-           "integrator arithmetic (numpy)": ("integrators.py", None),
+_GROUPS = {"Pinocchio ABA (plant, RK4: 4 per step)": ("arm.py", ("aba_batch", "_pinocchio_batch", "<lambda>")),
+           "Pinocchio RNEA (controller: 3 per period)": ("arm.py", ("rnea_batch", "mass_product_batch", "pair")),
+           "controller (its kernels and the Python around them)": ("controllers", None),
+           "integrator (kernels)": ("integrators.py", None),
            "metrics": ("metrics.py", None),
            "signal tables (references, disturbance)": (("signals.py", "references.py", "disturbances.py"), None),
            "faults": ("faults.py", None),
-           "engine loop, recording, setup": ("simulation.py", None)}
+           "engine loop, recording, setup": (("simulation.py", "recording.py", "plant.py"), None)}
 
 
 def _report_profile(prof: cProfile.Profile, top: int = 10) -> None:
@@ -457,9 +546,9 @@ def section_single(duration: float) -> None:
     x, y = Q + V, Q * V
     e = cost(lambda: x + y, 20000)
     print(f"  engine, whole period            {per_step:6.1f} us  (this run)")
-    print(f"  controller.step ('dsmc')        {a:6.1f} us  (6 RNEA at {r:.1f} us through rnea_batch; the rest is"
-          f" numpy operations on (1, {n}) arrays: observer, Kalman filter, latency)")
-    print(f"  RK4 step                        {i:6.1f} us  (4 ABA at {f:.1f} us; ~30 numpy operations)")
+    print(f"  controller.step ('dsmc')        {a:6.1f} us  (3 RNEA at {r:.1f} us and two kernels; the rest is"
+          f" Python around them, (1, {n}) arrays)")
+    print(f"  RK4 step                        {i:6.1f} us  (4 ABA at {f:.1f} us; 4 kernels)")
     print(f"  rest of the engine's period     {per_step - a - i:6.1f} us  (faults, disturbance inputs, recording"
           " 12 signals, metric buffers, divergence test)")
     print(f"  one numpy operation, 2 elements {e:6.2f} us  <- the unit everything above is made of")
@@ -476,11 +565,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test, < 1 min)")
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                     else (os.cpu_count() or 1), help="worker processes for the campaign (default: all cores)")
-    ap.add_argument("--child-batch", nargs=3, metavar=("B", "THREADS", "DURATION"), help=argparse.SUPPRESS)
+    ap.add_argument("--child-batch", nargs=4, metavar=("B", "THREADS", "DURATION", "INTEGRATOR"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child_batch:
         B, th, dur = int(args.child_batch[0]), int(args.child_batch[1]), float(args.child_batch[2])
-        print(json.dumps(child_batch(B, th, dur)))
+        print(json.dumps(child_batch(B, th, dur, args.child_batch[3])))
         return 0
 
     quick = args.quick
@@ -489,21 +579,30 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     paper_dur = 4.0 if quick else 40.0
     engine = section_paper(paper_dur)
-    section_naive(paper_dur, engine)
+    compile_times = section_compile()
+    cmp = section_compare(paper_dur, 2 if quick else 3)
     rows = section_batches((1, 16, 256, 1024), 0.2 if quick else 2.0, (1, 2))
+    big = [r for r in rows if r["B"] == 1024 and r["threads"] == 2 and r["integrator"] == "rk4" and "floor_rate" in r]
     n, dur = (100, 4.0) if quick else (1000, 40.0)
     chunk = max(1, min(512, math.ceil(n / max(args.workers, 1))))
-    section_campaign(n, dur, args.workers, chunk)
+    camp = section_campaign(n, dur, args.workers, chunk, big[0]["floor_rate"] if big else None)
     section_profile(256 if quick else 1024, 100 if quick else 200)
     section_single(1.0 if quick else 4.0)
 
-    header("summary")
-    w = engine["rk4"]["wall"] * (40.0 / paper_dur)
-    print(f"  paper run (40 s, RK4): {'~' if quick else ''}{w:.2f} s wall"
-          f"{' (extrapolated from ' + str(paper_dur) + ' s)' if quick else ''}; target {TARGET_PAPER_WALL} s")
-    if rows:
-        print("  batched scenario-steps/s: " + ", ".join(
-            f"B={r['B']}/{r['threads']}t {r['rate']:,.0f}" for r in rows))
+    header("summary (ratios measured in this run" + ("; --quick: shortened runs" if quick else "") + ")")
+    w = engine["rk4"]["wall"]
+    print(f"  paper run ({paper_dur:g} s, RK4): {w:.2f} s wall; first-call compilation "
+          f"{compile_times.get('cold cache', math.nan):.1f} s with an empty cache, "
+          f"{compile_times.get('warm cache', math.nan):.2f} s with it")
+    bw = cmp["bare"][0]
+    print(f"  paper run / bare Pinocchio loop {cmp['dsmc'][0] / bw:.2f} (target <= {TARGET_VS_BARE})"
+          + (f"; / MuJoCo loop {cmp['dsmc'][0] / cmp['mujoco'][0]:.2f} (target <= {TARGET_VS_MUJOCO})"
+             if "mujoco" in cmp else ""))
+    for r in rows:
+        if "floor_rate" in r and r["B"] == 1024 and r["threads"] == 2:
+            print(f"  B = 1024, 2 threads, {r['integrator']}: {r['rate']:,.0f} scenario-steps/s = "
+                  f"{r['rate'] / r['floor_rate']:.2f}x the floor (target >= {TARGET_VS_FLOOR})")
+    print(f"  campaign {n} x {dur:g} s: {camp:.1f} s wall")
     print(f"  benchmark wall time {time.perf_counter() - t0:.0f} s")
     return 0
 
