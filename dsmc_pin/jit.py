@@ -16,6 +16,21 @@ decorator they all use:
 
 Kernels take and return plain arrays (no Python objects), so they also run in
 worker threads without the GIL (``nogil=True``).
+
+What a kernel costs to call: about 0.2 µs, plus about 0.1 µs per array argument (numba
+unboxes each one), whatever the arithmetic inside; so a stage passes few arrays (state
+and constants packed in one array each, see ``controllers/dsmc.py``).
+
+Two properties of numba's cache to know when editing kernels:
+
+* a kernel's cache entry is invalidated when *its own* source file changes, not when a
+  kernel it calls from another module does (the loop's ``_plant_inputs`` calls
+  ``faults.fault_effect``; the baselines call ``baselines.sat_scalar``): after editing
+  such a helper, delete the ``__pycache__/*.nbi``/``*.nbc`` files (or set
+  ``NUMBA_CACHE_DIR`` to a fresh folder).  Installed packages are not affected;
+* a cached kernel records the name of the module that defines it, so a user's kernel
+  must live in a module imported under one name (not in a file that is also run as
+  ``__main__``): ``examples/compiled_controller.py`` shows how.
 """
 
 from __future__ import annotations
@@ -32,4 +47,4 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a dsmc-pin kernel (see the module doc)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[no-any-return]
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[return-value]

@@ -501,7 +501,9 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 u_act, a_state = (u_sat, a_state) if ideal_actuators else actuators.deliver(a_state, u_sat)
                 jj = kk * m + j
                 u_f = np.empty(shape)
-                _plant_inputs(jj, u_act, *tab.effect, *tab.dist3, tab.n_dist, u_f, pl.inputs)
+                gain, bias, stuck, stuck_torque = tab.effect
+                _plant_inputs(jj, u_act, gain, bias, stuck, stuck_torque, tab.dist3[0], tab.dist3[1], tab.dist3[2],
+                              tab.n_dist, u_f, pl.inputs)
                 Q, V = pl_step(Q, V, None, None if tab.locked is None else tab.locked[jj])
                 if j == 0:
                     u_applied, lock_torque = u_f, pl.reaction
@@ -612,11 +614,11 @@ def _outcomes(plant, cases: list[Case], opts: SimOptions, metrics: MetricsAccumu
         run_time = float(div_time[b]) if diverged else N * Tc
         mt = metrics.finish(b, run_time, plant.joint_names)
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
-                  diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)),
-                  outcome="diverged" if diverged else "ok")
+                  diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
         if code_log is not None:
-            _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
-                               accommodated=can_accommodate and accommodate[b], threshold=threshold)
+            _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names)
+        mt.update(_outcome(mt, plant.joint_names, code_log is not None and can_accommodate and accommodate[b],
+                           threshold))
         result = None
         if c.record:
             meta = _meta(plant, c, opts, mt, run_time, wall / B)
@@ -641,11 +643,10 @@ def _diagnosis_stage(cases, n, B, Tc):
     return d, d.initial_state(), np.zeros((B, n), dtype=np.int64), [[] for _ in range(B)]
 
 
-def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names, accommodated: bool,
-                       threshold: float = 0.01) -> None:
+def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names) -> None:
     """Per fault ``detected_at``, ``isolated_joint`` (+ ``_name``), ``classified_as``,
-    ``detection_delay``; per run ``false_alarms``, ``diagnosis_events`` and, when the
-    controller reconfigured, ``outcome = "degraded"`` with the ``lost_joints``."""
+    ``detection_delay``; per run ``false_alarms``, ``diagnosis_events`` and the
+    ``lost_joints`` (classified free swing, stuck or locked at the end)."""
     from .diagnosis import CODES, attribute, events
 
     times = [0.0] + [t for t, _ in log] + [run_time]
@@ -660,22 +661,27 @@ def _diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_nam
     mt["false_alarm_times"] = att["false_alarm_times"]
     mt["diagnosis_events"] = evs
     final = rows[-1]
-    lost = [str(joint_names[j]) for j in range(n) if CODES[int(final[j])] in ("free_swing", "stuck", "locked")]
-    mt["lost_joints"] = lost
+    mt["lost_joints"] = [str(joint_names[j]) for j in range(n)
+                         if CODES[int(final[j])] in ("free_swing", "stuck", "locked")]
+
+
+def _outcome(mt: dict, joint_names, accommodated: bool, threshold: float) -> dict:
+    """The run's ``outcome``, the one place it is decided: ``"diverged"``; ``"degraded"``
+    (joints diagnosed lost and the controller reconfigured on them) with
+    ``degraded_bounded`` (every joint still controlled within the metrics threshold over
+    the run's last second); ``"lost"`` (diagnosed, nothing reconfigured: accommodation
+    off or a controller without it); else ``"ok"``."""
     if mt.get("diverged"):
-        mt["outcome"] = "diverged"
-    elif lost:
-        # "degraded": the controller reconfigured on the lost joints; "lost": they were
-        # diagnosed but nothing reconfigured (accommodation off, or a controller without it)
-        mt["outcome"] = "degraded" if accommodated else "lost"
-        fin = mt.get("final_max_error")
-        keep = [j for j in range(n) if str(joint_names[j]) not in lost]
-        # degraded and bounded: every joint still controlled is within the metrics
-        # threshold over the run's last second
-        mt["degraded_bounded"] = bool(accommodated and fin is not None and keep and
-                                      all(fin[j] <= threshold for j in keep))
-    else:
-        mt["outcome"] = "ok"
+        return {"outcome": "diverged"}
+    lost = mt.get("lost_joints") or []
+    if not lost:
+        return {"outcome": "ok"}
+    if not accommodated:
+        return {"outcome": "lost", "degraded_bounded": False}
+    fin = mt.get("final_max_error")
+    keep = [j for j, name in enumerate(joint_names) if str(name) not in lost]
+    return {"outcome": "degraded",
+            "degraded_bounded": bool(fin is not None and keep and all(fin[j] <= threshold for j in keep))}
 
 
 _DIAG_TYPES = (dict, SlotDiagnostics)
