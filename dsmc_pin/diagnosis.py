@@ -20,6 +20,27 @@ gives the measured delays.
    y = r + φ = F[k u_c + b] is then the *delivered* torque seen through F (the issue's
    "r + F[τ_cmd]", not τ_cmd + r).
 
+1b. **The controller's belief** (N·m).  The DSMC takes its momentum on the kinematic
+   observer's state, which predicts the motion of the torque the controller *believes*
+   it delivers, k̂ u_c + b̂; the measurements correct it only after 10–30 ms.  A fast
+   change of k̂ therefore shows in r as F[(k̂ − 1) u_c] before r returns to the truth
+   F[(k − 1) u_c + b] (measured: the DSMC's k̂ swinging from 1.5 to 0.15 in
+   12 ms at a zero crossing of the command, with a model 10 % heavier; its command
+   pulsed to 33 N·m and r read −12.5 N·m where F[(k̂ − 1) u] = −13.8 N·m and the model
+   error explains −1.6).  With the controller's ``k_hat`` in its diagnostics::
+
+       w_k = a w_{k−1} + (1 − a) [(k̂ − 1) u_c]_{k−1−L}     (paired as φ)
+       w̄_k ← w̄ + (1 − λ_w)(w_k − w̄),   λ_w = exp(−T / belief_tau)   (its slow part)
+       H_k = max(|w_k − w̄_k|, λ_w H_{k−1})                          (N·m)
+
+   H, the decaying peak of the belief's fast part, is added to the detection envelope
+   (rule 4) and to the torque a stuck rule must exceed (rule 6).  A belief that has
+   settled (a loss the controller has learned, k̂ = k) adds nothing: H decays within a
+   few ``belief_tau``, so a real fault is not hidden.  Without ``k_hat``, H = 0.  b̂ is
+   left out: it moves fast only after the residual has (it tracks it), and with it H
+   delayed the detection of a +3 N·m bias on joint2 from 16 to 71 ms (measured; with k̂
+   alone 17 ms).
+
 2. **Noise level** σ̂ (N·m): the fast part of the residual, d = r − r̄ with r̄ a running
    mean of time constant ``noise_tau_fast``; σ̂² ← (1 − w) σ̂² + w d² with
    w = max(T / ``noise_tau``, 1/(k + 1)) (a plain mean at the start), updated only while
@@ -37,7 +58,7 @@ gives the measured delays.
    not explain, normalised by σ̂::
 
        e_k = r_k − (ε̂ φ_k + β̂)            (0 while the baseline is not known)
-       z_k = (|e_k| − α_k |φ_k| − r₀) / σ̂_k                     (dimensionless)
+       z_k = (|e_k| − α_k |φ_k| − r₀ − H_k) / σ̂_k               (dimensionless)
        g_k = max(0, g_{k−1} + z_k − ν)                           (σ̂ · periods)
        alarm when g_k ≥ h  (g = 0 before ``warmup``)
 
@@ -81,10 +102,15 @@ gives the measured delays.
          can be used by the accommodation);
        - **bias**: κ ≥ ``k_partial`` and |b̃| ≥ ``torque_min`` (a constant offset while
          the gain is intact);
-   * if not excited (e.g. the command held at one limit): **free swing** when the
-     delivered torque |ȳ| < ``torque_min`` while |φ̄| ≥ ``free_command``; otherwise
-     the class is not decidable yet (a stuck torque and a loss deliver the same torque
-     to a constant command) and the code stays ``detected``;
+   * if not excited (e.g. the command held at one limit), with |φ̄| ≥ ``free_command``:
+     **free swing** when the delivered torque |ȳ| < ``torque_min``; **stuck** when ȳ
+     has the opposite sign of φ̄ and |ȳ| ≥ ``torque_min`` + H (no gain k ≥ 0 delivers a
+     torque against the command, and a bias would have to exceed |φ̄| + |ȳ|: the
+     constant ȳ is the smaller explanation; H keeps out the observer's overshoot after
+     the command jumps, −10 N·m for 30 ms in a free swing whose command jumped from 20
+     to 100 N·m); otherwise the class is not decidable yet (to a constant command of the
+     same sign, a stuck torque and a loss deliver the same torque) and the code stays
+     ``detected``;
    * **locked** (position fault), before all others: RMS(v_m) over W < ``v_lock`` rad/s
      — the joint does not move although the alarm says the commanded torque is not
      delivered as motion (it is lost in the lock).
@@ -176,6 +202,9 @@ class DiagnosisParams:
     clear_time : excited quiet time that returns an alarmed joint to healthy, s (0.5:
         longer than the zero crossings of the command during which a partial loss
         k = 0.5 hides inside the envelope, about 0.1 s on the paper reference).
+    belief_tau : time constant of the belief's slow part and of its peak's decay, s
+        (0.03: the kinematic observer corrects its prediction within 10–30 ms; the
+        paper-fault loss k₁ = 0.6 is detected 22 ms after its onset, 17 without the term).
     """
 
     observer_gain: float = 150.0
@@ -204,6 +233,7 @@ class DiagnosisParams:
     k_var_settled: float = 0.01
     v_lock: float = 0.02
     clear_time: float = 0.5
+    belief_tau: float = 0.03
 
     def __post_init__(self):
         for f in fields(self):
@@ -246,6 +276,10 @@ class DiagnosisState(NamedTuple):
     sums: np.ndarray          # (B, n, 8) window sums: N, Σc², Σφ̂c, Σφ̂², Σcŷ, Σφ̂ŷ, Σŷ², Σv²
     quiet: np.ndarray         # excited quiet periods counted towards clearing
     fit: np.ndarray           # (B, n, 2) last window fit (k̃/k₀, b̃), nan before one
+    w_hist: np.ndarray        # (max L + 1, B, n) the controller's belief (k̂ − 1) u_c, newest last, N·m
+    w: np.ndarray             # F[(k̂ − 1) u_c], N·m
+    w_lp: np.ndarray          # its slow part (time constant belief_tau), N·m
+    w_hold: np.ndarray        # decaying peak of |w − w_lp|, N·m
 
 
 class Diagnoser:
@@ -287,6 +321,7 @@ class Diagnoser:
         self.lam_b = float(np.exp(-T / params.baseline_tau))
         self.base_n = int(round(params.baseline_time / T))
         self.n_corr = 1.0 / (1.0 - self.a)
+        self.b_belief = float(np.exp(-T / params.belief_tau))
 
     def initial_state(self) -> DiagnosisState:
         B, n, p = self.B, self.n, self.params
@@ -295,7 +330,7 @@ class Diagnoser:
         return DiagnosisState(0, np.zeros((self.hist_len, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
                               np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
                               np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
-                              np.full((B, n, 2), np.nan))
+                              np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z)
 
     def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict) -> tuple[DiagnosisState, np.ndarray]:
         """One control period at time t (s): the new state and the code (B, n) of every
@@ -304,7 +339,8 @@ class Diagnoser:
         u_cmd : (B, n) the command after saturation, N·m (what the actuator was asked for).
         v_meas : (B, n) the measured velocity, rad/s (non-finite values count as 0).
         diag : the controller's diagnostics; ``"residual"`` ((B, n), N·m) is required,
-            ``"k_var"`` (the variance of its k̂) is used when present.
+            ``"k_var"`` (the variance of its k̂) and ``"k_hat"`` (its k̂, for the belief
+            term, rule 1b) are used when present.
         """
         p = self.params
         u = self._arr("u_cmd", u_cmd)
@@ -321,6 +357,17 @@ class Diagnoser:
         phi = self.a * state.phi + (1.0 - self.a) * state.u_hist[self.hist_row, self.hist_col]
         u_hist = np.concatenate([state.u_hist[1:], u[None]])
         y = r + phi
+        # 1b. the controller's belief: its observer predicted the motion of k̂ u_c (+ b̂), so
+        # a fast change of k̂ shows in r before the measurements correct it
+        if "k_hat" in diag:
+            k_hat = self._arr("diag['k_hat']", diag["k_hat"])
+            belief = np.where(np.isfinite(k_hat), k_hat - 1.0, 0.0) * u
+        else:
+            belief = np.zeros_like(u)
+        wb = self.a * state.w + (1.0 - self.a) * state.w_hist[self.hist_row, self.hist_col]
+        w_hist = np.concatenate([state.w_hist[1:], belief[None]])
+        w_lp = self.b_belief * state.w_lp + (1.0 - self.b_belief) * wb
+        w_hold = np.maximum(np.abs(wb - w_lp), self.b_belief * state.w_hold)
         # 2. noise level (healthy joints, gated)
         r_bar = self.b_fast * state.r_bar + (1.0 - self.b_fast) * r
         dev = r - r_bar
@@ -342,7 +389,7 @@ class Diagnoser:
         envelope = tol * np.abs(phi) + p.torque_tolerance
         e = r - pred
         # 4. detection (5. isolation: one test per joint)
-        zk = (np.abs(e) - envelope) / sigma
+        zk = (np.abs(e) - envelope - w_hold) / sigma
         g = np.maximum(0.0, state.g + zk - p.cusum_drift)
         if t < p.warmup:
             g = np.zeros_like(g)
@@ -369,7 +416,7 @@ class Diagnoser:
             obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
             sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
             code, classified_at, fit, review = self._classify(sums, code, alarm, classified_at, fit=fit, k0=k0,
-                                                              k_var=k_var, t=t)
+                                                              k_var=k_var, t=t, w_hold=w_hold)
             if review.any():           # a classified joint's window restarts after each review
                 sums = np.where(review[..., None], 0.0, sums)
                 anchor = np.where(review[..., None], np.stack([phi, y], axis=-1), anchor)
@@ -392,7 +439,7 @@ class Diagnoser:
             quiet = np.where(alarm, quiet, 0.0)
         new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
                              classified_at,
-                             code, since, anchor, sums, quiet, fit)
+                             code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold)
         return new, code.copy()
 
     def _baseline(self, base, learned):
@@ -407,7 +454,7 @@ class Diagnoser:
         beta = np.clip(m_r - eps * m_phi, -p.torque_tolerance, p.torque_tolerance)
         return eps, np.where(known, beta, 0.0), known
 
-    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t):
+    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t, w_hold):
         """Rule 6 on the window sums: for alarmed joints not classified yet, and the review
         of classified ones (returns the joints reviewed, whose window restarts)."""
         p = self.params
@@ -445,7 +492,13 @@ class Diagnoser:
         new = np.where(excited & lost & big_b, STUCK, new)
         new = np.where(excited & ~lost & (k_rel < p.k_partial) & settled, PARTIAL, new)
         new = np.where(excited & (k_rel >= p.k_partial) & big_b, BIAS, new)
-        new = np.where(~excited & (np.abs(m_y) < p.torque_min) & (np.abs(m_phi) >= p.free_command), FREE, new)
+        commanded = ~excited & (np.abs(m_phi) >= p.free_command)
+        new = np.where(commanded & (np.abs(m_y) < p.torque_min), FREE, new)
+        # a delivered torque opposite to a held command: no gain k >= 0 delivers it, and a
+        # bias would have to exceed |φ̄| + |ȳ|; the constant ȳ is the smaller explanation.
+        # Beyond the belief term: the observer's correction overshoots after the command
+        # jumps (a free swing's ȳ reads −10 N·m for 30 ms after a 20 → 100 N·m jump)
+        new = np.where(commanded & (np.abs(m_y) >= p.torque_min + w_hold) & (m_y * m_phi < 0.0), STUCK, new)
         new = np.where(rms_v < p.v_lock, LOCKED, new)
         decided = first & (new != DETECTED)
         # a review only escalates: a partial loss or a bias that has become a free swing,

@@ -95,17 +95,23 @@ def stuck(lines, out):
     det = f["detected_at"]
     e2 = np.abs(r.q[:, 1] - r.q_ref[:, 1])
     w = (r.t >= onset) & (r.t < (det if det is not None else onset) + 2.0)
+    ev = [e for e in m.get("diagnosis_events", []) if e["joint"] == f["joint"] and e["detected_at"] == det]
     res = {"detected_after": None if det is None else det - onset, "classified_as": f["classified_as"],
            "classified_after": None if f["classified_at"] is None else f["classified_at"] - onset,
+           "final_class": ev[0]["final_class"] if ev else None,
+           "reclassified": ev[0]["reclassified"] if ev else None,
            "e2_2s_after_detection": float(e2[w].max()) if w.any() else None,
            "outcome": m["outcome"], "diverged": m["diverged"], "diverged_time": m["diverged_time"],
            "diverged_reason": m["diverged_reason"], "max_q1": float(np.abs(r.q[:, 0]).max()),
            "nan_in_results": bool(not np.all(np.isfinite(r.q)))}
-    classified = res["classified_after"] is not None and res["classified_after"] <= 0.3
+    classified = (res["classified_as"] == "stuck" and res["classified_after"] is not None
+                  and res["classified_after"] <= 0.3 and res["final_class"] == "stuck")
     met = (res["detected_after"] is not None and res["detected_after"] <= 0.3 and classified
            and res["e2_2s_after_detection"] is not None and res["e2_2s_after_detection"] <= 0.05
            and not res["nan_in_results"])
-    when = ('after ' + fmt(res['classified_after']) + ' s' if classified
+    when = ('after ' + fmt(res['classified_after']) + ' s, kept to the end' if classified
+            else 'after ' + fmt(res['classified_after']) + ' s, final class ' + str(res['final_class'])
+            if res['classified_after'] is not None
             else 'not decided: the command sits at its limit, so a stuck torque and a loss look alike')
     then = ('a runaway: ' + str(res['diverged_reason']) + ' at ' + fmt(res['diverged_time']) + ' s'
             if res['diverged'] else 'outcome ' + res['outcome'])
@@ -159,19 +165,31 @@ def false_alarms(lines, out, n_seeds: int):
     out["false_alarms"] = counts
 
 
+CASES = {"free_swing": free_swing, "locked": locked, "stuck": stuck, "partial": partial, "false_alarms": None}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="results/fault_modes", help="folder for fault_modes.md / .json")
     ap.add_argument("--seeds", type=int, default=20, help="fault-free runs per mass case (default 20)")
+    ap.add_argument("--cases", default=",".join(CASES),
+                    help=f"comma-separated subset of {', '.join(CASES)} (default: all)")
     a = ap.parse_args(argv)
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    bad = sorted(set(cases) - set(CASES))
+    if bad or not cases:
+        ap.error(f"--cases: unknown {bad or cases!r}; allowed: {', '.join(CASES)}")
+    if a.seeds < 1:
+        ap.error(f"--seeds must be >= 1, got {a.seeds}")
     t0 = time.perf_counter()
     lines = ["| fault | measured | targets |", "|---|---|---|"]
     out: dict = {}
-    for fn in (free_swing, locked, stuck, partial):
-        fn(lines, out)
+    for name in cases:
+        if name == "false_alarms":
+            false_alarms(lines, out, a.seeds)
+        else:
+            CASES[name](lines, out)
         print(lines[-1], flush=True)
-    false_alarms(lines, out, a.seeds)
-    print(lines[-1], flush=True)
     # markdown: a | inside a cell's text (|e1|) must be escaped
     lines = [ln if i < 2 else " | ".join([ln.split(" | ")[0], *(c.replace("|", "\\|") for c in ln.split(" | ")[1:-1]),
                                           ln.split(" | ")[-1]]) for i, ln in enumerate(lines)]

@@ -60,7 +60,8 @@ def _run(arm, key, fault_list=(), seed=0, mass_scale=None, realistic=False):
 
 def _diagnose(r, params=None):
     d = Diagnoser(params or DiagnosisParams(), 2, 1, r.meta["control_dt"], None)
-    diag = {"residual": r.sliding["residual"], "k_hat": r.estimates["k_hat"], "k_var": r.estimates["k_var"]}
+    diag = {"residual": r.sliding["residual"], "k_hat": r.estimates["k_hat"], "k_var": r.estimates["k_var"],
+            "d_hat": r.estimates["d_hat"]}
     codes = run_offline(d, r.t, r.signals["tau_sat"], r.signals["v_meas"], diag)
     return codes, events(r.t, codes, r.meta["joint_names"])
 
@@ -203,6 +204,48 @@ def test_free_swing_realistic_sensors(arm):
     assert evs[0]["detected_at"] - ONSET <= DETECT_MAX and evs[0]["t"] - ONSET <= 0.1
 
 
+@pytest.mark.parametrize("torque, expected", [(30.0, {"stuck"}), (-30.0, {"detected", "stuck"})])
+@pytest.mark.slow
+def test_stuck_against_a_held_command_realistic(arm, torque, expected):
+    """Joint 1 stuck at ±30 N·m at 2 s, where its command is about −33 N·m (the phase of the
+    fault_modes case at 20 s); paper-realistic sensors, no accommodation, so the DSMC holds
+    the command at −150 N·m.  +30 N·m opposes the held command, which no loss k >= 0 can
+    deliver: stuck within 0.3 s, and never another class.  −30 N·m has the command's sign:
+    a loss k = 0.2 delivers the same, so it may stay 'detected', never a wrong class."""
+    onset = 2.0
+    r = _run(arm, f"real-stuck{torque}", [faults.StuckActuator(0, onset, torque=torque)], realistic=True)
+    codes, evs = _diagnose(r, DiagnosisParams(latency=1))
+    assert not _first_after(evs, 0.0, onset)
+    evs = _first_after(evs, onset, onset + WINDOW)
+    # +30 N·m is 63 N·m from the command at once; −30 N·m only 3 N·m until the DSMC moves it
+    assert evs and evs[0]["joint"] == 0 and evs[0]["detected_at"] - onset <= (DETECT_MAX if torque > 0 else 0.1)
+    if torque > 0:
+        assert np.all(r.signals["tau_sat"][(r.t > onset + 0.05) & (r.t < onset + WINDOW), 0] == -150.0)
+    k0, k1 = np.searchsorted(r.t, [evs[0]["detected_at"], onset + WINDOW])
+    seen = {CODES[int(c)] for c in np.unique(codes[k0:k1, 0])}
+    assert seen - {"detected"} <= expected and seen & expected
+    if expected == {"stuck"}:
+        assert evs[0]["classified_as"] == "stuck" and evs[0]["t"] - onset <= 0.3
+        assert evs[0]["reclassified"] == []
+
+
+@pytest.mark.slow
+def test_no_false_alarm_when_the_controllers_gain_estimate_jumps():
+    """paper-realistic, seed 15, controller model 10 % heavier: at a zero crossing of joint1's
+    command (2.35 s) the DSMC's k̂ has swung to 1.5 and falls to 0.15 in 12 ms, its command
+    pulses to 33 N·m, and the residual (taken on the kinematic observer, which predicted the
+    motion of k̂ u) reads F[(k̂ − 1) u] ≈ −12 N·m before the measurements correct it.  The
+    belief term keeps that out of the test; a real loss is still detected (tests above)."""
+    from dsmc_pin.scenarios import builtin_scenario
+    r = builtin_scenario("paper-realistic", seed=15, duration=3.0, faults=[],
+                         controller_arm={"mass_scale": 1.1}, diagnosis={"enabled": True}).run()
+    assert r.metrics["false_alarms"] == 0 and r.metrics["diagnosis_events"] == []
+    k_hat = r.estimates["k_hat"][:, 0]
+    if k_hat[r.t > 1.0].min() < 0.5:          # the controller still does this: without the term it alarms
+        _, evs = _diagnose(r, DiagnosisParams(latency=1, belief_tau=1e-9))
+        assert [e["joint"] for e in evs] == [0]
+
+
 # --------------------------------------------------------------------------- synthetic residuals
 
 T = 1e-3
@@ -293,6 +336,72 @@ def test_stuck_classified_when_the_command_moves():
     _, evs = _replay(t, u, v, _synthetic(u, k, b, rng))
     assert [(e["joint"], e["classified_as"]) for e in evs] == [(0, "stuck")]
     assert evs[0]["detected_at"] - 2.0 <= 0.01 and evs[0]["t"] - 2.0 <= 0.1
+
+
+@pytest.mark.parametrize("held, gain, bias, expected", [
+    (-150.0, 0.0, 30.0, {"stuck"}),          # delivers +30 against −150: stuck
+    (150.0, 0.0, 30.0, {"detected"}),        # +30 with +150: a loss k = 0.2 delivers the same
+    (150.0, 0.2, 0.0, {"detected"}),         # the loss itself: not read as stuck
+    (-150.0, 0.0, 0.0, {"free_swing"}),      # nothing delivered
+])
+def test_held_command_synthetic(held, gain, bias, expected):
+    """The command jumps to its limit at the fault (as the DSMC does) and stays there."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 2.5, T)
+    u = _command(t)
+    on = t >= 2.0
+    u[on, 0] = held
+    k, b = np.ones_like(u), np.zeros_like(u)
+    k[on, 0], b[on, 0] = gain, bias
+    codes, evs = _replay(t, u, np.ones_like(u), _synthetic(u, k, b, rng))
+    assert [e["joint"] for e in evs] == [0] and evs[0]["detected_at"] - 2.0 <= 0.01
+    seen = {CODES[int(c)] for c in np.unique(codes[on, 0])} - {"healthy"}
+    assert seen - {"detected"} == expected - {"detected"} and (expected != {"detected"} or seen == expected)
+    if expected != {"detected"}:
+        assert evs[0]["t"] - 2.0 <= 0.1
+
+
+DIP = (2.0 * np.pi - np.arccos(1.0 / 3.0)) / 2.0    # s: joint2's command 15 cos(2t) is 5 N·m and falling
+
+
+def _belief_case(t, k_hat_dip):
+    """Joint 2 healthy, or losing k = 0.5 at 2.4 s with the controller's k̂ following 5 ms
+    later (as the DSMC's does).  With k_hat_dip the joint is healthy and k̂ swings to 0.15
+    and back over 25 ms (raised cosine) where the command is 5 N·m: the command 5/k̂ then
+    pulses to 33 N·m and the residual reads F[(k̂ − 1) u], the controller's belief (as
+    measured in the loop, paper-realistic, seed 15, +10 % model)."""
+    u = _command(t)
+    k = np.ones_like(u)
+    kh = np.ones_like(u)
+    if k_hat_dip:
+        w = (t >= DIP - 0.0125) & (t < DIP + 0.0125)
+        kh[w, 1] = 1.0 - 0.85 * 0.5 * (1.0 + np.cos(2.0 * np.pi * (t[w] - DIP) / 0.025))
+        u[w, 1] /= kh[w, 1]
+        believed = kh
+    else:
+        k[t >= 1.6, 1] = 0.5
+        kh[t >= 1.605, 1] = 0.5
+        believed = k
+    r = _synthetic(u, believed, np.zeros_like(u), np.random.default_rng(6))
+    return u, kh, r
+
+
+@pytest.mark.parametrize("with_k_hat", [True, False])
+def test_belief_term_synthetic(with_k_hat):
+    """A swing of the controller's k̂ on a healthy joint alarms only when the diagnoser is
+    not given k̂; a loss k = 0.5 whose k̂ follows 5 ms later is detected within 10 ms either way."""
+    t = np.arange(0, 2.7, T)
+    for dip in (True, False):
+        u, kh, r = _belief_case(t, dip)
+        assert not dip or 30.0 < u[:, 1].max() < 35.0
+        diag = {"residual": r, "k_hat": kh} if with_k_hat else {"residual": r}
+        codes = run_offline(Diagnoser(DiagnosisParams(), 2, 1, T, None), t, u, np.ones_like(u), diag)
+        evs = events(t, codes)
+        if dip and with_k_hat:
+            assert evs == []
+        else:
+            onset = DIP - 0.0125 if dip else 1.6
+            assert [e["joint"] for e in evs] == [1] and 0.0 <= evs[0]["detected_at"] - onset <= 0.01
 
 
 @pytest.mark.parametrize("gain, bias, expected", [(0.5, 0.0, "partial_loss"), (0.0, 0.0, "free_swing"),
