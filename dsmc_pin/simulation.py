@@ -493,7 +493,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             # diagnosis beside the controller (on what the controller has: its command after
             # saturation, the measured velocity, its residual), and accommodation next period
             if diagnoser is not None and k == 0 and "residual" not in diag:
-                diagnoser = None             # this controller has no residual to diagnose from
+                diagnoser = None             # this controller has no residual to diagnose from: said in
+                code_log = False             # the metrics ("diagnosis": "not run ...")
             if diagnoser is not None:
                 d_state, codes, c_state, diag = _diagnose(diagnoser, d_state, codes, code_log, controller, c_state,
                                                           t, u_sat, vm, diag, accommodate, can_accommodate)
@@ -530,7 +531,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
         progress(N, N)
     wall = _time.perf_counter() - t_wall
     return _outcomes(plant, cases, opts, metrics, rec, bank, div_time, div_reason, wall,
-                     code_log if diagnoser is not None else None, accommodate, can_accommodate, threshold)
+                     code_log, accommodate, can_accommodate, threshold)
 
 
 def _flush_metrics(metrics: MetricsAccumulator, buf, active, rec: Recorder | None, tab: _Tables, k_hat_key, m):
@@ -601,7 +602,7 @@ def _diagnose(diagnoser, d_state, codes, code_log, controller, c_state, t, u_sat
 
 def _outcomes(plant, cases: list[Case], opts: SimOptions, metrics: MetricsAccumulator, rec: Recorder,
               bank: FaultBank, div_time: np.ndarray, div_reason: list[str | None], wall: float,
-              code_log: list | None, accommodate: list[bool], can_accommodate: bool,
+              code_log: list | bool | None, accommodate: list[bool], can_accommodate: bool,
               threshold: float) -> list[CaseOutcome]:
     """What the run returns per scenario: metrics (with the diagnosis's, when
     ``code_log`` is given), divergence, and the recorded result of the recorded ones."""
@@ -615,9 +616,12 @@ def _outcomes(plant, cases: list[Case], opts: SimOptions, metrics: MetricsAccumu
         mt = metrics.finish(b, run_time, plant.joint_names)
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
-        if code_log is not None:
+        if isinstance(code_log, list):
             _diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names)
-        mt.update(_outcome(mt, plant.joint_names, code_log is not None and can_accommodate and accommodate[b],
+        elif code_log is False:
+            mt["diagnosis"] = (f"not run: controller {c.controller.name!r} gives no momentum residual "
+                               "(diagnostics key 'residual')")
+        mt.update(_outcome(mt, plant.joint_names, isinstance(code_log, list) and can_accommodate and accommodate[b],
                            threshold))
         result = None
         if c.record:

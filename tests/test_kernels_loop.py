@@ -153,3 +153,13 @@ def test_metrics_from_the_recorded_block_equal_the_buffered_ones():
     m1, m2 = dict(d1.metrics), dict(d2.metrics)
     m1.pop("wall_time_s"), m2.pop("wall_time_s")
     assert m1 == m2
+
+
+def test_a_diagnosis_the_controller_cannot_feed_is_said_not_run():
+    from dsmc_pin.diagnosis import DiagnosisParams
+
+    plant, case, opts = _short("paper-fault")
+    c = dataclasses.replace(case, controller=make_controller("ctc-pd", plant), diagnosis=DiagnosisParams())
+    m = simulate_batch(plant, [c], opts)[0].metrics
+    assert "no momentum residual" in m["diagnosis"] and "'ctc-pd'" in m["diagnosis"]
+    assert "false_alarms" not in m and m["outcome"] == "ok"
