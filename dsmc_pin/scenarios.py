@@ -156,8 +156,20 @@ def load_toml(path: str | os.PathLike) -> dict:
 
 
 @functools.lru_cache(maxsize=256)
-def _arm_cached(source_json: str) -> Arm:
+def _arm_cached(source_json: str, contents: str) -> Arm:
+    """The arm of a source, cached per process by the source and the contents of its URDF
+    file (``contents``: their digest), so that an edited file is read again."""
     return Arm.from_source(json.loads(source_json))
+
+
+def _urdf_digest(source: ArmSource) -> str:
+    """SHA-256 of the URDF file a source names ("" when it names none or it is missing:
+    building the arm then says what is wrong)."""
+    path = source.name if source.kind == "urdf" else None
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else ""
+    except OSError:
+        return ""
 
 
 def build_arm(spec: Mapping, base_dir: Path | None = None, where: str = "arm") -> Arm:
@@ -167,7 +179,8 @@ def build_arm(spec: Mapping, base_dir: Path | None = None, where: str = "arm") -
 
 
 def _build_arm(table: ArmTable, base_dir: Path | None) -> Arm:
-    return _arm_cached(json.dumps(_arm_source(table, base_dir).to_dict(), sort_keys=True))
+    source = _arm_source(table, base_dir)
+    return _arm_cached(json.dumps(source.to_dict(), sort_keys=True), _urdf_digest(source))
 
 
 def _arm_source(a: ArmTable, base_dir: Path | None) -> ArmSource:

@@ -199,8 +199,6 @@ def test_an_edited_urdf_changes_the_campaign(tmp_path, capsys):
     assert set(load_campaign(SMOKE).urdf_digests()) == {"paper"}
 
 
-@pytest.mark.xfail(strict=True, reason="scenarios.build_arm caches arms by URDF path, not contents: an "
-                   "edited URDF is not re-read by a process that built it before")
 @pytest.mark.slow
 def test_an_edited_urdf_is_re_read_in_the_same_process(tmp_path):
     urdf = tmp_path / "arm.urdf"
