@@ -163,3 +163,13 @@ def test_a_diagnosis_the_controller_cannot_feed_is_said_not_run():
     m = simulate_batch(plant, [c], opts)[0].metrics
     assert "no momentum residual" in m["diagnosis"] and "'ctc-pd'" in m["diagnosis"]
     assert "false_alarms" not in m and m["outcome"] == "ok"
+
+
+def test_the_non_adaptive_preset_equals_the_reference():
+    plant, case, opts = _short("paper-realistic")
+    ctrl = make_controller("dsmc-noadapt", plant)
+    c = dataclasses.replace(case, controller=ctrl)
+    a = _run(plant, c, opts)
+    b = _run(plant, c, opts, ReferenceDSMC(ctrl.arm, ctrl.params))
+    _compare(a.result, b.result)
+    assert np.all(a.result.estimates["k_hat"] == 1.0)
