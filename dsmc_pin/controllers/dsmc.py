@@ -25,7 +25,9 @@ Estimation (K̂, b̂) rests on the generalized-momentum residual (De Luca and Ma
 
 the discrete form of r = K_O (p − ∫(u + β + r)), a first-order filter (bandwidth K_O)
 of the torque discrepancy (K − I) u + b; Ṁ q̇ is the derivative of the *model* M(q)
-along q̇ (a central difference in configuration space, not of the measurements).
+along q̇, not of the measurements: with a the commanded acceleration,
+R± = M(q ± ε q̇)(q̇ ± ε a) gives p = (R+ + R−)/2 and β = (R+ − R−)/2ε − RNEA(q, q̇, a)
+(three RNEA per period; :meth:`AdaptiveDSMC._momentum`, docs/corrections.md).
 Both sides of y = k u + b pass through the observer's filter F (pole a = 1 − K_O T):
 r = F[(k − 1) u_c] + F[b], so with the filtered regressor φ = F[u_c] (the same
 recursion, φ_k = a φ_{k−1} + (1 − a) u_{k−1}), per joint
