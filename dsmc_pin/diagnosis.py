@@ -31,7 +31,14 @@ gives the measured delays.
 
        w_k = a w_{k−1} + (1 − a) [(k̂ − 1) u_c]_{k−1−L}     (paired as φ)
        w̄_k ← w̄ + (1 − λ_w)(w_k − w̄),   λ_w = exp(−T / belief_tau)   (its slow part)
-       H_k = max(|w_k − w̄_k|, λ_w H_{k−1})                          (N·m)
+       k̄_k ← k̄ + (1 − λ_w)(k̂_k − k̄)                                (k̂'s slow part)
+       H_k = max(|w_k − w̄_k| · [|k̂_k − k̄_k| ≥ k_swing], λ_w H_{k−1})   (N·m)
+
+   Only a *swing* of k̂ counts: a fault's first effect on the residual also moves k̂
+   (a +3 N·m bias on joint1 at 70 N·m moves it by 0.07 within 20 ms, as the DSMC reads
+   part of the bias as a gain), and counting that belief would hide the fault (measured
+   with every change counted: that bias detected after 0.40 s and read as a free swing,
+   a −6 N·m bias at 3.0 s missed).
 
    H, the decaying peak of the belief's fast part, is added to the detection envelope
    (rule 4) and to the torque a stuck rule must exceed (rule 6).  A belief that has
@@ -204,7 +211,10 @@ class DiagnosisParams:
         k = 0.5 hides inside the envelope, about 0.1 s on the paper reference).
     belief_tau : time constant of the belief's slow part and of its peak's decay, s
         (0.03: the kinematic observer corrects its prediction within 10–30 ms; the
-        paper-fault loss k₁ = 0.6 is detected 22 ms after its onset, 17 without the term).
+        paper-fault losses are detected 12 and 17 ms after their onsets, as without the
+        term; counting every change of k̂, k₁ = 0.6 took 22 ms).
+    k_swing : |k̂ − k̄| from which the belief counts (0.3: 3× the 10 % model error, 4× the
+        0.07 a small bias moves k̂; the false alarm's k̂ swung by 1.3).
     """
 
     observer_gain: float = 150.0
@@ -234,6 +244,7 @@ class DiagnosisParams:
     v_lock: float = 0.02
     clear_time: float = 0.5
     belief_tau: float = 0.03
+    k_swing: float = 0.3
 
     def __post_init__(self):
         for f in fields(self):
@@ -279,7 +290,8 @@ class DiagnosisState(NamedTuple):
     w_hist: np.ndarray        # (max L + 1, B, n) the controller's belief (k̂ − 1) u_c, newest last, N·m
     w: np.ndarray             # F[(k̂ − 1) u_c], N·m
     w_lp: np.ndarray          # its slow part (time constant belief_tau), N·m
-    w_hold: np.ndarray        # decaying peak of |w − w_lp|, N·m
+    w_hold: np.ndarray        # decaying peak of |w − w_lp| while k̂ swings, N·m
+    k_slow: np.ndarray        # k̂'s slow part (time constant belief_tau)
 
 
 class Diagnoser:
@@ -330,7 +342,7 @@ class Diagnoser:
         return DiagnosisState(0, np.zeros((self.hist_len, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
                               np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
                               np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
-                              np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z)
+                              np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z, np.ones((B, n)))
 
     def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict) -> tuple[DiagnosisState, np.ndarray]:
         """One control period at time t (s): the new state and the code (B, n) of every
@@ -361,13 +373,17 @@ class Diagnoser:
         # a fast change of k̂ shows in r before the measurements correct it
         if "k_hat" in diag:
             k_hat = self._arr("diag['k_hat']", diag["k_hat"])
-            belief = np.where(np.isfinite(k_hat), k_hat - 1.0, 0.0) * u
+            k_hat = np.where(np.isfinite(k_hat), k_hat, 1.0)
         else:
-            belief = np.zeros_like(u)
+            k_hat = np.ones_like(u)
+        belief = (k_hat - 1.0) * u
+        k_slow = np.where(state.k == 0, k_hat, self.b_belief * state.k_slow + (1.0 - self.b_belief) * k_hat)
+        # only a swing of k̂ (far more than a fault's first response moves it) counts
+        swing = np.abs(k_hat - k_slow) >= p.k_swing
         wb = self.a * state.w + (1.0 - self.a) * state.w_hist[self.hist_row, self.hist_col]
         w_hist = np.concatenate([state.w_hist[1:], belief[None]])
         w_lp = self.b_belief * state.w_lp + (1.0 - self.b_belief) * wb
-        w_hold = np.maximum(np.abs(wb - w_lp), self.b_belief * state.w_hold)
+        w_hold = np.maximum(np.where(swing, np.abs(wb - w_lp), 0.0), self.b_belief * state.w_hold)
         # 2. noise level (healthy joints, gated)
         r_bar = self.b_fast * state.r_bar + (1.0 - self.b_fast) * r
         dev = r - r_bar
@@ -439,7 +455,7 @@ class Diagnoser:
             quiet = np.where(alarm, quiet, 0.0)
         new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
                              classified_at,
-                             code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold)
+                             code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold, k_slow)
         return new, code.copy()
 
     def _baseline(self, base, learned):

@@ -229,6 +229,22 @@ def test_stuck_against_a_held_command_realistic(arm, torque, expected):
         assert evs[0]["reclassified"] == []
 
 
+@pytest.mark.parametrize("bias", [-6.0, 3.0])
+@pytest.mark.slow
+def test_belief_term_does_not_hide_a_bias_realistic(arm, bias):
+    """A bias on joint1 at 3.37 s (paper-realistic sensors): the DSMC's k̂ answers it by
+    moving 0.07 (it reads part of the bias as a gain), whose belief would hide the bias
+    if it counted (measured: +3 N·m detected after 0.40 s and read as a free swing, −6 N·m
+    at 3.0 s missed); only a swing of k̂ >= k_swing counts, so both are detected as biases."""
+    onset = 3.37
+    r = _run(arm, f"real-bias{bias}", [faults.BiasFault(0, onset, bias=bias)], realistic=True)
+    _, evs = _diagnose(r, DiagnosisParams(latency=1))
+    assert not _first_after(evs, 0.0, onset)
+    evs = _first_after(evs, onset, onset + WINDOW)
+    assert [(e["joint"], e["classified_as"]) for e in evs] == [(0, "bias")]
+    assert evs[0]["detected_at"] - onset <= 0.05
+
+
 @pytest.mark.slow
 def test_no_false_alarm_when_the_controllers_gain_estimate_jumps():
     """paper-realistic, seed 15, controller model 10 % heavier: at a zero crossing of joint1's
