@@ -87,6 +87,7 @@ def test_committed_json_schemas_are_what_the_structs_generate():
     assert config.stale_schemas(ROOT / "schemas") == []
 
 
+@pytest.mark.slow
 def test_the_check_command_finds_a_stale_schema(tmp_path):
     folder = tmp_path / "schemas"
     config.write_schemas(folder)
@@ -118,6 +119,7 @@ def test_schemas_carry_the_rules_and_a_description_of_every_key():
                     assert prop.get("description"), (name, key)
 
 
+@pytest.mark.slow
 def test_builtins_and_campaign_files_validate_against_the_json_schemas():
     jsonschema = pytest.importorskip("jsonschema")
     schemas = {n: json.loads((ROOT / "schemas" / n).read_text()) for n in config.json_schemas()}

@@ -354,6 +354,7 @@ def test_stuck_classified_when_the_command_moves():
     assert evs[0]["detected_at"] - 2.0 <= 0.01 and evs[0]["t"] - 2.0 <= 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("held, gain, bias, expected", [
     (-150.0, 0.0, 30.0, {"stuck"}),          # delivers +30 against −150: stuck
     (150.0, 0.0, 30.0, {"detected"}),        # +30 with +150: a loss k = 0.2 delivers the same
@@ -402,6 +403,7 @@ def _belief_case(t, k_hat_dip):
     return u, kh, r
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_k_hat", [True, False])
 def test_belief_term_synthetic(with_k_hat):
     """A swing of the controller's k̂ on a healthy joint alarms only when the diagnoser is

@@ -158,6 +158,7 @@ LINUX_ONLY = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="user cache folder and capabilities: Linux")
 
 
+@pytest.mark.slow
 @LINUX_ONLY
 def test_kernels_are_cached_across_processes_from_read_only_trees(readonly_trees):
     site, user, env = readonly_trees

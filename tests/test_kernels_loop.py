@@ -54,7 +54,8 @@ def _run(plant, case, opts, controller=None):
     return simulate_batch(plant, [c], opts)[0]
 
 
-@pytest.mark.parametrize("name", ["paper-fault", "paper-realistic", "paper-free-swing"])
+@pytest.mark.parametrize("name", ["paper-fault", "paper-realistic",
+                                  pytest.param("paper-free-swing", marks=pytest.mark.slow)])
 def test_dsmc_kernel_equals_the_numpy_reference_in_closed_loop(name):
     plant, case, opts = _short(name)
     ctrl = case.controller
@@ -66,6 +67,7 @@ def test_dsmc_kernel_equals_the_numpy_reference_in_closed_loop(name):
         assert a.metrics["lost_joints"] == b.metrics["lost_joints"] == ["joint2"]
 
 
+@pytest.mark.slow
 def test_dsmc_kernel_equals_the_reference_with_latency_and_a_batch():
     plant, case, opts = _short("paper-realistic")
     sens = [dataclasses.replace(case.sensors, latency=L, seed=3 + L) for L in (0, 2, 3)]
