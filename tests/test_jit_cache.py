@@ -126,7 +126,8 @@ def readonly_trees(tmp_path):
     site, user, home = tmp_path / "site", tmp_path / "user", tmp_path / "home"
     shutil.copytree(PACKAGE, site / "dsmc_pin", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     # the bundled URDF, where an installed wheel has it (the data package dsmc_pin.urdf_data)
-    shutil.copytree(ROOT / "urdf", site / "dsmc_pin" / "urdf_data")
+    if not (site / "dsmc_pin" / "urdf_data").is_dir():   # a source tree (an installed wheel has it)
+        shutil.copytree(ROOT / "urdf", site / "dsmc_pin" / "urdf_data")
     (site / "dsmc_pin" / "_probe_kernels.py").write_text(KERNELS, encoding="utf-8")
     user.mkdir()
     (user / "user_kernels.py").write_text(KERNELS, encoding="utf-8")
