@@ -32,9 +32,9 @@ _SLIDING = {"s": ("s = ė + Λe", "rad/s"), "sigma": ("σ = q̈ − a_r", "rad/s
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
+    """pyplot, imported when a plot is drawn; the user's backend is left as it is (on a
+    machine without a display matplotlib picks Agg itself), and every figure this module
+    saves is closed."""
     import matplotlib.pyplot as plt
 
     return plt
