@@ -689,17 +689,19 @@ def _outcome(mt: dict, joint_names, accommodated: bool, threshold: float) -> dic
 
 
 _DIAG_TYPES = (dict, SlotDiagnostics)
+_F64 = np.dtype(np.float64)
 
 
 def _checked(controller, out, shape):
     """The controller's output at the boundary (:func:`_step_output`, :func:`_check_torque`),
     the common case first."""
-    if out.__class__ is StepOutput and out[0].__class__ is np.ndarray and out[0].shape == shape \
+    tau = out[0] if out.__class__ is StepOutput else None
+    if tau is not None and tau.__class__ is np.ndarray and tau.shape == shape and tau.dtype is _F64 \
             and out[2].__class__ in _DIAG_TYPES:
         return out
     out = _step_output(controller, out)
-    _check_torque(controller, out[0], *shape)
-    return out
+    tau = _check_torque(controller, out[0], *shape)
+    return StepOutput(tau, out[1], out[2])
 
 
 def _step_output(controller, out):
@@ -712,12 +714,17 @@ def _step_output(controller, out):
     return out
 
 
-def _check_torque(controller, tau, B, n):
-    """The controller's output at the boundary: an array of shape (B, n)."""
+def _check_torque(controller, tau, B, n) -> np.ndarray:
+    """The controller's output at the boundary: an array of shape (B, n) of real numbers,
+    returned as float64 (what the kernels downstream take)."""
     if not isinstance(tau, np.ndarray) or tau.shape != (B, n):
         shape = getattr(tau, "shape", type(tau).__name__)
         raise DimensionError(f"controller {controller.name!r} returned a torque of shape {shape}; "
                              f"it must return shape (B, n) = ({B}, {n}), one row per scenario, even for one run")
+    if tau.dtype.kind not in "fiu" or tau.dtype.itemsize > 8:
+        raise DimensionError(f"controller {controller.name!r} returned a torque of dtype {tau.dtype}; it must "
+                             "be real numbers (float64, or an integer or float type converted to it)")
+    return tau if tau.dtype is _F64 else tau.astype(np.float64)
 
 
 #: Why a scenario is retired, by the code :func:`_state_codes` gives it, and whether the

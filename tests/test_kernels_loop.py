@@ -175,3 +175,27 @@ def test_the_non_adaptive_preset_equals_the_reference():
     b = _run(plant, c, opts, ReferenceDSMC(ctrl.arm, ctrl.params))
     _compare(a.result, b.result)
     assert np.all(a.result.estimates["k_hat"] == 1.0)
+
+
+@pytest.mark.parametrize("dtype, ok", [(np.float32, True), (np.int64, True), (object, False), (complex, False)])
+def test_a_controllers_torque_reaches_the_kernels_as_float64_or_is_refused(dtype, ok):
+    from dsmc_pin.controllers.base import StepOutput
+    from dsmc_pin.controllers.baselines import ComputedTorquePD
+    from dsmc_pin.errors import DimensionError
+
+    class Typed(ComputedTorquePD):
+        name = "typed-ctc-pd"
+
+        def step(self, state, t, q, v, ref):
+            out = super().step(state, t, q, v, ref)
+            return StepOutput(out.tau.astype(dtype), out.state, out.diagnostics)
+
+    plant, case, _ = _short("paper-fault")
+    c = dataclasses.replace(case, controller=Typed(plant), faults=[])
+    opts = SimOptions(duration=0.05, dt=1e-3)
+    if ok:
+        r = simulate_batch(plant, [c], opts)[0]
+        assert not r.diverged and r.result.tau_cmd.dtype == np.float64
+    else:
+        with pytest.raises(DimensionError, match="dtype"):
+            simulate_batch(plant, [c], opts)
