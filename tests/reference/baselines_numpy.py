@@ -26,6 +26,7 @@ from dsmc_pin.controllers.baselines import ClassicalSMC, ComputedTorquePD
 from dsmc_pin.controllers.pid import ComputedTorquePID, slow_factor
 from dsmc_pin.controllers.printed import PaperPrintedDSMC
 from dsmc_pin.controllers.tde import TimeDelayEstimation, default_m_bar
+from reference import check_rows
 
 __all__ = ["REFERENCES", "RefADRC", "RefCTCPD", "RefPID", "RefPrinted", "RefSMC", "RefTDE", "reference_for", "sat"]
 
@@ -55,6 +56,7 @@ class RefCTCPD(Controller):
         return _CTCState(float(period), j(p.kp), j(p.kd), j(np.asarray(p.kp) / np.asarray(p.kd)))
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         tau = self.arm.rnea_batch(q, v, ad - state.kd * ed - state.kp * e)
@@ -83,6 +85,7 @@ class RefSMC(Controller):
         return _SMCState(float(period), j(p.lam), j(p.k), j(p.k_lin), j(p.delta), p.switching == "sign")
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         s = ed + state.lam * e
@@ -119,6 +122,7 @@ class RefPID(Controller):
                          j(p.i_max), j(np.asarray(p.kp) / np.asarray(p.kd)))
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         st = state
@@ -166,6 +170,7 @@ class RefTDE(Controller):
                          j(np.asarray(p.kp) / np.asarray(p.kd)))
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         h = state.h_hat
@@ -210,6 +215,7 @@ class RefADRC(Controller):
                           j(np.asarray(p.kp) / np.asarray(p.kd)))
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         qd, vd, ad = ref
         e, ed = q - qd, v - vd
         if state.started:
@@ -256,6 +262,7 @@ class RefPrinted(Controller):
                              bool(p.adapt))
 
     def step(self, state, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         c = state
         _, vd, ad = ref
         u, k_hat, d_hat = state.u, state.k_hat, state.d_hat

@@ -52,8 +52,9 @@ from typing import NamedTuple
 import numpy as np
 
 from dsmc_pin.controllers.base import Controller, StepOutput, joint_constant, sat
-from dsmc_pin.controllers.dsmc import DSMCParams
+from dsmc_pin.controllers.dsmc import AdaptiveDSMC, DSMCParams, _observer_gains  # set-up, not a per-period rule
 from dsmc_pin.errors import ParameterError
+from reference import check_rows
 
 __all__ = ["ReferenceDSMC"]
 
@@ -155,6 +156,7 @@ class ReferenceDSMC(Controller):
         return 0.5 * (Rp + Rm), (Rp - Rm) / (2.0 * eps) - arm.rnea_batch(q, v, a)
 
     def step(self, state: DSMCState, t, q, v, ref):
+        check_rows(q.shape[0], self.n, q, v, *np.broadcast_arrays(*ref, q)[:3])
         c, prm = state.c, self.params
         qd, vd, ad = ref
         T = c.T
@@ -283,37 +285,10 @@ class ReferenceDSMC(Controller):
             return state
         return state._replace(passive=passive, locked=locked)
 
-    def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
-        """Torques with passive and locked joints (see :meth:`accommodate`).
-
-        Partition the joints into active A, passive P (delivering τ_P, estimated as the
-        residual plus the filtered command, ``delivered``) and locked L (q̇_L = q̈_L = 0):
-
-            q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
-
-        with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
-        Returns the commands u (passive and locked joints 0) and the accelerations the
-        model then predicts (for the kinematic observer).
-        """
-        B, n = q.shape
-        v = np.where(state.locked, 0.0, v)
-        a_cmd = np.where(state.locked, 0.0, a_des)
-        tau = (self.arm.rnea_batch(q, v, a_cmd) - b_hat) / k_hat
-        acc = a_cmd.copy()
-        rows = np.flatnonzero(state.passive.any(axis=1))
-        if rows.size:
-            h = self.arm.rnea_batch(q[rows], v[rows], np.zeros((rows.size, n)))
-            for r_i, b in enumerate(rows):
-                P = np.flatnonzero(state.passive[b])
-                A = np.flatnonzero(~state.passive[b] & ~state.locked[b])
-                M = self.arm.mass_matrix(q[b])
-                aA = a_cmd[b, A]
-                aP = np.linalg.solve(M[np.ix_(P, P)], delivered[b, P] - h[r_i, P] - M[np.ix_(P, A)] @ aA)
-                tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
-                tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
-                acc[b, P] = aP
-        tau = np.where(state.passive | state.locked, 0.0, tau)
-        return tau, acc
+    # The accommodated law (a rare path, after a diagnosis) is numpy in the package too and
+    # is taken from it, not written again: it reads only state.passive / state.locked and
+    # the arm.  The accommodation's physics is checked in tests/test_accommodation.py.
+    _accommodated = AdaptiveDSMC._accommodated
 
     @staticmethod
     def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
@@ -349,6 +324,9 @@ class ReferenceDSMC(Controller):
         p11, p12, p22 = p11 - g1 * ph1, p12 - g1 * ph2, p22 - g2 * ph2
         # CUSUM on the normalised innovation: a fault makes the residual stop fitting;
         # then k's variance is inflated so that k̂ re-converges quickly.
+        # a correct update keeps the innovation variance positive and the covariance's
+        # diagonal non-negative (round-off aside)
+        assert np.all(S > 0.0) and min(p00.min(), p11.min(), p22.min()) > -1e-12, (S.min(), p00.min())
         zn = np.abs(innov) / np.sqrt(S)
         cusum = np.maximum(0.0, cusum + zn - prm.cusum_drift)
         # The noise estimate learns from innovations that fit (|z| < 3), not from faults.
@@ -362,57 +340,3 @@ class ReferenceDSMC(Controller):
             hold = np.where(alarm, np.round(prm.alarm_hold / T), hold)
         k = np.minimum(np.maximum(k, prm.k_min), prm.k_max)
         return (k, b, bd), (p00, p01, p02, p11, p12, p22), cusum, hold, r_var
-
-
-def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):
-    """Steady-state Kalman gain (B, n, 2, 2) of the per-joint kinematic observer.
-
-    State (q, q̇), q⁺ = q + T q̇ + ½T²(a_cmd + w), q̇⁺ = q̇ + T (a_cmd + w), w ~ N(0, σ_a²) with
-    σ_a = ω_o σ_v (velocity measured) or ω_o² σ_q (positions only), so that the velocity
-    estimate's bandwidth is about ω_o whatever the sensors' noise;
-    measured q (std q_noise) and q̇ (std v_noise; inf: not measured).  The Riccati
-    recursion is iterated to its fixed point.  Returns (gain, observe); observe is False
-    when every joint has q_noise = v_noise = 0 (ideal sensors: nothing to filter).
-    """
-    B, n = q_noise.shape
-    observed = (q_noise > 0) | ((v_noise > 0) & np.isfinite(v_noise)) | np.isinf(v_noise)
-    K = np.zeros((B, n, 2, 2))
-    K[..., 0, 0] = K[..., 1, 1] = 1.0
-    if not observed.any():
-        return K, False, observed
-    solved: dict[tuple[float, float], np.ndarray] = {}   # one Riccati solve per distinct noise pair
-    for b in range(B):
-        for i in range(n):
-            if not observed[b, i]:
-                continue
-            key = (float(q_noise[b, i]), float(v_noise[b, i]))
-            if key not in solved:
-                solved[key] = _steady_gain(*key, bandwidth, T)
-            K[b, i] = solved[key]
-    return K, True, observed
-
-
-def _steady_gain(q_noise: float, v_noise: float, bandwidth: float, T: float) -> np.ndarray:
-    """The (2, 2) steady-state gain of :func:`_observer_gains` for one joint's noise."""
-    A = np.array([[1.0, T], [0.0, 1.0]])
-    G = np.array([0.5 * T * T, T])
-    rq = max(q_noise, 1e-12) ** 2
-    use_v = bool(np.isfinite(v_noise))
-    sigma_a = bandwidth * max(v_noise, 1e-12) if use_v else bandwidth ** 2 * np.sqrt(rq)
-    Qw = sigma_a ** 2 * np.outer(G, G)
-    H = np.eye(2) if use_v else np.array([[1.0, 0.0]])
-    R = np.diag([rq, max(v_noise, 1e-12) ** 2]) if use_v else np.array([[rq]])
-    P = np.eye(2)
-    for _ in range(5000):
-        Pp = A @ P @ A.T + Qw
-        S = H @ Pp @ H.T + R
-        Kg = Pp @ H.T @ np.linalg.inv(S)
-        P_new = (np.eye(2) - Kg @ H) @ Pp
-        if np.allclose(P_new, P, rtol=1e-12, atol=0.0):
-            break
-        P = P_new
-    K = np.zeros((2, 2))
-    K[:, :Kg.shape[1]] = Kg
-    return K
-
-

@@ -31,6 +31,7 @@ from dsmc_pin.actuators import Actuators
 from dsmc_pin.faults import FaultEffect
 from dsmc_pin.sensors import Sensors
 from dsmc_pin.signals import BlockNoise
+from reference import check_rows
 
 __all__ = ["RefSensorBank", "RefSensorState", "RefActuatorBank", "RefActuatorState", "ref_apply_effect"]
 
@@ -94,6 +95,7 @@ class RefSensorBank:
         return RefSensorState(qm, vm, line_q, line_v, 1), qm, vm
 
     def measure(self, state: RefSensorState, q, v, noise=None):
+        check_rows(self.B, self.n, q, v)
         nq, nv = (None, None) if noise is None else noise
         qm, vm = self._sample(q, v, nq, nv)
         v_filt = state.v_filt
@@ -142,12 +144,14 @@ class RefActuatorBank:
         return RefActuatorState(z, z)
 
     def command(self, state: RefActuatorState, u):
+        check_rows(self.B, self.n, u)
         u_sat = np.minimum(np.maximum(u, -self.limit), self.limit) if self.saturates else u
         if self.rate_limited:
             u_sat = state.u_sat + np.clip(u_sat - state.u_sat, -self.max_step, self.max_step)
         return u_sat, RefActuatorState(u_sat, state.y)
 
     def deliver(self, state: RefActuatorState, u_sat):
+        check_rows(self.B, self.n, u_sat)
         if not self.lagged:
             return u_sat, state
         y = state.y
@@ -156,6 +160,7 @@ class RefActuatorBank:
 
 def ref_apply_effect(effect: FaultEffect, i: int, u: np.ndarray) -> np.ndarray:
     """u_f at row i of a fault table for torques ``u`` (B, n)."""
+    check_rows(*effect.gain.shape[1:], u)
     uf = effect.gain[i] * u + effect.bias[i]
     if effect.stuck is not None:
         uf = np.where(effect.stuck[i], effect.stuck_torque[i], uf)
