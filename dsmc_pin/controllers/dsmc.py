@@ -193,8 +193,6 @@ class _Constants(NamedTuple):
     T: float
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
     S: np.ndarray             # (20,) scalar settings of the kernels (see _settings)
-    lat: np.ndarray           # (B,) latency of each scenario, periods (int)
-    Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
     observe: bool             # False: no scenario has an observer
     observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
     Lmax: int                 # the largest latency, periods
@@ -226,10 +224,6 @@ class DSMCState(NamedTuple):
     passive: np.ndarray
     locked: np.ndarray
     accommodated: bool = False        # any joint passive or locked
-
-    def slot(self, name: str) -> np.ndarray:
-        """A named per-joint slot of ``X`` (the diagnostics' names, plus "q_hat", "v_hat")."""
-        return self.X[{**_DIAG, "q_hat": _QH, "v_hat": _VH}[name]]
 
 
 def _settings(p: DSMCParams, T: float) -> np.ndarray:
@@ -263,7 +257,7 @@ class AdaptiveDSMC(Controller):
         Lmax = int(lat.max())
         W = np.zeros((9, B, n))
         PQ, PV = W[_PQ:_PQ + 2].reshape(2 * B, n), W[_PV:_PV + 2].reshape(2 * B, n)
-        c = _Constants(T, G, _settings(p, T), lat, np.ascontiguousarray(Ko), observe, observed, Lmax, W, PQ, PV,
+        c = _Constants(T, G, _settings(p, T), observe, observed, Lmax, W, PQ, PV,
                        *self._dynamics(W, PQ, PV))
         X = np.zeros((_NX, B, n))
         X[_QH], X[_VH] = q0, v0
