@@ -144,6 +144,7 @@ class Arm:
         self._pool = None
         self._pool_threads = 0
         self._massless: tuple | None = None     # gravity-free copy: (model, data, pool, pool threads)
+        self._native: tuple | None = None       # native-bridge handles (native_handles)
         self.geometry_error: str | None = None
         self._check_mass_matrix()
 
@@ -562,6 +563,20 @@ class Arm:
             m0.gravity = pin.Motion.Zero()
             self._massless = (m0, m0.createData(), None, 0, np.zeros(self.n))
         return self._massless[0], self._massless[1]   # type: ignore[index]
+
+    def native_handles(self) -> tuple | None:
+        """(model, gravity-free model) as :class:`~dsmc_pin.native.Handle` objects, for
+        the kernels that call ABA and RNEA through the native bridge; None when the bridge
+        is off (``dsmc_pin.native.STATUS``), or for an arm with joint friction or a
+        floating base (whose dynamics are more than one ABA or RNEA call)."""
+        from . import native
+
+        if not native.AVAILABLE or not self.friction.is_zero or getattr(self, "floating", False):
+            return None
+        if self._native is None:
+            handles = native.handle(self.model), native.handle(self.gravity_free()[0])
+            self._native = handles
+        return self._native
 
     def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
         """M(q) x for B states, (B, n): RNEA(q, 0, x) of a gravity-free copy of the model

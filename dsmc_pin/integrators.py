@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import UnknownNameError
 from .jit import kernel
+from .native import aba as _native_aba
 
 __all__ = ["Stepper", "get_stepper", "STEPPERS", "Chart", "VECTOR_CHART"]
 
@@ -99,6 +100,32 @@ def _euler_kernel(Q, V, A, dt, vec, Xn, Vn):
         xn[j] = (q[j] if vec else 0.0) + dt * vn[j]
 
 
+@kernel
+def _rk4_native(model, data, Q, V, U, ws, dt, A, Qn, Vn):
+    """One RK4 step of one fixed-base state (rows Q, V of shape (1, n)) with the stage
+    rates q̈ = ABA(q, q̇, U[s]) computed through the native bridge (:mod:`dsmc_pin.native`,
+    ``model``/``data``: a Handle's addresses): the same stage kernels as
+    :func:`_rk4_step`, in one call.  ``U`` (3, 1, n): the inputs at t, t + dt/2, t + dt;
+    ``A`` (n,): scratch."""
+    xs, vs, a = ws[_XS].ctypes.data, ws[_VS].ctypes.data, A.ctypes.data
+    _native_aba(model, data, Q.ctypes.data, V.ctypes.data, U[0].ctypes.data, a)
+    _rk4_first(Q, V, A, ws, dt, True)
+    _native_aba(model, data, xs, vs, U[1].ctypes.data, a)
+    _rk4_stage(2, A, ws, dt, True)
+    _native_aba(model, data, xs, vs, U[1].ctypes.data, a)
+    _rk4_stage(3, A, ws, dt, True)
+    _native_aba(model, data, xs, vs, U[2].ctypes.data, a)
+    _rk4_last(A, ws, dt, True, Qn, Vn)
+
+
+@kernel
+def _euler_native(model, data, Q, V, U, ws, dt, A, Qn, Vn):
+    """Semi-implicit Euler (:func:`_euler_kernel`) of one fixed-base state with
+    q̈ = ABA(q, q̇, U[0]) through the native bridge (see :func:`_rk4_native`)."""
+    _native_aba(model, data, Q.ctypes.data, V.ctypes.data, U[0].ctypes.data, A.ctypes.data)
+    _euler_kernel(Q, V, A, dt, True, Qn, Vn)
+
+
 class Workspace:
     """Preallocated arrays of a step for B states of nv rates: the stage point and rate
     as (B, nv) views (or 1-D for ``rows``: one state given as its 1-D row)."""
@@ -114,13 +141,16 @@ class Stepper(NamedTuple):
     """An integrator: the distinct stage-time offsets and one step.
 
     ``offsets(dt)`` are the stage-time offsets (s); ``step(fd, chart, Q, V, inputs, dt)``
-    advances one step given the input torque at each of those offsets.
+    advances one step given the input torque at each of those offsets; ``native`` is the
+    same step for one fixed-base state with ABA through the native bridge, in one kernel
+    (``native(model, data, Q, V, inputs (stages, 1, n), ws, dt, A, Qn, Vn)``).
     """
 
     name: str
     order: int
     offsets: Callable[[float], tuple[float, ...]]
     step: Callable
+    native: Callable
 
 
 def _rk4_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = None):
@@ -163,8 +193,8 @@ def _euler_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = Non
     return chart.point(Q, Un), Vn
 
 
-STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step),
-            "euler": Stepper("euler", 1, lambda dt: (0.0,), _euler_step)}
+STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step, _rk4_native),
+            "euler": Stepper("euler", 1, lambda dt: (0.0,), _euler_step, _euler_native)}
 #: Integrator names, as accepted by ``SimOptions(integrator=...)``.
 INTEGRATORS = tuple(STEPPERS)
 

@@ -51,6 +51,11 @@ class Plant:
         self.inputs = np.zeros((len(self.offsets), B, self.n))
         self._rows = [self.inputs[s, 0] for s in range(len(self.offsets))]
         self._work = Workspace(B, self.nv, rows=self._fd1 is not None)
+        # One scenario on a frictionless fixed base: the whole step is one kernel calling
+        # ABA through the native bridge (dsmc_pin.native), when it is on.
+        handles = arm.native_handles() if self._fd1 is not None else None
+        self._native = None if handles is None else (self.stepper.native, handles[0].model, handles[0].data,
+                                                      np.empty(self.n))
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
@@ -76,6 +81,11 @@ class Plant:
         """
         if locked is None or not locked.any():
             self.reaction = None
+            if self._native is not None and inputs is None and Q.flags.c_contiguous and V.flags.c_contiguous:
+                native, model, data, acc = self._native
+                Qn, Vn = np.empty_like(Q), np.empty_like(V)
+                native(model, data, Q, V, self.inputs, self._work.ws, self.dt, acc, Qn, Vn)
+                return Qn, Vn
             if self._fd1 is not None:
                 rows = self._rows if inputs is None else [u[0] for u in inputs]
                 q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], rows, self.dt, self._work)

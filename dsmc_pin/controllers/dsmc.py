@@ -57,6 +57,8 @@ import pinocchio as pin
 
 from ..errors import ParameterError
 from ..jit import kernel
+from ..native import aba as _native_aba
+from ..native import rnea as _native_rnea
 from .base import Controller, ControllerParams, SlotDiagnostics, StepOutput, gain, joint_constant
 from .registry import register_controller, register_preset
 
@@ -201,6 +203,8 @@ class _Constants(NamedTuple):
     PV: np.ndarray            # (2B, n) ... and rates q̂̇ ± ε a_cmd (scratch)
     pair: Callable            # () -> (2B, n): M(q) q̇ at the rows of PQ, PV (Pinocchio)
     law: Callable             # () -> (B, n): RNEA(q_now, q̇_now, a_cmd) from the rows of W
+    native: np.ndarray | None  # the native bridge's (model, data, gravity-free model, data) addresses
+    N: np.ndarray             # (7, B, n) scratch of _period_native
 
 
 class DSMCState(NamedTuple):
@@ -257,8 +261,12 @@ class AdaptiveDSMC(Controller):
         Lmax = int(lat.max())
         W = np.zeros((9, B, n))
         PQ, PV = W[_PQ:_PQ + 2].reshape(2 * B, n), W[_PV:_PV + 2].reshape(2 * B, n)
-        c = _Constants(T, G, _settings(p, T), observe, observed, Lmax, W, PQ, PV,
-                       *self._dynamics(W, PQ, PV))
+        handles = self.arm.native_handles() if B == 1 else None
+        native = None if handles is None else np.array([handles[0].model, handles[0].data, handles[1].model,
+                                                         handles[1].data], dtype=np.int64)
+        pair, law = self._dynamics(W, PQ, PV)
+        c = _Constants(T, G, _settings(p, T), observe, observed, Lmax, W, PQ, PV, pair, law, native,
+                       np.zeros((7, B, n)))
         X = np.zeros((_NX, B, n))
         X[_QH], X[_VH] = q0, v0
         X[_K] = X[_KHAT] = 1.0
@@ -312,6 +320,12 @@ class AdaptiveDSMC(Controller):
         B = q.shape[0]
         X, H, W = state.X, state.H, c.W
         Xn, Hn = np.empty_like(X), np.empty_like(H)
+        if c.native is not None and not state.accommodated:      # the whole period in one kernel
+            tau = np.empty((B, self.n))
+            _period_native(state.started, c.observe, state.started and prm.adapt, X, H, q, v, qd, vd, ad, c.G, c.S,
+                           Xn, Hn, W, c.N, c.native, tau)
+            return StepOutput(tau, DSMCState(c, True, Xn, Hn, state.passive, state.locked, False),
+                              SlotDiagnostics(Xn, _DIAG))
         _observe(state.started, c.observe, X, H, q, v, qd, vd, ad, c.G, c.S, Xn, W)
         # Dynamics (Pinocchio): the momentum pair and the inverse dynamics at the
         # observer's state (their difference is β), the law at the latency-compensated one.
@@ -528,6 +542,45 @@ def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, G, S, tau):  # noqa: C901
                     Hn[k, 0, b, i], Hn[k, 1, b, i] = H[k + 1, 0, b, i], H[k + 1, 1, b, i]
                 Hn[Lmax, 0, b, i], Hn[Lmax, 1, b, i] = W[a_row, b, i], u_c
     return saturated
+
+
+@kernel
+def _period_native(started, observe, estimate, X, H, q, v, qd, vd, ad, G, S, Xn, Hn, W, N, P, tau):
+    """A whole period of :meth:`AdaptiveDSMC.step` (not accommodated) in one kernel, its
+    Pinocchio calls through the native bridge (:mod:`dsmc_pin.native`; P: the model's
+    and the gravity-free model's (model, data) addresses): :func:`_observe`, the
+    momentum pair R± = RNEA_0(q±, 0, q̇±), the law RNEA(q_now, q̇_now, a_cmd) and, with
+    a latency, the inverse dynamics at the observer's state, then :func:`_estimate` and,
+    when a command saturated, the observer's correction M⁻¹ k̂ (u_c − τ) =
+    ABA(q, 0, x) − ABA(q, 0, 0).  The same calls, in the same order, as ``step`` makes
+    from Python.  ``N`` (7, B, n): scratch (R± as rows 0-1, law, law at q̂, x, two ABA)."""
+    _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, Xn, W)
+    B, n = q.shape
+    Lmax = H.shape[0] - 1
+    R = N[0:2].reshape((2 * B, n))
+    law, law_hat, x, m1, m0 = N[2], N[3], N[4], N[5], N[6]
+    zero = np.zeros(n)
+    z = zero.ctypes.data
+    hm, hd, gm, gd = P[0], P[1], P[2], P[3]
+    for b in range(B):
+        if estimate:
+            _native_rnea(gm, gd, W[_PQ, b].ctypes.data, z, W[_PV, b].ctypes.data, R[b].ctypes.data)
+            _native_rnea(gm, gd, W[_PQ + 1, b].ctypes.data, z, W[_PV + 1, b].ctypes.data, R[B + b].ctypes.data)
+        _native_rnea(hm, hd, W[_QN, b].ctypes.data, W[_VN, b].ctypes.data, W[_ACMD, b].ctypes.data,
+                     law[b].ctypes.data)
+        if Lmax > 0 and estimate:
+            _native_rnea(hm, hd, Xn[_QH, b].ctypes.data, Xn[_VH, b].ctypes.data, W[_ACMD, b].ctypes.data,
+                         law_hat[b].ctypes.data)
+    saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat if Lmax > 0 and estimate else law, law,
+                          G, S, tau)
+    if saturated and observe:
+        for b in range(B):
+            for i in range(n):
+                x[b, i] = Xn[_KHAT, b, i] * (Hn[Lmax, 1, b, i] - tau[b, i])
+            _native_aba(hm, hd, W[_QN, b].ctypes.data, z, x[b].ctypes.data, m1[b].ctypes.data)
+            _native_aba(hm, hd, W[_QN, b].ctypes.data, z, z, m0[b].ctypes.data)
+            for i in range(n):
+                Hn[Lmax, 0, b, i] += m1[b, i] - m0[b, i] if G[_OBS, b, i] > 0.0 else 0.0
 
 
 @kernel

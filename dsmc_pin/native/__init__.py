@@ -1,0 +1,151 @@
+"""Pinocchio's ABA and RNEA called from compiled kernels (the native bridge).
+
+A single scenario's period is small (a two-joint arm's ABA takes well under a
+microsecond), so calling Pinocchio from Python costs more than the dynamics: each call
+crosses the interpreter and Boost.Python.  The bridge (``bridge.cpp``, built by
+``setup.py`` when a C++ compiler is there) lets a numba kernel call the same Pinocchio
+functions directly, so the plant's RK4 step (four ABA) and the DSMC's period (three
+RNEA) each become one kernel call.  Batches keep Pinocchio's ``ModelPool`` routines.
+
+The bridge runs the very code the Python bindings run (Pinocchio's explicitly
+instantiated ``aba``/``rnea`` in ``libpinocchio_default``), so results are identical
+bit for bit.  It is used only if all of these hold, checked once when it loads:
+
+* the compiled library is there (``pip install`` builds it; the build is optional);
+* it was compiled against the Pinocchio version that is imported;
+* ``DSMC_PIN_NATIVE`` is not ``0`` (an escape hatch, and how the tests run both paths);
+* on a sample model, its ABA and RNEA equal ``pin.aba``/``pin.rnea`` exactly.
+
+Otherwise :data:`STATUS` says why, and every caller takes the Python path.
+
+Kernels call :data:`aba` and :data:`rnea` with integer addresses:
+``aba(model, data, q.ctypes.data, v.ctypes.data, tau.ctypes.data, out.ctypes.data)``
+(``model``, ``data`` from :func:`handle`; arrays float64, C-contiguous, of the model's
+nq / nv).  numba resolves them by symbol name, so kernels that call them are cached on
+disk like every other kernel.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import weakref
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numba import types
+
+__all__ = ["AVAILABLE", "STATUS", "Handle", "handle", "aba", "rnea"]
+
+_ADDR = types.intp
+#: out = ABA(q, v, τ) (WORLD convention) of the model at a :class:`Handle`.
+aba: Any = types.ExternalFunction("dsmc_pin_native_aba", types.void(_ADDR, _ADDR, _ADDR, _ADDR, _ADDR, _ADDR))
+#: out = RNEA(q, v, a) of the model at a :class:`Handle`.
+rnea: Any = types.ExternalFunction("dsmc_pin_native_rnea", types.void(_ADDR, _ADDR, _ADDR, _ADDR, _ADDR, _ADDR))
+
+
+def _library_path() -> Path | None:
+    here = Path(__file__).resolve().parent
+    found = sorted(here.glob("_bridge*.so")) + sorted(here.glob("_bridge*.pyd"))
+    return found[0] if found else None
+
+
+def _load():
+    """(library, status): the loaded bridge and "on", or None and why not."""
+    if os.environ.get("DSMC_PIN_NATIVE", "1").strip() == "0":
+        return None, "off: DSMC_PIN_NATIVE=0"
+    path = _library_path()
+    if path is None:
+        return None, "off: the native bridge was not built (no C++ compiler at install?)"
+    try:
+        lib = ctypes.PyDLL(str(path))             # PyDLL: the GIL stays held (model lookup)
+    except OSError as e:
+        return None, f"off: the native bridge does not load ({e})"
+    lib.dsmc_pin_native_version.restype = ctypes.c_char_p
+    built = lib.dsmc_pin_native_version().decode()
+    if built != pin.__version__:
+        return None, f"off: the native bridge was built for Pinocchio {built}, Pinocchio {pin.__version__} is imported"
+    lib.dsmc_pin_native_model.argtypes = [ctypes.py_object]
+    lib.dsmc_pin_native_model.restype = ctypes.c_void_p
+    lib.dsmc_pin_native_data_new.argtypes = [ctypes.c_void_p]
+    lib.dsmc_pin_native_data_new.restype = ctypes.c_void_p
+    lib.dsmc_pin_native_data_free.argtypes = [ctypes.c_void_p]
+    lib.dsmc_pin_native_data_free.restype = None
+    for name in ("dsmc_pin_native_aba", "dsmc_pin_native_rnea"):
+        getattr(lib, name).argtypes = [ctypes.c_void_p] * 6
+        getattr(lib, name).restype = None
+    import llvmlite.binding as llvm
+
+    llvm.load_library_permanently(str(path))     # numba's kernels find the symbols by name
+    return lib, "on"
+
+
+_LIB, STATUS = _load()
+
+
+class Handle:
+    """A Pinocchio model as the kernels see it: ``model`` and ``data`` are the addresses
+    of the C++ model inside the ``pinocchio.Model`` (kept alive by this handle) and of a
+    ``pinocchio.Data`` owned by it (freed with it).  One handle per model; like a
+    ``pinocchio.Data``, it serves one thread at a time."""
+
+    def __init__(self, model: pin.Model):
+        assert _LIB is not None
+        address = _LIB.dsmc_pin_native_model(model)
+        if not address:
+            raise TypeError(f"not a pinocchio.Model: {type(model).__name__}")
+        self._model_obj = model
+        self.model = int(address)
+        self.data = int(_LIB.dsmc_pin_native_data_new(address))
+        self._free = weakref.finalize(self, _LIB.dsmc_pin_native_data_free, self.data)
+        self.nq, self.nv = model.nq, model.nv
+
+    def aba(self, q, v, tau) -> np.ndarray:
+        """ABA through the bridge, from Python (for checks)."""
+        return self._call(_LIB.dsmc_pin_native_aba, q, v, tau)
+
+    def rnea(self, q, v, a) -> np.ndarray:
+        """RNEA through the bridge, from Python (for checks)."""
+        return self._call(_LIB.dsmc_pin_native_rnea, q, v, a)
+
+    def _call(self, fn, x, y, z) -> np.ndarray:
+        x, y, z = (np.ascontiguousarray(a, dtype=np.float64) for a in (x, y, z))
+        if x.shape != (self.nq,) or y.shape != (self.nv,) or z.shape != (self.nv,):
+            raise ValueError(f"expected shapes ({self.nq},), ({self.nv},), ({self.nv},); "
+                             f"got {x.shape}, {y.shape}, {z.shape}")
+        out = np.empty(self.nv)
+        fn(self.model, self.data, x.ctypes.data, y.ctypes.data, z.ctypes.data, out.ctypes.data)
+        return out
+
+
+def _self_check() -> str:
+    """The bridge's ABA and RNEA against the bindings' on a sample model, exactly."""
+    model = pin.buildSampleModelManipulator()
+    h = Handle(model)
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+        v, x = rng.normal(size=(2, model.nv))
+        if not (np.array_equal(h.aba(q, v, x), pin.aba(model, data, q, v, x, pin.Convention.WORLD))
+                and np.array_equal(h.rnea(q, v, x), pin.rnea(model, data, q, v, x))):
+            return "off: the native bridge's ABA/RNEA differ from Pinocchio's bindings on a sample model"
+    return "on"
+
+
+if _LIB is not None:
+    STATUS = _self_check()
+    if STATUS != "on":
+        _LIB = None
+
+#: Whether kernels may call :data:`aba` and :data:`rnea` (see :data:`STATUS`).
+AVAILABLE = _LIB is not None
+
+
+def handle(model: pin.Model) -> Handle | None:
+    """A new :class:`Handle` of ``model``, or None when the bridge is off
+    (:data:`STATUS`).  Its owner keeps it (an :class:`~dsmc_pin.arm.Arm` keeps one per
+    model it uses), so that each model has one ``Data`` per owner."""
+    return Handle(model) if AVAILABLE else None

@@ -1,0 +1,66 @@
+// dsmc-pin's native bridge: Pinocchio's ABA and RNEA, callable from compiled kernels.
+//
+// Python holds the pinocchio.Model (the bindings' own object); dsmc_pin_native_model
+// returns the address of the C++ model inside it (Boost.Python, the bindings' own
+// converter registry), dsmc_pin_native_data_new makes a pinocchio::Data for it, and the
+// numba kernels call dsmc_pin_native_aba / _rnea by symbol name on raw double arrays.
+// The algorithms are the instances compiled in Pinocchio's own libpinocchio_default
+// (PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION), the very code the Python bindings run, so a
+// result is bit for bit the one pin.aba / pin.rnea returns (dsmc_pin/native/__init__.py
+// checks this when it loads, and refuses the bridge otherwise).
+#include <cstdint>
+
+#include <boost/python.hpp>
+
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/config.hpp>
+#include <pinocchio/multibody.hpp>
+
+namespace {
+using Model = pinocchio::Model;
+using Data = pinocchio::Data;
+using CMap = Eigen::Map<const Eigen::VectorXd>;
+using Map = Eigen::Map<Eigen::VectorXd>;
+}  // namespace
+
+extern "C" {
+
+// The Pinocchio version these headers are (compared with pinocchio.__version__ on load).
+const char* dsmc_pin_native_version() { return PINOCCHIO_VERSION; }
+
+// The C++ model held by a pinocchio.Model Python object, or null if it is not one.
+// Called with the GIL held (ctypes.PyDLL).
+void* dsmc_pin_native_model(PyObject* obj) {
+  boost::python::extract<Model&> model(obj);
+  if (!model.check()) return nullptr;
+  return &model();
+}
+
+void* dsmc_pin_native_data_new(void* model) { return new Data(*static_cast<Model*>(model)); }
+
+void dsmc_pin_native_data_free(void* data) { delete static_cast<Data*>(data); }
+
+// out = ABA(q, v, tau), WORLD convention (the one the package uses everywhere).
+void dsmc_pin_native_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
+                         std::intptr_t tau, std::intptr_t out) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  Data& d = *reinterpret_cast<Data*>(data);
+  Map(reinterpret_cast<double*>(out), m.nv) =
+      pinocchio::aba(m, d, CMap(reinterpret_cast<const double*>(q), m.nq),
+                     CMap(reinterpret_cast<const double*>(v), m.nv),
+                     CMap(reinterpret_cast<const double*>(tau), m.nv), pinocchio::Convention::WORLD);
+}
+
+// out = RNEA(q, v, a).
+void dsmc_pin_native_rnea(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
+                          std::intptr_t a, std::intptr_t out) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  Data& d = *reinterpret_cast<Data*>(data);
+  Map(reinterpret_cast<double*>(out), m.nv) =
+      pinocchio::rnea(m, d, CMap(reinterpret_cast<const double*>(q), m.nq),
+                      CMap(reinterpret_cast<const double*>(v), m.nv),
+                      CMap(reinterpret_cast<const double*>(a), m.nv));
+}
+
+}  // extern "C"

@@ -1,0 +1,166 @@
+"""The native bridge (dsmc_pin.native): Pinocchio's ABA and RNEA called from kernels.
+
+References: Pinocchio's own Python bindings (pin.aba, pin.rnea), which run the same
+compiled algorithms, so the bridge must agree with them exactly; and the closed loop
+through the Python path (the bridge switched off), which must give the same
+trajectory bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from dsmc_pin import native
+from dsmc_pin.arm import Arm
+from dsmc_pin.scenarios import builtin_scenario
+from dsmc_pin.simulation import simulate_batch
+
+needs_bridge = pytest.mark.skipif(not native.AVAILABLE, reason=f"native bridge {native.STATUS}")
+
+
+def test_bridge_is_on_where_it_was_built():
+    """CI installs with a compiler: there the bridge must be built and on (a silent
+    fallback would hide a broken build); elsewhere, if built, it must be on unless
+    switched off."""
+    built = native._library_path() is not None
+    if os.environ.get("CI", "").lower() == "true":
+        assert built, "CI: the native bridge was not built by pip install"
+    if built and os.environ.get("DSMC_PIN_NATIVE", "1") != "0":
+        assert native.AVAILABLE, native.STATUS
+    assert (native.STATUS == "on") == native.AVAILABLE
+
+
+@needs_bridge
+@pytest.mark.parametrize("model_name", ["paper", "sample", "ur5"])
+def test_aba_rnea_equal_pinocchio_bindings(model_name):
+    if model_name == "paper":
+        model = Arm.paper().model
+    elif model_name == "sample":
+        model = pin.buildSampleModelManipulator()
+    else:
+        model = Arm.from_example_robot_data("ur5").model
+    h = native.handle(model)
+    assert h is not None
+    data = model.createData()
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        q = pin.randomConfiguration(model, -np.pi * np.ones(model.nq), np.pi * np.ones(model.nq))
+        v, x = rng.normal(scale=3.0, size=(2, model.nv))
+        assert np.array_equal(h.aba(q, v, x), pin.aba(model, data, q, v, x, pin.Convention.WORLD))
+        assert np.array_equal(h.rnea(q, v, x), pin.rnea(model, data, q, v, x))
+
+
+@needs_bridge
+def test_handle_follows_the_model_and_checks_shapes():
+    """The handle reads the Python model itself (a changed gravity is seen), and its
+    Python-side calls refuse a wrong shape instead of reading past an array."""
+    model = pin.Model(Arm.paper().model)
+    h = native.handle(model)
+    q, v, a = np.array([0.3, -0.2]), np.zeros(2), np.zeros(2)
+    before = h.rnea(q, v, a)
+    model.gravity = pin.Motion.Zero()
+    assert np.abs(before).max() > 1.0
+    assert np.array_equal(h.rnea(q, v, a), np.zeros(2))
+    with pytest.raises(ValueError, match="expected shapes"):
+        h.aba(np.zeros(3), v, a)
+    with pytest.raises(TypeError, match="not a pinocchio.Model"):
+        native.handle(object())
+
+
+def _run(scenario: str, duration: float, **changes):
+    plant, case, opts = builtin_scenario(scenario, **changes).build()
+    opts = dataclasses.replace(opts, duration=duration)
+    out = simulate_batch(plant, [dataclasses.replace(case, faults=[f for f in case.faults
+                                                                  if f.onset < duration])], opts)[0]
+    return out.result
+
+
+def _python_path(monkeypatch):
+    """Switch the bridge off for arms built from now on and for cached handles."""
+    monkeypatch.setattr(native, "AVAILABLE", False)
+
+
+@needs_bridge
+@pytest.mark.parametrize("scenario", ["paper-fault", "paper-realistic"])
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_closed_loop_equals_python_path(monkeypatch, scenario, integrator):
+    """The DSMC period and the plant step through the bridge give the trajectory, the
+    controller's state and the metrics of the Python path, bit for bit (paper-realistic:
+    noisy quantised sensors, latency, torque limits, so the latency and saturation
+    branches of the native period run too)."""
+    fast = _run(scenario, 6.0, integrator=integrator)
+    _python_path(monkeypatch)
+    slow = _run(scenario, 6.0, integrator=integrator)
+    assert np.array_equal(fast.q, slow.q) and np.array_equal(fast.v, slow.v)
+    assert np.array_equal(fast.tau_cmd, slow.tau_cmd)
+    for key in ("k_hat", "d_hat", "k_var"):
+        assert np.array_equal(fast.estimates[key], slow.estimates[key]), key
+    for key in ("sigma", "z", "residual"):
+        assert np.array_equal(fast.sliding[key], slow.sliding[key]), key
+    assert fast.metrics["rms_error"] == slow.metrics["rms_error"]
+
+
+@needs_bridge
+def test_native_period_saturates_and_compensates_latency(monkeypatch):
+    """A run that saturates (the observer's M⁻¹ correction) with two periods of latency
+    (the law at the observer's state) is one of the cases above; check that it really
+    exercises both branches, so the equality test is not vacuous."""
+    res = _run("paper-realistic", 6.0)
+    limit = np.asarray(res.meta["actuators"]["limit"], dtype=float)
+    assert res.meta["sensors"]["latency"] >= 1
+    assert (np.abs(res.tau_cmd) > limit).any()
+
+
+@needs_bridge
+def test_bridge_switch_in_a_fresh_process():
+    """DSMC_PIN_NATIVE=0 turns the bridge off (STATUS says so), and a run there equals
+    the run with the bridge on in this process."""
+    code = ("import numpy as np, dataclasses; from dsmc_pin import native; "
+            "from dsmc_pin.scenarios import builtin_scenario; from dsmc_pin.simulation import simulate_batch; "
+            "p, c, o = builtin_scenario('paper-fault').build(); o = dataclasses.replace(o, duration=1.0); "
+            "r = simulate_batch(p, [dataclasses.replace(c, faults=[])], o)[0].result; "
+            "print(native.STATUS); print(repr(r.q[-1].tolist()))")
+    env = {**os.environ, "DSMC_PIN_NATIVE": "0"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    status, last = proc.stdout.strip().splitlines()[-2:]
+    assert status == "off: DSMC_PIN_NATIVE=0"
+    plant, case, opts = builtin_scenario("paper-fault").build()
+    here = simulate_batch(plant, [dataclasses.replace(case, faults=[])], dataclasses.replace(opts, duration=1.0))
+    assert eval(last) == here[0].result.q[-1].tolist()
+
+
+def test_python_path_without_bridge_runs(monkeypatch):
+    """With the bridge off, single runs take Pinocchio's bindings and still work (the
+    path a machine without a compiler gets)."""
+    _python_path(monkeypatch)
+    arm = Arm.paper()
+    assert arm.native_handles() is None
+    res = _run("paper-fault", 0.5)
+    assert np.isfinite(res.q).all() and res.q.shape == (500, 2)
+
+
+
+@needs_bridge
+def test_single_runs_take_the_bridge(monkeypatch):
+    """The equality tests above compare two different paths: one scenario of the paper
+    arm takes the bridge in the plant and the DSMC, a batch or the switched-off bridge
+    does not."""
+    from dsmc_pin.plant import Plant
+
+    plant, case, _ = builtin_scenario("paper-fault").build()
+    q0 = np.zeros((1, 2))
+    assert Plant(plant, "rk4", 1e-3, 1)._native is not None
+    assert Plant(plant, "rk4", 1e-3, 4)._native is None
+    assert case.controller.initial_state(q0, q0, 1e-3).c.native is not None
+    assert case.controller.initial_state(np.zeros((3, 2)), np.zeros((3, 2)), 1e-3).c.native is None
+    _python_path(monkeypatch)
+    assert Plant(plant, "rk4", 1e-3, 1)._native is None
+    assert case.controller.initial_state(q0, q0, 1e-3).c.native is None
