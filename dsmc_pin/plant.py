@@ -54,8 +54,10 @@ class Plant:
         # One scenario on a frictionless fixed base: the whole step is one kernel calling
         # ABA through the native bridge (dsmc_pin.native), when it is on.
         handles = arm.native_handles() if self._fd1 is not None else None
-        self._native = None if handles is None else (self.stepper.native, handles[0].model, handles[0].data,
-                                                      np.empty(self.n))
+        #: (the stepper's native kernel, model and data addresses, scratch (n,)) or None.
+        self.native = None if handles is None else (self.stepper.native, handles[0].model, handles[0].data,
+                                                     np.empty(self.n))
+        self.workspace = self._work.ws
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
@@ -81,8 +83,8 @@ class Plant:
         """
         if locked is None or not locked.any():
             self.reaction = None
-            if self._native is not None and inputs is None and Q.flags.c_contiguous and V.flags.c_contiguous:
-                native, model, data, acc = self._native
+            if self.native is not None and inputs is None and Q.flags.c_contiguous and V.flags.c_contiguous:
+                native, model, data, acc = self.native
                 Qn, Vn = np.empty_like(Q), np.empty_like(V)
                 native(model, data, Q, V, self.inputs, self._work.ws, self.dt, acc, Qn, Vn)
                 return Qn, Vn

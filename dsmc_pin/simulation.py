@@ -41,7 +41,7 @@ from .controllers.base import Controller, ControllerParams, SlotDiagnostics, Ste
 from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
 from .faults import Fault, FaultBank, fault_effect
-from .integrators import get_stepper
+from .integrators import _euler_native, _rk4_native, get_stepper
 from .jit import kernel
 from .metrics import MetricsAccumulator, MetricsConfig
 from .plant import Plant
@@ -404,6 +404,19 @@ def _plant_inputs(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_
                 U[s, b, i] = u_f[b, i] + d[jj, b, i] if s < n_dist else u_f[b, i]
 
 
+@kernel
+def _plant_step_native(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_f, U, stepper, model, data,
+                       Q, V, ws, dt, A, Qn, Vn):
+    """:func:`_plant_inputs` then the plant's step through the native bridge (``stepper``
+    0: RK4, 1: semi-implicit Euler; :mod:`dsmc_pin.integrators`), in one call: what one
+    plant step of one scenario on a fixed base costs, without Python in between."""
+    _plant_inputs(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_f, U)
+    if stepper == 0:
+        _rk4_native(model, data, Q, V, U, ws, dt, A, Qn, Vn)
+    else:
+        _euler_native(model, data, Q, V, U, ws, dt, A, Qn, Vn)
+
+
 def _batch(x: np.ndarray, B: int) -> np.ndarray:
     """A table (K, n) or (K, B, n) as (K, B, n) (a view)."""
     return np.broadcast_to(x[:, None] if x.ndim == 2 else x, (x.shape[0], B, x.shape[-1]))
@@ -459,7 +472,13 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
 
     # Per-run constants of the loop (attribute lookups taken once).
     floating, ideal_sensors, ideal_actuators = pl.floating, sensors.ideal, actuators.ideal
-    step, pl_step, shape = controller.step, pl.step, (B, n)
+    step, shape = controller.step, (B, n)
+    native_kind = 0 if opts.integrator == "rk4" else 1
+    # One scenario through the native bridge, the package's own stages, no diagnosis:
+    # blocks of periods may run as one compiled loop (dsmc_pin.compiled_loop; the same
+    # kernels, the same numbers).
+    compiled = pl.native is not None and diagnoser is None and type(sensors) is _OWN_STAGES[0] \
+        and type(actuators) is _OWN_STAGES[1]
     rec_on, rec_every = rec.on, max(rec.every, 1)
     # Every scenario recorded at every period: the metrics read the recorded block (no buffer).
     direct = rec_on and rec.all and rec.every == 1
@@ -469,13 +488,21 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
         s_state, qm, vm = sensors.initial_state(q, v, None if tab.noise is None else (tab.noise[0][0], tab.noise[1][0]))
         c_state = controller.initial_state(qm, vm, Tc)
         a_state = actuators.initial_state()
-        for k in range(N):
+        k, stop = 0, False
+        while k < N and not stop:
             kk = k - tab.k0
             if kk == Kblk:                                            # next block of tables
                 _flush_metrics(metrics, buf, active, rec if direct else None, tab, k_hat_key, m)
                 tab = _Tables(k, min(N, k + Kblk), reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
                 ref_q, ref_v, ref_a = tab.ref
                 kk = 0
+            if compiled and k > 0:
+                # the rest of the block in one compiled loop (dsmc_pin.compiled_loop), when it can
+                ran = _compiled_block(controller, k, tab, Kblk, N, progress, opts, pl, sensors, actuators, c_state,
+                                      s_state, a_state, Q, V, rec, buf, direct, codes_buf, active, div_time, div_reason)
+                if ran is not None:
+                    k, stop, Q, V, s_state, c_state, a_state = ran
+                    continue
             t = k * Tc
             ref = (ref_q[kk], ref_v[kk], ref_a[kk])
             # sensors (Q_k, V_k: the state at the period's start, recorded with it)
@@ -498,16 +525,8 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             if diagnoser is not None:
                 d_state, codes, c_state, diag = _diagnose(diagnoser, d_state, codes, code_log, controller, c_state,
                                                           t, u_sat, vm, diag, accommodate, can_accommodate)
-            for j in range(m):
-                u_act, a_state = (u_sat, a_state) if ideal_actuators else actuators.deliver(a_state, u_sat)
-                jj = kk * m + j
-                u_f = np.empty(shape)
-                gain, bias, stuck, stuck_torque = tab.effect
-                _plant_inputs(jj, u_act, gain, bias, stuck, stuck_torque, tab.dist3[0], tab.dist3[1], tab.dist3[2],
-                              tab.n_dist, u_f, pl.inputs)
-                Q, V = pl_step(Q, V, None, None if tab.locked is None else tab.locked[jj])
-                if j == 0:
-                    u_applied, lock_torque = u_f, pl.reaction
+            Q, V, a_state, u_applied, lock_torque = _plant_period(pl, tab, kk, m, dt, native_kind, Q, V, u_sat,
+                                                                  actuators, a_state, shape)
             # record, measure, watch
             if not direct:
                 buf.store(kk, t, q, ref[0], tau, u_applied, diag[k_hat_key] if k_hat_key else None,
@@ -526,12 +545,110 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
             if progress is not None and (k + 1) % 1000 == 0:
                 progress(k + 1, N)
             buf.count = kk + 1
+            k += 1
         _flush_metrics(metrics, buf, active, rec if direct else None, tab, k_hat_key, m)
     if progress is not None:
         progress(N, N)
     wall = _time.perf_counter() - t_wall
     return _outcomes(plant, cases, opts, metrics, rec, bank, div_time, div_reason, wall,
                      code_log, accommodate, can_accommodate, threshold)
+
+
+def _plant_period(pl: Plant, tab: _Tables, kk: int, m: int, dt: float, native_kind: int, Q, V, u_sat,
+                  actuators: ActuatorBank, a_state, shape):
+    """The m plant steps of period kk of the block: the actuators' delivery, the faults'
+    effect and the disturbance at the stage times, the step.  Returns (Q, V, actuator
+    state, the torque applied over the first step, the locks' reaction then)."""
+    gain, bias, stuck, stuck_torque = tab.effect
+    d0, d1, d2 = tab.dist3
+    native, ideal = pl.native, actuators.ideal
+    u_applied = lock_torque = None
+    for j in range(m):
+        u_act, a_state = (u_sat, a_state) if ideal else actuators.deliver(a_state, u_sat)
+        jj = kk * m + j
+        u_f = np.empty(shape)
+        if native is not None and (tab.locked is None or not tab.locked[jj].any()):
+            # one scenario, fixed base, no lock: inputs and step in one kernel
+            Qn, Vn = np.empty_like(Q), np.empty_like(V)
+            _plant_step_native(jj, u_act, gain, bias, stuck, stuck_torque, d0, d1, d2, tab.n_dist, u_f, pl.inputs,
+                               native_kind, native[1], native[2], Q, V, pl.workspace, dt, native[3], Qn, Vn)
+            Q, V = Qn, Vn
+            pl.reaction = None
+        else:
+            _plant_inputs(jj, u_act, gain, bias, stuck, stuck_torque, d0, d1, d2, tab.n_dist, u_f, pl.inputs)
+            Q, V = pl.step(Q, V, None, None if tab.locked is None else tab.locked[jj])
+        if j == 0:
+            u_applied, lock_torque = u_f, pl.reaction
+    return Q, V, a_state, u_applied, lock_torque
+
+
+def _compiled_block(controller, k, tab: _Tables, Kblk: int, N: int, progress, opts: SimOptions, pl: Plant,
+                    sensors: SensorBank, actuators: ActuatorBank, c_state, s_state, a_state, Q, V, rec: Recorder, buf,
+                    direct: bool, codes_buf, active, div_time, div_reason):
+    """Periods k, ... of one scenario through :func:`~dsmc_pin.compiled_loop.run_periods`,
+    up to the end of the tables' block or the next progress report, with the loop's own
+    bookkeeping after it (recorder and metrics counts, progress, and for a bad period the
+    same retirement as the loop's).  Returns (next period, stop, Q, V, sensor, controller
+    and actuator states)."""
+    from .actuators import ActuatorState
+    from .compiled_loop import compiled_arrays, run_periods
+    from .sensors import SensorState
+
+    arrays = compiled_arrays(controller, c_state)
+    if arrays is None or tab.locked is not None:
+        return None
+    B, n = Q.shape
+    m, Tc = opts.substeps, opts.control_dt
+    k1 = min(N, tab.k0 + Kblk)
+    if progress is not None:
+        k1 = min(k1, (k // 1000 + 1) * 1000)
+    observe, adapt, G, S, W, Nw, P = arrays
+    noise = tab.noise
+    zeros = np.zeros((1, B, n))
+    f = tab.faults
+    gain, bias, stuck, stuck_torque = tab.effect
+    d0, d1, d2 = tab.dist3
+    ideal_act = actuators.ideal
+    slots = rec._slots if rec.on else None
+    buffered = not direct
+    if buffered:
+        buf.has_k_hat = True
+        buf.has_k_true = buf.has_k_true or f is not None
+    last = np.zeros((5, B, n))
+    assert pl.native is not None                 # the caller's condition
+    _, model, data, acc = pl.native
+    k_next, bad, line, s_k, X, H, a_usat, a_y, Q, V = run_periods(
+        k, k1, tab.k0, Tc, opts.dt, m, 0 if opts.integrator == "rk4" else 1, model, data, opts.q_max, opts.v_max,
+        tab.ref[0], tab.ref[1], tab.ref[2], zeros if noise is None else noise[0], zeros if noise is None else noise[1],
+        noise is not None, gain, bias, stuck, stuck_torque, d0, d1, d2, tab.n_dist, tab.dist_k,
+        np.zeros((1, 0), dtype=bool) if f is None else f.flags, zeros if f is None else f.gain,
+        not sensors.ideal, sensors._joint, sensors.diff, sensors.alpha, sensors.latency, s_state.line, s_state.k,
+        observe, adapt, c_state.X, c_state.H, G, S, W, Nw, P,
+        not ideal_act and (actuators.saturates or actuators.rate_limited), actuators.limit, actuators.max_step,
+        not ideal_act and actuators.lagged, actuators.lag, actuators.beta, a_state.u_sat, a_state.y,
+        Q, V, pl.inputs, pl.workspace, acc,
+        rec.every if rec.on else 0, rec.signals, rec.idx, zeros[None] if slots is None else slots[1],
+        np.zeros(0, dtype=np.int64) if slots is None else slots[0], rec.flags, f is not None,
+        buffered, f is not None, buf.t, buf.E, buf.TAU, buf.TAU_A, buf.K_HAT, buf.K_TRUE,
+        codes_buf, last)
+    pl.reaction = None
+    if not sensors.ideal:
+        s_state = SensorState(line, s_k)
+    if not ideal_act:
+        a_state = ActuatorState(a_usat, a_y)
+    c_state = c_state._replace(X=X, H=H)
+    if rec.on:
+        rec.stored = -(-k_next // rec.every)
+    kk = k_next - 1 - tab.k0
+    buf.count = kk + 1
+    if bad:
+        found = _check_state(pl, Q, V, last[0], last[1], last[2], last[4], opts, codes_buf)
+        assert found is not None                     # the kernel stopped on it
+        _retire_all(found, k_next - 1, kk, Tc, active, div_time, div_reason, rec, buf)
+        return k_next, True, Q, V, s_state, c_state, a_state      # one scenario: all retired
+    if progress is not None and k_next % 1000 == 0:
+        progress(k_next, N)
+    return k_next, False, Q, V, s_state, c_state, a_state
 
 
 def _flush_metrics(metrics: MetricsAccumulator, buf, active, rec: Recorder | None, tab: _Tables, k_hat_key, m):
@@ -688,6 +805,8 @@ def _outcome(mt: dict, joint_names, accommodated: bool, threshold: float) -> dic
             "degraded_bounded": bool(fin is not None and keep and all(fin[j] <= threshold for j in keep))}
 
 
+#: The stage classes whose kernels the compiled loop calls (a replaced stage takes the Python loop).
+_OWN_STAGES = (SensorBank, ActuatorBank)
 _DIAG_TYPES = (dict, SlotDiagnostics)
 _F64 = np.dtype(np.float64)
 

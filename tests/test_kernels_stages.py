@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from reference.stages_numpy import RefActuatorBank, RefSensorBank, ref_apply_effect
 
-from dsmc_pin import simulation
+from dsmc_pin import native, simulation
 from dsmc_pin.actuators import ActuatorBank, Actuators
 from dsmc_pin.faults import (
     BiasFault,
@@ -298,6 +298,9 @@ class _Calls:
             for s, d in enumerate((d0, d1, d2)[:U.shape[0]]):
                 U[s] = u_f + d[jj] if s < n_dist else u_f
 
+        # the Python loop's stages (one scenario would otherwise take the native bridge's
+        # fused plant step and the compiled loop, which call the package's kernels)
+        monkeypatch.setattr(native, "AVAILABLE", False)
         monkeypatch.setattr(simulation, "SensorBank", Sens)
         monkeypatch.setattr(simulation, "ActuatorBank", Act)
         monkeypatch.setattr(simulation, "_plant_inputs", plant_inputs)

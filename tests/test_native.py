@@ -157,10 +157,79 @@ def test_single_runs_take_the_bridge(monkeypatch):
 
     plant, case, _ = builtin_scenario("paper-fault").build()
     q0 = np.zeros((1, 2))
-    assert Plant(plant, "rk4", 1e-3, 1)._native is not None
-    assert Plant(plant, "rk4", 1e-3, 4)._native is None
+    assert Plant(plant, "rk4", 1e-3, 1).native is not None
+    assert Plant(plant, "rk4", 1e-3, 4).native is None
     assert case.controller.initial_state(q0, q0, 1e-3).c.native is not None
     assert case.controller.initial_state(np.zeros((3, 2)), np.zeros((3, 2)), 1e-3).c.native is None
     _python_path(monkeypatch)
-    assert Plant(plant, "rk4", 1e-3, 1)._native is None
+    assert Plant(plant, "rk4", 1e-3, 1).native is None
     assert case.controller.initial_state(q0, q0, 1e-3).c.native is None
+
+
+def _same(a, b):
+    """Two recorded results of one scenario are the same, bit for bit."""
+    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "fault_active"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for group in ("estimates", "sliding", "signals"):
+        ga, gb = getattr(a, group), getattr(b, group)
+        assert ga.keys() == gb.keys(), group
+        for key in ga:
+            assert np.array_equal(ga[key], gb[key]), (group, key)
+    ma, mb = a.meta["metrics"], b.meta["metrics"]
+    for key in ("rms_error", "steady_max_error", "final_max_error", "max_abs_torque", "k_hat_final", "faults",
+                "diverged", "diverged_time", "diverged_reason", "outcome"):
+        assert ma.get(key) == mb.get(key), key
+
+
+def _both(monkeypatch, **kw):
+    """The same run with the bridge (and the compiled loop) and without."""
+    from dsmc_pin.controllers import make_controller
+    from dsmc_pin.references import paper_reference
+    from dsmc_pin.simulation import simulate
+
+    def run():
+        arm = Arm.paper()
+        calls = []
+        res = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5],
+                       progress=lambda k, N: calls.append((k, N)), **kw)
+        return res, calls
+    fast = run()
+    with monkeypatch.context() as mp:
+        _python_path(mp)
+        slow = run()
+    return fast, slow
+
+
+@needs_bridge
+@pytest.mark.parametrize("case", ["record_every_7", "no_record", "substeps", "actuators", "lock_later",
+                                  "diverges"])
+def test_compiled_loop_equals_python_loop(monkeypatch, case):
+    """The compiled loop (dsmc_pin.compiled_loop) against the simulator's own loop:
+    decimated recording and metrics from the buffer, nothing recorded, two plant steps
+    per control period, saturating, rate-limited, lagged actuators with a fault, a lock
+    that starts later (the loop hands the block back), and a run that diverges inside a
+    block (the same time, reason and last sample); and the progress reports."""
+    from dsmc_pin.actuators import Actuators
+    from dsmc_pin.faults import LockedJoint, LossOfEffectiveness
+
+    kw: dict = {"duration": 2.5, "faults": [LossOfEffectiveness(joint=1, onset=1.0, factor=0.4)]}
+    if case == "record_every_7":
+        kw["record_every"] = 7
+    elif case == "no_record":
+        kw["record_every"] = 0
+    elif case == "substeps":
+        kw.update(dt=5e-4, control_dt=1e-3, integrator="euler")
+    elif case == "actuators":
+        kw["actuators"] = Actuators(limit=[20.0, 10.0], rate_limit=2000.0, bandwidth=300.0)
+    elif case == "lock_later":
+        kw["faults"] = [LockedJoint(joint=1, onset=1.5)]
+    elif case == "diverges":
+        kw["q_max"] = 0.95          # |q1| reaches 1.0 rad at about 1 s
+    (fast, fast_calls), (slow, slow_calls) = _both(monkeypatch, **kw)
+    assert fast_calls == slow_calls and fast_calls[-1] == (2500, 2500)
+    assert len(fast_calls) == (1 if case == "diverges" else 3)
+    if case == "no_record":
+        assert fast.q.shape[0] == 0
+    if case == "diverges":
+        assert fast.meta["diverged"] and 0.5 < fast.meta["diverged_time"] < 2.0, fast.meta["diverged_time"]
+    _same(fast, slow)
