@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -144,7 +145,7 @@ class Arm:
         self._pool = None
         self._pool_threads = 0
         self._massless: tuple | None = None     # gravity-free copy: (model, data, pool, pool threads)
-        self._native: tuple | None = None       # native-bridge handles (native_handles)
+        self._native: dict[int, tuple] = {}     # native-bridge handles per thread (native_handles)
         self.geometry_error: str | None = None
         self._check_mass_matrix()
 
@@ -568,15 +569,19 @@ class Arm:
         """(model, gravity-free model) as :class:`~dsmc_pin.native.Handle` objects, for
         the kernels that call ABA and RNEA through the native bridge; None when the bridge
         is off (``dsmc_pin.native.STATUS``), or for an arm with joint friction or a
-        floating base (whose dynamics are more than one ABA or RNEA call)."""
+        floating base (whose dynamics are more than one ABA or RNEA call).
+
+        One pair per thread: the kernels release the GIL, so two runs of one (cached) arm
+        in two threads must not share a ``pinocchio.Data``."""
         from . import native
 
         if not native.AVAILABLE or not self.friction.is_zero or getattr(self, "floating", False):
             return None
-        if self._native is None:
-            handles = native.handle(self.model), native.handle(self.gravity_free()[0])
-            self._native = handles
-        return self._native
+        key = threading.get_ident()
+        handles = self._native.get(key)
+        if handles is None:
+            handles = self._native[key] = (native.handle(self.model), native.handle(self.gravity_free()[0]))
+        return handles
 
     def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:
         """M(q) x for B states, (B, n): RNEA(q, 0, x) of a gravity-free copy of the model

@@ -109,6 +109,12 @@ def rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _native_status() -> str:
+    from dsmc_pin import native
+
+    return native.STATUS
+
+
 def machine() -> str:
     model = platform.processor() or "?"
     try:
@@ -127,6 +133,7 @@ def machine() -> str:
         f"python    : {platform.python_version()} ({platform.python_implementation()})",
         f"pinocchio : {pin.__version__}    numpy: {np.__version__}    platform: {platform.platform()}",
         f"load avg  : {' '.join(f'{x:.2f}' for x in load)} (1, 5, 15 min) at start",
+        f"native    : {_native_status()} (dsmc_pin.native: single runs call Pinocchio from compiled kernels)",
         f"threads   : DSMC_PIN_THREADS={os.environ.get('DSMC_PIN_THREADS', '(unset)')}, "
         f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '(unset)')}",
     ])
@@ -511,52 +518,40 @@ def section_profile(B: int, steps: int) -> None:
 
 
 def section_single(duration: float) -> None:
-    header(f"where the time goes on the single-scenario path (paper run, {duration:g} s, RK4)")
-    from dsmc_pin.integrators import VECTOR_CHART, get_stepper
+    header(f"where the time goes on the single-scenario path (paper run, {duration:g} s, RK4, best of 3)")
+    from dsmc_pin import native
+    from dsmc_pin.controllers import make_controller
 
     plant, case, opts = paper_case(duration)
+    pid_case = dataclasses.replace(case, controller=make_controller("ctc-pid", plant))
     simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
-    out, wall, _, _ = timed(simulate_batch, plant, [dataclasses.replace(case)], opts)
-    per_step = wall / opts.periods * 1e6
-    # The parts of one control period, timed in isolation (CPU time, best of 5).
-    ctrl, n = case.controller, plant.n
-    Q, V = np.array([[0.5, 0.1]]), np.array([[0.1, 0.2]])
-    ref = tuple(np.asarray(x)[None] for x in case.reference.sample(0.3))
-    st = ctrl.step(ctrl.initial_state(Q, V, 1e-3), 0.0, Q, V, ref).state
-    fd1 = plant._forward_dynamics_kernel(1)
-    rk4 = get_stepper("rk4")
-    u = np.array([[1.0, 2.0]])
+    simulate_batch(plant, [dataclasses.replace(pid_case, faults=[])], SimOptions(duration=0.05))
 
-    def fd(Qs, Vs, U):
-        return fd1(Qs[0], Vs[0], U[0])[None]
-
-    def cost(fn, reps=4000):
-        best = math.inf
-        for _ in range(5):
-            c = time.process_time()
-            for _ in range(reps):
-                fn()
-            best = min(best, time.process_time() - c)
-        return best / reps * 1e6
-
-    a = cost(lambda: ctrl.step(st, 0.001, Q, V, ref))
-    r = cost(lambda: plant.rnea_batch(Q, V, V))
-    i = cost(lambda: rk4.step(fd, VECTOR_CHART, Q, V, (u, u, u), 1e-3))
-    f = cost(lambda: fd1(Q[0], V[0], u[0]))
-    x, y = Q + V, Q * V
-    e = cost(lambda: x + y, 20000)
-    print(f"  engine, whole period            {per_step:6.1f} us  (this run)")
-    print(f"  controller.step ('dsmc')        {a:6.1f} us  (3 RNEA at {r:.1f} us and two kernels; the rest is"
-          f" Python around them, (1, {n}) arrays)")
-    print(f"  RK4 step                        {i:6.1f} us  (4 ABA at {f:.1f} us; 4 kernels)")
-    print(f"  rest of the engine's period     {per_step - a - i:6.1f} us  (faults, disturbance inputs, recording"
-          " 12 signals, metric buffers, divergence test)")
-    print(f"  one numpy operation, 2 elements {e:6.2f} us  <- the unit everything above is made of")
+    def best(c):
+        return min(timed(simulate_batch, plant, [dataclasses.replace(c)], opts)[1] for _ in range(3)) \
+            / opts.periods * 1e6
+    paths = {"dsmc, compiled loop (whole blocks in one kernel)": best(case),
+             "ctc-pid, Python loop, native plant step": best(pid_case)}
+    was = native.AVAILABLE
+    try:
+        native.AVAILABLE = False          # Pinocchio's Python bindings, the staged loop
+        paths["dsmc, Python loop, Pinocchio's bindings (DSMC_PIN_NATIVE=0)"] = best(case)
+        paths["ctc-pid, Python loop, Pinocchio's bindings"] = best(pid_case)
+    finally:
+        native.AVAILABLE = was
+    for k, us in paths.items():
+        print(f"  {k:62s} {us:6.1f} us per period")
+    x, y = np.array([[0.5, 0.1]]), np.array([[0.1, 0.2]])
+    t = time.process_time()
+    for _ in range(20000):
+        x + y
+    op = (time.process_time() - t) / 2e4 * 1e6
+    print(f"  {'one numpy operation on 2 elements':62s} {op:6.2f} us  <- what the Python loop's stages are made of")
     prof = cProfile.Profile()
     prof.enable()
-    simulate_batch(plant, [dataclasses.replace(case)], opts)
+    simulate_batch(plant, [dataclasses.replace(pid_case)], opts)
     prof.disable()
-    print("  cProfile of the same run (profiling overhead inflates the Python-level parts):")
+    print("  cProfile of the ctc-pid run (the Python loop; profiling overhead inflates the Python-level parts):")
     _report_profile(prof, 8)
 
 

@@ -233,3 +233,39 @@ def test_compiled_loop_equals_python_loop(monkeypatch, case):
     if case == "diverges":
         assert fast.meta["diverged"] and 0.5 < fast.meta["diverged_time"] < 2.0, fast.meta["diverged_time"]
     _same(fast, slow)
+
+
+@needs_bridge
+def test_threads_get_their_own_pinocchio_data():
+    """The compiled kernels release the GIL: two runs of one arm in two threads must
+    each have their own Data (and give the numbers of a run alone)."""
+    import threading
+
+    from dsmc_pin.controllers import make_controller
+    from dsmc_pin.references import paper_reference
+    from dsmc_pin.simulation import simulate
+
+    arm = Arm.paper()
+    here = arm.native_handles()
+    seen = {}
+
+    def handles():
+        seen[threading.get_ident()] = arm.native_handles()
+    t = threading.Thread(target=handles)
+    t.start()
+    t.join()
+    other = next(iter(seen.values()))
+    assert other[0].data != here[0].data and other[1].data != here[1].data
+    assert arm.native_handles() is here
+
+    def run(out, i):
+        out[i] = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=3.0).q
+    out: dict = {}
+    threads = [threading.Thread(target=run, args=(out, i)) for i in range(3)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    alone = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=3.0).q
+    for i in range(3):
+        assert np.array_equal(out[i], alone)
