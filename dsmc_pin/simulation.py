@@ -24,6 +24,12 @@ explicit reason; the others carry on.  A controller that returns the wrong shape
 programming error and raises :class:`~dsmc_pin.errors.DimensionError` naming it.
 Nothing is drawn or slept inside the loop: plot and replay the returned
 :class:`~dsmc_pin.results.SimulationResult`.
+
+One scenario of a frictionless fixed-base arm, with the native bridge on
+(:mod:`dsmc_pin.native`), takes two shortcuts that change no number: the faults' effect
+and the plant step are one kernel calling Pinocchio's ABA directly, and with the DSMC
+and no diagnosis whole blocks of periods run in one compiled loop over the same stage
+kernels (:mod:`dsmc_pin.compiled_loop`).
 """
 
 from __future__ import annotations
