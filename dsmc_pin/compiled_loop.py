@@ -23,14 +23,14 @@ from __future__ import annotations
 import numpy as np
 
 from .actuators import actuator_command, actuator_deliver
-from .controllers.dsmc import _KHAT, _period_native
+from .controllers.dsmc import _KHAT, AdaptiveDSMC, _period_native
 from .jit import kernel
 from .metrics import _store as _metrics_store
 from .recording import _store_rows, _store_slots
 from .sensors import sensor_measure
 from .simulation import _plant_step_native, _state_codes
 
-__all__ = ["run_periods", "compiled_arrays"]
+__all__ = ["run_periods", "accepts", "compiled_arrays"]
 
 
 @kernel
@@ -114,13 +114,16 @@ def run_periods(k0, k1, kb, Tc, dt, m, stepper, model, data, q_max, v_max,      
     return k, bad, line, s_k, X, H, a_usat, a_y, Q, V
 
 
+def accepts(controller) -> bool:
+    """Whether this controller's periods can run here: the DSMC's own step (a subclass
+    that overrides ``step`` cannot)."""
+    return isinstance(controller, AdaptiveDSMC) and type(controller).step is AdaptiveDSMC.step
+
+
 def compiled_arrays(controller, c_state):
     """The DSMC's arrays :func:`run_periods` works on, or None when this state cannot go
-    through it (not the DSMC, or one scenario without the bridge, or accommodated)."""
-    from .controllers.dsmc import AdaptiveDSMC
-
-    if type(controller).step is not AdaptiveDSMC.step or not getattr(c_state, "started", False) \
-            or c_state.accommodated or c_state.c.native is None:
+    through it (not started, accommodated, or without the bridge)."""
+    if not accepts(controller) or not c_state.started or c_state.accommodated or c_state.c.native is None:
         return None
     c = c_state.c
     return c.observe, bool(controller.params.adapt), c.G, c.S, c.W, c.N, c.native

@@ -42,7 +42,7 @@ from typing import cast
 
 import numpy as np
 
-from .actuators import ActuatorBank, Actuators
+from .actuators import ActuatorBank, Actuators, ActuatorState
 from .controllers.base import Controller, ControllerParams, SlotDiagnostics, StepOutput
 from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
 from .errors import DimensionError, ParameterError, SimulationDiverged
@@ -54,7 +54,7 @@ from .plant import Plant
 from .recording import Recorder
 from .references import reference_table, stack_references
 from .results import SimulationResult
-from .sensors import SensorBank, Sensors
+from .sensors import SensorBank, Sensors, SensorState
 
 __all__ = ["SimOptions", "Case", "CaseOutcome", "simulate", "simulate_batch", "prepare_cases",
            "MAX_PLANT_STEPS", "MAX_RECORD_BYTES"]
@@ -483,8 +483,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
     # One scenario through the native bridge, the package's own stages, no diagnosis:
     # blocks of periods may run as one compiled loop (dsmc_pin.compiled_loop; the same
     # kernels, the same numbers).
-    compiled = pl.native is not None and diagnoser is None and type(sensors) is _OWN_STAGES[0] \
-        and type(actuators) is _OWN_STAGES[1]
+    compiled = _compiled_for(pl, diagnoser, sensors, actuators, controller)
     rec_on, rec_every = rec.on, max(rec.every, 1)
     # Every scenario recorded at every period: the metrics read the recorded block (no buffer).
     direct = rec_on and rec.all and rec.every == 1
@@ -502,10 +501,11 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 tab = _Tables(k, min(N, k + Kblk), reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
                 ref_q, ref_v, ref_a = tab.ref
                 kk = 0
-            if compiled and k > 0:
+            if compiled is not None and k > 0:
                 # the rest of the block in one compiled loop (dsmc_pin.compiled_loop), when it can
-                ran = _compiled_block(controller, k, tab, Kblk, N, progress, opts, pl, sensors, actuators, c_state,
-                                      s_state, a_state, Q, V, rec, buf, direct, codes_buf, active, div_time, div_reason)
+                ran = _compiled_block(compiled, controller, k, tab, Kblk, N, progress, opts, pl, sensors, actuators,
+                                      c_state, s_state, a_state, Q, V, rec, buf, direct, codes_buf, active, div_time,
+                                      div_reason)
                 if ran is not None:
                     k, stop, Q, V, s_state, c_state, a_state = ran
                     continue
@@ -588,19 +588,28 @@ def _plant_period(pl: Plant, tab: _Tables, kk: int, m: int, dt: float, native_ki
     return Q, V, a_state, u_applied, lock_torque
 
 
-def _compiled_block(controller, k, tab: _Tables, Kblk: int, N: int, progress, opts: SimOptions, pl: Plant,
+def _compiled_for(pl: Plant, diagnoser, sensors, actuators, controller):
+    """The module :mod:`dsmc_pin.compiled_loop` if this run may use it (one scenario
+    through the bridge, the package's own stages, no diagnosis, a controller it
+    accepts), else None."""
+    if pl.native is None or diagnoser is not None or type(sensors) is not _OWN_STAGES[0] \
+            or type(actuators) is not _OWN_STAGES[1]:
+        return None
+    from . import compiled_loop
+
+    return compiled_loop if compiled_loop.accepts(controller) else None
+
+
+def _compiled_block(compiled, controller, k, tab: _Tables, Kblk: int, N: int, progress, opts: SimOptions, pl: Plant,
                     sensors: SensorBank, actuators: ActuatorBank, c_state, s_state, a_state, Q, V, rec: Recorder, buf,
                     direct: bool, codes_buf, active, div_time, div_reason):
-    """Periods k, ... of one scenario through :func:`~dsmc_pin.compiled_loop.run_periods`,
+    """Periods k, ... of one scenario through :func:`~dsmc_pin.compiled_loop.run_periods`
+    (``compiled``: that module),
     up to the end of the tables' block or the next progress report, with the loop's own
     bookkeeping after it (recorder and metrics counts, progress, and for a bad period the
     same retirement as the loop's).  Returns (next period, stop, Q, V, sensor, controller
     and actuator states)."""
-    from .actuators import ActuatorState
-    from .compiled_loop import compiled_arrays, run_periods
-    from .sensors import SensorState
-
-    arrays = compiled_arrays(controller, c_state)
+    arrays = compiled.compiled_arrays(controller, c_state)
     if arrays is None or tab.locked is not None:
         return None
     B, n = Q.shape
@@ -623,7 +632,7 @@ def _compiled_block(controller, k, tab: _Tables, Kblk: int, N: int, progress, op
     last = np.zeros((5, B, n))
     assert pl.native is not None                 # the caller's condition
     _, model, data, acc = pl.native
-    k_next, bad, line, s_k, X, H, a_usat, a_y, Q, V = run_periods(
+    k_next, bad, line, s_k, X, H, a_usat, a_y, Q, V = compiled.run_periods(
         k, k1, tab.k0, Tc, opts.dt, m, 0 if opts.integrator == "rk4" else 1, model, data, opts.q_max, opts.v_max,
         tab.ref[0], tab.ref[1], tab.ref[2], zeros if noise is None else noise[0], zeros if noise is None else noise[1],
         noise is not None, gain, bias, stuck, stuck_torque, d0, d1, d2, tab.n_dist, tab.dist_k,
