@@ -118,6 +118,7 @@ def test_native_period_saturates_and_compensates_latency(monkeypatch):
     assert (np.abs(res.tau_cmd) > limit).any()
 
 
+@pytest.mark.slow
 @needs_bridge
 def test_bridge_switch_in_a_fresh_process():
     """DSMC_PIN_NATIVE=0 turns the bridge off (STATUS says so), and a run there equals
