@@ -94,7 +94,9 @@ for name, mod in list(sys.modules.items()):
             s = fn.stats
             kernels[name + "." + attr] = {"hits": sum(s.cache_hits.values()),
                                           "misses": sum(s.cache_misses.values()), "path": s.cache_path}
-print(json.dumps({"dsmc_pin": dsmc_pin.__file__, "q": r.q[-1].tolist(), "kernels": kernels}))
+from dsmc_pin import native
+print(json.dumps({"dsmc_pin": dsmc_pin.__file__, "q": r.q[-1].tolist(), "kernels": kernels,
+                  "native": native.STATUS}))
 '''
 
 # Linux capability numbers (linux/capability.h) and prctl(PR_CAPBSET_DROP).
@@ -201,6 +203,14 @@ def test_the_engines_kernels_are_cached_from_a_read_only_package(readonly_trees)
     assert Path(first["dsmc_pin"]).resolve().is_relative_to(site.resolve())
     kernels = first["kernels"]
     assert len(kernels) >= 3, kernels          # the closed loop runs on compiled kernels
+    # the copy holds the native bridge when this tree does: then the compiled loop and the
+    # kernels that call Pinocchio through it (by symbol name) are cached too
+    from dsmc_pin import native
+
+    assert first["native"] == native.STATUS
+    if native.AVAILABLE:
+        assert {"dsmc_pin.compiled_loop.run_periods", "dsmc_pin.controllers.dsmc._period_native",
+                "dsmc_pin.simulation._plant_step_native"} <= set(kernels), sorted(kernels)
     for name, s in kernels.items():
         assert s["misses"] >= 1 and s["hits"] == 0, (name, s)
         assert Path(s["path"]).resolve().is_relative_to(cache.resolve()), (name, s)
