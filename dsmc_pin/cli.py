@@ -32,6 +32,22 @@ def _version() -> str:
     return __version__
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the package's version, then Pinocchio's and whether single runs
+    call it through the native bridge (dsmc_pin.native; what their speed depends on)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import pinocchio
+
+        from . import native
+
+        print(f"dsmc-pin {_version()}\nPinocchio {pinocchio.__version__}; native bridge: {native.STATUS}")
+        parser.exit(0)
+
+
 def _parse_gain(text: str):
     if "=" not in text:
         raise DsmcError(f"--gain expects NAME=VALUE, got {text!r}")
@@ -326,7 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="dsmc-pin", description=__doc__.splitlines()[0],
         epilog="Exit codes: 0 success, 1 a simulation diverged (its files are still written), 2 bad input.")
-    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    p.add_argument("--version", action=_VersionAction,
+                   help="show the version, Pinocchio's, and whether the native bridge is on, and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="run a built-in scenario or a scenario file",

@@ -42,6 +42,7 @@ from typing import cast
 
 import numpy as np
 
+from . import native
 from .actuators import ActuatorBank, Actuators, ActuatorState
 from .controllers.base import Controller, ControllerParams, SlotDiagnostics, StepOutput
 from .disturbances import NoDisturbance, disturbance_table, stack_disturbances
@@ -942,5 +943,6 @@ def _meta(plant, case: Case, opts: SimOptions, metrics: dict, run_time: float, w
         "metrics_threshold": opts.metrics.threshold,
         "diverged": metrics["diverged"], "diverged_time": metrics["diverged_time"],
         "diverged_reason": metrics["diverged_reason"], "wall_time_s": wall,
+        "native_bridge": native.STATUS,          # what wall_time_s depends on (dsmc_pin.native)
         "metrics": metrics,
     }

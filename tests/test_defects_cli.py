@@ -17,6 +17,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import pinocchio
 import pytest
 
 from dsmc_pin import cli, results
@@ -338,7 +339,12 @@ def test_cli_names_faults_by_joint_name_and_metrics_json_has_both(tmp_path, caps
 # ----------------------------------------------------------------------------- item 17
 def test_version_flag():
     p = subprocess.run([sys.executable, "-m", "dsmc_pin.cli", "--version"], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0 and p.stdout.strip() == f"dsmc-pin {importlib.metadata.version('dsmc-pin')}"
+    from dsmc_pin import native
+
+    assert p.returncode == 0
+    first, second = p.stdout.strip().splitlines()
+    assert first == f"dsmc-pin {importlib.metadata.version('dsmc-pin')}"
+    assert second == f"Pinocchio {pinocchio.__version__}; native bridge: {native.STATUS}"
 
 
 def test_every_option_has_help_and_help_has_no_markup():
