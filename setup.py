@@ -59,7 +59,7 @@ bridge = Extension(
     define_macros=[("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                    ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
                    ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None)],
-    extra_compile_args=["-std=c++17", "-O2", "-w"],
+    extra_compile_args=["-std=c++17", "-O2", "-g0", "-w"],
     # The wheel's libraries, from site-packages/dsmc_pin/native/ (they are loaded by
     # `import pinocchio` before the bridge in any case).
     runtime_library_dirs=["$ORIGIN/../../cmeel.prefix/lib"],

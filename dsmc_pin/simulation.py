@@ -611,7 +611,7 @@ def _compiled_block(compiled, controller, k, tab: _Tables, Kblk: int, N: int, pr
     same retirement as the loop's).  Returns (next period, stop, Q, V, sensor, controller
     and actuator states)."""
     arrays = compiled.compiled_arrays(controller, c_state)
-    if arrays is None or tab.locked is not None:
+    if arrays is None or tab.locked is not None or (rec.on and rec._slots is None):
         return None
     B, n = Q.shape
     m, Tc = opts.substeps, opts.control_dt

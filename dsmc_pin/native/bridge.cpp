@@ -22,6 +22,17 @@ using Model = pinocchio::Model;
 using Data = pinocchio::Data;
 using CMap = Eigen::Map<const Eigen::VectorXd>;
 using Map = Eigen::Map<Eigen::VectorXd>;
+
+// out (nv) = algo(model, data, q (nq), x (nv), y (nv)) on raw addresses from a kernel.
+template <typename Algo>
+void apply(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t x, std::intptr_t y,
+           std::intptr_t out, Algo algo) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  Data& d = *reinterpret_cast<Data*>(data);
+  Map(reinterpret_cast<double*>(out), m.nv) =
+      algo(m, d, CMap(reinterpret_cast<const double*>(q), m.nq), CMap(reinterpret_cast<const double*>(x), m.nv),
+           CMap(reinterpret_cast<const double*>(y), m.nv));
+}
 }  // namespace
 
 extern "C" {
@@ -44,23 +55,19 @@ void dsmc_pin_native_data_free(void* data) { delete static_cast<Data*>(data); }
 // out = ABA(q, v, tau), WORLD convention (the one the package uses everywhere).
 void dsmc_pin_native_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
                          std::intptr_t tau, std::intptr_t out) {
-  const Model& m = *reinterpret_cast<const Model*>(model);
-  Data& d = *reinterpret_cast<Data*>(data);
-  Map(reinterpret_cast<double*>(out), m.nv) =
-      pinocchio::aba(m, d, CMap(reinterpret_cast<const double*>(q), m.nq),
-                     CMap(reinterpret_cast<const double*>(v), m.nv),
-                     CMap(reinterpret_cast<const double*>(tau), m.nv), pinocchio::Convention::WORLD);
+  apply(model, data, q, v, tau, out,
+        [](const Model& m, Data& d, const CMap& x, const CMap& y, const CMap& z) -> const Eigen::VectorXd& {
+    return pinocchio::aba(m, d, x, y, z, pinocchio::Convention::WORLD);
+  });
 }
 
 // out = RNEA(q, v, a).
 void dsmc_pin_native_rnea(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
                           std::intptr_t a, std::intptr_t out) {
-  const Model& m = *reinterpret_cast<const Model*>(model);
-  Data& d = *reinterpret_cast<Data*>(data);
-  Map(reinterpret_cast<double*>(out), m.nv) =
-      pinocchio::rnea(m, d, CMap(reinterpret_cast<const double*>(q), m.nq),
-                      CMap(reinterpret_cast<const double*>(v), m.nv),
-                      CMap(reinterpret_cast<const double*>(a), m.nv));
+  apply(model, data, q, v, a, out,
+        [](const Model& m, Data& d, const CMap& x, const CMap& y, const CMap& z) -> const Eigen::VectorXd& {
+    return pinocchio::rnea(m, d, x, y, z);
+  });
 }
 
 }  // extern "C"
