@@ -28,7 +28,7 @@ from dsmc_pin.actuators import Actuators
 from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import make_controller
 from dsmc_pin.controllers.dsmc import AdaptiveDSMC
-from dsmc_pin.faults import LossOfEffectiveness
+from dsmc_pin.faults import LockedJoint, LossOfEffectiveness
 from dsmc_pin.references import paper_reference
 from dsmc_pin.scenarios import builtin_scenario
 from dsmc_pin.sensors import Sensors
@@ -184,6 +184,18 @@ def test_a_model_changed_in_place_is_the_one_the_kernels_see(monkeypatch):
 
 
 # ---------------------------------------------------------------- findings (xfail)
+
+
+@needs_bridge
+@pytest.mark.xfail(strict=True, reason="a LockedJoint anywhere in the tables' block (about 40 s of the paper arm) "
+                                       "keeps the whole block on the Python loop: a lock at 30 s of a 40 s run takes "
+                                       "3.05 s instead of 0.59 s, and test_native.py's lock_later case (lock at 1.5 s "
+                                       "of 2.5 s) runs no compiled block at all, though its docstring says it does")
+def test_the_compiled_loop_runs_until_a_later_lock(blocks):
+    arm = Arm.paper()
+    simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=1.0,
+             faults=[LockedJoint(joint=1, onset=0.8)])
+    assert sum(blocks) >= 700, blocks
 
 
 @pytest.mark.xfail(strict=True, reason="Arm.gravity_free() is a copy cached at first use: a body changed in place "
