@@ -11,6 +11,7 @@ numbers, slower single runs; ``dsmc_pin.native.STATUS`` says which).
 from __future__ import annotations
 
 import importlib.util
+import platform
 import sys
 from pathlib import Path
 
@@ -49,6 +50,12 @@ class OptionalNativeBuild(build_ext):
         super().build_extensions()
 
 
+#: The bridge shares Pinocchio's Model and Data with the wheel's bindings, whose layout
+#: (Eigen's alignment and packet sizes) follows the instruction set they were compiled
+#: for: the manylinux baseline.  A user's CXXFLAGS=-march=native (AVX-512, 64-byte
+#: alignment) would build a bridge that misreads them, so these flags come last and win.
+_BASELINE_ISA = ["-march=x86-64", "-mtune=generic"] if platform.machine() in ("x86_64", "AMD64") else []
+
 bridge = Extension(
     "dsmc_pin.native._bridge",
     sources=["dsmc_pin/native/bridge.cpp"],
@@ -59,7 +66,7 @@ bridge = Extension(
     define_macros=[("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                    ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
                    ("PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION", None)],
-    extra_compile_args=["-std=c++17", "-O2", "-g0", "-w"],
+    extra_compile_args=["-std=c++17", "-O2", "-g0", "-w", "-fvisibility=hidden", *_BASELINE_ISA],
     # The wheel's libraries, from site-packages/dsmc_pin/native/ (they are loaded by
     # `import pinocchio` before the bridge in any case).
     runtime_library_dirs=["$ORIGIN/../../cmeel.prefix/lib"],

@@ -5,9 +5,11 @@
 // converter registry), dsmc_pin_native_data_new makes a pinocchio::Data for it, and the
 // numba kernels call dsmc_pin_native_aba / _rnea by symbol name on raw double arrays.
 // The algorithms are the instances compiled in Pinocchio's own libpinocchio_default
-// (PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION), the very code the Python bindings run, so a
-// result is bit for bit the one pin.aba / pin.rnea returns (dsmc_pin/native/__init__.py
-// checks this when it loads, and refuses the bridge otherwise).
+// (PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION; see CRef below), the very code the Python
+// bindings run, so a result is bit for bit the one pin.aba / pin.rnea returns
+// (dsmc_pin/native/__init__.py checks this when it loads, and refuses the bridge
+// otherwise).  The bridge reads the bindings' Model and Data, so it must be compiled
+// with the wheel's memory layout: setup.py builds it for the baseline instruction set.
 #include <cstdint>
 
 #include <boost/python.hpp>
@@ -20,6 +22,11 @@
 namespace {
 using Model = pinocchio::Model;
 using Data = pinocchio::Data;
+// Eigen::Ref is the argument type of the algorithms' explicit instances in
+// libpinocchio_default (PINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION): with it the calls below
+// resolve to those instances, the code the bindings run, and nothing of Pinocchio's is
+// compiled here (a Map argument would instantiate a second copy of ABA in this library).
+using CRef = Eigen::Ref<const Eigen::VectorXd>;
 using CMap = Eigen::Map<const Eigen::VectorXd>;
 using Map = Eigen::Map<Eigen::VectorXd>;
 
@@ -29,43 +36,48 @@ void apply(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr
            std::intptr_t out, Algo algo) {
   const Model& m = *reinterpret_cast<const Model*>(model);
   Data& d = *reinterpret_cast<Data*>(data);
-  Map(reinterpret_cast<double*>(out), m.nv) =
-      algo(m, d, CMap(reinterpret_cast<const double*>(q), m.nq), CMap(reinterpret_cast<const double*>(x), m.nv),
-           CMap(reinterpret_cast<const double*>(y), m.nv));
+  const CRef Q = CMap(reinterpret_cast<const double*>(q), m.nq);
+  const CRef X = CMap(reinterpret_cast<const double*>(x), m.nv);
+  const CRef Y = CMap(reinterpret_cast<const double*>(y), m.nv);
+  Map(reinterpret_cast<double*>(out), m.nv) = algo(m, d, Q, X, Y);
 }
 }  // namespace
 
+#define DSMC_PIN_EXPORT __attribute__((visibility("default")))
+
+// Only these functions are exported (the library is built with -fvisibility=hidden):
+// llvmlite loads it with its symbols global, so nothing else of it should be.
 extern "C" {
 
 // The Pinocchio version these headers are (compared with pinocchio.__version__ on load).
-const char* dsmc_pin_native_version() { return PINOCCHIO_VERSION; }
+DSMC_PIN_EXPORT const char* dsmc_pin_native_version() { return PINOCCHIO_VERSION; }
 
 // The C++ model held by a pinocchio.Model Python object, or null if it is not one.
 // Called with the GIL held (ctypes.PyDLL).
-void* dsmc_pin_native_model(PyObject* obj) {
+DSMC_PIN_EXPORT void* dsmc_pin_native_model(PyObject* obj) {
   boost::python::extract<Model&> model(obj);
   if (!model.check()) return nullptr;
   return &model();
 }
 
-void* dsmc_pin_native_data_new(void* model) { return new Data(*static_cast<Model*>(model)); }
+DSMC_PIN_EXPORT void* dsmc_pin_native_data_new(void* model) { return new Data(*static_cast<Model*>(model)); }
 
-void dsmc_pin_native_data_free(void* data) { delete static_cast<Data*>(data); }
+DSMC_PIN_EXPORT void dsmc_pin_native_data_free(void* data) { delete static_cast<Data*>(data); }
 
 // out = ABA(q, v, tau), WORLD convention (the one the package uses everywhere).
-void dsmc_pin_native_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
+DSMC_PIN_EXPORT void dsmc_pin_native_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
                          std::intptr_t tau, std::intptr_t out) {
   apply(model, data, q, v, tau, out,
-        [](const Model& m, Data& d, const CMap& x, const CMap& y, const CMap& z) -> const Eigen::VectorXd& {
+        [](const Model& m, Data& d, const CRef& x, const CRef& y, const CRef& z) -> const Eigen::VectorXd& {
     return pinocchio::aba(m, d, x, y, z, pinocchio::Convention::WORLD);
   });
 }
 
 // out = RNEA(q, v, a).
-void dsmc_pin_native_rnea(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
+DSMC_PIN_EXPORT void dsmc_pin_native_rnea(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
                           std::intptr_t a, std::intptr_t out) {
   apply(model, data, q, v, a, out,
-        [](const Model& m, Data& d, const CMap& x, const CMap& y, const CMap& z) -> const Eigen::VectorXd& {
+        [](const Model& m, Data& d, const CRef& x, const CRef& y, const CRef& z) -> const Eigen::VectorXd& {
     return pinocchio::rnea(m, d, x, y, z);
   });
 }
