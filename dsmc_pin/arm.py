@@ -145,6 +145,7 @@ class Arm:
         self._pool = None
         self._pool_threads = 0
         self._massless: tuple | None = None     # gravity-free copy: (model, data, pool, pool threads)
+        self._massless_of: Any = None           # the model object it was copied from
         self._native: dict[int, tuple] = {}     # native-bridge handles per thread (native_handles)
         self.geometry_error: str | None = None
         self._check_mass_matrix()
@@ -558,11 +559,16 @@ class Arm:
         return res
 
     def gravity_free(self) -> tuple:
-        """(model, data) of a copy of the model without gravity: RNEA(q, 0, x) = M(q) x."""
-        if getattr(self, "_massless", None) is None:
+        """(model, data) of a copy of the model without gravity: RNEA(q, 0, x) = M(q) x.
+
+        The copy is made once per model object: assigning a new ``arm.model`` makes a new
+        one, but a body changed in place inside ``arm.model`` after the first use is not
+        in it (change a copy of the model and assign it instead)."""
+        if getattr(self, "_massless", None) is None or self._massless_of is not self.model:
             m0 = pin.Model(self.model)
             m0.gravity = pin.Motion.Zero()
             self._massless = (m0, m0.createData(), None, 0, np.zeros(self.n))
+            self._massless_of = self.model
         return self._massless[0], self._massless[1]   # type: ignore[index]
 
     def native_handles(self) -> tuple | None:
@@ -579,8 +585,9 @@ class Arm:
             return None
         key = threading.get_ident()
         handles = self._native.get(key)
-        if handles is None:
-            handles = self._native[key] = (native.handle(self.model), native.handle(self.gravity_free()[0]))
+        gf = self.gravity_free()[0]
+        if handles is None or handles[0].of is not self.model or handles[1].of is not gf:   # a new arm.model
+            handles = self._native[key] = (native.handle(self.model), native.handle(gf))
         return handles
 
     def mass_product_batch(self, Q: np.ndarray, X: np.ndarray, threads: int | None = None) -> np.ndarray:

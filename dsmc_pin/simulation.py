@@ -35,6 +35,7 @@ kernels (:mod:`dsmc_pin.compiled_loop`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time as _time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -382,6 +383,11 @@ class _Tables:
         # and one disturbance table per stage offset.
         f = self.faults
         self.locked = None if f is None else f.locked
+        #: The first period of the block in which a joint is locked (None: none is).
+        self.first_locked: int | None = None
+        if self.locked is not None:
+            hit = np.flatnonzero(self.locked.reshape(self.locked.shape[0], -1).any(axis=1))
+            self.first_locked = None if not hit.size else k0 + int(hit[0]) // m
         self.effect = (np.ones((0, B, 1)), np.zeros((0, B, 1)), None, np.zeros((0, B, 1))) if f is None else \
             (f.gain, f.bias, f.stuck, f.stuck_torque)
         d = self.dist if self.dist is not None else [np.zeros((1, B, 1))]
@@ -429,6 +435,34 @@ def _batch(x: np.ndarray, B: int) -> np.ndarray:
     return np.broadcast_to(x[:, None] if x.ndim == 2 else x, (x.shape[0], B, x.shape[-1]))
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _interrupt_is_interrupt(fn):
+    """A Ctrl-C that lands while a compiled kernel boxes its result reaches Python as
+    numba's SystemError ("returned a result with an exception set") with the
+    KeyboardInterrupt as its cause: re-raise it as the KeyboardInterrupt it is (the CLI
+    and the campaigns treat an interrupt as one)."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except SystemError as e:
+            if _caused_by_interrupt(e):
+                raise KeyboardInterrupt from e
+            raise
+    return wrapper
+
+
+@_interrupt_is_interrupt
 def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int | None = None,
                    progress: Callable[[int, int], None] | None = None) -> list[CaseOutcome]:
     """Simulate B scenarios of one plant arm in lockstep (see the module doc).
@@ -502,7 +536,7 @@ def simulate_batch(plant, cases: Sequence[Case], opts: SimOptions, threads: int 
                 tab = _Tables(k, min(N, k + Kblk), reference, disturbance, sensors, bank, pl.offsets, Tc, dt, m, B)
                 ref_q, ref_v, ref_a = tab.ref
                 kk = 0
-            if compiled is not None and k > 0:
+            if compiled is not None and k > 0 and (tab.first_locked is None or k < tab.first_locked):
                 # the rest of the block in one compiled loop (dsmc_pin.compiled_loop), when it can
                 ran = _compiled_block(compiled, controller, k, tab, Kblk, N, progress, opts, pl, sensors, actuators,
                                       c_state, s_state, a_state, Q, V, rec, buf, direct, codes_buf, active, div_time,
@@ -611,11 +645,15 @@ def _compiled_block(compiled, controller, k, tab: _Tables, Kblk: int, N: int, pr
     same retirement as the loop's).  Returns (next period, stop, Q, V, sensor, controller
     and actuator states)."""
     arrays = compiled.compiled_arrays(controller, c_state)
-    if arrays is None or tab.locked is not None or (rec.on and rec._slots is None):
+    if arrays is None or (rec.on and rec._slots is None):
         return None
     B, n = Q.shape
     m, Tc = opts.substeps, opts.control_dt
     k1 = min(N, tab.k0 + Kblk)
+    if tab.first_locked is not None:          # a lock's constrained plant: the Python loop from then on
+        if k >= tab.first_locked:
+            return None
+        k1 = min(k1, tab.first_locked)
     if progress is not None:
         k1 = min(k1, (k // 1000 + 1) * 1000)
     observe, adapt, G, S, W, Nw, P = arrays

@@ -208,8 +208,9 @@ def test_compiled_loop_equals_python_loop(monkeypatch, case):
     """The compiled loop (dsmc_pin.compiled_loop) against the simulator's own loop:
     decimated recording and metrics from the buffer, nothing recorded, two plant steps
     per control period, saturating, rate-limited, lagged actuators with a fault, a lock
-    that starts later (the loop hands the block back), and a run that diverges inside a
-    block (the same time, reason and last sample); and the progress reports."""
+    that starts later (the compiled loop runs up to it, the Python loop from then on),
+    and a run that diverges inside a block (the same time, reason and last sample); and
+    the progress reports."""
     from dsmc_pin.actuators import Actuators
     from dsmc_pin.faults import LockedJoint, LossOfEffectiveness
 

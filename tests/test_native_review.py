@@ -5,8 +5,8 @@ reference of every equality is the Python path (the bridge switched off): the cl
 that the bridge and the compiled loop change no number, so each comparison is
 ``np.array_equal``; and each run that should take the compiled loop is checked to have
 taken it (counting its calls), so an equality is never between two Python-path runs.
-The tests marked xfail(strict=True) are the review's findings: each fails today for the
-reason given and will pass once it is fixed.
+The findings tests (last section) failed before their fixes; the one left xfail(strict=True)
+is a documented limitation.
 """
 
 from __future__ import annotations
@@ -183,14 +183,10 @@ def test_a_model_changed_in_place_is_the_one_the_kernels_see(monkeypatch):
     assert not np.array_equal(fast.q, make(False)().q)
 
 
-# ---------------------------------------------------------------- findings (xfail)
+# ---------------------------------------------------------------- the review's findings (fixed, and one limitation)
 
 
 @needs_bridge
-@pytest.mark.xfail(strict=True, reason="a LockedJoint anywhere in the tables' block (about 40 s of the paper arm) "
-                                       "keeps the whole block on the Python loop: a lock at 30 s of a 40 s run takes "
-                                       "3.05 s instead of 0.59 s, and test_native.py's lock_later case (lock at 1.5 s "
-                                       "of 2.5 s) runs no compiled block at all, though its docstring says it does")
 def test_the_compiled_loop_runs_until_a_later_lock(blocks):
     arm = Arm.paper()
     simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=1.0,
@@ -198,10 +194,10 @@ def test_the_compiled_loop_runs_until_a_later_lock(blocks):
     assert sum(blocks) >= 700, blocks
 
 
-@pytest.mark.xfail(strict=True, reason="Arm.gravity_free() is a copy cached at first use: a body changed in place "
-                                       "afterwards is not in it, so M(q) x (the DSMC's momentum, native or not) "
-                                       "keeps the old masses; README: 'a model changed in Python is the model the "
-                                       "kernels see'")
+@pytest.mark.xfail(strict=True, reason="documented limitation (Arm.gravity_free): the gravity-free copy is made "
+                                       "once per model object, so a body changed in place afterwards is not in it "
+                                       "(M(q) x, the DSMC's momentum, keeps the old masses, native or not); assign "
+                                       "a changed copy to arm.model instead")
 def test_gravity_free_copy_follows_an_in_place_change():
     arm = Arm.paper()
     q, x = np.array([[0.3, -0.4]]), np.array([[1.0, 2.0]])
@@ -212,9 +208,6 @@ def test_gravity_free_copy_follows_an_in_place_change():
 
 
 @needs_bridge
-@pytest.mark.xfail(strict=True, reason="Arm.native_handles() caches the handles per thread and never checks that "
-                                       "they are still of arm.model: after `arm.model = other` the bridge simulates "
-                                       "the old model, the Python path the new one")
 def test_a_replaced_model_is_the_one_the_kernels_see(monkeypatch):
     def run():
         arm = Arm.paper()
@@ -228,10 +221,6 @@ def test_a_replaced_model_is_the_one_the_kernels_see(monkeypatch):
     assert np.array_equal(fast.q, slow.q)
 
 
-@pytest.mark.xfail(strict=True, raises=AttributeError,
-                   reason="native._load() only catches the OSError of loading: a library without the bridge's "
-                          "symbols (a stale or foreign _bridge*.so) raises AttributeError, so `import dsmc_pin` "
-                          "fails instead of falling back")
 def test_a_library_without_the_symbols_falls_back(monkeypatch):
     from pathlib import Path
 
@@ -245,10 +234,6 @@ def test_a_library_without_the_symbols_falls_back(monkeypatch):
 
 
 @needs_bridge
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="native._self_check() runs unguarded at import: a bridge whose Boost.Python cannot see "
-                          "the bindings' Model (e.g. another libboost_python) raises TypeError from Handle, so "
-                          "`import dsmc_pin` fails instead of STATUS saying why")
 def test_a_failing_self_check_falls_back(monkeypatch):
     class NoModel:
         """The loaded library, except that it recognises no pinocchio.Model."""
@@ -266,9 +251,6 @@ def test_a_failing_self_check_falls_back(monkeypatch):
     assert native._self_check().startswith("off")
 
 
-@pytest.mark.xfail(strict=True, reason="native._library_path() takes the first _bridge*.so in sorted order, not the "
-                                       "one of this interpreter's extension suffix: a tree built by two Pythons "
-                                       "(editable installs) loads the wrong one, and the bridge is off")
 def test_the_library_of_this_interpreter_is_chosen(monkeypatch, tmp_path):
     import importlib.machinery
 
@@ -282,11 +264,6 @@ def test_the_library_of_this_interpreter_is_chosen(monkeypatch, tmp_path):
 
 @pytest.mark.slow
 @needs_bridge
-@pytest.mark.xfail(strict=True, reason="Ctrl-C while the compiled loop runs (nearly all of a single run's time) "
-                                       "surfaces as SystemError ('_numba_unpickle returned a result with an "
-                                       "exception set', raised when run_periods boxes its returned arrays), not "
-                                       "KeyboardInterrupt: the CLI prints a traceback and exits 1 ('diverged') "
-                                       "instead of 'dsmc-pin: interrupted' and 130")
 def test_ctrl_c_in_the_compiled_loop_is_a_keyboard_interrupt():
     code = textwrap.dedent("""
         import os, signal, threading

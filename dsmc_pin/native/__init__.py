@@ -28,6 +28,7 @@ disk like every other kernel.
 from __future__ import annotations
 
 import ctypes
+import importlib.machinery
 import os
 import weakref
 from pathlib import Path
@@ -47,22 +48,34 @@ rnea: Any = types.ExternalFunction("dsmc_pin_native_rnea", types.void(_ADDR, _AD
 
 
 def _library_path() -> Path | None:
+    """The bridge built for this interpreter (its extension suffix: a source tree may
+    hold the builds of several Pythons), or None."""
     here = Path(__file__).resolve().parent
-    found = sorted(here.glob("_bridge*.so")) + sorted(here.glob("_bridge*.pyd"))
-    return found[0] if found else None
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = here / f"_bridge{suffix}"
+        if path.is_file():
+            return path
+    return None
 
 
 def _load():
-    """(library, status): the loaded bridge and "on", or None and why not."""
+    """(library, status): the loaded bridge and "on", or None and why not (any failure
+    to load it, a library without its symbols included, leaves the bridge off)."""
     if os.environ.get("DSMC_PIN_NATIVE", "1").strip() == "0":
         return None, "off: DSMC_PIN_NATIVE=0"
     path = _library_path()
     if path is None:
         return None, "off: the native bridge was not built (no C++ compiler at install?)"
     try:
-        lib = ctypes.PyDLL(str(path))             # PyDLL: the GIL stays held (model lookup)
-    except OSError as e:
-        return None, f"off: the native bridge does not load ({e})"
+        return _open(path)
+    except Exception as e:                        # noqa: BLE001 (any failure: the bindings' path)
+        return None, f"off: the native bridge at {path} does not load ({type(e).__name__}: {e})"
+
+
+def _open(path: Path):
+    """Load the library at ``path``, check its Pinocchio version, declare its functions
+    and register its symbols with numba's LLVM (raises if it is not the bridge)."""
+    lib = ctypes.PyDLL(str(path))                 # PyDLL: the GIL stays held (model lookup)
     lib.dsmc_pin_native_version.restype = ctypes.c_char_p
     built = lib.dsmc_pin_native_version().decode()
     if built != pin.__version__:
@@ -96,7 +109,8 @@ class Handle:
         address = _LIB.dsmc_pin_native_model(model)
         if not address:
             raise TypeError(f"not a pinocchio.Model: {type(model).__name__}")
-        self._model_obj = model
+        #: The pinocchio.Model this handle reads (kept alive by it).
+        self.of = model
         self.model = int(address)
         self.data = int(_LIB.dsmc_pin_native_data_new(address))
         self._free = weakref.finalize(self, _LIB.dsmc_pin_native_data_free, self.data)
@@ -121,7 +135,15 @@ class Handle:
 
 
 def _self_check() -> str:
-    """The bridge's ABA and RNEA against the bindings' on a sample model, exactly."""
+    """The bridge's ABA and RNEA against the bindings' on a sample model, exactly ("on"),
+    or why the bridge is off."""
+    try:
+        return _compare_on_sample()
+    except Exception as e:                        # noqa: BLE001 (any failure: the bindings' path)
+        return f"off: the native bridge's self-check failed ({type(e).__name__}: {e})"
+
+
+def _compare_on_sample() -> str:
     model = pin.buildSampleModelManipulator()
     h = Handle(model)
     data = model.createData()
