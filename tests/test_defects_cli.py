@@ -337,8 +337,10 @@ def test_cli_names_faults_by_joint_name_and_metrics_json_has_both(tmp_path, caps
 
 
 # ----------------------------------------------------------------------------- item 17
-def test_version_flag():
-    p = subprocess.run([sys.executable, "-m", "dsmc_pin.cli", "--version"], capture_output=True, text=True, timeout=60)
+def test_version_flag(tmp_path):
+    # cwd: not the repository, whose source tree would shadow an installed wheel (and its bridge)
+    p = subprocess.run([sys.executable, "-m", "dsmc_pin.cli", "--version"], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
     from dsmc_pin import native
 
     assert p.returncode == 0

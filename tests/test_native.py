@@ -120,7 +120,7 @@ def test_native_period_saturates_and_compensates_latency(monkeypatch):
 
 @pytest.mark.slow
 @needs_bridge
-def test_bridge_switch_in_a_fresh_process():
+def test_bridge_switch_in_a_fresh_process(tmp_path):
     """DSMC_PIN_NATIVE=0 turns the bridge off (STATUS says so), and a run there equals
     the run with the bridge on in this process."""
     code = ("import numpy as np, dataclasses; from dsmc_pin import native; "
@@ -129,7 +129,8 @@ def test_bridge_switch_in_a_fresh_process():
             "r = simulate_batch(p, [dataclasses.replace(c, faults=[])], o)[0].result; "
             "print(native.STATUS); print(repr(r.q[-1].tolist()))")
     env = {**os.environ, "DSMC_PIN_NATIVE": "0"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,
+                          cwd=tmp_path)     # not the repository (its source tree would shadow the installed wheel)
     assert proc.returncode == 0, proc.stderr[-2000:]
     status, last = proc.stdout.strip().splitlines()[-2:]
     assert status == "off: DSMC_PIN_NATIVE=0"

@@ -264,13 +264,15 @@ def test_the_library_of_this_interpreter_is_chosen(monkeypatch, tmp_path):
 
 @pytest.mark.slow
 @needs_bridge
-def test_ctrl_c_in_the_compiled_loop_is_a_keyboard_interrupt():
+def test_ctrl_c_in_the_compiled_loop_is_a_keyboard_interrupt(tmp_path):
     code = textwrap.dedent("""
         import os, signal, threading
         from dsmc_pin.arm import Arm
         from dsmc_pin.controllers import make_controller
         from dsmc_pin.references import paper_reference
         from dsmc_pin.simulation import simulate
+        from dsmc_pin import native
+        assert native.AVAILABLE, native.STATUS       # else this would not test the compiled loop
         arm = Arm.paper()
         run = lambda d: simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=d,
                                  record_every=0)
@@ -285,5 +287,7 @@ def test_ctrl_c_in_the_compiled_loop_is_a_keyboard_interrupt():
             print(type(e).__name__)
     """)
     env = {k: v for k, v in os.environ.items() if k != "DSMC_PIN_NATIVE"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=240)
+    # cwd: not the repository, whose source tree would shadow an installed wheel (and its bridge)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=240,
+                          cwd=tmp_path)
     assert proc.stdout.strip().splitlines()[-1:] == ["KeyboardInterrupt"], (proc.stdout, proc.stderr[-1500:])
