@@ -16,6 +16,7 @@ import sys
 import numpy as np
 import pinocchio as pin
 import pytest
+from reference import assert_same_result
 
 from dsmc_pin import native
 from dsmc_pin.arm import Arm
@@ -168,19 +169,7 @@ def test_single_runs_take_the_bridge(monkeypatch):
     assert case.controller.initial_state(q0, q0, 1e-3).c.native is None
 
 
-def _same(a, b):
-    """Two recorded results of one scenario are the same, bit for bit."""
-    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "fault_active"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    for group in ("estimates", "sliding", "signals"):
-        ga, gb = getattr(a, group), getattr(b, group)
-        assert ga.keys() == gb.keys(), group
-        for key in ga:
-            assert np.array_equal(ga[key], gb[key]), (group, key)
-    ma, mb = a.meta["metrics"], b.meta["metrics"]
-    for key in ("rms_error", "steady_max_error", "final_max_error", "max_abs_torque", "k_hat_final", "faults",
-                "diverged", "diverged_time", "diverged_reason", "outcome"):
-        assert ma.get(key) == mb.get(key), key
+_same = assert_same_result
 
 
 def _both(monkeypatch, **kw):

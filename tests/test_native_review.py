@@ -22,6 +22,7 @@ import textwrap
 import numpy as np
 import pinocchio as pin
 import pytest
+from reference import assert_same_result
 
 from dsmc_pin import compiled_loop, native, simulation
 from dsmc_pin.actuators import Actuators
@@ -37,17 +38,7 @@ from dsmc_pin.simulation import simulate, simulate_batch
 needs_bridge = pytest.mark.skipif(not native.AVAILABLE, reason=f"native bridge {native.STATUS}")
 
 
-def _same(a, b) -> None:
-    """Two recorded results are the same, bit for bit."""
-    for name in ("t", "q", "v", "tau_cmd", "tau_applied", "fault_active"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    for group in ("estimates", "sliding", "signals"):
-        ga, gb = getattr(a, group), getattr(b, group)
-        assert ga.keys() == gb.keys(), group
-        for key in ga:
-            assert np.array_equal(ga[key], gb[key]), (group, key)
-    for key in ("rms_error", "steady_max_error", "max_abs_torque", "k_hat_final", "diverged", "outcome"):
-        assert a.meta["metrics"].get(key) == b.meta["metrics"].get(key), key
+_same = assert_same_result
 
 
 @pytest.fixture
