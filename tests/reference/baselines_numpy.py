@@ -33,6 +33,7 @@ __all__ = ["REFERENCES", "RefADRC", "RefCTCPD", "RefPID", "RefPrinted", "RefSMC"
 
 def sat(x: np.ndarray, width: np.ndarray) -> np.ndarray:
     """Eq. (14): x/δ inside |x| <= δ, sign(x) outside."""
+    assert np.all(width > 0.0), width                  # a boundary layer of width δ > 0
     return np.clip(x / width, -1.0, 1.0)
 
 
@@ -134,6 +135,8 @@ class RefPID(Controller):
         lo, hi = (-pd_extra - st.i_max) / ki_safe, (-pd_extra + st.i_max) / ki_safe
         xi = np.where(st.ki > 0, np.minimum(np.maximum(xi, lo), hi), xi)
         z = -pd_extra - st.ki * xi
+        # the anti-windup bound this reference implements: |z| <= i_max where there is an integrator
+        assert np.all(np.where(st.ki > 0, np.abs(z) <= st.i_max * (1 + 1e-12) + 1e-12, True)), (z, st.i_max)
         tau = self.arm.rnea_batch(q, v, ad - st.b * ed - st.c * e + z)
         return StepOutput(tau, st._replace(started=True, xi=xi + st.T * e), {"s": ed + st.s_gain * e, "z": z})
 
@@ -177,6 +180,7 @@ class RefTDE(Controller):
         if state.k == 0:
             h = self.arm.rnea_batch(q, v, np.zeros_like(q))
         else:
+            assert state.T > 0.0 and np.all(state.m_bar > 0.0), (state.T, state.m_bar)   # divides by T
             h_raw = state.u_prev - state.m_bar * ((v - state.v_prev) / state.T)
             h = h + state.alpha * (h_raw - h)
         tau = state.m_bar * (ad - state.kd * ed - state.kp * e) + h
@@ -223,6 +227,7 @@ class RefADRC(Controller):
             nu = v - z1
             z1 = z1 + state.L1 * nu
             z2 = np.minimum(np.maximum(state.z2 + state.L2 * nu, -state.d_max), state.d_max)
+            assert np.all(np.abs(z2) <= state.d_max), (z2, state.d_max)     # the observer's clamp
         else:
             z1, z2 = np.array(v, dtype=float), state.z2
         a = ad - state.kd * ed - state.kp * e - z2
@@ -269,6 +274,7 @@ class RefPrinted(Controller):
         ed = v - vd
         s = c.L * ed + c.P * u
         acc_model = self.arm.aba_batch(q, v, k_hat * u + d_hat)
+        assert np.all(c.P != 0.0), c.P                     # eq. (15) divides by P
         u_dot = (-c.rho1 * s - c.rho2 * sat(s, c.delta) - c.L * acc_model + c.L * ad) / c.P
         if c.adapt:
             g_ls = self.arm.minv_batch(q, c.L * s)

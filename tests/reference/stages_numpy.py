@@ -108,6 +108,7 @@ class RefSensorBank:
         slot = state.k % (self.L + 1)
         line_q, line_v = state.line_q.copy(), state.line_v.copy()
         line_q[slot], line_v[slot] = qm, vm
+        assert np.all((self.latency >= 0) & (self.latency <= self.L)), self.latency   # within the delay line
         read = np.maximum(state.k - self.latency, 0) % (self.L + 1)
         cols = np.arange(self.B)
         return (line_q[read, cols], line_v[read, cols],
@@ -148,6 +149,7 @@ class RefActuatorBank:
         u_sat = np.minimum(np.maximum(u, -self.limit), self.limit) if self.saturates else u
         if self.rate_limited:
             u_sat = state.u_sat + np.clip(u_sat - state.u_sat, -self.max_step, self.max_step)
+            assert np.all(np.abs(u_sat - state.u_sat) <= self.max_step * (1 + 1e-12)), "rate limit"
         return u_sat, RefActuatorState(u_sat, state.y)
 
     def deliver(self, state: RefActuatorState, u_sat):
@@ -155,6 +157,7 @@ class RefActuatorBank:
         if not self.lagged:
             return u_sat, state
         y = state.y
+        assert np.all((self.beta > 0.0) & (self.beta <= 1.0)), self.beta   # a stable first-order lag
         return y, RefActuatorState(state.u_sat, y + self.beta * (u_sat - y))
 
 
@@ -162,6 +165,8 @@ def ref_apply_effect(effect: FaultEffect, i: int, u: np.ndarray) -> np.ndarray:
     """u_f at row i of a fault table for torques ``u`` (B, n)."""
     check_rows(*effect.gain.shape[1:], u)
     uf = effect.gain[i] * u + effect.bias[i]
+    assert np.all((effect.gain[i] >= 0.0) & (effect.gain[i] <= 1.0)), effect.gain[i]   # 0 <= k <= 1 (eq. 2)
     if effect.stuck is not None:
+        assert effect.stuck.dtype == np.bool_, effect.stuck.dtype         # a mask, not torques
         uf = np.where(effect.stuck[i], effect.stuck_torque[i], uf)
     return uf
