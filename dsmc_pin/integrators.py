@@ -141,16 +141,15 @@ class Stepper(NamedTuple):
     """An integrator: the distinct stage-time offsets and one step.
 
     ``offsets(dt)`` are the stage-time offsets (s); ``step(fd, chart, Q, V, inputs, dt)``
-    advances one step given the input torque at each of those offsets; ``native`` is the
-    same step for one fixed-base state with ABA through the native bridge, in one kernel
-    (``native(model, data, Q, V, inputs (stages, 1, n), ws, dt, A, Qn, Vn)``).
+    advances one step given the input torque at each of those offsets.  (The same step
+    for one fixed-base state with ABA through the native bridge, in one kernel:
+    :func:`_rk4_native`, :func:`_euler_native`.)
     """
 
     name: str
     order: int
     offsets: Callable[[float], tuple[float, ...]]
     step: Callable
-    native: Callable
 
 
 def _rk4_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = None):
@@ -193,8 +192,8 @@ def _euler_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = Non
     return chart.point(Q, Un), Vn
 
 
-STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step, _rk4_native),
-            "euler": Stepper("euler", 1, lambda dt: (0.0,), _euler_step, _euler_native)}
+STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step),
+            "euler": Stepper("euler", 1, lambda dt: (0.0,), _euler_step)}
 #: Integrator names, as accepted by ``SimOptions(integrator=...)``.
 INTEGRATORS = tuple(STEPPERS)
 

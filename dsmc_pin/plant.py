@@ -19,11 +19,22 @@ the two agree), written on the full model so that locks may come and go.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .integrators import VECTOR_CHART, Chart, Workspace, get_stepper
 
-__all__ = ["Plant"]
+__all__ = ["Plant", "NativeStep"]
+
+
+class NativeStep(NamedTuple):
+    """What a plant step through the native bridge needs: the model's and its data's
+    addresses (:class:`~dsmc_pin.native.Handle`) and a scratch row for q̈ (n,)."""
+
+    model: int
+    data: int
+    acc: np.ndarray
 
 
 class Plant:
@@ -51,12 +62,12 @@ class Plant:
         self.inputs = np.zeros((len(self.offsets), B, self.n))
         self._rows = [self.inputs[s, 0] for s in range(len(self.offsets))]
         self._work = Workspace(B, self.nv, rows=self._fd1 is not None)
-        # One scenario on a frictionless fixed base: the whole step is one kernel calling
-        # ABA through the native bridge (dsmc_pin.native), when it is on.
+        # One scenario on a frictionless fixed base: the simulator's step is one kernel calling
+        # ABA through the native bridge (dsmc_pin.native), when it is on
+        # (simulation._plant_step_native, with the faults' effect; step() stays the Python path).
         handles = arm.native_handles() if self._fd1 is not None else None
-        #: (the stepper's native kernel, model and data addresses, scratch (n,)) or None.
-        self.native = None if handles is None else (self.stepper.native, handles[0].model, handles[0].data,
-                                                     np.empty(self.n))
+        #: The plant model's addresses and a scratch row for that kernel, or None.
+        self.native = None if handles is None else NativeStep(handles[0].model, handles[0].data, np.empty(self.n))
         self.workspace = self._work.ws
 
     def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,11 +94,6 @@ class Plant:
         """
         if locked is None or not locked.any():
             self.reaction = None
-            if self.native is not None and inputs is None and Q.flags.c_contiguous and V.flags.c_contiguous:
-                native, model, data, acc = self.native
-                Qn, Vn = np.empty_like(Q), np.empty_like(V)
-                native(model, data, Q, V, self.inputs, self._work.ws, self.dt, acc, Qn, Vn)
-                return Qn, Vn
             if self._fd1 is not None:
                 rows = self._rows if inputs is None else [u[0] for u in inputs]
                 q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], rows, self.dt, self._work)

@@ -612,7 +612,7 @@ def _plant_period(pl: Plant, tab: _Tables, kk: int, m: int, dt: float, native_ki
             # one scenario, fixed base, no lock: inputs and step in one kernel
             Qn, Vn = np.empty_like(Q), np.empty_like(V)
             _plant_step_native(jj, u_act, gain, bias, stuck, stuck_torque, d0, d1, d2, tab.n_dist, u_f, pl.inputs,
-                               native_kind, native[1], native[2], Q, V, pl.workspace, dt, native[3], Qn, Vn)
+                               native_kind, native.model, native.data, Q, V, pl.workspace, dt, native.acc, Qn, Vn)
             Q, V = Qn, Vn
             pl.reaction = None
         else:
@@ -670,7 +670,7 @@ def _compiled_block(compiled, controller, k, tab: _Tables, Kblk: int, N: int, pr
         buf.has_k_true = buf.has_k_true or f is not None
     last = np.zeros((5, B, n))
     assert pl.native is not None                 # the caller's condition
-    _, model, data, acc = pl.native
+    model, data, acc = pl.native
     k_next, bad, line, s_k, X, H, a_usat, a_y, Q, V = compiled.run_periods(
         k, k1, tab.k0, Tc, opts.dt, m, 0 if opts.integrator == "rk4" else 1, model, data, opts.q_max, opts.v_max,
         tab.ref[0], tab.ref[1], tab.ref[2], zeros if noise is None else noise[0], zeros if noise is None else noise[1],

@@ -1,48 +1,10 @@
 """Test reference (plain numpy, the package's implementation before the compiled kernel):
 the corrected adaptive dynamic sliding-mode fault-tolerant controller (the default).
 
-Derivation, stability argument and every difference from the paper:
-docs/corrections.md.  For the plant (2), M(q) q̈ + C q̇ + G + F = K u + u_d, with
-e = q − q_d:
-
-* first-order surface      s = ė + Λ e                                  (replaces eq. 4)
-* dynamic sliding variable σ = ṡ + λ s = ë + (Λ + λ) ė + λΛ e
-* reaching law             σ̇ = −ρ1 σ − ρ2 sat(σ/δ)                      (eqs. 6, 14)
-* control, integral form   u = K̂⁻¹ [ M(q)(a_r + z) + h(q, q̇) − b̂ ],
-                            a_r = q̈_d − (Λ + λ) ė − λΛ e,   z = ∫(−ρ1 σ − ρ2 sat(σ/δ)) dt
-
-No acceleration is measured or differenced.  The ρ1 part of z is an exact integral,
-    ∫σ dt = ė + (Λ + λ) e + λΛ ∫e dt,
-so z = −ρ1 (ė − ė(0) + (Λ + λ)(e − e(0))) − I with the integral state
-I = ∫(ρ1 λΛ e + ρ2 sat(σ̂/δ)) dt; σ̂ (inside sat only, a term bounded by ρ2) is the
-change of ∫σ over one period.  Inside the boundary layer this is a computed-torque PID
-with closed-loop poles −Λ, −λ, −ρ1 (docs/corrections.md says so plainly).
-
-Estimation (K̂, b̂) rests on the generalized-momentum residual (De Luca and Mattone,
-2003): with p = M(q) q̇ and ṗ = τ − h + Ṁ q̇ (from Ṁ = C + Cᵀ),
-
-    r_k = (1 − K_O T) r_{k−1} + K_O T ρ_k,    ρ_k = (p_k − p_{k−1})/T − u_{k−1} − ½(β_k + β_{k−1}),
-    β = Ṁ q̇ − h,
-
-the discrete form of r = K_O (p − ∫(u + β + r)), a first-order filter (bandwidth K_O)
-of the torque discrepancy (K − I) u + b; Ṁ q̇ is the derivative of the *model* M(q)
-along q̇ (a central difference in configuration space, not of the measurements).
-Both sides of y = k u + b pass through the observer's filter F (pole a = 1 − K_O T):
-r = F[(k − 1) u_c] + F[b], so with the filtered regressor φ = F[u_c] (the same
-recursion, φ_k = a φ_{k−1} + (1 − a) u_{k−1}), per joint
-
-    r_k + φ_k = k φ_k + b_k + v_r,      k⁺ = k + w_k,   b⁺ = b + T ḃ,   ḃ⁺ = ḃ + w_b,
-
-a 3-state Kalman filter on x = (k, b, ḃ) (b is the disturbance seen through F, a lag of
-1/K_O).  u_c is the command after saturation (what the actuator was actually asked
-for: the estimator does not read saturation as a fault).  b is an integrated random walk, so a
-lasting offset stays a disturbance (a bias is not a gain change); k is updated only
-while |u_c| > u_gate (otherwise K and b cannot be told apart); a CUSUM on the
-normalised innovation inflates k's variance when the residual stops fitting (a fault),
-so k̂ re-converges in tens of milliseconds.  k̂ is projected onto [k_min, 1].
-
-k̂ is the actuator gain *relative to the controller's model*: a plant whose masses are
-all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
+The law, the momentum residual and the Kalman estimator it implements are derived in
+the package's module doc (dsmc_pin/controllers/dsmc.py) and docs/corrections.md; this
+file restates them in whole-array numpy, independently of the kernels, so that the
+tests can compare the two on closed loops.
 """
 
 from __future__ import annotations
