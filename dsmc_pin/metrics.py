@@ -14,17 +14,26 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
   fault at or before 2 s).
 * ``faults``: one entry per fault: ``joint``, ``type``, ``onset``, ``peak_error`` (max over
   joints of |e| from the onset to the next later onset or the end) and
-  ``recovery_time`` (seconds from the onset until max over joints of |e| stays below
-  ``threshold`` (0.01) up to the next onset or the end; 0 if it never left, null if it
-  never came back).
+  ``recovery_time`` (seconds from the onset until max over joints of |e| comes back
+  below ``threshold`` (0.01) *for good*: it must then stay below it up to the end of the
+  fault's window (the next onset or the end of the run), and that stay must last at
+  least ``dwell`` (0.5 s); 0 if it never left the band, null if it never came back or
+  came back only for the last moments of the window, less than ``dwell`` before its
+  end: a final dip is not a recovery).
   Each fault entry also has ``joint_name``, ``pre_fault_band`` (twice the largest |e|
   over joints in the second before the onset, rad), ``recovery_time_relative`` (as
   ``recovery_time`` with that band as the threshold: back within 2× the pre-fault
   error) and ``k_hat_settle_time`` (for faults with a gain: seconds from the onset until
   |k̂ − k| <= 5 % of k (0.05 absolute for k = 0) on the faulted joint for the rest of the
-  window; null if it never settles or the controller has no k̂).
-* ``final_max_error``: per joint, max |e| over the last second of the run (null when the
-  run ended, e.g. diverged, before it).
+  window; null if it never settles or the controller has no k̂).  Both follow the
+  ``recovery_time`` rule: the condition must hold from that time to the window's end,
+  for at least ``dwell``.
+  In samples: with the last violating sample at t_x and the window's last sample at
+  t_w (period T), the time is t_x + T − onset if t_w − t_x >= dwell, else null.
+* ``final_max_error``: per joint, max |e| over the run's final window, the last
+  ``final_window`` (1 s) of the run (null when the run ended, e.g. diverged, before
+  it); ``final_from`` is the window's start, s (null if the accumulator was given no
+  run end).
 * ``torque_total_variation``: per joint, Σ|u_k − u_{k−1}| divided by the run time (N·m/s).
 * ``max_torque_step``, ``max_applied_torque_step``: per joint, the largest per-period
   change |u_k − u_{k−1}| of the commanded and of the applied torque (N·m).
@@ -51,13 +60,19 @@ K_HAT_TOLERANCE = 0.05
 
 @dataclass(frozen=True)
 class MetricsConfig:
-    """steady_from : s, start of the steady window.  threshold : rad, absolute recovery band."""
+    """steady_from : s, start of the steady window.  threshold : rad (m for a prismatic
+    joint), absolute recovery band.  dwell : s, how long the error must stay within the
+    band, up to the end of the fault's window, for a recovery (and k̂ within its
+    tolerance for a settling).  final_window : s, the length of the run's final window
+    (``final_max_error``; the window :func:`dsmc_pin.verdict.judge` judges)."""
 
     steady_from: float = 2.0
     threshold: float = 0.01
+    dwell: float = 0.5
+    final_window: float = 1.0
 
     def __post_init__(self):
-        for name in ("steady_from", "threshold"):
+        for name in ("steady_from", "threshold", "dwell", "final_window"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v):
                 raise ParameterError(f"metrics.{name} must be a finite number, got {v!r}")
@@ -65,6 +80,10 @@ class MetricsConfig:
             raise ParameterError(f"metrics.steady_from must be >= 0 s, got {self.steady_from!r}")
         if self.threshold <= 0:
             raise ParameterError(f"metrics.threshold must be > 0 rad, got {self.threshold!r}")
+        if self.dwell < 0:
+            raise ParameterError(f"metrics.dwell must be >= 0 s, got {self.dwell!r}")
+        if self.final_window <= 0:
+            raise ParameterError(f"metrics.final_window must be > 0 s, got {self.final_window!r}")
 
 
 class MetricsBuffer:
@@ -122,9 +141,13 @@ class MetricsAccumulator:
     """
 
     def __init__(self, B: int, n: int, faults: Sequence[Sequence], period: float,
-                 config: MetricsConfig = MetricsConfig(), final_from: float = np.inf):
+                 config: MetricsConfig = MetricsConfig(), final_from: float = np.inf, *,
+                 end: float | None = None):
+        """``end``: the run's planned end, s; the final window is then
+        [end − config.final_window, end).  Without it, ``final_from`` (s) starts the
+        final window (inf: no final window)."""
         self.B, self.n, self.T, self.cfg = B, n, period, config
-        self.final_from = final_from
+        self.final_from = final_from if end is None else max(0.0, float(end) - config.final_window)
         self.final = np.zeros((B, n))
         self.final_count = np.zeros(B, dtype=np.int64)
         self.sum_e2 = np.zeros((B, n))
@@ -288,23 +311,19 @@ class MetricsAccumulator:
         faults = []
         for i in np.flatnonzero(self.fault_b == b):
             f = self.fault_objs[i]
+            dwell = self.cfg.dwell
             if np.isnan(self.last_in_window[i]):
                 rec, peak = None, None   # the run ended (or diverged) before this onset
             else:
                 peak = float(self.peak[i])
-                if np.isnan(self.last_exceed[i]):
-                    rec = 0.0
-                elif self.last_exceed[i] >= self.last_in_window[i] - 1e-12:
-                    rec = None
-                else:
-                    rec = float(self.last_exceed[i] + self.T - f.onset)
+                rec = _recovery(self.last_exceed[i], self.last_in_window[i], self.T, f.onset, dwell)
             rel = settle = band = None
             if peak is not None:
                 band = float(2.0 * self.pre_max[i]) if f.onset >= PRE_FAULT_WINDOW else None
                 if band is not None:
-                    rel = _recovery(self.last_exceed_rel[i], self.last_in_window[i], self.T, f.onset)
+                    rel = _recovery(self.last_exceed_rel[i], self.last_in_window[i], self.T, f.onset, dwell)
                 if self.k_seen[i] and self.f_has_gain[i]:
-                    settle = _recovery(self.last_k_out[i], self.last_in_window[i], self.T, f.onset)
+                    settle = _recovery(self.last_k_out[i], self.last_in_window[i], self.T, f.onset, dwell)
             faults.append({"joint": int(f.joint),
                            "joint_name": None if joint_names is None else str(joint_names[int(f.joint)]),
                            "type": f.kind, "onset": float(f.onset),
@@ -315,8 +334,9 @@ class MetricsAccumulator:
             "max_abs_torque": self.max_tau[b].tolist(),
             # null when the window [steady_from, first onset) holds no sample
             "steady_max_error": self.steady[b].tolist() if self.steady_count[b] else None,
-            # per joint, max |e| over the run's last second (null if the run ended before it)
+            # per joint, max |e| over the run's final window (null if the run ended before it)
             "final_max_error": self.final[b].tolist() if self.final_count[b] else None,
+            "final_from": float(self.final_from) if np.isfinite(self.final_from) else None,
             "faults": faults,
             "torque_total_variation": (self.tv[b] / max(duration, 1e-300)).tolist(),
             "max_torque_step": self.max_step[b].tolist(),
@@ -342,12 +362,15 @@ def metrics_from_result(result, config: MetricsConfig = MetricsConfig()) -> dict
     return acc.finish(0, result.meta["duration_run"], result.meta.get("joint_names"))
 
 
-def _recovery(last_out: float, last_in: float, T: float, onset: float) -> float | None:
-    """Seconds from the onset until a condition held for the rest of the window: 0 if it
-    never failed, None if it failed at the window's last sample."""
+def _recovery(last_out: float, last_in: float, T: float, onset: float, dwell: float = 0.0) -> float | None:
+    """Seconds from the onset until a condition held for good: 0 if it never failed in
+    the window; else t_x + T − onset, t_x the last sample where it failed, provided it
+    then held over the window's remaining samples for at least ``dwell`` s
+    (t_w − t_x >= dwell, t_w the window's last sample); None otherwise (it failed at
+    the window's last sample, or held only for a final stretch shorter than ``dwell``)."""
     if np.isnan(last_out):
         return 0.0
-    if last_out >= last_in - 1e-12:
+    if last_out >= last_in - 1e-12 or last_in - last_out < dwell - 1e-9:
         return None
     return float(last_out + T - onset)
 
