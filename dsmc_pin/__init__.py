@@ -23,6 +23,7 @@ from .errors import (
     UnknownNameError,
     ViewerError,
 )
+from .floating import FloatingBaseArm  # a kind of Arm: importing it enters base="free-floating" in the builders
 from .friction import JointFriction
 from .urdf import PAPER_URDF
 
@@ -34,6 +35,7 @@ except PackageNotFoundError:  # a source tree that was never installed
 __all__ = [
     "Arm",
     "ArmSource",
+    "FloatingBaseArm",
     "example_robot_names",
     "JointFriction",
     "PAPER_URDF",

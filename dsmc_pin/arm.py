@@ -19,9 +19,14 @@ Every builder also takes ``base="free-floating"`` (with ``base_mass``, ``base_in
 ``base_com``): the arm is then mounted on a free-flying base and the builder returns a
 :class:`dsmc_pin.floating.FloatingBaseArm`, which presents the same joint-space methods
 on the arm's *reduced* (generalized-inertia) dynamics; see ``docs/floating_base.md``.
+The builders find the class of each base in one table that each subclass of
+:class:`Arm` enters when it declares its base (``class FloatingBaseArm(Arm,
+base="free-floating")``), so this module never imports :mod:`dsmc_pin.floating`; the
+package imports it with the arm (``dsmc_pin/__init__.py``).
 
-Loading (URDF checks, the Pinocchio model, locked joints, :class:`ArmSource`) lives in
-:mod:`dsmc_pin.arm_loading`; this module holds the dynamics.
+Loading (URDF checks, the Pinocchio model, locked joints, the geometry built when first
+used, :class:`ArmSource`) lives in :mod:`dsmc_pin.arm_loading`; this module holds the
+dynamics.
 
 Two families of methods:
 
@@ -39,21 +44,23 @@ import os
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 
 from .arm_loading import (
     BASE_KINDS,
+    ArmGeometry,
     ArmSource,
-    _check_base,
-    _check_scalar_joints,
-    _gravity_vector,
-    _nested_tuple,
-    _reference_posture,
+    base_source_fields,
+    check_base,
+    check_scalar_joints,
     default_threads,
+    example_robot,
     example_robot_names,
+    gravity_vector,
+    joint_unit,
     load_model,
 )
 from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
@@ -78,7 +85,6 @@ _PARALLEL_MIN_BATCH = 8
 _MIN_PER_THREAD = 32
 
 
-
 def scaled_model(model, scale, n: int, first_joint: int) -> tuple:
     """A copy of ``model`` whose n moving bodies from joint ``first_joint`` on have mass
     and rotational inertia times ``scale`` (a scalar or n factors, checked), and the
@@ -97,6 +103,7 @@ def scaled_model(model, scale, n: int, first_joint: int) -> tuple:
         out.inertias[j] = pin.Inertia(inert.mass * s[k], inert.lever.copy(), inert.inertia * s[k])
     return out, s
 
+
 class Arm:
     """A fixed-base serial (or tree) arm with n scalar joints, dynamics by Pinocchio.
 
@@ -107,11 +114,15 @@ class Arm:
     ----------
     model, data : pinocchio.Model, pinocchio.Data
     visual_model, collision_model : pinocchio.GeometryModel or None
-        Geometry for viewers (reduced along with the model when joints are locked).
+        Geometry for viewers (reduced along with the model when joints are locked), built
+        when first read; None when it could not be built (:attr:`geometry_error`).
     n : int
         Number of joints (nq == nv).
     joint_names : list[str]
+    joint_units : tuple[str, ...]
+        ``"rad"`` or ``"m"`` (prismatic) per joint: the unit of q (and of q̇, q̈ per s).
     friction : JointFriction
+        Sized to the joints (one number given is every joint's).
     source : ArmSource
     urdf_path : pathlib.Path or None
     ee_frame : str
@@ -120,22 +131,35 @@ class Arm:
 
     #: False: a fixed base (:class:`~dsmc_pin.floating.FloatingBaseArm` says True).
     floating = False
+    #: The model's first actuated joint (0 is the universe; a floating base's is 2).
+    _first_joint: ClassVar[int] = 1
+    #: Velocity entries of the base ahead of the joints' (6 for a free-flyer).
+    _base_nv: ClassVar[int] = 0
 
-    def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
+    def __init_subclass__(cls, base: str | None = None, **kwargs):
+        """``class FloatingBaseArm(Arm, base="free-floating")``: the builders make this
+        class for that value of ``base``."""
+        super().__init_subclass__(**kwargs)
+        if base is not None:
+            _ARM_CLASSES[check_base(base)] = cls
+
+    def __init__(self, model, visual_model=None, collision_model=None, *, source: ArmSource,
                  urdf_path: Path | None, package_dirs: Sequence[str] = (),
-                 friction: JointFriction | None = None, ee_frame: str | None = None):
+                 friction: JointFriction | None = None, ee_frame: str | None = None,
+                 geometry: ArmGeometry | None = None):
         self.model = model
-        self.visual_model = visual_model
-        self.collision_model = collision_model
+        # ``geometry`` builds the visual and collision models when first read; models
+        # given directly are used as they are.
+        self._geometry = geometry if geometry is not None else ArmGeometry.given(visual_model, collision_model)
         self.source = source
         self.urdf_path = urdf_path
         self.package_dirs = tuple(str(p) for p in package_dirs)
         self._check_model()
-        self.n = model.nv
-        self.joint_names = [model.names[j] for j in range(1, model.njoints)]
-        self.friction = friction if friction is not None else JointFriction.none(self.n)
-        if self.friction.n != self.n:
-            raise DimensionError(f"friction has {self.friction.n} joints, the arm has {self.n}")
+        self.n = model.nv - self._base_nv
+        joints = range(self._first_joint, model.njoints)
+        self.joint_names = [model.names[j] for j in joints]
+        self.joint_units = tuple(joint_unit(model.joints[j]) for j in joints)
+        self.friction = JointFriction.none(self.n) if friction is None else friction.for_joints(self.n)
         self.data = model.createData()
         self.ee_frame = ee_frame or self._default_ee_frame()
         if not model.existFrame(self.ee_frame):
@@ -147,8 +171,38 @@ class Arm:
         self._massless: tuple | None = None     # gravity-free copy: (model, data, pool, pool threads)
         self._massless_of: Any = None           # the model object it was copied from
         self._native: dict[int, tuple] = {}     # native-bridge handles per thread (native_handles)
-        self.geometry_error: str | None = None
+        self._prepare()
         self._check_mass_matrix()
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def visual_model(self):
+        """The visual ``pinocchio.GeometryModel`` (built on first read), or None."""
+        return self._geometry.visual
+
+    @visual_model.setter
+    def visual_model(self, value) -> None:
+        self._geometry = ArmGeometry.given(value, self.collision_model, self._geometry.missing)
+
+    @property
+    def collision_model(self):
+        """The collision ``pinocchio.GeometryModel`` (built on first read), or None."""
+        return self._geometry.collision
+
+    @collision_model.setter
+    def collision_model(self, value) -> None:
+        self._geometry = ArmGeometry.given(self.visual_model, value, self._geometry.missing)
+
+    @property
+    def geometry_error(self) -> str | None:
+        """Why the geometry could not be built (viewers then draw a stick figure), or None."""
+        return self._geometry.error
+
+    @property
+    def missing_meshes(self) -> tuple:
+        """The URDF's meshes that were not found (:class:`dsmc_pin.urdf.MissingMesh`):
+        warned about at load time, left out of the geometry."""
+        return self._geometry.missing
 
     # ------------------------------------------------------------------ builders
     @classmethod
@@ -163,7 +217,7 @@ class Arm:
         zero by default.  :func:`dsmc_pin.floating.space_paper` builds the 50 kg, 1 m
         cube base of the ``space-paper`` arm.
         """
-        g = PAPER_GRAVITY if gravity is None and _check_base(base) == "fixed" else gravity
+        g = PAPER_GRAVITY if gravity is None and check_base(base) == "fixed" else gravity
         return cls._from_urdf_file(paper_urdf_path(), (), None, g, friction, kind="paper",
                                    base=base, base_mass=base_mass, base_inertia=base_inertia,
                                    base_com=base_com)
@@ -180,12 +234,16 @@ class Arm:
         Parameters
         ----------
         path : URDF file.
-        package_dirs : folders that ``package://`` mesh paths are resolved against.
+        package_dirs : folders that ``package://`` and relative mesh paths are looked for in
+            (then the URDF's own folder, then ``ROS_PACKAGE_PATH``).  A mesh that is not
+            found gives one :class:`~dsmc_pin.urdf.MeshNotFoundWarning` naming the link, the
+            file and the paths looked for; the arm loads (the dynamics need no meshes) and
+            viewers draw the other links (:attr:`missing_meshes`).
         locked_joints : joint names to lock at their neutral value (0), or
             ``{name: value}`` (rad or m; a value of None also means neutral).
         gravity : world gravity vector, shape (3,), m/s²; Pinocchio's (0, 0, -9.81) if None
             for a fixed base, zero for a floating base.
-        friction : joint friction, zero if None.
+        friction : joint friction, zero if None; one number is every joint's.
         base : ``"fixed"`` (the root link is bolted to the world) or ``"free-floating"``
             (Pinocchio's free-flyer root joint; returns a
             :class:`~dsmc_pin.floating.FloatingBaseArm`).
@@ -194,6 +252,13 @@ class Arm:
         base_inertia : kg·m², 3×3 symmetric positive definite about the base COM in the
             root link's axes, or its 3 diagonal entries.  Replaces the base body's.
         base_com : m, (3,), the base COM in the root link frame.  Replaces the base body's.
+
+        A ``<mimic>`` joint (one that follows another, e.g. a gripper's second finger) is
+        refused unless it is locked: Pinocchio's ABA, which the plant integrates, has no
+        mimic joints, and loading it as an independent actuated joint would simulate
+        another robot (:func:`dsmc_pin.arm_loading.check_mimic_joints`;
+        ``docs/file_formats.md``).  A file the URDF parser refuses raises a
+        :class:`~dsmc_pin.errors.ModelError` that quotes the parser's reason.
         """
         return cls._from_urdf_file(Path(path), package_dirs, locked_joints, gravity, friction,
                                    kind="urdf", ee_frame=ee_frame, base=base, base_mass=base_mass,
@@ -210,26 +275,17 @@ class Arm:
         """Load an example-robot-data robot by name (``"ur5"``, ``"panda"``, ...).
 
         Joints listed in ``locked_joints`` without a value (or with None) are locked at
-        the robot's reference posture (e.g. the Panda's fingers).  ``base`` and the base
-        parameters are as in :meth:`from_urdf`.
+        the robot's reference posture (e.g. the Panda's fingers, which must be locked:
+        the second mimics the first).  ``base`` and the base parameters are as in
+        :meth:`from_urdf`.
         """
-        from example_robot_data.robots_loader import ROBOTS
-
-        if name not in ROBOTS:
-            raise UnknownNameError(f"unknown example-robot-data robot {name!r}; known robots: {sorted(ROBOTS)}")
-        loader = ROBOTS[name]()
-        if getattr(loader, "free_flyer", False) and _check_base(base) == "fixed":
+        robot = example_robot(name)
+        if robot.free_flyer and check_base(base) == "fixed":
             raise ModelError(f"example-robot-data robot {name!r} has a floating base; dsmc-pin controls "
                              "fixed-base arms unless base='free-floating' is given")
-        urdf_path = Path(loader.df_path)
-        # Meshes are referenced as package://example-robot-data/robots/...: the package
-        # directory is the folder that holds "example-robot-data".
-        mp = Path(loader.model_path).resolve()
-        pkg = [str(mp), str(mp.parent), str(mp.parent.parent)]
-        reference = _reference_posture(loader.robot.model, getattr(loader.robot, "q0", None))
-        return cls._from_urdf_file(urdf_path, pkg, locked_joints, gravity, friction,
+        return cls._from_urdf_file(robot.urdf_path, robot.package_dirs, locked_joints, gravity, friction,
                                    kind="example-robot-data", name=name, ee_frame=ee_frame,
-                                   reference=reference, base=base, base_mass=base_mass,
+                                   reference=robot.reference, base=base, base_mass=base_mass,
                                    base_inertia=base_inertia, base_com=base_com)
 
     @classmethod
@@ -262,84 +318,83 @@ class Arm:
             arm = arm.with_scaled_masses(source.mass_scale)
         return arm
 
+    @staticmethod
+    def class_for_base(base: str) -> type[Arm]:
+        """The class the builders make for ``base`` (:data:`BASE_KINDS`)."""
+        base = check_base(base)
+        if base not in _ARM_CLASSES:    # pragma: no cover - dsmc_pin/__init__.py imports every kind
+            raise ModelError(f"no arm class for base {base!r} is loaded: import dsmc_pin.floating")
+        return _ARM_CLASSES[base]
+
     @classmethod
     def _from_urdf_file(cls, path: Path, package_dirs, locked_joints, gravity, friction, *,
                         kind: str, name: str | None = None, ee_frame: str | None = None,
                         reference: Mapping[str, float] | None = None, base: str = "fixed",
                         base_mass=None, base_inertia=None, base_com=None) -> Arm:
-        floating = _check_base(base) == "free-floating"
+        klass = cls.class_for_base(base)
         loaded = load_model(path, package_dirs, locked_joints, reference, base=base, base_mass=base_mass,
                             base_inertia=base_inertia, base_com=base_com)
-        model, visual, collision, path, pkg, locked = (loaded.model, loaded.visual, loaded.collision,
-                                                       loaded.path, loaded.package_dirs, loaded.locked)
-        geometry_error = loaded.geometry_error
-        if floating:
+        model = loaded.model
+        if klass.floating:
             # In orbit: a floating base falls freely, and its joint dynamics do not feel
             # a uniform gravity field at all (docs/floating_base.md), so zero is the default.
-            g = _gravity_vector(gravity if gravity is not None else (0.0, 0.0, 0.0))
+            g = gravity_vector(gravity if gravity is not None else (0.0, 0.0, 0.0))
         else:
-            g = _gravity_vector(gravity)
+            g = gravity_vector(gravity)
         if g is not None:
             model.gravity.linear = g
-        fr = friction
+        # The source records the friction in effect: one number given becomes every joint's.
+        fr = None if friction is None else friction.for_joints(model.nv - klass._base_nv)
         src = ArmSource(
             kind=kind,
-            name=name if name is not None else ("" if kind == "paper" else str(path)),
-            package_dirs=tuple(pkg) if kind == "urdf" else (),
-            locked_joints=tuple(locked),
+            name=name if name is not None else ("" if kind == "paper" else str(loaded.path)),
+            package_dirs=tuple(loaded.package_dirs) if kind == "urdf" else (),
+            locked_joints=tuple(loaded.locked),
             gravity=None if gravity is None or g is None else tuple(float(x) for x in g),
             friction=(None if fr is None
                       else (tuple(fr.viscous.tolist()), tuple(fr.coulomb.tolist()), fr.coulomb_velocity)),
             ee_frame=ee_frame,
-            base=base,
-            base_mass=None if base_mass is None else float(base_mass),
-            base_inertia=(None if base_inertia is None
-                          else _nested_tuple(np.asarray(base_inertia, dtype=float).tolist())),
-            base_com=None if base_com is None else tuple(float(x) for x in np.asarray(base_com, dtype=float)),
+            **base_source_fields(base, base_mass, base_inertia, base_com),
         )
-        if floating:
-            from .floating import FloatingBaseArm
-
-            arm: Arm = FloatingBaseArm(model, visual, collision, source=src, urdf_path=path,
-                                       package_dirs=pkg, friction=friction, ee_frame=ee_frame)
-        else:
-            arm = cls(model, visual, collision, source=src, urdf_path=path, package_dirs=pkg,
-                      friction=friction, ee_frame=ee_frame)
-        arm.geometry_error = geometry_error
-        return arm
+        return klass(model, source=src, urdf_path=loaded.path, package_dirs=loaded.package_dirs,
+                     friction=fr, ee_frame=ee_frame, geometry=loaded.geometry)
 
     def __reduce__(self):
         return (Arm.from_source, (self.source,))
 
+    # ------------------------------------------------------------------ copies
     def with_scaled_masses(self, scale: float | Sequence[float]) -> Arm:
         """A copy whose moving bodies have mass and rotational inertia times ``scale``.
 
-        ``scale`` is one factor or one per joint (body j is the one joint j moves).
-        The COM of each body is kept.  Used for model mismatch: the controller's arm
-        can differ from the plant's.  (:func:`dsmc_pin.urdf.write_scaled_urdf` writes
-        the same perturbation as a URDF file.)
+        ``scale`` is one factor or one per joint (body j is the one joint j moves; a
+        floating base's own body is not scaled).  The COM of each body is kept.  Used for
+        model mismatch: the controller's arm can differ from the plant's.
+        (:func:`dsmc_pin.urdf.write_scaled_urdf` writes the same perturbation as a URDF
+        file.)
         """
-        model, s = scaled_model(self.model, scale, self.n, first_joint=1)
+        model, s = scaled_model(self.model, scale, self.n, first_joint=self._first_joint)
         prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
-        src = ArmSource(**{**self.source.__dict__, "mass_scale": tuple((prev * s).tolist())})
-        arm = Arm(model, self.visual_model, self.collision_model, source=src, urdf_path=self.urdf_path,
-                  package_dirs=self.package_dirs, friction=self.friction, ee_frame=self.ee_frame)
-        arm.geometry_error = self.geometry_error
-        return arm
+        return self._copy(model, self.source.with_changes(mass_scale=tuple((prev * s).tolist())), self.friction)
 
     def with_friction(self, friction: JointFriction) -> Arm:
-        """A copy with another friction model."""
-        src = ArmSource(**{**self.source.__dict__, "friction": (
-            tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity)})
-        arm = Arm(pin.Model(self.model), self.visual_model, self.collision_model, source=src,
-                  urdf_path=self.urdf_path, package_dirs=self.package_dirs, friction=friction,
-                  ee_frame=self.ee_frame)
-        arm.geometry_error = self.geometry_error
-        return arm
+        """A copy with another friction model (one number is every joint's)."""
+        friction = friction.for_joints(self.n)
+        src = self.source.with_changes(friction=(
+            tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity))
+        return self._copy(pin.Model(self.model), src, friction)
+
+    def _copy(self, model, src: ArmSource, friction: JointFriction) -> Arm:
+        """An arm of this class on ``model``, sharing this one's geometry."""
+        return type(self)(model, source=src, urdf_path=self.urdf_path, package_dirs=self.package_dirs,
+                          friction=friction, ee_frame=self.ee_frame, geometry=self._geometry)
 
     # ------------------------------------------------------------------ checks
     def _check_model(self) -> None:
-        _check_scalar_joints(self.model, first=1)
+        """The model's joints are the controllers' kind (before any size is read)."""
+        check_scalar_joints(self.model, first=self._first_joint)
+
+    def _prepare(self) -> None:
+        """What a kind of base computes once from its model (nothing for a fixed base)."""
 
     def _check_mass_matrix(self) -> None:
         q = np.clip(pin.neutral(self.model), self.model.lowerPositionLimit, self.model.upperPositionLimit)
@@ -644,3 +699,5 @@ class Arm:
         return lambda q, v, tau: aba(m, d, q, v, tau - fr.torque(v), _WORLD)
 
 
+#: The arm class of each base (:meth:`Arm.class_for_base`); subclasses add themselves.
+_ARM_CLASSES: dict[str, type[Arm]] = {"fixed": Arm}

@@ -51,15 +51,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .arm import Arm, scaled_model
-from .arm_loading import (
-    ArmSource,
-    _check_rotational_inertia,
-    _check_scalar_joints,
-    _root_link_name,
-    set_base_inertia,
-)
-from .errors import DimensionError, ModelError, ParameterError, UnknownNameError
+from .arm import Arm
+from .arm_loading import check_rotational_inertia, check_scalar_joints, root_link_name, set_base_inertia
+from .errors import DimensionError, ModelError, ParameterError
 from .friction import JointFriction
 
 #: ABA in the WORLD convention, the one Pinocchio's abaInParallel uses: single states and
@@ -95,7 +89,7 @@ def space_paper(base_mass: float = SPACE_PAPER_BASE_MASS, side: float = 1.0, *,
 
 
 # ---------------------------------------------------------------------------- the arm
-class FloatingBaseArm(Arm):
+class FloatingBaseArm(Arm, base="free-floating"):
     """An arm on a free-floating base; joint-space methods give the reduced dynamics (3).
 
     Build it with ``Arm.from_urdf(..., base="free-floating")``, ``Arm.paper(...)``,
@@ -117,48 +111,32 @@ class FloatingBaseArm(Arm):
     :meth:`base_pose`, :meth:`base_attitude_angle`, :meth:`kinetic_energy`.
 
     Attributes (beyond :class:`~dsmc_pin.arm.Arm`'s): ``model`` is the full free-flyer
-    model; ``base_link`` the URDF root link's name.
+    model; ``base_link`` the URDF root link's name.  It is built by
+    :class:`~dsmc_pin.arm.Arm`'s constructor, whose two hooks this class fills:
+    :meth:`_check_model` (joint 1 a free-flyer, then scalar joints) and :meth:`_prepare`.
     """
 
     #: The plant stage tells the two kinds of arm apart by this flag.
     floating = True
+    #: Joint 1 is the free-flyer; the arm's joints start at 2 and after the base's 6 velocities.
+    _first_joint = 2
+    _base_nv = 6
 
-    def __init__(self, model, visual_model, collision_model, *, source: ArmSource,
-                 urdf_path, package_dirs=(), friction: JointFriction | None = None,
-                 ee_frame: str | None = None):
-        # Arm.__init__ is not called: its checks and sizes are those of a fixed base.
-        self.model = model
-        self.visual_model = visual_model
-        self.collision_model = collision_model
-        self.source = source
-        self.urdf_path = urdf_path
-        self.package_dirs = tuple(str(p) for p in package_dirs)
+    def _check_model(self) -> None:
+        model = self.model
         if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
             raise ModelError("a FloatingBaseArm needs a model whose first joint is a free flyer "
                              "(pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()))")
-        _check_scalar_joints(model, first=2)
+        check_scalar_joints(model, first=self._first_joint)
+
+    def _prepare(self) -> None:
+        model = self.model
         self.nq = int(model.nq)
         self.nv = int(model.nv)
-        self.n = self.nv - 6
-        self.joint_names = [model.names[j] for j in range(2, model.njoints)]
-        self.base_link = _root_link_name(model)
-        self.friction = friction if friction is not None else JointFriction.none(self.n)
-        if self.friction.n != self.n:
-            raise DimensionError(f"friction has {self.friction.n} joints, the arm has {self.n}")
-        self.data = model.createData()
-        self.ee_frame = ee_frame or self._default_ee_frame()
-        if not model.existFrame(self.ee_frame):
-            raise UnknownNameError(f"unknown end-effector frame {self.ee_frame!r}; frames of this model: "
-                                   f"{[f.name for f in model.frames]}")
-        self._ee_id = model.getFrameId(self.ee_frame)
+        self.base_link = root_link_name(model)
         self._q_base0 = np.array(pin.neutral(model)[:7])
         self._crba_fills_both = self._crba_symmetric()
-        self._pool = None
-        self._pool_threads = 0
-        self.geometry_error: str | None = None
-        inert = model.inertias[1]
-        _check_rotational_inertia(np.array(inert.inertia), f"of the base link {self.base_link!r}")
-        self._check_mass_matrix()
+        check_rotational_inertia(np.array(model.inertias[1].inertia), f"of the base link {self.base_link!r}")
 
     def _check_mass_matrix(self) -> None:
         lo, hi = self.lower_limits, self.upper_limits
@@ -213,27 +191,6 @@ class FloatingBaseArm(Arm):
     def __repr__(self) -> str:
         return (f"FloatingBaseArm({self.name!r}, n={self.n}, joints={self.joint_names}, "
                 f"base_mass={self.base_mass:g} kg, gravity={self.gravity.tolist()})")
-
-    # ------------------------------------------------------------------ copies
-    def with_scaled_masses(self, scale) -> FloatingBaseArm:
-        """A copy whose arm bodies (not the base) have mass and rotational inertia times ``scale``."""
-        model, s = scaled_model(self.model, scale, self.n, first_joint=2)   # joint 1 is the free-flyer
-        prev = np.ones(self.n) if self.source.mass_scale is None else np.asarray(self.source.mass_scale)
-        src = self.source.with_changes(mass_scale=tuple((prev * s).tolist()))
-        return self._copy(model, src, self.friction)
-
-    def with_friction(self, friction: JointFriction) -> FloatingBaseArm:
-        """A copy with another friction model."""
-        src = self.source.with_changes(friction=(
-            tuple(friction.viscous.tolist()), tuple(friction.coulomb.tolist()), friction.coulomb_velocity))
-        return self._copy(pin.Model(self.model), src, friction)
-
-    def _copy(self, model, src: ArmSource, friction: JointFriction) -> FloatingBaseArm:
-        arm = FloatingBaseArm(model, self.visual_model, self.collision_model, source=src,
-                              urdf_path=self.urdf_path, package_dirs=self.package_dirs,
-                              friction=friction, ee_frame=self.ee_frame)
-        arm.geometry_error = self.geometry_error
-        return arm
 
     # ------------------------------------------------------------------ the reduced model, batched
     def _full_q(self, Q: np.ndarray) -> np.ndarray:

@@ -21,12 +21,16 @@ class JointFriction:
 
     Parameters
     ----------
-    viscous : array (n,), N·m·s/rad (or N·s/m for prismatic joints), >= 0
-    coulomb : array (n,), N·m, >= 0
-    coulomb_velocity : float, rad/s, > 0
+    viscous : one number, or an array (n,), N·m·s/rad (or N·s/m for prismatic joints), >= 0
+    coulomb : one number, or an array (n,), N·m (or N), >= 0
+    coulomb_velocity : float, rad/s (or m/s), > 0
         Velocity scale of the tanh that smooths sign(q̇); the friction torque
         reaches 76 % of ``coulomb`` at this speed.  A smooth model keeps the plant
         an ODE that fixed-step integrators converge on at their order.
+
+    One number (a scalar, or an array of one entry as the scenario tables give it) is
+    the coefficient of every joint: an arm sizes the friction it is given to its joints
+    with :meth:`for_joints`, so ``JointFriction(0.2, 0.0)`` fits any arm.
     """
 
     viscous: np.ndarray
@@ -39,9 +43,15 @@ class JointFriction:
         coul = np.atleast_1d(np.asarray(self.coulomb, dtype=float))
         for name, arr in (("viscous", visc), ("coulomb", coul)):
             if arr.ndim != 1:
-                raise DimensionError(f"friction {name} must be a 1-D array, got shape {arr.shape}")
+                raise DimensionError(f"friction {name} must be one number or a 1-D array, got shape {arr.shape}")
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ParameterError(f"friction {name} coefficients must be finite and >= 0, got {arr.tolist()}")
+        # One number for one coefficient and one per joint for the other: the number is
+        # every joint's.
+        if visc.shape == (1,) and coul.shape[0] > 1:
+            visc = np.full(coul.shape, visc[0])
+        elif coul.shape == (1,) and visc.shape[0] > 1:
+            coul = np.full(visc.shape, coul[0])
         if visc.shape != coul.shape:
             raise DimensionError(
                 f"friction viscous {visc.shape} and coulomb {coul.shape} must have the same length"
@@ -59,7 +69,19 @@ class JointFriction:
 
     @property
     def n(self) -> int:
+        """Entries per coefficient: the joint count, or 1 for one number per coefficient."""
         return self.viscous.shape[0]
+
+    def for_joints(self, n: int) -> JointFriction:
+        """This friction on an ``n``-joint arm: ``self`` when it has ``n`` entries; one
+        number (either coefficient, or both) repeated on every joint; otherwise a
+        :class:`~dsmc_pin.errors.DimensionError` that names both lengths."""
+        if self.n == n:
+            return self
+        if self.n != 1:
+            raise DimensionError(f"friction has {self.n} joints, the arm has {n}: give one number "
+                                 f"(every joint) or {n} (one per joint) for viscous and coulomb")
+        return JointFriction(np.full(n, self.viscous[0]), np.full(n, self.coulomb[0]), self.coulomb_velocity)
 
     @property
     def is_zero(self) -> bool:
