@@ -223,6 +223,7 @@ _PAGE = """<!DOCTYPE html>
   #dsmc-hud .fault {{ color: #555; }}
   #dsmc-hud .fault.on {{ color: #d00; font-weight: 600; }}
   #dsmc-hud .run {{ font-weight: 600; margin-top: 4px; }}
+  #dsmc-hud .undrawn {{ color: #8a5a00; }}
   #dsmc-hud .legend span {{ margin-right: 10px; }}
 </style>
 </head>
@@ -265,6 +266,10 @@ _OVERLAY_JS = r"""
   D.runs.forEach(function (run, r) {
     html += '<div class="run">' + esc(run.label) + (run.diverged ? ' <span style="color:#d00">(diverged at ' +
             esc(run.diverged_time) + ' s: ' + esc(run.diverged_reason) + ')</span>' : '') + '</div>';
+    if (run.undrawn && run.undrawn.length) {
+      html += '<div class="undrawn">not drawn: ' + run.undrawn.map(function (u) {
+        return esc(u.link) + ' (' + esc(u.reason) + ')'; }).join('; ') + '</div>';
+    }
     if (!run.faults.length) html += '<div class="fault">no faults</div>';
     run.faults.forEach(function (f, i) {
       html += '<div class="fault" id="dsmc-f' + r + '-' + i + '">&#9679; ' + esc(f.text || f.label) + '</div>';

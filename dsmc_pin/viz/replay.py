@@ -231,7 +231,7 @@ class Replay:
     duration: float = 0.0
     t0: float = 0.0
     frames: int = 0
-    info: dict = field(default_factory=dict)      # JSON-able: label, faults, divergence
+    info: dict = field(default_factory=dict)      # JSON-able: label, faults, divergence, undrawn links
     shift: np.ndarray = field(default_factory=lambda: np.zeros(3))    # scene shift (see frame_camera)
 
     def animation(self) -> Animation:
@@ -385,6 +385,7 @@ def build_replay(vis, result, arm=None, *, prefix: str = "dsmc", offset=(0.0, 0.
         "diverged": bool(result.diverged), "diverged_time": result.meta.get("diverged_time"),
         "diverged_reason": result.meta.get("diverged_reason"),
         "stick_figure": marm.stick_figure, "geometry_error": getattr(arm, "geometry_error", None),
+        "undrawn": list(marm.undrawn),
         "faults": [{"label": ft.labels[0], "joint": ft.joint, "joint_name": ft.joint_name,
                     "text": fault_text(ft.joint_name, ft.labels[0]),
                     "intervals": [list(iv) for iv in ft.intervals]} for ft in per_fault],
@@ -504,6 +505,8 @@ def replay_live(result, *, viewer=None, zmq_url: str | None = None, fps: float =
     send_animation(viewer, list(session.replays.values()), play=play)
     url = viewer.url()
     print(f"dsmc-pin replay {prefix!r} ({rep.frames} frames, {rep.duration:.3g} s): {url}")
+    if rep.info["undrawn"]:
+        print("  not drawn: " + "; ".join(f"{u['link']} ({u['reason']})" for u in rep.info["undrawn"]))
     if open_browser:
         viewer.open()
     return viewer

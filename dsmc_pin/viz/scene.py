@@ -160,7 +160,11 @@ class MeshcatArm:
     """An arm's visuals converted once, drawable any number of times into meshcat nodes.
 
     ``joint_paths[j]`` is the node name of Pinocchio joint j's group; draw with
-    :meth:`draw` and pose with :meth:`joint_poses`.
+    :meth:`draw` and pose with :meth:`joint_poses`.  ``undrawn`` lists what could not be
+    drawn, ``{"link": name, "reason": why}`` per URDF visual: its mesh file was not
+    found (:attr:`Arm.missing_meshes <dsmc_pin.arm.Arm.missing_meshes>`), or meshcat
+    cannot show its geometry, or the arm has no visual model at all (then every link is
+    listed and the arm is drawn as a stick figure).
     """
 
     def __init__(self, arm):
@@ -169,18 +173,27 @@ class MeshcatArm:
         self.data = arm.model.createData()  # our own: never touch arm.data
         self.visuals: list[_Visual] = []
         self.stick_figure = False
+        self.undrawn: list[dict[str, str]] = [
+            {"link": m.mesh.link, "reason": f"mesh {m.mesh.filename!r} not found"}
+            for m in getattr(arm, "missing_meshes", ()) if m.mesh.kind == "visual"]
         vm = arm.visual_model
         if vm is not None:
             for go in vm.geometryObjects:
                 geom, scale = geometry_of(go)
                 if geom is None:
+                    self.undrawn.append({"link": self.model.frames[go.parentFrame].name,
+                                         "reason": f"meshcat cannot show its {type(go.geometry).__name__} "
+                                                   f"{go.meshPath!r}"})
                     continue
                 T = go.placement.homogeneous @ scale
                 r, g, b, a = (float(c) for c in go.meshColor)
                 self.visuals.append(_Visual(int(go.parentJoint), node_name(go.name), geom, T, (r, g, b, a)))
         if not self.visuals:
-            # No geometry (missing meshes: see arm.geometry_error): a stick figure.
+            # No geometry (see arm.geometry_error): a stick figure.
             self.stick_figure = True
+            why = getattr(arm, "geometry_error", None) or "the arm has no visual geometry"
+            self.undrawn = [{"link": f.name, "reason": f"{why}; drawn as a stick figure"}
+                            for f in self.model.frames if f.type == pin.FrameType.BODY]
             for j, name, geom, T, rgba in _stick_geometry(self.model):
                 self.visuals.append(_Visual(j, node_name(name), geom, T, rgba))
         self.joint_paths = {j: f"j{j}_{node_name(self.model.names[j])}" for j in range(self.model.njoints)}
