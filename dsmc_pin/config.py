@@ -47,7 +47,8 @@ from .faults import FAULT_TYPES
 from .metrics import MetricsConfig
 
 __all__ = ["ScenarioFile", "ArmTable", "FrictionTable", "ControllerTable", "SensorsTable", "ActuatorsTable",
-           "DiagnosisTable", "SensorNoiseTable", "BoundsTable", "MetricsTable", "REFERENCE_TYPES",
+           "DiagnosisTable", "SensorNoiseTable", "BoundsTable", "MetricsTable", "PresetFile", "inline_preset",
+           "REFERENCE_TYPES",
            "DISTURBANCE_TYPES", "FAULT_TABLES", "CampaignFile", "OutputTable", "RunTable", "WORST_BY", "MODES",
            "decode", "check_finite", "schema_markdown", "campaign_markdown", "json_schemas", "write_schemas",
            "stale_schemas", "write_references", "SCHEMA_DIR"]
@@ -114,9 +115,25 @@ class ArmTable(_Table):
 class ControllerTable(_Table):
     """``[controller]``: the control law and its gains."""
 
-    name: Annotated[str, Meta(description="a registered controller (`dsmc-pin list`)")] = "dsmc"
+    name: Annotated[str, Meta(description="a registered controller (`dsmc-pin list`); default the preset's "
+                                          "controller with a `preset`, else `dsmc`")] = "dsmc"
     gains: Annotated[dict[str, Any], Meta(description="overrides of the controller's default gains, "
-                                                      "`{name = value}`")] = {}
+                                                      "`{name = value}` (and of the preset's)")] = {}
+    preset: Annotated[str | None, Meta(
+        description="a controller preset file (TOML, e.g. written by `dsmc-pin tune`), relative to the file "
+                    "naming it: its `gains` are taken under this table's `gains`")] = None
+
+
+class PresetFile(_Table):
+    """A controller preset file: a named set of gains for one controller (``[controller]
+    preset = "presets/dsmc-tuned.toml"`` takes them; ``dsmc-pin tune`` writes them)."""
+
+    controller: Annotated[str, Meta(description="the registered controller these gains are for")]
+    description: Annotated[str, Meta(description="free text")] = ""
+    gains: Annotated[dict[str, Any], Meta(description="gains, `{name = value}`, in each gain's own unit")] = {}
+    tuning: Annotated[dict[str, Any], Meta(
+        description="how the gains were found (written by `dsmc-pin tune`: study, trials, objective, split, "
+                    "rates); not read")] = {}
 
 
 # ----------------------------------------------------------------------------- scenario: selector tables
@@ -261,8 +278,12 @@ class MetricsTable(_Table):
 
     steady_from: Annotated[NonNegative, Meta(description="start of the steady-state window, s")] = \
         _METRICS_DEFAULT.steady_from
-    threshold: Annotated[Positive, Meta(description="error band for `recovery_time`, rad")] = \
+    threshold: Annotated[Positive, Meta(description="error band for `recovery_time` and success, rad (m for a "
+                                                    "prismatic joint)")] = \
         _METRICS_DEFAULT.threshold
+    dwell: Annotated[NonNegative, Meta(description="how long the error must stay within `threshold`, up to the end "
+                                                   "of a fault's window, for a recovery, s")] = \
+        _METRICS_DEFAULT.dwell
 
 
 # ----------------------------------------------------------------------------- scenario: [[faults]]
@@ -403,15 +424,73 @@ class CampaignFile(_Table):
                     "whose keys the others override)")] = "paper-fault-free"
     fault: Annotated[dict[str, Any] | None, Meta(
         description="the varied fault, appended to the base's faults: fault keys (`type`, `joint`, `onset`, ...) "
-                    "whose lists are axes")] = None
+                    "whose lists are axes; the type `\"none\"` is a fault-free scenario")] = None
     vary: Annotated[dict[str, Any], Meta(
-        description="dotted scenario keys -> a list (grid axis), `{linspace = [start, stop, n]}`, or a random "
-                    "range `{uniform|loguniform|normal|randint|choice = [...]}`")] = {}
+        description="dotted scenario keys -> a list (grid axis), `{linspace = [start, stop, n]}`, a random "
+                    "range `{uniform|loguniform|normal|randint|choice = [...]}`, or an axis of named variants "
+                    "`{variants = {label = {dotted keys = values}}}`")] = {}
+    pair: Annotated[list[str], Meta(
+        description="[vary] keys of the paired design: every sample is run once per value of these axes, with "
+                    "the same seed (of the sample); in random mode they are not drawn")] = []
     output: Annotated[OutputTable, Meta(description="outputs")] = field(default_factory=OutputTable)
     run: Annotated[RunTable, Meta(description="execution")] = field(default_factory=RunTable)
 
 
-# ----------------------------------------------------------------------------- decoding and its errors
+# ----------------------------------------------------------------------------- controller presets
+def read_preset(path: str | Path) -> PresetFile:
+    """A preset file, decoded (:class:`PresetFile`); a :class:`ScenarioError` naming the file otherwise."""
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # Python 3.10
+        import tomli as tomllib
+    p = Path(path)
+    if not p.is_file():
+        what = "a folder" if p.is_dir() else "not found"
+        raise ScenarioError(f"controller preset {str(p)!r}: {what}; expected a preset .toml file")
+    try:
+        data = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ScenarioError(f"cannot read the controller preset {str(p)!r}: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise ScenarioError(f"controller preset {p.name} is not valid TOML: {exc}") from None
+    check_finite(data, "")
+    try:
+        return decode(data, PresetFile)
+    except ScenarioError as exc:
+        raise ScenarioError(f"controller preset {p.name}: {exc}") from None
+
+
+def inline_preset(spec: dict, base_dir: str | Path | None = None) -> dict:
+    """``spec`` (a scenario dict, changed in place and returned) with its
+    ``controller.preset`` replaced by the preset's gains: ``controller.gains`` becomes
+    the preset's gains overridden by the table's own, ``controller.name`` the preset's
+    controller (a different name given beside it is refused), and ``preset`` is removed.
+
+    The path is relative to ``base_dir`` (the folder of the file that names it; the
+    working folder when None).  A scenario holds the gains, not the path, so its key
+    changes with the preset's content.
+    """
+    ctrl = spec.get("controller")
+    if not isinstance(ctrl, dict) or "preset" not in ctrl:
+        return spec
+    ref = ctrl["preset"]
+    if not isinstance(ref, str) or not ref:
+        raise ScenarioError(f"controller.preset must be a path to a preset .toml file, got {ref!r}")
+    path = Path(ref) if Path(ref).is_absolute() else Path(base_dir or ".") / ref
+    preset = read_preset(path)
+    name = ctrl.get("name", preset.controller)
+    if name != preset.controller:
+        raise ScenarioError(f"controller.preset {ref!r} holds gains of controller {preset.controller!r}, but "
+                            f"controller.name is {name!r}")
+    gains = ctrl.get("gains", {})
+    if not isinstance(gains, dict):
+        raise ScenarioError(f"controller.gains must be a table, got {gains!r}")
+    rest = {k: v for k, v in ctrl.items() if k not in ("preset", "name", "gains")}
+    spec["controller"] = {"name": name, "gains": {**preset.gains, **gains}, **rest}
+    return spec
+
+
+
 def _split(path: str) -> list[str | int | None]:
     """``.a.b[2][...]`` -> ``["a", "b", 2, None]`` (None: some key of a table)."""
     parts: list[str | int | None] = []
@@ -746,7 +825,9 @@ def campaign_markdown() -> str:
     """The campaign-file reference (markdown), rendered from :class:`CampaignFile`."""
     out = ["Top level:", "", _HEAD, *_rows(CampaignFile), ""]
     out += ["`[output]`:", "", _HEAD, *_rows(OutputTable), ""]
-    out += ["`[run]`:", "", _HEAD, *_rows(RunTable)]
+    out += ["`[run]`:", "", _HEAD, *_rows(RunTable), ""]
+    out += ["A controller preset file (named by `[controller] preset`; `dsmc-pin tune` writes them):", "", _HEAD,
+            *_rows(PresetFile)]
     return "\n".join(out) + "\n"
 
 

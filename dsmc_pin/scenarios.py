@@ -84,6 +84,7 @@ from .config import (
     SinusoidDisturbanceTable,
     check_finite,
     decode,
+    inline_preset,
     schema_markdown,
 )
 from .controllers import CONTROLLERS, make_controller
@@ -274,8 +275,9 @@ class Scenario:
     _controller_arm: ArmTable
 
     def __init__(self, spec: Mapping, base_dir: str | os.PathLike | None = None):
-        self.spec = copy.deepcopy(dict(spec))
         self.base_dir = Path(base_dir) if base_dir is not None else None
+        # a controller preset's gains are inlined: the spec (and key) holds the gains, not the path
+        self.spec = inline_preset(copy.deepcopy(dict(spec)), self.base_dir)
         self._validate()
 
     # ---------------------------------------------------------------- identity
@@ -361,7 +363,8 @@ class Scenario:
         c = self.config
         return SimOptions(duration=c.duration, dt=c.dt, control_dt=c.control_dt, integrator=c.integrator,
                           record_every=c.record_every, q_max=c.bounds.q_max, v_max=c.bounds.v_max,
-                          metrics=MetricsConfig(steady_from=c.metrics.steady_from, threshold=c.metrics.threshold))
+                          metrics=MetricsConfig(steady_from=c.metrics.steady_from, threshold=c.metrics.threshold,
+                                                dwell=c.metrics.dwell))
 
     def plant(self) -> Arm:
         return _build_arm(self.config.arm, self.base_dir)

@@ -282,18 +282,24 @@ def test_table_is_readable_by_pandas(smoke_reference):
     assert df["fault_peak_error"].dtype.kind == "f" and df.loc[df["fault.type"] == "stuck", "fault.factor"].isna().all()
 
 
-def test_success_means_recovered_and_stuck_faults_fail(smoke_reference):
+def test_success_is_the_strict_rule_and_stuck_faults_fail(smoke_reference):
     out = smoke_reference
     summary = (out / "summary.txt").read_text()
     rows = read_table(out / "results.csv")
     log = read_results(out)
-    for r in rows:   # the definition, from the raw metrics of every fault
+    for r in rows:   # the definition (dsmc_pin.verdict), from the raw metrics of every run
         raw = log[r["key"]]
-        recovered = raw["outcome"] == "ok" and all(f["recovery_time"] is not None for f in raw["metrics"]["faults"])
-        assert r["success"] == str(recovered), r["key"]
+        # stuck and locked on joint2 from 5 s act over the whole final second [6, 7), and the drift
+        # (rate 1/s, floor 0) reaches k = 0 at 6 s: joint2 is not judged; a partial loss leaves it judged
+        judged = [0] if r["fault.type"] in ("stuck", "locked", "drift") else [0, 1]
+        final = raw["metrics"]["final_max_error"]
+        strict = raw["outcome"] == "ok" and all(final[j] <= 0.01 for j in judged)
+        assert r["success"] == str(strict), r["key"]
+        assert r["excluded_joints"] == ("joint2" if judged == [0] else ""), r["key"]
     stuck = [r for r in rows if r["fault.type"] == "stuck"]
+    # joint2 is excluded, but the stuck joint drags joint1 beyond the bound
     assert stuck and all(r["outcome"] == "ok" and r["success"] == "False" and r["fault_recovery_time"] == ""
-                         for r in stuck)
+                         and float(r["worst_final_error"]) > 0.01 for r in stuck)
     loss = [r for r in rows if r["fault.type"] == "loss"]
     assert all(r["success"] == "True" for r in loss)
     line = next(ln for ln in summary.splitlines() if ln.startswith("fault.type = stuck"))

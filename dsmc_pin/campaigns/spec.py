@@ -23,9 +23,23 @@ A campaign is a TOML file (format in ``docs/campaigns.md``) or the equivalent
 
 Grid mode takes the product of all axes; a fault key applies only to the fault types
 that have such a field (``factor`` to loss and intermittent, ``torque`` to stuck, ...),
-so each fault type contributes the product of *its* axes.  Random mode draws
-``samples`` scenarios, scenario i from its own generator seeded by (seed, i), so the
+so each fault type contributes the product of *its* axes.  The fault type ``"none"``
+(:data:`NO_FAULT`) adds fault-free scenarios (no fault key applies to it).  Random mode
+draws ``samples`` samples, sample s from its own generator seeded by (seed, s), so the
 first N samples do not depend on how many are drawn.
+
+**Paired design**: ``pair = ["controller"]`` names [vary] axes that are not drawn or
+crossed like the others: every sample (a grid point without them, or a random draw)
+is run once per value (combination) of the paired axes, with the same scenario seed,
+``scenario_seed(seed, s)`` of the *sample* index s, so the same sensor noise,
+disturbance and drawn values.  In random mode a paired axis must be enumerable (a
+list, ``{choice = [...]}`` or ``{variants = {...}}``).  Scenario ``index`` is
+``s × P + p`` (P the number of paired combinations); the column ``sample`` holds s.
+A ``{variants = {label = {dotted keys}}}`` axis takes the labels as its values, each
+setting several scenario keys at once (e.g. a controller and its diagnosis).
+
+A campaign holds at most :data:`MAX_SCENARIOS` scenarios; its size is computed from
+the axes' lengths (never by enumerating them) and a larger one is refused.
 
 The file's own keys are the typed tables :class:`~dsmc_pin.config.CampaignFile`,
 :class:`~dsmc_pin.config.OutputTable` and :class:`~dsmc_pin.config.RunTable` (types,
@@ -43,11 +57,12 @@ keyed by :meth:`~dsmc_pin.scenarios.Scenario.key`.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import math
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,7 +83,9 @@ from ..scenarios import (
 __all__ = [
     "DISTRIBUTIONS",
     "EXPANSION_VERSION",
+    "MAX_SCENARIOS",
     "MODES",
+    "NO_FAULT",
     "Campaign",
     "PlannedScenario",
     "batch_group_key",
@@ -78,7 +95,15 @@ __all__ = [
 
 #: Bumped whenever the expansion (order, seeding, sampling) changes, so results of an
 #: older expansion are never mixed with a newer one (it is part of the identity hash).
-EXPANSION_VERSION = 1
+#: 2: the paired design (seeds of the sample index), the fault type "none", the
+#: diagnosis in the batch group key.
+EXPANSION_VERSION = 2
+#: The largest campaign (scenarios, paired runs included) that is expanded; beyond it
+#: the campaign is refused before anything is enumerated (expanding validates every
+#: scenario, about a millisecond each: 10 million would take hours).
+MAX_SCENARIOS = 10_000_000
+#: The fault type of a fault-free scenario in the [fault] type axis.
+NO_FAULT = "none"
 #: Ranges for ``mode = "random"``: name -> what the two-element (or list) argument means.
 DISTRIBUTIONS = {
     "uniform": "[low, high]: a float drawn uniformly, low < high",
@@ -88,7 +113,8 @@ DISTRIBUTIONS = {
     "choice": "[v1, v2, ...]: one of the values, equally likely",
 }
 #: Generators allowed in both modes (in random mode: a choice among the points).
-GENERATORS = {"linspace": "[start, stop, n]: n evenly spaced numbers, n >= 1"}
+GENERATORS = {"linspace": "[start, stop, n]: n evenly spaced numbers, n >= 1",
+              "variants": "{label = {dotted scenario keys = values}, ...}: named sets of values (a [vary] axis)"}
 
 _FAULT_COMMON = ("type", "joint", "onset", "end")
 
@@ -100,7 +126,11 @@ def _fault_types() -> dict:
 
 
 def _fault_fields(kind: str) -> set[str]:
-    return set(_fault_types()[kind].__dataclass_fields__)
+    """The keys a fault of type ``kind`` takes (its dataclass fields; not its ClassVars
+    ``kind`` and ``role``); none for :data:`NO_FAULT`."""
+    if kind == NO_FAULT:
+        return set()
+    return {f.name for f in dataclasses.fields(_fault_types()[kind])}
 
 
 def scenario_seed(campaign_seed: int, index: int) -> int:
@@ -128,8 +158,9 @@ def batch_group_key(spec: Mapping) -> str:
     name = ctrl.get("name", "dsmc")
     joint_fields = set(CONTROLLERS[name].Params.joint_fields()) if name in CONTROLLERS else set()
     non_gain = {k: v for k, v in ctrl.get("gains", {}).items() if k not in joint_fields}
+    # the diagnosis too: a batch shares one diagnosis setting (simulate_batch refuses a mix)
     opts = {k: spec.get(k) for k in ("duration", "dt", "control_dt", "integrator", "record_every",
-                                     "bounds", "metrics")}
+                                     "bounds", "metrics", "diagnosis")}
     return content_key([arm, carm, name, non_gain, opts])
 
 
@@ -139,9 +170,10 @@ class Axis:
     """One varied key: grid ``values`` or, in random mode, a distribution."""
 
     key: str                       # the CSV column: "fault.factor", "disturbance.scale"
-    values: tuple = ()             # grid points (or the choices)
+    values: tuple = ()             # grid points (or the choices; the labels of variants)
     dist: str | None = None        # random: "uniform", "loguniform", "normal", "randint" or None
     args: tuple = ()
+    overlays: tuple = ()           # variants: per label, the dotted scenario keys it sets
 
     def sample(self, rng: np.random.Generator) -> Any:
         if self.dist is None:
@@ -156,6 +188,8 @@ class Axis:
         return int(rng.integers(a, b + 1))   # randint, inclusive
 
     def describe(self) -> str:
+        if self.overlays:
+            return f"{self.key} ({len(self.values)} variants: {', '.join(map(str, self.values))})"
         if self.dist is None:
             return f"{self.key} ({len(self.values)} values)"
         return f"{self.key} ~ {self.dist}{list(self.args)}"
@@ -173,11 +207,16 @@ def _parse_axis(where: str, key: str, value: Any, mode: str, allow_scalar: bool)
         return Axis(key, tuple(value))
     if isinstance(value, dict) and len(value) == 1 and next(iter(value)) in {**DISTRIBUTIONS, **GENERATORS}:
         name, arg = next(iter(value.items()))
+        if name == "variants":
+            return _variants_axis(where, key, arg)
         if name == "linspace":
             if not (isinstance(arg, list) and len(arg) == 3 and _is_number(arg[0]) and _is_number(arg[1])
                     and isinstance(arg[2], int) and not isinstance(arg[2], bool) and arg[2] >= 1):
                 raise ScenarioError(f"{where}: {key!r} = {{linspace = {arg!r}}}: expected "
                                     f"{GENERATORS['linspace']}")
+            if arg[2] > MAX_SCENARIOS:    # before numpy builds it
+                raise ScenarioError(f"{where}: {key!r} = {{linspace = {arg!r}}} has {arg[2]:,} points, more than "
+                                    f"a campaign may hold ({MAX_SCENARIOS:,} scenarios)")
             return Axis(key, tuple(float(x) for x in np.linspace(arg[0], arg[1], arg[2])))
         if mode != "random":
             raise ScenarioError(f"{where}: {key!r} = {{{name} = ...}} is a random range and needs "
@@ -202,6 +241,39 @@ def _parse_axis(where: str, key: str, value: Any, mode: str, allow_scalar: bool)
         raise ScenarioError(f"{where}: {key!r} = {value!r} is a single value, not an axis: put fixed values "
                             "in [base], or give a list (to vary whole tables, a list of tables)")
     return None
+
+
+#: Keys a variant (and a [vary] key) may not set: the campaign sets them, or they would
+#: defeat the pairing or the preset rule.
+_NOT_VARIED = {"name": "the campaign names its scenarios",
+               "seed": "a sample's seed is shared by its paired runs",
+               "controller.preset": "vary whole controller tables ({name = ..., preset = ...}): a preset's gains "
+                                    "are inlined into the table that names it"}
+
+
+def _check_varied_key(where: str, k: Any) -> None:
+    if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
+        raise ScenarioError(f"{where} key {k!r} must be a dotted scenario key like 'disturbance.scale'")
+    if k == "fault" or k.startswith("fault.") or k == "faults":
+        raise ScenarioError(f"{where} key {k!r}: vary the fault in the [fault] table (e.g. factor = [0.2, 0.5])")
+    if k in _NOT_VARIED and not (k == "seed" and where == "[vary]"):
+        raise ScenarioError(f"{where} cannot set {k!r}: {_NOT_VARIED[k]}")
+
+
+def _variants_axis(where: str, key: str, arg: Any) -> Axis:
+    """``{variants = {label = {dotted key = value, ...}, ...}}``: an axis of labels."""
+    if not isinstance(arg, Mapping) or not arg:
+        raise ScenarioError(f"{where}: {key!r} = {{variants = {arg!r}}}: expected {GENERATORS['variants']}")
+    labels, overlays = [], []
+    for label, overlay in arg.items():
+        if not isinstance(overlay, Mapping) or not overlay:
+            raise ScenarioError(f"{where}: {key!r} variant {label!r} must be a non-empty table of scenario keys, "
+                                f"got {overlay!r}")
+        for k in overlay:
+            _check_varied_key(f"{where}: {key!r} variant {label!r}:", k)
+        labels.append(str(label))
+        overlays.append(_plain(dict(overlay)))
+    return Axis(key, tuple(labels), overlays=tuple(overlays))
 
 
 def _plain(value: Any) -> Any:
@@ -231,11 +303,12 @@ class PlannedScenario:
 
     index: int
     seed: int
-    params: dict                 # axis column -> value (only this scenario's axes)
+    params: dict                 # axis column -> value (only this scenario's axes; "sample" when paired)
     scenario: Scenario = field(repr=False)
     key: str = ""
     group: str = ""
     fault_index: int | None = None  # which entry of metrics["faults"] is the varied fault
+    sample: int | None = None    # the sample (pair id) it belongs to; its index when unpaired
 
     @property
     def spec(self) -> dict:
@@ -258,8 +331,8 @@ def _check_dotted_path(spec: Mapping, dotted: str) -> None:
 
 def rebase_paths(spec: Mapping, from_dir: Path, to_dir: Path | None = None) -> dict:
     """A copy of ``spec`` whose file paths (a ``urdf`` arm's ``name`` and every arm's
-    ``package_dirs``, in ``[arm]`` and ``[controller_arm]``), relative to ``from_dir``,
-    are made relative to ``to_dir``, or absolute without ``to_dir``."""
+    ``package_dirs``, in ``[arm]`` and ``[controller_arm]``, and ``controller.preset``),
+    relative to ``from_dir``, are made relative to ``to_dir``, or absolute without ``to_dir``."""
     def move(p: str) -> str:
         if os.path.isabs(p):
             return p
@@ -276,6 +349,9 @@ def rebase_paths(spec: Mapping, from_dir: Path, to_dir: Path | None = None) -> d
             t["name"] = move(t["name"])
         if isinstance(t.get("package_dirs"), list):
             t["package_dirs"] = [move(d) if isinstance(d, str) else d for d in t["package_dirs"]]
+    ctrl = out.get("controller")
+    if isinstance(ctrl, dict) and isinstance(ctrl.get("preset"), str):
+        ctrl["preset"] = move(ctrl["preset"])
     return out
 
 
@@ -310,7 +386,10 @@ class Campaign:
         cases to list, default 5), ``worst_by`` (a metric column), ``plots`` (bool).
     run : ``chunk_size`` (scenarios per batched task, default 32).  ``output`` and ``run``
         do not change the results and are not part of :meth:`identity`.
-    base_dir : where relative paths in the campaign (base scenario file, URDFs) start.
+    pair : [vary] keys whose values every sample is run with (the paired design, see
+        the module doc); none by default.
+    base_dir : where relative paths in the campaign (base scenario file, URDFs,
+        controller presets) start.
     """
 
     DEFAULT_CHUNK = RunTable().chunk_size
@@ -318,7 +397,7 @@ class Campaign:
     def __init__(self, base: Any = "paper-fault-free", fault: Mapping | None = None,
                  vary: Mapping | None = None, *, mode: str = "grid", samples: int | None = None,
                  seed: int = 0, name: str = "campaign", description: str = "",
-                 output: Mapping | None = None, run: Mapping | None = None,
+                 output: Mapping | None = None, run: Mapping | None = None, pair: Sequence[str] | None = None,
                  base_dir: str | os.PathLike | None = None):
         self.base_dir = Path(base_dir).resolve() if base_dir is not None else Path.cwd()
         self.name = name
@@ -330,6 +409,7 @@ class Campaign:
         self.vary = _plain(dict(vary or {}))
         self.output = copy.deepcopy(dict(output or {}))
         self.run = copy.deepcopy(dict(run or {}))
+        self.pair = list(pair) if isinstance(pair, (list, tuple)) else pair
         self._base_input = base
         self._planned: list[PlannedScenario] | None = None
         self._urdf: dict[str, str] | None = None
@@ -338,8 +418,16 @@ class Campaign:
         self.base = _plain(self._resolve_base(base))
         self.fault_axes, self.fault_fixed = self._fault_axes()
         self.vary_axes = [_vary_axis(k, v, self.mode) for k, v in self.vary.items()]
-        for k in self.vary:
-            _check_dotted_path(self.base, k)
+        for a in self.vary_axes:
+            for k in ([k for o in a.overlays for k in o] if a.overlays else [a.key]):
+                _check_dotted_path(self.base, k)
+        self._validate_pair()
+        self._presets = self._preset_digests()    # now: the scenarios' inlined gains are read from these files
+        n = self.count
+        if n > MAX_SCENARIOS:
+            raise ScenarioError(f"campaign {self.name!r} has {n:,} scenarios ({self.describe()}), more than the "
+                                f"{MAX_SCENARIOS:,} a campaign may hold: split it, or sample it (mode = \"random\" "
+                                f"with samples <= {MAX_SCENARIOS:,})")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -353,7 +441,7 @@ class Campaign:
         return cls(d.get("base", "paper-fault-free"), d.get("fault"), d.get("vary"), mode=d.get("mode", "grid"),
                    samples=d.get("samples"), seed=d.get("seed", 0), name=d.get("name", default_name),
                    description=d.get("description", ""), output=d.get("output"), run=d.get("run"),
-                   base_dir=base_dir)
+                   pair=d.get("pair"), base_dir=base_dir)
 
     def to_dict(self) -> dict:
         """The TOML layout of this campaign (with the base resolved to a full scenario table)."""
@@ -362,6 +450,8 @@ class Campaign:
             out["description"] = self.description
         if self.samples is not None:
             out["samples"] = self.samples
+        if self.pair:
+            out["pair"] = list(self.pair)
         out["base"] = copy.deepcopy(self.base)
         if self.fault is not None:
             out["fault"] = copy.deepcopy(self.fault)
@@ -377,7 +467,7 @@ class Campaign:
         # The types and bounds of every key but the base (which may be a Scenario object).
         decode({"name": self.name, "description": self.description, "mode": self.mode, "seed": self.seed,
                 "samples": self.samples, "fault": self.fault, "vary": self.vary, "output": self.output,
-                "run": self.run}, CampaignFile)
+                "run": self.run, "pair": self.pair or []}, CampaignFile)
         if self.mode == "random" and self.samples is None:
             raise ScenarioError('mode = "random" needs samples = N (the number of scenarios to draw)')
         if self.mode != "random" and self.samples is not None:
@@ -387,13 +477,22 @@ class Campaign:
 
     def _validate_vary_keys(self) -> None:
         for k in self.vary:
-            if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
-                raise ScenarioError(f"[vary] key {k!r} must be a dotted scenario key like 'disturbance.scale'")
-            if k == "name":
-                raise ScenarioError("[vary] cannot vary 'name': the campaign names its scenarios")
-            if k == "fault" or k.startswith("fault."):
-                raise ScenarioError(f"[vary] key {k!r}: vary the fault in the [fault] table "
-                                    "(e.g. factor = [0.2, 0.5])")
+            _check_varied_key("[vary]", k)
+
+    def _validate_pair(self) -> None:
+        if not self.pair:
+            return
+        if len(set(self.pair)) != len(self.pair):
+            raise ScenarioError(f"pair = {self.pair!r} names an axis twice")
+        by_key = {a.key: a for a in self.vary_axes}
+        for k in self.pair:
+            if k == "seed":
+                raise ScenarioError("pair cannot name 'seed': the paired runs of a sample share its seed")
+            if k not in by_key:
+                raise ScenarioError(f"pair names {k!r}, which is not a [vary] key; the [vary] keys: {list(by_key)}")
+            if by_key[k].dist is not None:
+                raise ScenarioError(f"pair names {k!r} = {{{by_key[k].dist} = ...}}: a paired axis is run with every "
+                                    "one of its values, so it must be a list, {choice = [...]} or {variants = ...}")
 
     def _validate_output(self) -> None:
         wb = self.output.get("worst_by")
@@ -433,27 +532,31 @@ class Campaign:
             return [], {}
         f = self.fault
         types = _fault_types()
+        valid = [*sorted(types), NO_FAULT]
         if "type" not in f:
-            raise ScenarioError(f"[fault] needs a type (one of {sorted(types)}, or a list of them)")
-        for req in ("joint", "onset"):
-            if req not in f:
-                raise ScenarioError(f"[fault] needs {req!r} (a value or a list)")
+            raise ScenarioError(f"[fault] needs a type (one of {valid}, or a list of them)")
         type_axis = _parse_axis("[fault]", "type", f["type"], self.mode, allow_scalar=True)
         kinds = list(type_axis.values) if type_axis else [f["type"]]
-        if type_axis is not None and type_axis.dist is not None:
-            raise ScenarioError("[fault]: type takes a list (or {choice = [...]}), not a numeric range")
+        if type_axis is not None and (type_axis.dist is not None or type_axis.overlays):
+            raise ScenarioError("[fault]: type takes a list (or {choice = [...]}), not a range or variants")
         for k in kinds:
-            if k not in types:
-                raise ScenarioError(f"[fault] type {k!r} is unknown; valid fault types: {sorted(types)}")
+            if not isinstance(k, str) or (k not in types and k != NO_FAULT):
+                raise ScenarioError(f"[fault] type {k!r} is unknown; valid fault types: {valid} "
+                                    f"({NO_FAULT!r}: a fault-free scenario)")
+        if any(k != NO_FAULT for k in kinds):
+            for req in ("joint", "onset"):
+                if req not in f:
+                    raise ScenarioError(f"[fault] needs {req!r} (a value or a list)")
         axes, fixed = [type_axis or Axis("type", (f["type"],))], {}
         for key, value in f.items():
             if key == "type":
                 continue
             applies = [k for k in kinds if key in _fault_fields(k)]
             if not applies:
-                by_type = {k: sorted(_fault_fields(k) - {"joint", "onset", "end"}) for k in sorted(types)}
+                by_type = {k: sorted(_fault_fields(k) - set(_FAULT_COMMON)) for k in sorted(types)}
                 raise ScenarioError(f"[fault] key {key!r} applies to none of the fault types {kinds}; "
-                                    f"common keys: {list(_FAULT_COMMON)}; keys by type: {by_type}")
+                                    f"common keys: {[k for k in _FAULT_COMMON if k != 'type']}; "
+                                    f"keys by type: {by_type}")
             ax = _parse_axis("[fault]", key, value, self.mode, allow_scalar=True)
             if ax is None:
                 fixed[key] = value
@@ -469,9 +572,44 @@ class Campaign:
         scenarios load (:meth:`urdf_digests`): a scenario's key names its URDF by path,
         so an edited URDF must change the campaign, not keep stale results.
         """
-        return {"expansion": EXPANSION_VERSION, "name": self.name, "mode": self.mode, "seed": self.seed,
-                "samples": self.samples, "base": self.base, "fault": self.fault, "vary": self.vary,
-                "urdf": self.urdf_digests()}
+        out = {"expansion": EXPANSION_VERSION, "name": self.name, "mode": self.mode, "seed": self.seed,
+               "samples": self.samples, "base": self.base, "fault": self.fault, "vary": self.vary,
+               "urdf": self.urdf_digests()}
+        if self.pair:
+            out["pair"] = list(self.pair)
+        if self._presets:
+            out["presets"] = dict(self._presets)
+        return out
+
+    def _preset_digests(self) -> dict[str, str]:
+        """SHA-256 (hex) of every controller preset file the campaign names (``preset``
+        keys in [base] and [vary], variants included), by path as written, read when
+        the campaign is made: a scenario holds a preset's gains, not its path, but the
+        identity must still change when the file does."""
+        found: list[str] = []
+
+        def walk(x: Any) -> None:
+            if isinstance(x, Mapping):
+                for k, v in x.items():
+                    if k == "preset" and isinstance(v, str):
+                        found.append(v)
+                    else:
+                        walk(v)
+            elif isinstance(x, list):
+                for v in x:
+                    walk(v)
+
+        walk(self.base)
+        walk(self.vary)
+        out = {}
+        for ref in dict.fromkeys(found):
+            path = Path(ref) if os.path.isabs(ref) else self.base_dir / ref
+            try:
+                out[ref] = hashlib.sha256(path.read_bytes()).hexdigest()
+            except OSError as exc:
+                raise ScenarioError(f"cannot read the controller preset {str(path)!r}: {exc.strerror or exc}") \
+                    from None
+        return out
 
     def urdf_digests(self) -> dict[str, str]:
         """SHA-256 (hex) of the bytes of every URDF file the scenarios load, by path as
@@ -545,16 +683,26 @@ class Campaign:
 
     @property
     def columns(self) -> list[str]:
-        """The parameter columns of the table, in order."""
-        return [a.key for a in self.axes]
+        """The parameter columns of the table, in order (``sample`` first when paired)."""
+        return (["sample"] if self.pair else []) + [a.key for a in self.axes]
+
+    @property
+    def paired_axes(self) -> list[Axis]:
+        """The [vary] axes named by ``pair``, in [vary] order."""
+        return [a for a in self.vary_axes if a.key in (self.pair or ())]
 
     # ------------------------------------------------------------------ expansion
     @property
-    def count(self) -> int:
-        """The number of scenarios, computed from the axes alone (nothing is built)."""
+    def pairs(self) -> int:
+        """How many runs each sample gives: the product of the paired axes' lengths (1 unpaired)."""
+        return math.prod([len(a.values) for a in self.paired_axes])
+
+    @property
+    def sample_count(self) -> int:
+        """The number of samples (grid points without the paired axes, or random draws)."""
         if self.mode == "random":
             return int(self.samples or 0)
-        n_vary = math.prod([len(a.values) for a in self.vary_axes])
+        n_vary = math.prod([len(a.values) for a in self.vary_axes if a.key not in (self.pair or ())])
         if self.fault is None:
             return n_vary
         type_axis, others = self.fault_axes[0], self.fault_axes[1:]
@@ -564,13 +712,20 @@ class Campaign:
             total += math.prod([len(a.values) for a in others if a.key in fields])
         return total * n_vary
 
-    def _assignments(self) -> Iterator[dict]:
-        """Per scenario, in index order: {"fault.<key>": v, ..., "<vary key>": v}."""
+    @property
+    def count(self) -> int:
+        """The number of scenarios, computed from the axes' lengths alone (nothing is
+        enumerated or built): samples × paired runs per sample."""
+        return self.sample_count * self.pairs
+
+    def _samples(self) -> Iterator[dict]:
+        """Per sample, in order: {"fault.<key>": v, ..., "<vary key>": v}, the paired axes left out."""
+        free = [a for a in self.vary_axes if a.key not in (self.pair or ())]
         if self.mode == "grid":
-            vary_vals = [a.values for a in self.vary_axes]
+            vary_vals = [a.values for a in free]
             if self.fault is None:
                 for combo in itertools.product(*vary_vals):
-                    yield {a.key: v for a, v in zip(self.vary_axes, combo, strict=True)}
+                    yield {a.key: v for a, v in zip(free, combo, strict=True)}
                 return
             type_axis, others = self.fault_axes[0], self.fault_axes[1:]
             for kind in type_axis.values:
@@ -579,7 +734,7 @@ class Campaign:
                 for combo in itertools.product(*[a.values for a in mine], *vary_vals):
                     out: dict[str, Any] = {"fault.type": kind}
                     out.update({"fault." + a.key: v for a, v in zip(mine, combo[:len(mine)], strict=True)})
-                    out.update({a.key: v for a, v in zip(self.vary_axes, combo[len(mine):], strict=True)})
+                    out.update({a.key: v for a, v in zip(free, combo[len(mine):], strict=True)})
                     yield out
             return
         for i in range(self.samples or 0):
@@ -593,28 +748,55 @@ class Campaign:
                 for a in others:
                     if a.key in fields:
                         out["fault." + a.key] = a.sample(rng)
-            for a in self.vary_axes:
+            for a in free:                 # a paired axis is not drawn: all its values are run
                 out[a.key] = a.sample(rng)
             yield out
 
-    def _changes_for(self, index: int, assign: Mapping) -> tuple[dict, int | None]:
-        """The dotted-key changes that turn the base into scenario ``index``."""
-        changes: dict[str, Any] = {k: v for k, v in assign.items() if not k.startswith("fault.")}
+    def _assignments(self) -> Iterator[tuple[int, dict]]:
+        """Per scenario, in index order: (its sample, {"sample": s (paired only),
+        "fault.<key>": v, ..., "<vary key>": v}), each sample once per combination of
+        the paired axes (the last paired axis varying fastest)."""
+        paired = self.paired_axes
+        combos = list(itertools.product(*[a.values for a in paired]))
+        order = [a.key for a in self.axes]
+        for s, assign in enumerate(self._samples()):
+            for combo in combos:
+                merged = {**assign, **{a.key: v for a, v in zip(paired, combo, strict=True)}}
+                out = {"sample": s} if self.pair else {}
+                out.update({k: merged[k] for k in order if k in merged})
+                yield s, out
+
+    def _changes_for(self, index: int, assign: Mapping, sample: int | None = None) -> tuple[dict, int | None]:
+        """The dotted-key changes that turn the base into scenario ``index`` (of ``sample``)."""
+        sample = index if sample is None else sample
+        overlays = {a.key: dict(zip(a.values, a.overlays, strict=True)) for a in self.vary_axes if a.overlays}
+        changes: dict[str, Any] = {}
+        for k, v in assign.items():
+            if k.startswith("fault.") or (k == "sample" and self.pair):
+                continue
+            if k in overlays:
+                changes.update(overlays[k][v])      # a variant sets its keys
+            else:
+                changes[k] = v
         base_faults = list(self.base.get("faults", []))
         fault_index = 0 if base_faults else None
         if self.fault is not None:
             kind = assign["fault.type"]
-            fields = _fault_fields(kind)
-            fault = {"type": kind}
-            for k, v in self.fault.items():
-                if k == "type" or k not in fields:
-                    continue
-                fault[k] = assign.get("fault." + k, v)
-            fault_index = len(base_faults)
-            changes["faults"] = base_faults + [fault]
+            if kind == NO_FAULT:
+                fault_index = None                  # fault-free: no varied fault (the base's faults stay)
+            else:
+                fields = _fault_fields(kind)
+                fault = {"type": kind}
+                for k, v in self.fault.items():
+                    if k == "type" or k not in fields:
+                        continue
+                    fault[k] = assign.get("fault." + k, v)
+                fault_index = len(base_faults)
+                changes["faults"] = base_faults + [fault]
         changes["name"] = f"{self.name}-{index:05d}"
         if "seed" not in assign:
-            changes["seed"] = scenario_seed(self.seed, index)
+            # of the sample, not of the scenario: paired runs share their noise and disturbance
+            changes["seed"] = scenario_seed(self.seed, sample)
         return changes, fault_index
 
     def scenarios(self) -> list[PlannedScenario]:
@@ -628,8 +810,8 @@ class Campaign:
         except DsmcError as exc:
             raise ScenarioError(f"{where}campaign {self.name!r}: the base scenario is invalid: {exc}") from None
         planned: list[PlannedScenario] = []
-        for index, assign in enumerate(self._assignments()):
-            changes, fault_index = self._changes_for(index, assign)
+        for index, (sample, assign) in enumerate(self._assignments()):
+            changes, fault_index = self._changes_for(index, assign, sample)
             try:
                 sc = base.with_changes(changes)
             except (DsmcError, AttributeError, TypeError) as exc:
@@ -640,7 +822,7 @@ class Campaign:
                                     f"{exc}") from None
             group = batch_group_key(sc.spec)
             planned.append(PlannedScenario(index, int(sc.spec.get("seed", 0)), dict(assign), sc, sc.key(),
-                                           group, fault_index))
+                                           group, fault_index, sample))
         keys: dict[str, int] = {}
         for p in planned:
             if p.key in keys:  # cannot happen (names hold the index), but resume relies on it
@@ -651,9 +833,14 @@ class Campaign:
 
     def describe(self) -> str:
         """One line: the count and how it arises."""
+        pairing = ""
+        if self.pair:
+            pairing = (f", each sample run {self.pairs} times, paired on "
+                       + ", ".join(a.describe() for a in self.paired_axes))
         if self.mode == "random":
-            shown = ", ".join(a.describe() for a in self.axes) or "no axes"
-            return f"{self.count} scenarios (random, seed {self.seed}: {shown})"
+            shown = ", ".join(a.describe() for a in self.axes if a.key not in (self.pair or ())) or "no axes"
+            drawn = f"{self.samples} samples of " if self.pair else ""
+            return f"{self.count} scenarios (random, seed {self.seed}: {drawn}{shown}{pairing})"
         parts = []
         if self.fault is not None:
             type_axis, others = self.fault_axes[0], self.fault_axes[1:]
@@ -663,8 +850,8 @@ class Campaign:
                 n = math.prod([len(a.values) for a in others if a.key in fields])
                 per_type.append(f"{kind} {n}")
             parts.append("faults (" + " + ".join(per_type) + ")")
-        parts += [f"{a.key} {len(a.values)}" for a in self.vary_axes]
-        return f"{self.count} scenarios (grid: " + (" × ".join(parts) or "the base alone") + ")"
+        parts += [f"{a.key} {len(a.values)}" for a in self.vary_axes if a.key not in (self.pair or ())]
+        return f"{self.count} scenarios (grid: " + (" × ".join(parts) or "the base alone") + pairing + ")"
 
     def __repr__(self) -> str:
         return f"Campaign({self.name!r}, {self.describe()})"

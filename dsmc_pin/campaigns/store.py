@@ -317,19 +317,13 @@ def _joint_columns(metrics: Mapping, joint_names: Sequence[str]) -> dict:
     return out
 
 
-def succeeded(row: Mapping) -> bool:
-    """A scenario succeeds only if it recovered: it ran to the end without diverging and
-    every one of its faults has a recovery time (``metrics.faults[i].recovery_time`` not
-    null: the error came back below ``metrics.threshold`` and stayed there) — or, when
-    the controller reconfigured on a diagnosed lost joint (``metrics.outcome`` =
-    ``"degraded"``), every joint it still controls is within the threshold over the
-    run's last second (``metrics.degraded_bounded``).  Not diverging is never enough."""
-    if row.get("outcome") != "ok":
-        return False
-    m = row.get("metrics") or {}
-    if m.get("outcome") == "degraded":
-        return bool(m.get("degraded_bounded"))
-    return all(f.get("recovery_time") is not None for f in m.get("faults") or [])
+def succeeded(row: Mapping, planned) -> bool:
+    """Whether the scenario ``planned`` of ``row`` succeeded: the one strict rule of
+    :mod:`dsmc_pin.verdict` (not diverged, no healthy joint abandoned, every joint still
+    meant to be controlled within ``metrics.threshold`` over the final window)."""
+    from ..verdict import judge_row
+
+    return judge_row(row, planned.scenario).success
 
 
 def _series(pd, values: list, dtype_hint: Any = None):
@@ -352,8 +346,8 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
 
     Columns: ``index, key, seed``, one per axis (``fault.type``, ``fault.factor``,
     ``disturbance.scale`` ...; missing where a fault key does not apply to the row's
-    type), ``outcome`` (ok / diverged / error), ``message``, ``success`` (the run did not
-    diverge and every fault recovered, see :func:`succeeded`), the varied fault's
+    type), ``outcome`` (ok / diverged / error), ``message``, ``success`` and the verdict's other
+    columns (:data:`dsmc_pin.verdict.VERDICT_COLUMNS`, see :func:`succeeded`), the varied fault's
     ``fault_peak_error`` (rad), ``fault_recovery_time`` (s; missing: never recovered),
     ``fault_recovered`` and its other metrics ``fault_<key>``; for every per-joint
     metric the maximum over joints ``<metric>_max`` and one column per joint
@@ -373,7 +367,9 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
         cols[c] = _series(pd, [p.params.get(c) for p, _ in finished])
     cols["outcome"] = _series(pd, [r.get("outcome") for _, r in finished], object)
     cols["message"] = _series(pd, [r.get("message") or "" for _, r in finished], object)
-    cols["success"] = _series(pd, [succeeded(r) for _, r in finished], "boolean")
+    from ..verdict import VERDICT_DTYPES, judge_row   # success and what it rests on (dsmc_pin.verdict)
+
+    cols.update(_columns(pd, [judge_row(r, p.scenario).columns() for p, r in finished], VERDICT_DTYPES))
     if has_fault:
         fixed = {"fault_peak_error": "float64", "fault_recovery_time": "float64", "fault_recovered": "boolean"}
         cols.update(_columns(pd, [_fault_columns(r, p.fault_index) for p, r in finished], fixed))
