@@ -118,7 +118,8 @@ def _parse_rule(rule: str) -> _Rule:
 _RULES_OF_TUPLES = {"_positive": ">0", "_nonnegative": ">=0", "_negative": "<0"}
 
 
-def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool = False, doc: str = "") -> Any:
+def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool = False, doc: str = "",
+         tune: tuple[float, float] | bool | None = None) -> Any:
     """Declare a per-joint gain field of a :class:`ControllerParams` dataclass.
 
     ``default``: a number or one number per joint (lists become tuples: dataclass
@@ -126,7 +127,11 @@ def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool 
     ``"<0"``, ``"<=0"``, ``"finite"`` or an interval such as ``"(0, 1]"``.  ``finite``:
     refuse ±inf (False admits it where the rule does, e.g. a filter bandwidth of inf
     meaning "no filter").  ``optional``: None is allowed and means "derived by the
-    controller" (e.g. an inertia taken from M(q0)).  NaN is always refused.
+    controller" (e.g. an inertia taken from M(q0)).  NaN is always refused.  ``tune``:
+    the range ``(lo, hi)`` ``dsmc-pin tune`` searches (log-uniform when lo > 0, else
+    uniform; both ends must satisfy ``rule``), ``False`` for a gain never tuned (a
+    clamp, a sensor setting), None (default) for undeclared: the tuner then derives a
+    range from the default (``dsmc_pin.campaigns.tune``).
 
     The field is validated at construction, broadcast to n joints by
     :meth:`ControllerParams.for_joints` and stacked to (B, n) by
@@ -135,8 +140,16 @@ def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool 
     parsed = _parse_rule(rule)
     if isinstance(default, (list, np.ndarray)):
         default = tuple(np.asarray(default, dtype=float).tolist())
+    if tune is not None and tune is not False:
+        ok = isinstance(tune, tuple) and len(tune) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in tune)
+        if not ok or not tune[0] < tune[1]:
+            raise ParameterError(f"gain tune range must be (lo, hi) with finite lo < hi, or False, got {tune!r}")
+        if not parsed.holds(np.asarray(tune, dtype=float)):
+            raise ParameterError(f"gain tune range {tune!r} leaves the gain's rule ({parsed.text})")
+        tune = (float(tune[0]), float(tune[1]))
     return dataclasses.field(default=default, metadata={"gain": parsed, "finite": bool(finite),
-                                                        "optional": bool(optional), "doc": doc})
+                                                        "optional": bool(optional), "doc": doc, "tune": tune})
 
 
 class SlotDiagnostics(Mapping):
@@ -217,6 +230,12 @@ class ControllerParams:
             for name in getattr(cls, attr):
                 rules.setdefault(name, (_parse_rule(text), True, False))
         return rules
+
+    @classmethod
+    def tunable_gains(cls) -> dict[str, tuple[float, float]]:
+        """The gains declared with a tuning range (``gain(..., tune=(lo, hi))``): name -> (lo, hi)."""
+        return {f.name: f.metadata["tune"] for f in dataclasses.fields(cls)
+                if isinstance(f.metadata.get("tune"), tuple)}
 
     @classmethod
     def joint_fields(cls) -> tuple[str, ...]:
