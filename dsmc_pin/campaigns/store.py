@@ -367,7 +367,7 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
         cols[c] = _series(pd, [p.params.get(c) for p, _ in finished])
     cols["outcome"] = _series(pd, [r.get("outcome") for _, r in finished], object)
     cols["message"] = _series(pd, [r.get("message") or "" for _, r in finished], object)
-    from ..verdict import VERDICT_DTYPES, judge_row   # success and what it rests on (dsmc_pin.verdict)
+    from ..verdict import VERDICT_DTYPES, judge_row  # success and what it rests on (dsmc_pin.verdict)
 
     cols.update(_columns(pd, [judge_row(r, p.scenario).columns() for p, r in finished], VERDICT_DTYPES))
     if has_fault:
