@@ -20,7 +20,7 @@
   printed and written at the top of the summary.
 * Plots (``plots/``): recovery time and peak error against the fault factor and the
   onset time (where those are axes), and per fault type the shares of scenarios that
-  recovered (success), never recovered, diverged or raised.
+  succeeded (the strict rule), failed without diverging, diverged or raised.
 * Worst cases: diverged scenarios first (earliest divergence first), then those that
   never recovered, then the largest ``worst_by`` (default ``fault_peak_error``, or
   ``rms_error_max`` without a fault).  Each is written as a scenario file
