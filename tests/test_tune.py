@@ -243,3 +243,15 @@ def test_two_processes_share_one_sqlite_study(tmp_path):
     # the budget is shared: 4 finished trials (a process may finish one more while the other ends the budget)
     assert 4 <= len(done) <= 5, [t.state for t in study.trials]
     assert all("trial" in out for out in outs)          # both processes ran trials
+
+
+def test_the_cmaes_sampler_is_optunas_and_needs_cmaes(monkeypatch):
+    optuna = pytest.importorskip("optuna")
+    pytest.importorskip("cmaes")
+    from dsmc_pin.campaigns.tune import _sampler
+
+    assert isinstance(_sampler(optuna, "cmaes", 3), optuna.samplers.CmaEsSampler)
+    assert isinstance(_sampler(optuna, "tpe", 3), optuna.samplers.TPESampler)
+    monkeypatch.setitem(sys.modules, "cmaes", None)
+    with pytest.raises(DsmcError, match="needs the cmaes package"):
+        _sampler(optuna, "cmaes", 3)
