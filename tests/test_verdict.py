@@ -135,9 +135,10 @@ def test_judge_scenario_resolves_joint_names_and_uses_the_scenarios_metrics_sett
 
 # ---------------------------------------------------------------------------- the dwell (issue 22 item 21)
 T = 0.01
+DEFAULT = MetricsConfig()
 
 
-def _run(err: np.ndarray, faults, cfg=MetricsConfig(), k_hat=None, k_true=None, end=None):
+def _run(err: np.ndarray, faults, cfg=DEFAULT, k_hat=None, k_true=None, end=None):
     """Feed per-sample errors (K,) of one scenario with one joint at period T from t = 0."""
     K = err.shape[0]
     t = np.arange(K) * T
