@@ -4,7 +4,9 @@
 Runs the built-in scenarios ``paper-fault-free`` and ``paper-fault`` (40 s, dt = 1 ms)
 for each controller on all local cores, writes each result (``.npz``), its
 ``metrics.json``, the paper's Figures 2–5 and error / torque / k̂ plots, and prints the
-comparison table that the README quotes (also saved as ``table.md``).
+comparison table that the README quotes (also saved as ``table.md``).  It says what it
+does before each slow step (loading the package, which compiles its kernels on the first
+run after an install; the runs, with a progress bar; the extras; the figures).
 
     python scripts/reproduce_paper.py --out results/paper
 """
@@ -16,13 +18,38 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 
 CONTROLLERS = ["dsmc", "dsmc-noadapt", "ctc-pid", "tde", "adrc", "paper-printed", "ctc-pd", "smc-sign", "smc-sat"]
 SCENARIOS = ["paper-fault-free", "paper-fault"]
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def _positive_int(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _run_all(jobs, workers: int) -> list:
+    """Run ``jobs`` on ``workers`` processes with a progress bar (stderr); results in job order."""
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(max_workers=workers) as pool, \
+            tqdm(total=len(jobs), desc="simulations", unit="run", file=sys.stderr) as bar:
+        futures = [pool.submit(_run, job) for job in jobs]
+        for fut in as_completed(futures):
+            scenario, controller, _ = fut.result()
+            bar.set_postfix_str(f"{scenario} / {controller}", refresh=False)
+            bar.update(1)
+        return [f.result() for f in futures]
 
 
 def _run(job):
@@ -93,6 +120,7 @@ def extras(out: Path) -> None:
     from dsmc_pin.simulation import simulate
 
     print()
+    _say("extras: the printed law with perfect knowledge (10 s), the ur5-fault run (10 s), the HTML replay ...")
     arm = Arm.paper()
     ctrl = make_controller("paper-printed", arm, adapt=False)       # K̂ = K = I, û_d = u_d = 0: perfect knowledge
     r = simulate(arm, ctrl, paper_reference(), [0.5, 0.0], duration=10.0, dt=1e-3)
@@ -131,24 +159,29 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--out", default="results/paper")
     ap.add_argument("--controllers", nargs="*", default=CONTROLLERS)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="processes (default: all cores)")
     ap.add_argument("--duration", type=float, default=None, help="shorter runs (faults after it are dropped)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--no-extras", action="store_true",
                     help="skip the printed law with perfect knowledge, the UR5 run and the HTML replay")
     args = ap.parse_args(argv)
 
+    # The first line comes before the first import: on the first run after an install,
+    # loading the package compiles its kernels (numba; cached on disk afterwards).
+    _say("loading dsmc-pin (the first run after an install compiles its kernels, about a minute; later runs "
+         "load them from the cache) ...")
+    t_load = time.perf_counter()
     from dsmc_pin.atomic import atomic_write_text, check_output_dir
     from dsmc_pin.results import json_safe, load_result
 
     out = Path(args.out)
     check_output_dir(out)
+    _say(f"loaded in {time.perf_counter() - t_load:.1f} s")
     jobs = [(s, c, str(out), args.duration) for s in SCENARIOS for c in args.controllers]
-    print(f"running {len(jobs)} simulations ({len(SCENARIOS)} scenarios x {len(args.controllers)} controllers) "
-          f"on {args.workers} processes ...", flush=True)
+    _say(f"running {len(jobs)} simulations ({len(SCENARIOS)} scenarios x {len(args.controllers)} controllers) "
+         f"on {args.workers} processes (each process compiles or loads the kernels first) ...")
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        done = list(pool.map(_run, jobs))
+    done = _run_all(jobs, args.workers)
     wall = time.perf_counter() - t0
     results = {(s, c): load_result(p) for s, c, p in done}
 
@@ -217,6 +250,7 @@ def main(argv=None):
         extras(out)
 
     if not args.no_plots:
+        _say(f"plotting the figures into {out / 'figures'} ...")
         from dsmc_pin.plotting import plot_paper_figures
 
         ff = {c: results[("paper-fault-free", c)] for c in args.controllers}
