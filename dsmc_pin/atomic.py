@@ -20,13 +20,20 @@ from typing import IO
 
 from .errors import OutputError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "fsync_dir", "check_output_dir"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "fsync_dir", "check_output_dir", "with_umask"]
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def with_umask(mode: int) -> int:
+    """``mode`` (0o666 for a file, 0o777 for a folder) as the process's umask leaves it:
+    what ``open`` and ``mkdir`` would give.  ``mkstemp`` and ``mkdtemp`` give 0600 and
+    0700 whatever the umask; what they made for a user is chmod'ed to this."""
+    return mode & ~_umask()
 
 
 def fsync_dir(path: Path) -> None:
@@ -61,7 +68,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], object]) 
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes 0600; a written file follows the umask
+        os.chmod(tmp, with_umask(0o666))      # mkstemp makes 0600; a written file follows the umask
         os.replace(tmp, path)
     except BaseException as exc:
         try:
@@ -88,18 +95,21 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 def check_output_dir(path: str | os.PathLike, what: str = "--out") -> Path:
     """A usable output folder, created if missing, or an :class:`OutputError` naming it.
 
-    Refuses an empty path, a path that is a file or lies under a file, and a folder that
-    cannot be written (read-only filesystem, ``/proc``).
+    Refuses an empty path, a name longer than the filesystem allows, a path that is a
+    file or lies under a file, and a folder that cannot be written (read-only
+    filesystem, ``/proc``).
     """
+    from .paths import check_path_length, path_kind
+
     raw = os.fspath(path)
     if not str(raw).strip():
         raise OutputError(f"{what} must name a folder, got an empty path")
-    p = Path(raw)
+    p = check_path_length(raw, what, OutputError)
     if p.exists() and not p.is_dir():
-        raise OutputError(f"{what} {raw!r} is a file, not a folder")
+        raise OutputError(f"{what} {raw!r} is {path_kind(p.stat().st_mode)}, not a folder")
     for parent in p.parents:
         if parent.exists() and not parent.is_dir():
-            raise OutputError(f"{what} {raw!r} lies under {str(parent)!r}, which is a file")
+            raise OutputError(f"{what} {raw!r} lies under {str(parent)!r}, which is {path_kind(parent.stat().st_mode)}")
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=p)

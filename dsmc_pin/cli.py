@@ -1,15 +1,27 @@
-"""The dsmc-pin command: simulate, replay, campaign, list.
+"""The dsmc-pin command: simulate, replay, campaign, tune, list.
 
 Exit codes: 0 success, 1 a simulation diverged (the result is still written),
 2 bad input (the message names the value and what is allowed).
+
+Output folders: every command that writes a folder takes ``--out DIR`` and defaults to
+``out/<name>`` (the scenario's or the campaign's name), as the examples do.
+
+Subcommands: ``simulate``, ``replay`` and ``list`` are defined here; every module named
+in :data:`SUBCOMMAND_MODULES` adds its own with an ``add_parser(subparsers)`` function
+(``subparsers.add_parser(...)``, its options, and ``set_defaults(func=run)`` where
+``run(args)`` returns the exit code), as :mod:`dsmc_pin.campaigns.cli` does.  Such a
+module is imported when the parser is built: it keeps its heavy imports inside ``run``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
+import importlib
 import json
 import os
+import re
 import shutil
 import signal
 import sys
@@ -18,12 +30,46 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from .errors import DsmcError, OutputError
+from .errors import DsmcError, ModelFileError, OutputError
+from .paths import default_out
 
-__all__ = ["main", "build_parser", "output_lock"]
+__all__ = ["main", "build_parser", "output_lock", "joint_units", "default_out", "SUBCOMMAND_MODULES"]
+
+#: Modules that add a subcommand with ``add_parser(subparsers)`` (in this order, after
+#: ``simulate`` and ``replay``, before ``list``).
+SUBCOMMAND_MODULES: tuple[str, ...] = ("dsmc_pin.campaigns.cli", "dsmc_pin.campaigns.tune")
+
+#: What ``dsmc-pin simulate`` writes into its ``--out`` (a campaign folder holds
+#: :data:`dsmc_pin.campaigns.store.CAMPAIGN_MARKERS` instead).
+SIMULATE_OUTPUTS = ("result.npz", "metrics.json", "plots")
 
 #: A single run shows a progress bar once it has taken longer than this (s).
 PROGRESS_AFTER_S = 5.0
+
+
+def joint_units(arm) -> list[str]:
+    """The unit of each joint's position, in the order of ``arm.joint_names``: ``"m"`` for a
+    prismatic joint, ``"rad"`` for every other (revolute, continuous).
+
+    Uses ``arm.joint_units`` when the arm provides it; otherwise reads Pinocchio's joint
+    model: ``JointModelPX`` / ``PY`` / ``PZ`` and ``JointModelPrismaticUnaligned`` are
+    prismatic.  Velocity units follow (m/s, rad/s), and a joint's effort is a force (N)
+    on a prismatic joint, a torque (N·m) otherwise: see :func:`effort_unit`.
+    """
+    given = getattr(arm, "joint_units", None)
+    if given is not None:
+        return [str(u) for u in given]
+    model = arm.model
+    units = []
+    for name in arm.joint_names:
+        kind = model.joints[model.getJointId(name)].shortname().removeprefix("JointModel")
+        units.append("m" if kind in ("PX", "PY", "PZ") or kind.startswith("Prismatic") else "rad")
+    return units
+
+
+def effort_unit(unit: str) -> str:
+    """The effort's unit on a joint whose position is in ``unit``: N on m, N·m on rad."""
+    return "N" if unit == "m" else "N·m"
 
 
 def _version() -> str:
@@ -172,6 +218,9 @@ def _write_run(out: Path, outcome, names, no_plots: bool) -> bool:
     plots = out / "plots"
     if recorded and not no_plots:
         tmp = Path(tempfile.mkdtemp(prefix=".plots-new.", dir=out))
+        from .atomic import with_umask
+
+        os.chmod(tmp, with_umask(0o777))      # mkdtemp makes 0700; plots/ is a folder like any other
         try:
             paths = result.plot(tmp)
             _replace_dir(tmp, plots)
@@ -183,12 +232,56 @@ def _write_run(out: Path, outcome, names, no_plots: bool) -> bool:
     return recorded
 
 
+def _refuse_campaign_folder(out: Path) -> None:
+    """A campaign's folder is not a run's: simulate would replace its plots/ and mix files."""
+    from .campaigns.store import CAMPAIGN_MARKERS
+
+    found = [name for name in CAMPAIGN_MARKERS if (out / name).exists()]
+    if found:
+        raise OutputError(f"--out {str(out)!r} holds a campaign ({', '.join(found)}: written by `dsmc-pin campaign`); "
+                          f"simulate writes {', '.join(SIMULATE_OUTPUTS)}/ and would replace the campaign's "
+                          f"plots/: choose another --out, e.g. {str(out / 'run')!r}")
+
+
+def _diagnosis_warning(sc, metrics: dict) -> str | None:
+    """The warning for a ``[diagnosis]`` that did not run (the controller gives no residual)."""
+    said = metrics.get("diagnosis")
+    table = sc.spec.get("diagnosis")
+    if not (isinstance(said, str) and said.startswith("not run: ") and isinstance(table, dict)
+            and table.get("enabled", True)):
+        return None
+    return (f"[diagnosis] is enabled, but {said.removeprefix('not run: ')}: this run had no fault diagnosis "
+            "and no accommodation (metrics.json says diagnosis: not run); the DSMC (dsmc, dsmc-noadapt) gives one")
+
+
+def _applied_max(outcome, opts) -> list | str:
+    """Per joint max |applied torque| over the recorded samples, or why there is none.
+
+    The metrics hold the commanded torque's maximum (``max_abs_torque``) only; the
+    applied one (after the actuators and the faults) is read from the recorded result.
+    """
+    import numpy as np
+
+    result = outcome.result
+    if result is None or len(result.t) == 0:
+        return "n/a (record_every = 0: not recorded)"
+    a = np.abs(np.asarray(result.tau_applied, dtype=float))
+    a = np.where(np.isfinite(a), a, np.nan)
+    with np.errstate(all="ignore"):
+        peak = [None if np.all(np.isnan(col)) else float(np.nanmax(col)) for col in a.T]
+    return peak
+
+
 def cmd_simulate(args) -> int:
     from .atomic import check_output_dir
+    from .paths import check_path_length
 
+    if args.out is not None:
+        check_path_length(args.out, "--out", OutputError)     # before the (slower) scenario
     sc = _scenario_from_args(args)
     sc.check_resources()                       # before touching the output folder
-    out = check_output_dir(args.out)
+    out = check_output_dir(args.out if args.out is not None else default_out(sc.name))
+    _refuse_campaign_folder(out)
     with output_lock(out):
         opts = sc.options()
         ctrl = sc.spec.get("controller", {}).get("name", "dsmc")
@@ -199,9 +292,19 @@ def cmd_simulate(args) -> int:
         finally:
             if bar is not None:
                 bar.close()
-        names = list(sc.plant().joint_names)
+        plant = sc.plant()
+        names = list(plant.joint_names)
         recorded = _write_run(out, outcome, names, args.no_plots)
-        print(_summary(outcome.metrics, names, steady_from=opts.metrics.steady_from))
+        warning = _diagnosis_warning(sc, outcome.metrics)
+        if warning:
+            print(f"dsmc-pin: warning: {warning}", file=sys.stderr)
+        applied = _applied_max(outcome, opts)
+        if isinstance(applied, list) and opts.record_every > 1:
+            applied_note = f" (at the recorded samples, one every {opts.record_every} periods)"
+        else:
+            applied_note = ""
+        print(_summary(outcome.metrics, names, steady_from=opts.metrics.steady_from, units=joint_units(plant),
+                       applied=applied, applied_note=applied_note))
         if args.view and not recorded:
             print("--view: nothing to replay (record_every = 0 recorded no samples)", file=sys.stderr)
         elif args.view:
@@ -223,8 +326,27 @@ def _fmt(xs, spec: str = ".3g") -> str:
     return "[" + ", ".join("n/a" if x is None else format(x, spec) for x in xs) + "]"
 
 
-def _summary(m: dict, joint_names=None, steady_from: float = 2.0) -> str:
-    """The metrics as the lines printed after a run; every value may be null."""
+def _fmt_units(xs, units: list[str], spec: str = ".3g") -> str:
+    """A per-joint list with its units: ``[a, b] rad`` when every joint has the same unit,
+    ``[a rad, b m]`` when they differ."""
+    if xs is None:
+        return "n/a"
+    if not isinstance(xs, (list, tuple)):
+        xs = [xs]
+    if len(set(units)) <= 1 or len(units) != len(xs):
+        return f"{_fmt(xs, spec)} {units[0] if units else 'rad'}"
+    return "[" + ", ".join("n/a" if x is None else f"{x:{spec}} {u}" for x, u in zip(xs, units, strict=True)) + "]"
+
+
+def _summary(m: dict, joint_names=None, steady_from: float = 2.0, units: list[str] | None = None,
+             applied: list | str | None = None, applied_note: str = "") -> str:
+    """The metrics as the lines printed after a run; every value may be null.
+
+    ``units``: each joint's position unit (:func:`joint_units`; default rad), which sets
+    the units of errors (rad or m), efforts (N·m or N) and their rates.  ``applied``:
+    per joint max |applied torque| (printed beside the commanded ``max_abs_torque``), or
+    a text saying why there is none.
+    """
     def g(key, spec=".3g", unit=""):
         v = m.get(key)
         if v is None:
@@ -232,19 +354,26 @@ def _summary(m: dict, joint_names=None, steady_from: float = 2.0) -> str:
         return (f"{v:{spec}}" if isinstance(v, (int, float)) else str(v)) + unit
 
     names = list(joint_names or [])
+    pos = list(units) if units else ["rad"] * max(len(names), 1)
+    effort = [effort_unit(u) for u in pos]
+    rate = [f"{e}/s" for e in effort]
     steady = m.get("steady_max_error")
     lines = [f"  joints             {', '.join(names)}" if names else None,
-             f"  rms error          {_fmt(m.get('rms_error'))} rad",
-             f"  steady max error   {_fmt(steady)}" + (f" rad (from {steady_from:g} s to the first fault)"
-                                                       if steady is not None else
-                                                       f" (the window from {steady_from:g} s to the first fault "
-                                                       "is empty)"),
-             f"  max |u|            {_fmt(m.get('max_abs_torque'))} N·m",
-             f"  torque TV          {_fmt(m.get('torque_total_variation'))} N·m/s"]
+             f"  rms error          {_fmt_units(m.get('rms_error'), pos)}",
+             "  steady max error   " + (f"{_fmt_units(steady, pos)} (from {steady_from:g} s to the first fault)"
+                                         if steady is not None else
+                                         f"n/a (the window from {steady_from:g} s to the first fault is empty)"),
+             f"  max |u| commanded  {_fmt_units(m.get('max_abs_torque'), effort)}",
+             None if applied is None else
+             f"  max |u| applied    {applied if isinstance(applied, str) else _fmt_units(applied, effort)}"
+             f"{applied_note}",
+             f"  torque TV          {_fmt_units(m.get('torque_total_variation'), rate)}"]
     for f in m.get("faults") or []:
         j = f.get("joint")
-        who = f.get("joint_name") or (names[j] if isinstance(j, int) and 0 <= j < len(names) else f"joint index {j}")
-        pk = "n/a" if f.get("peak_error") is None else f"{f['peak_error']:.3g} rad"
+        known = isinstance(j, int) and 0 <= j < len(names)
+        who = f.get("joint_name") or (names[j] if known else f"joint index {j}")
+        unit = pos[j] if isinstance(j, int) and 0 <= j < len(pos) else pos[0]
+        pk = "n/a" if f.get("peak_error") is None else f"{f['peak_error']:.3g} {unit}"
         rec = "never" if f.get("recovery_time") is None else f"{f['recovery_time']:.3g} s"
         if f.get("peak_error") is None:
             rec = "n/a (the run ended before the onset)"
@@ -297,61 +426,200 @@ def _live(viz, result, args, arm=None):
             server.close()
 
 
+def html_path(given: str) -> Path:
+    """Where ``--html GIVEN`` writes: a name ending in ``.html`` or ``.htm`` (any case) as
+    given; a folder (an existing one, or a name ending in ``/``) gets ``replay.html``
+    inside it; any other name gets ``.html`` appended (``out`` -> ``out.html``,
+    ``run.v2`` -> ``run.v2.html``)."""
+    from .paths import check_path_length
+
+    raw = os.fspath(given)
+    if not raw.strip():
+        raise OutputError("--html must name a file, got an empty path")
+    p = check_path_length(raw, "--html", OutputError)
+    if raw.endswith(("/", os.sep)) or p.is_dir():
+        p = p / "replay.html"
+    elif p.suffix.lower() not in (".html", ".htm"):
+        p = p.with_name(p.name + ".html")
+    return check_path_length(p, "--html", OutputError)
+
+
 def cmd_replay(args) -> int:
     from . import viz
     from .results import load_result
 
     if not args.html and not args.live:
         raise DsmcError("replay needs --html FILE and/or --live")
+    html = html_path(args.html) if args.html else None     # before the (slow) reading of the results
+    urdf = None
+    if args.urdf:
+        from .paths import check_input_file
+
+        urdf = check_input_file(args.urdf, "--urdf", ModelFileError, "a URDF file")
     results = [load_result(p) for p in args.result]
     arm = None
-    if args.urdf:
+    if urdf is not None:
         from .arm import Arm
 
-        arm = Arm.from_urdf(args.urdf)
+        arm = Arm.from_urdf(urdf)
     if args.label and len(args.label) != len(results):
         raise DsmcError(f"--label given {len(args.label)} times for {len(results)} results")
     if args.live and len(results) > 1:
         raise DsmcError("--live replays one result; use --html for side-by-side replays")
-    if args.html:
+    if html is not None:
         what = results[0] if len(results) == 1 else results
         kw = {"labels": args.label} if args.label else {}
-        path = viz.export_html(what, args.html, fps=args.fps, arm=arm, **kw)
+        path = viz.export_html(what, html, fps=args.fps, arm=arm, **kw)
         print(f"wrote {path} ({Path(path).stat().st_size / 1e6:.2f} MB)")
     if args.live:
         _live(viz, results[0], args, arm)
     return 0
 
 
-def cmd_campaign(args) -> int:
-    from .campaigns import cli as campaign_cli
+def _first_line(doc: str | None) -> str:
+    """A docstring's first sentence, without its pointers to the module doc."""
+    line = (doc or "").strip().split("\n\n")[0].replace("\n", " ")
+    line = re.sub(r"\s*\((see )?(the )?module doc\)", "", line).strip()
+    return line.rstrip(".")
 
-    return campaign_cli.run(args)
+
+def _controller_line(factory) -> str:
+    from .controllers.registry import Preset
+
+    if isinstance(factory, Preset):
+        doc = factory.doc or ", ".join(f"{k} = {v!r}" for k, v in factory.defaults.items())
+        return f"{factory.base.__name__} preset: {_first_line(doc)}"
+    return f"{factory.__name__}: {_first_line(factory.__doc__)}"
+
+
+def _paper_joint_names() -> list[str]:
+    """The bundled two-link arm's joint names (its URDF read by Pinocchio, without building an Arm)."""
+    import pinocchio
+
+    from .urdf import paper_urdf_path
+
+    model = pinocchio.buildModelFromUrdf(str(paper_urdf_path()))
+    return [model.names[j] for j in range(1, model.njoints)]
+
+
+def _scenario_facts(spec: dict, paper_names: list[str]) -> str:
+    """A built-in scenario's arm, sensors, faults, controller and length, in one line."""
+    from .scenarios import REALISTIC_SENSORS
+
+    arm = spec.get("arm", {})
+    kind = arm.get("kind", "paper")
+    where = {"paper": "paper two-link", "example-robot-data": f"example-robot-data {arm.get('name')}",
+             "urdf": f"URDF {arm.get('name')}"}.get(kind, kind)
+    if arm.get("base") == "free-floating":
+        where += f" on a {arm.get('base_mass', '?'):g} kg free-floating base"
+    sensors = spec.get("sensors")
+    if sensors == REALISTIC_SENSORS:
+        cpr = sensors["counts_per_rev"]
+        bits = int(cpr).bit_length() - 1 if isinstance(cpr, int) and cpr & (cpr - 1) == 0 else None
+        sense = (f"{bits}-bit encoder" if bits else f"{cpr} counts/rev") + \
+            f", {sensors['q_std']:g} rad noise, {sensors['velocity']} velocity, {sensors['latency']} period latency"
+    elif sensors or spec.get("sensor_noise"):
+        sense = "noisy (see the scenario)"
+    else:
+        sense = "ideal"
+    if spec.get("actuators", {}).get("limit") == "urdf":
+        sense += "; torque limits from the URDF"
+    faults = []
+    for f in spec.get("faults", []):
+        j = f.get("joint")
+        who = paper_names[j] if kind == "paper" and isinstance(j, int) and 0 <= j < len(paper_names) else \
+            (j if isinstance(j, str) else f"joint index {j}")
+        what = f"{f.get('type')} on {who} at {f.get('onset'):g} s"
+        if "factor" in f:
+            what += f" (k = {f['factor']:g})"
+        elif "torque" in f:
+            what += f" ({f['torque']:g} N·m)"
+        elif "bias" in f:
+            what += f" ({f['bias']:+g} N·m)"
+        faults.append(what)
+    diag = spec.get("diagnosis")
+    extra = "; diagnosed and accommodated" if isinstance(diag, dict) and diag.get("enabled") else ""
+    controller = spec.get("controller", {}).get("name", "dsmc")
+    return (f"arm {where}; sensors {sense}; faults {', '.join(faults) or 'none'}{extra}; "
+            f"controller {controller}, {spec.get('duration'):g} s at dt = {spec.get('dt'):g} s")
+
+
+def _campaign_files() -> list[Path]:
+    """Campaign files to list: ``campaigns/*.toml`` here, else in the checkout the package
+    runs from (an installed wheel has none)."""
+    here = Path("campaigns")
+    if here.is_dir():
+        return sorted(here.glob("*.toml"))
+    checkout = Path(__file__).resolve().parent.parent / "campaigns"
+    return sorted(checkout.glob("*.toml")) if checkout.is_dir() else []
+
+
+def _campaign_line(path: Path) -> str:
+    from .campaigns.spec import load_campaign
+
+    try:
+        count = f"{load_campaign(path).count} scenarios"
+    except DsmcError as exc:
+        return f"cannot be read: {exc}"
+    comment: list[str] = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if not line.startswith("#") or not line.strip("# "):
+            if comment:
+                break
+            continue
+        comment.append(line.strip("# ").strip())
+    about = " ".join(comment)
+    about = re.split(r"(?<=\.)\s", about)[0].rstrip(".:") if about else ""
+    if len(about) > 100:
+        about = about[:97].rstrip() + "..."
+    return f"{count}" + (f": {about}" if about else "")
+
+
+def _table(rows: list[tuple[str, str]]) -> list[str]:
+    width = max(len(name) for name, _ in rows) + 2
+    return [f"  {name.ljust(width)}{text}" for name, text in rows]
 
 
 def cmd_list(args) -> int:
+    """Controllers, built-in scenarios, arms and campaign files, one line each."""
+    from .arm_loading import example_robot_names
     from .controllers import CONTROLLERS
-    from .scenarios import BUILTIN_SCENARIOS
+    from .scenarios import BUILTIN_DESCRIPTIONS, BUILTIN_SCENARIOS
 
-    print("built-in scenarios:", ", ".join(sorted(BUILTIN_SCENARIOS)))
-    print("controllers:", ", ".join(sorted(CONTROLLERS)))
+    out = ["controllers (--controller NAME, [controller] name = NAME):"]
+    out += _table([(name, _controller_line(CONTROLLERS[name])) for name in sorted(CONTROLLERS)])
+    paper_names = _paper_joint_names()
+    out.append("built-in scenarios (dsmc-pin simulate NAME):")
+    out += _table([(name, f"{BUILTIN_DESCRIPTIONS.get(name, name)}: "
+                          f"{_scenario_facts(BUILTIN_SCENARIOS[name](), paper_names)}")
+                   for name in sorted(BUILTIN_SCENARIOS)])
+    robots = example_robot_names()
+    arms = [r for r in ("ur5", "ur10", "panda", "xarm7", "kinova", "z1", "so100", "bravo7_no_ee") if r in robots]
+    out.append("arms ([arm] kind = KIND in a scenario file):")
+    out += _table([("paper", f"the paper's two-link arm (joints {', '.join(paper_names)}; bundled URDF); "
+                             "base = \"free-floating\" puts it on a free-flying base"),
+                   ("urdf", "any URDF file: name = \"path/to/arm.urdf\" (relative to the scenario file), "
+                            "package_dirs for its meshes"),
+                   ("example-robot-data", f"one of example-robot-data's {len(robots)} robots by name = NAME, "
+                                          f"e.g. the arms {', '.join(arms)}")])
+    files = _campaign_files()
+    if files:
+        out.append("campaign files (dsmc-pin campaign FILE):")
+        cwd = Path.cwd()
+        out += _table([(str(f.relative_to(cwd)) if f.is_absolute() and f.is_relative_to(cwd) else str(f),
+                        _campaign_line(f)) for f in files])
+    print("\n".join(out))
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="dsmc-pin", description=__doc__.splitlines()[0],
-        epilog="Exit codes: 0 success, 1 a simulation diverged (its files are still written), 2 bad input.")
-    p.add_argument("--version", action=_VersionAction,
-                   help="show the version, Pinocchio's, and whether the native bridge is on, and exit")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _add_simulate(sub) -> None:
     s = sub.add_parser("simulate", help="run a built-in scenario or a scenario file",
                        description="Run one scenario; write result.npz, metrics.json and plots/ to --out.")
     s.add_argument("scenario", help="a built-in name ('dsmc-pin list' shows them all, e.g. paper-fault, "
                                     "paper-realistic, space-paper-fault) or a .toml file")
-    s.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder (result.npz, metrics.json, plots/); an older run's files there are replaced")
+    s.add_argument("--out", metavar="DIR",
+                   help="output folder (result.npz, metrics.json, plots/; default out/<scenario name>); an older "
+                        "run's files there are replaced; a campaign's folder is refused")
     s.add_argument("--controller", metavar="NAME", help="override the scenario's controller (see: dsmc-pin list)")
     s.add_argument("--gain", action="append", metavar="NAME=VALUE",
                    help="controller gain override, in the gain's own unit (repeatable)")
@@ -368,10 +636,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --view: return at once instead of waiting for Enter or a signal")
     s.set_defaults(func=cmd_simulate)
 
+
+def _add_replay(sub) -> None:
     r = sub.add_parser("replay", help="replay a result in meshcat (live or as one HTML file)")
     r.add_argument("result", nargs="+", help="result.npz written by dsmc-pin simulate (several: side by side)")
     r.add_argument("--label", action="append", help="label of each result in a side-by-side replay (repeatable)")
-    r.add_argument("--html", metavar="FILE", help="write a self-contained HTML replay to this file")
+    r.add_argument("--html", metavar="FILE",
+                   help="write a self-contained HTML replay to FILE: a name ending in .html or .htm is used as "
+                        "given, to any other name .html is appended (out -> out.html), and a folder (existing, "
+                        "or ending in /) gets replay.html inside it")
     r.add_argument("--live", action="store_true", help="stream to a meshcat viewer (loopback server)")
     r.add_argument("--zmq-url", metavar="URL", help="attach to a running meshcat server")
     r.add_argument("--fps", type=float, default=30.0, help="animation frames per simulated second (default 30)")
@@ -380,18 +653,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --live: return at once instead of waiting for Enter or a signal")
     r.set_defaults(func=cmd_replay)
 
-    c = sub.add_parser("campaign", help="run a fault campaign (TOML) locally or on a Dask cluster")
-    c.add_argument("file", help="campaign .toml file")
-    c.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it exists)")
-    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: all local cores)")
-    c.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
-    c.add_argument("--restart", action="store_true", help="discard finished results in --out and start over")
-    c.add_argument("--dry-run", action="store_true", help="print the number of scenarios and stop")
-    c.add_argument("--no-progress", action="store_true", help="no progress bar")
-    c.set_defaults(func=cmd_campaign)
 
-    ls = sub.add_parser("list", help="list built-in scenarios and controllers")
+def _add_list(sub) -> None:
+    ls = sub.add_parser("list", help="list controllers, built-in scenarios, arms and campaign files",
+                        description="One line each: controllers, built-in scenarios (arm, sensors, faults), "
+                                    "arm kinds, and the campaign files in ./campaigns.")
     ls.set_defaults(func=cmd_list)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand: simulate, replay, those of :data:`SUBCOMMAND_MODULES`
+    (each module's ``add_parser(subparsers)``), then list."""
+    p = argparse.ArgumentParser(
+        prog="dsmc-pin", description=__doc__.splitlines()[0],
+        epilog="Exit codes: 0 success, 1 a simulation diverged (its files are still written), 2 bad input. "
+               "--out defaults to out/<name> (the scenario's or the campaign's).")
+    p.add_argument("--version", action=_VersionAction,
+                   help="show the version, Pinocchio's, and whether the native bridge is on, and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_simulate(sub)
+    _add_replay(sub)
+    for name in SUBCOMMAND_MODULES:
+        importlib.import_module(name).add_parser(sub)
+    _add_list(sub)
     return p
 
 
@@ -409,6 +693,14 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("dsmc-pin: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # The paths a user gives are checked first (dsmc_pin.paths); a name that is too long
+        # and slipped past those checks (one inside a scenario file) still ends in one line.
+        if exc.errno != errno.ENAMETOOLONG:
+            raise
+        print(f"dsmc-pin: error: a file or folder name is longer than the filesystem allows: "
+              f"{str(exc.filename)[:60]!r}...", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

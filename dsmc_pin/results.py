@@ -225,8 +225,9 @@ def load_result(path: str | os.PathLike) -> SimulationResult:
 
 def _read_npz(path: Path) -> dict[str, np.ndarray]:
     """The arrays of the result file ``path``: a readable .npz holding every required array."""
-    if not path.is_file():
-        raise ResultFileError(f"result file not found: {str(path)!r}")
+    from .paths import check_input_file
+
+    check_input_file(path, "result file", ResultFileError, "a result.npz written by `dsmc-pin simulate`")
     try:
         with open(path, "rb") as fh:
             head = fh.read(64)

@@ -131,9 +131,9 @@ def load_toml(path: str | os.PathLike) -> dict:
         import tomllib
     else:  # Python 3.10
         import tomli as tomllib
-    p = Path(path)
-    if not p.is_file():
-        raise ScenarioError(f"file not found: {str(p)!r}")
+    from .paths import check_input_file
+
+    p = check_input_file(path, "file", ScenarioError, "a TOML file")
     try:
         raw = p.read_bytes()
     except OSError as exc:
@@ -559,6 +559,19 @@ BUILTIN_SCENARIOS = {
     },
 }
 
+#: One line about each built-in scenario (``dsmc-pin list`` adds its arm, sensors and faults).
+BUILTIN_DESCRIPTIONS = {
+    "paper-fault-free": "the paper's Section 4 experiment without faults",
+    "paper-fault": "the paper's Section 4 experiment: two losses of effectiveness under its disturbance",
+    "paper-realistic": "paper-fault under real conditions (quantising, noisy, late encoder; torque limits)",
+    "paper-free-swing": "a free-swinging joint (k = 0) under real conditions",
+    "paper-locked": "a locked joint under real conditions",
+    "paper-stuck": "an actuator stuck at a constant torque under real conditions",
+    "space-paper-fault": "paper-fault with the arm on a free-floating base (a space manipulator)",
+    "space-paper-realistic": "paper-realistic on the free-floating base",
+    "ur5-fault": "example-robot-data's 6-joint UR5: two losses and a bias",
+}
+
 
 def builtin_scenario(name: str, **changes) -> Scenario:
     """A built-in scenario by name, with optional dotted-key changes."""
@@ -573,7 +586,9 @@ def load_scenario(name_or_path: str | os.PathLike) -> Scenario:
     s = str(name_or_path)
     if s in BUILTIN_SCENARIOS:
         return builtin_scenario(s)
-    p = Path(s)
+    from .paths import check_path_length
+
+    p = check_path_length(s, "scenario", ScenarioError)
     if p.suffix == ".toml" or p.exists():
         spec = load_toml(p)
         spec.setdefault("name", p.stem)

@@ -12,9 +12,10 @@ scheduler="tcp://10.0.0.5:8786")`` or ``dsmc-pin campaign FILE --scheduler ADDRE
 (docs/campaigns.md: TLS, private networks).
 
 Writes the campaign folder (``results.jsonl``, ``results.csv``, ``results.parquet``,
-``summary.txt``, ...) into ``--out``; a second run with the same ``--out`` resumes and
-has nothing to do.  Needs the ``cluster`` and ``tables`` extras
-(``pip install "dsmc-pin[cluster,tables]"``).
+``summary.txt``, ...) into ``--out`` (default ``out/dask-campaign``); a second run with
+the same ``--out`` resumes and has nothing to do.  Needs the ``cluster`` extra (Dask:
+``pip install "dsmc-pin[cluster]"``; without it the script says so and exits 2);
+``results.parquet`` needs the ``tables`` extra (pyarrow), the rest does not.
 
     python examples/dask_campaign.py --out out/dask-campaign
 """
@@ -45,7 +46,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--processes", action="store_true", help="run the Dask worker in its own process")
     args = parser.parse_args(argv)
 
-    from dask.distributed import Client, LocalCluster
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        print(f"dask_campaign.py: error: this example needs Dask ({exc}); install it with "
+              'pip install "dsmc-pin[cluster]"', file=sys.stderr)
+        raise SystemExit(2) from None
 
     campaign = make_campaign()
     print(f"{campaign.count} scenarios")

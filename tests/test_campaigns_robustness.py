@@ -258,11 +258,13 @@ def test_parquet_beside_csv_with_list_valued_axes_as_lists(tmp_path):
 
 
 def test_missing_pandas_gives_the_install_hint_before_any_work(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "pyarrow", None)       # import pyarrow -> ImportError
+    # pandas is a dependency (a broken install lacks it); pyarrow, the tables extra, is
+    # optional: tests/test_defects_r5_cli.py runs a campaign without it.
+    monkeypatch.setitem(sys.modules, "pandas", None)       # import pandas -> ImportError
     out = tmp_path / "out"
     assert _run(_write(tmp_path), out) == 2
     err = capsys.readouterr().err
-    assert "pandas and pyarrow" in err and 'pip install "dsmc-pin[tables]"' in err
+    assert "campaign tables need pandas" in err and "pip install pandas" in err
     assert not out.exists()
 
 

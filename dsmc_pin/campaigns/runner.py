@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from ..errors import DsmcError
+from ..errors import DsmcError, ParameterError
 from .spec import Campaign, PlannedScenario
 
 __all__ = [
@@ -50,7 +50,9 @@ __all__ = [
     "InlineBackend",
     "ProcessPoolBackend",
     "make_chunks",
+    "check_workers",
     "make_executor",
+    "require_dask",
     "run_campaign",
     "run_chunk",
 ]
@@ -361,7 +363,7 @@ class DaskBackend:
 
     def __init__(self, client: Any, retries: int = 3, connect_timeout: float = 30.0,
                  worker_timeout: float = 120.0, task: Task | None = None):
-        from distributed import Client
+        Client = require_dask()
 
         self.owns_client = not isinstance(client, Client)
         if self.owns_client:
@@ -519,10 +521,31 @@ class ChunkExecutor:
                 p.index, p.key, f"worker process died {culprit.attempts} times while running this scenario alone")]})
 
 
+def require_dask():
+    """``distributed.Client``, or a :class:`~dsmc_pin.errors.DsmcError` naming the extra to
+    install (Dask is not a dependency of the package: ``pip install "dsmc-pin[cluster]"``)."""
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise DsmcError(f"running on a Dask cluster needs Dask's distributed package ({exc}); install it with "
+                        "`pip install \"dsmc-pin[cluster]\"` (or run locally: leave out --scheduler)") from None
+    return Client
+
+
+def check_workers(workers: int | None) -> None:
+    """``workers`` is None (all cores), 0 (this process) or a number of processes >= 1."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ParameterError(f"workers must be an integer >= 0 (0 runs in this process, N >= 1 starts N local "
+                             f"worker processes) or None (all cores), got {workers!r}")
+
+
 def make_executor(workers: int | None = None, scheduler: str | None = None, client: Any = None, *,
                   max_attempts: int = 3, task: Task | None = None) -> ChunkExecutor:
     """The executor for ``workers`` local processes (0: this process), or a Dask
     ``scheduler`` address / ``client``.  ``task`` stands in for :func:`run_chunk` (tests)."""
+    check_workers(workers)
     backend: Backend
     if client is not None or scheduler is not None:
         backend = DaskBackend(client if client is not None else scheduler, task=task)
@@ -576,8 +599,9 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
                  stdout=None, stderr=None) -> CampaignRun:
     """Run (or resume) ``campaign`` into ``out_dir``.
 
-    ``workers``: local processes (default all cores; 0 runs in this process).
-    ``scheduler`` (an address) or ``client`` (a ``distributed.Client``): run on Dask.
+    ``workers``: local processes (default all cores; 0 runs in this process; a negative
+    number is refused).  ``scheduler`` (an address) or ``client`` (a
+    ``distributed.Client``): run on Dask (``pip install "dsmc-pin[cluster]"``).
     ``restart``: discard the results already in ``out_dir``.  Otherwise finished
     scenarios are kept and only the others run; a directory holding results of a
     different campaign is refused (:class:`~.store.CampaignChangedError`), and so is a
@@ -588,7 +612,10 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
 
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
-    require_pandas()      # before any work: the tables need it
+    check_workers(workers)    # before any work, like every dependency below
+    require_pandas()          # the tables
+    if scheduler is not None and client is None:
+        require_dask()
     t0 = time.perf_counter()
     print(f"campaign {campaign.name!r}: {campaign.describe()}", file=stdout, flush=True)
     planned = campaign.scenarios()
@@ -607,7 +634,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike, *, workers: int
 
 def _run_locked(campaign, planned, store, workers, scheduler, client, restart, progress, summary, source_text,
                 stdout, stderr) -> CampaignRun:
-    from .store import read_results
+    from .store import PARQUET_HINT, have_pyarrow, read_results
 
     done = store.prepare(campaign, restart=restart, source_text=source_text)
     by_key = {p.key: p for p in planned}
@@ -629,6 +656,7 @@ def _run_locked(campaign, planned, store, workers, scheduler, client, restart, p
               file=stdout, flush=True)
         bar = _progress_bar(len(planned), len(done), progress, stderr)
         bar.set_postfix(diverged=counts["diverged"], error=counts["error"], refresh=False)
+        warned: set[str] = set()
 
         def commit(chunk: Chunk, result: dict) -> None:
             nonlocal ran
@@ -644,6 +672,13 @@ def _run_locked(campaign, planned, store, workers, scheduler, client, restart, p
                 done[row["key"]] = row
                 counts[row["outcome"]] = counts.get(row["outcome"], 0) + 1
             ran += len(new)
+            for row in new:     # [diagnosis] asked for, but the controller gives no residual: say so once
+                said = (row.get("metrics") or {}).get("diagnosis")
+                if isinstance(said, str) and said.startswith("not run: ") and said not in warned:
+                    warned.add(said)
+                    bar.write(f"dsmc-pin: warning: [diagnosis] is enabled, but {said.removeprefix('not run: ')}: "
+                              "those scenarios run without fault diagnosis and accommodation (their metrics say "
+                              "diagnosis: not run)", file=stderr)
             bar.set_postfix(diverged=counts["diverged"], error=counts["error"], refresh=False)
             bar.update(len(new))
 
@@ -672,7 +707,10 @@ def _run_locked(campaign, planned, store, workers, scheduler, client, restart, p
     if ran:
         print(f"ran {ran} scenarios in {elapsed:.1f} s ({run.rate:.2f} scenarios/s) on {run.executor}",
               file=stdout, flush=True)
-    print(f"wrote {table} and {table.with_suffix('.parquet').name}", file=stdout, flush=True)
+    if have_pyarrow():
+        print(f"wrote {table} and {table.with_suffix('.parquet').name}", file=stdout, flush=True)
+    else:
+        print(f"wrote {table} (results.parquet needs pyarrow: {PARQUET_HINT})", file=stdout, flush=True)
     if summary and run.complete:
         from .summary import summarize
 

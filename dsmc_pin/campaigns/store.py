@@ -7,25 +7,28 @@ Layout of a campaign directory::
     campaign.toml     the campaign file as given (for people; not read back)
     results.jsonl     one JSON object per finished scenario, appended and fsync'ed
     results.csv       the table, one row per scenario sorted by index (rebuilt from the log)
-    results.parquet   the same table with typed columns (list-valued axes as lists)
+    results.parquet   the same table with typed columns (list-valued axes as lists; with pyarrow)
 
 A scenario counts as done only once its line is on disk (``write`` + ``flush`` +
 ``os.fsync``), so a crash, a kill or Ctrl-C loses at most the scenarios in flight.  A
 line cut short by a crash is dropped (and the file truncated to its last complete line)
-when the directory is opened again; a complete line that is not a result (edited by
+when the directory is opened again, and a line cut short by a full disk is cut off at
+once (the run then stops with exit 2 and resumes once there is space); a complete line that is not a result (edited by
 hand) stops the run with an error naming the line, and nothing is changed.  Rows are
 keyed by the scenario key (:meth:`~dsmc_pin.scenarios.Scenario.key`); the first row of a
 key wins.  Every other file is written with :func:`dsmc_pin.atomic.atomic_write`.
 
-The tables are built with pandas and written with pandas (CSV) and pyarrow (Parquet),
-which a campaign needs (``pip install "dsmc-pin[tables]"`` or ``pip install pandas
-pyarrow``).  Their column ``wall_time_s`` is the only one that depends on the machine
+The tables are built with pandas (a dependency of the package) and written as CSV by
+pandas and as Parquet by pyarrow, the ``tables`` extra (``pip install
+"dsmc-pin[tables]"``): without pyarrow a campaign writes everything but
+``results.parquet`` and says so.  Their column ``wall_time_s`` is the only one that depends on the machine
 and the load; :data:`NONDETERMINISTIC_COLUMNS` lists what to drop before comparing two
 runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -39,6 +42,7 @@ from ..atomic import atomic_write, atomic_write_text, check_output_dir
 from ..errors import OutputError, ResultFileError, ScenarioError
 
 __all__ = [
+    "CAMPAIGN_MARKERS",
     "NONDETERMINISTIC_COLUMNS",
     "OUTCOMES",
     "CampaignChangedError",
@@ -59,6 +63,12 @@ NO_MAX = ("k_hat_final",)
 _FAULT_KNOWN = ("joint", "type", "onset", "peak_error", "recovery_time")
 #: What a scenario's row can say about its run.
 OUTCOMES = ("ok", "diverged", "error")
+#: Files that make a folder a campaign's (``dsmc-pin simulate`` refuses such a folder).
+CAMPAIGN_MARKERS = ("campaign.json", "results.jsonl")
+#: Files of a ``dsmc-pin simulate`` run (a campaign refuses a folder holding them).
+SIMULATE_MARKERS = ("result.npz", "metrics.json")
+#: The install command of the Parquet table.
+PARQUET_HINT = 'pip install "dsmc-pin[tables]"'
 
 
 class CampaignChangedError(ScenarioError):
@@ -66,14 +76,24 @@ class CampaignChangedError(ScenarioError):
 
 
 def require_pandas():
-    """``(pandas, pyarrow)``, or a clear error with the install command."""
+    """``pandas``, or a clear error with the install command (pandas is a dependency of
+    the package: only a broken install lacks it)."""
     try:
         import pandas  # type: ignore[import-untyped, unused-ignore]
-        import pyarrow  # type: ignore[import-untyped, unused-ignore]
     except ImportError as exc:
-        raise OutputError(f"campaign tables need pandas and pyarrow ({exc}); install them with "
-                          "`pip install \"dsmc-pin[tables]\"` or `pip install pandas pyarrow`") from None
-    return pandas, pyarrow
+        raise OutputError(f"campaign tables need pandas ({exc}), a dependency of dsmc-pin; reinstall it with "
+                          "`pip install dsmc-pin` or `pip install pandas`") from None
+    return pandas
+
+
+def have_pyarrow() -> bool:
+    """Whether ``results.parquet`` can be written (pyarrow, the ``tables`` extra)."""
+    try:
+        import pyarrow  # type: ignore[import-untyped, unused-ignore]  # noqa: F401
+        import pyarrow.parquet  # type: ignore[import-untyped, unused-ignore]  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _json_default(x):
@@ -103,7 +123,7 @@ class ResultStore:
         self.meta_path = self.dir / "campaign.json"
         self.csv_path = self.dir / "results.csv"
         self.parquet_path = self.dir / "results.parquet"
-        self._fh: TextIO | None = None
+        self._fd: int | None = None          # results.jsonl, opened O_APPEND (unbuffered: see append)
         self._lock: TextIO | None = None
 
     # ------------------------------------------------------------------ the lock
@@ -116,6 +136,7 @@ class ResultStore:
         systems without ``fcntl`` (Windows) the folder is not locked.
         """
         check_output_dir(self._given, "--out")
+        self._refuse_a_run_folder()
         try:
             import fcntl
         except ImportError:   # pragma: no cover - Windows
@@ -138,6 +159,15 @@ class ResultStore:
         fh.write(f"pid {os.getpid()}\n")
         fh.flush()
         self._lock = fh
+
+    def _refuse_a_run_folder(self) -> None:
+        """A ``dsmc-pin simulate`` folder is not a campaign's: its plots/ would be mixed
+        with (or, with --restart, deleted for) the campaign's."""
+        found = [name for name in SIMULATE_MARKERS if (self.dir / name).exists()]
+        if found:
+            raise OutputError(f"--out {str(self.dir)!r} holds the run of `dsmc-pin simulate` ({', '.join(found)}); a "
+                              f"campaign writes {', '.join(self.OUTPUTS[:3])}, results.csv, summary.txt and plots/ "
+                              "there: choose another --out")
 
     def unlock(self) -> None:
         if self._lock is not None:
@@ -188,41 +218,77 @@ class ResultStore:
             if source_text is not None:
                 atomic_write_text(self.dir / "campaign.toml", source_text)
         done = read_results(self.dir, repair=True)
-        try:
-            self._fh = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 - the append log, closed by close()
-        except OSError as exc:
-            raise OutputError(f"cannot write {str(self.log_path)!r}: {exc.strerror or exc}") from None
+        self._open_log()
         return done
+
+    def _open_log(self) -> int:
+        if self._fd is None:
+            try:
+                self._fd = os.open(self.log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+            except OSError as exc:
+                raise OutputError(f"cannot write {str(self.log_path)!r}: {exc.strerror or exc}") from None
+        return self._fd
 
     # ------------------------------------------------------------------ writing
     def append(self, rows: Sequence[Mapping]) -> None:
-        """Append rows and make them durable before returning."""
+        """Append rows and make them durable (``os.write`` then ``os.fsync``) before returning.
+
+        The log is written with ``os.write`` on an ``O_APPEND`` descriptor, not through a
+        buffered file: a write that fails (a full disk) leaves no bytes in a buffer to be
+        flushed again at close.  A write that got only part of the rows onto the disk
+        is cut back to the log's previous end, so the log ends with its last complete
+        line; then :class:`OutputError` (exit 2) names the file and the cause.
+        """
         if not rows:
             return
-        text = "".join(json.dumps(r, sort_keys=True, separators=(",", ":"), default=_json_default,
-                                  allow_nan=True) + "\n" for r in rows)
+        data = "".join(json.dumps(r, sort_keys=True, separators=(",", ":"), default=_json_default,
+                                  allow_nan=True) + "\n" for r in rows).encode("utf-8")
+        fd = self._open_log()
         try:
-            if self._fh is None:
-                self._fh = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 - closed by close()
-            self._fh.write(text)
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            end = os.fstat(fd).st_size
+        except OSError as exc:
+            raise OutputError(f"cannot append to {str(self.log_path)!r}: {exc.strerror or exc}") from None
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+        except OSError as exc:
+            # If this fails too, read_results(repair=True) drops the torn last line when the
+            # folder is opened again.
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, end)
+            raise OutputError(f"cannot append to {str(self.log_path)!r}: {exc.strerror or exc}") from None
+        try:
+            os.fsync(fd)
         except OSError as exc:
             raise OutputError(f"cannot append to {str(self.log_path)!r}: {exc.strerror or exc}") from None
 
     def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            try:
+                os.close(fd)
+            except OSError:
+                pass       # nothing is buffered: every row was written and fsync'ed by append()
 
     def write_table(self, campaign, planned, done: Mapping[str, Mapping]) -> Path:
-        """Write ``results.csv`` and ``results.parquet`` (the finished scenarios, sorted
-        by index), each atomically; returns the CSV's path."""
+        """Write ``results.csv`` and, with pyarrow, ``results.parquet`` (the finished
+        scenarios, sorted by index), each atomically; returns the CSV's path.  Without
+        pyarrow an older ``results.parquet`` is removed (it would disagree with the CSV)."""
         df = table_frame(campaign, planned, done)
         text_cols = {c: df[c].map(lambda v: v if v is None or isinstance(v, str) else _json(v))
                      for c in df.columns if df[c].dtype == object and c not in ("key", "outcome", "message")}
         csv_text = df.assign(**text_cols).to_csv(index=False, lineterminator="\n")
         atomic_write_text(self.csv_path, csv_text)
+        if not have_pyarrow():
+            try:
+                self.parquet_path.unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                raise OutputError(f"cannot remove the outdated {str(self.parquet_path)!r}: "
+                                  f"{exc.strerror or exc}") from None
+            return self.csv_path
         table = _arrow_table(df)
         import pyarrow.parquet as pq  # type: ignore[import-untyped, unused-ignore]
 
@@ -354,7 +420,7 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
     ``<metric>_<joint>``, named by the URDF joint name (``rms_error_joint2``); then
     ``diverged_time`` (s), ``steps``, and ``wall_time_s`` (not deterministic).
     """
-    pd, _ = require_pandas()
+    pd = require_pandas()
     finished = [(p, done[p.key]) for p in sorted(planned, key=lambda p: p.index) if p.key in done]
     has_fault = campaign.fault is not None or any(p.fault_index is not None for p in planned)
     metrics = [r.get("metrics") or {} for _, r in finished]
@@ -400,7 +466,8 @@ def table_records(campaign, planned, done: Mapping[str, Mapping]) -> list[dict]:
 def _arrow_table(df):
     """A pyarrow table of ``df``: list-valued columns as Arrow lists; a column pyarrow
     cannot type (tables, mixed kinds) as JSON text."""
-    _, pa = require_pandas()
+    import pyarrow as pa  # type: ignore[import-untyped, unused-ignore]
+
     arrays, names = [], []
     for c in df.columns:
         s = df[c]
