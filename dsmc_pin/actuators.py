@@ -15,9 +15,9 @@ Order (the faults and the disturbance come after this stage, in the simulator)::
   is y_j = u (1 − e^{−ω j dt}).  A joint without a lag holds u itself, also in a batch
   where other joints or scenarios have one.
 
-Each call of the stage is one compiled kernel on (B, n) arrays, elementwise
-(:func:`actuator_command` once per period, :func:`actuator_deliver` once per plant
-step): the one implementation of these rules.
+Each call of the stage is one compiled row kernel, elementwise (:func:`command_row`
+once per period, :func:`deliver_row` once per plant step, for scenario b): the one
+implementation of these rules.
 
 The controller knows its own command and the limits (a controller with a ``u_max``
 parameter is told them), never the fault.  Results record the commanded torque
@@ -33,11 +33,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import bus as S
 from .errors import DimensionError, ParameterError
 from .jit import kernel
 from .signals import as_joint_array
 
-__all__ = ["Actuators", "ActuatorBank", "ActuatorState", "actuator_command", "actuator_deliver"]
+__all__ = ["Actuators", "ActuatorBank", "ActuatorState", "ActuatorArgs", "command_row", "deliver_row"]
 
 
 def _positive_or_none(name: str, value):
@@ -101,69 +102,88 @@ class Actuators:
 
 
 class ActuatorState(NamedTuple):
-    """The stage's memory (never modified once returned: each call makes a new state)."""
+    """The stage's memory (what :meth:`ActuatorBank.command` and :meth:`ActuatorBank.deliver`
+    return; never modified once returned)."""
 
     u_sat: np.ndarray         # (B, n) last saturated, rate-limited command, N·m
     y: np.ndarray             # (B, n) lag output, N·m
 
 
+class ActuatorArgs(NamedTuple):
+    """The actuator stage's kernel arguments (parameters and state) for a run."""
+
+    commanding: bool          # any saturation or rate limit
+    lagging: bool             # any lag
+    limit: np.ndarray         # (B, n) N·m (inf: none)
+    max_step: np.ndarray      # (B, n) N·m per period (inf: none)
+    lag: np.ndarray           # (B, n) bool: joints with a lag
+    beta: np.ndarray          # (B, n) 1 − e^{−ω dt}
+    u_sat: np.ndarray         # (B, n) state: the held command, N·m
+    y: np.ndarray             # (B, n) state: the lag's output, N·m
+
+
 # ---------------------------------------------------------------------------- the kernels
 @kernel
-def actuator_command(u, u_prev, limit, max_step):
-    """Once per control period, on (B, n) arrays: the command u (N·m) saturated at ±limit,
-    then rate-limited to |u_sat − u_prev| <= max_step (N·m per period; inf: none).
-
-    A NaN command stays NaN (the loop retires the scenario), as with numpy's clip.
-    """
-    B, n = u.shape
-    out = np.empty((B, n))
-    for b in range(B):
-        for i in range(n):
-            x = u[b, i]
-            lim = limit[b, i]
+def command_row(b, A, bus):
+    """Once per control period, scenario b: the command (bus row TAU, N·m) saturated at
+    ±limit, then rate-limited to |u_sat − u_prev| <= max_step (N·m per period; inf:
+    none), into row USAT and the held state.  A NaN command stays NaN (the loop retires
+    the scenario), as with numpy's clip."""
+    n = bus.shape[2]
+    for i in range(n):
+        x = bus[S.TAU, b, i]
+        if A.commanding:
+            lim = A.limit[b, i]
             if x > lim:
                 x = lim
             elif x < -lim:
                 x = -lim
-            r = max_step[b, i]
+            r = A.max_step[b, i]
             if r < np.inf:
-                d = x - u_prev[b, i]
+                d = x - A.u_sat[b, i]
                 if d > r:
                     d = r
                 elif d < -r:
                     d = -r
-                x = u_prev[b, i] + d
-            out[b, i] = x
-    return out
+                x = A.u_sat[b, i] + d
+        A.u_sat[b, i] = x
+        bus[S.USAT, b, i] = x
 
 
 @kernel
-def actuator_deliver(u_sat, y, beta, lagged):
-    """Once per plant step, on (B, n) arrays: the torque held over this step and the lag's
-    next output.  A lagged joint (``lagged[b, i]``) holds y and advances
-    y <- y + β (u_sat − y), β = 1 − e^{−ω dt}; any other joint holds u_sat.
+def deliver_row(b, A, bus, held):
+    """Once per plant step, scenario b: the torque held over this step (``held`` (n,),
+    N·m) and the lag's next output.  A lagged joint holds y and advances
+    y <- y + β (u_sat − y), β = 1 − e^{−ω dt}; any other joint holds u_sat."""
+    n = bus.shape[2]
+    for i in range(n):
+        u = bus[S.USAT, b, i]
+        if A.lagging and A.lag[b, i]:
+            held[i] = A.y[b, i]
+            A.y[b, i] = A.y[b, i] + A.beta[b, i] * (u - A.y[b, i])
+        else:
+            held[i] = u
+            A.y[b, i] = u
 
-    Returns ``(held, y_next)``.
-    """
-    B, n = u_sat.shape
-    held = np.empty((B, n))
-    y_next = np.empty((B, n))
-    for b in range(B):
-        for i in range(n):
-            if lagged[b, i]:
-                held[b, i] = y[b, i]
-                y_next[b, i] = y[b, i] + beta[b, i] * (u_sat[b, i] - y[b, i])
-            else:
-                held[b, i] = u_sat[b, i]
-                y_next[b, i] = u_sat[b, i]
-    return held, y_next
+
+@kernel
+def _command_rows(A, bus):
+    for b in range(bus.shape[1]):
+        command_row(b, A, bus)
+
+
+@kernel
+def _deliver_rows(A, bus, held):
+    for b in range(bus.shape[1]):
+        deliver_row(b, A, bus, held[b])
 
 
 class ActuatorBank:
-    """The (resolved) actuator models of B scenarios on (B, n) arrays.
+    """The (resolved) actuator models of B scenarios: parameters and state, and
+    :meth:`args`, the kernel arguments of a run.
 
-    Each call is one compiled kernel (:func:`actuator_command`, :func:`actuator_deliver`),
-    elementwise, so a scenario gives the same torques alone and in any batch.
+    :meth:`command` and :meth:`deliver` run the stage from Python on (B, n) arrays
+    (the loop calls :func:`command_row` and :func:`deliver_row` from its kernels).
     """
 
     def __init__(self, models: Sequence[Actuators | None], n: int, period: float, dt: float):
@@ -191,20 +211,33 @@ class ActuatorBank:
         self.beta = np.where(self.lag, 1.0 - np.exp(-np.where(self.lag, bw, 0.0) * dt), 1.0)
         self.ideal = not (self.saturates or self.rate_limited or self.lagged)
 
+    def args(self) -> ActuatorArgs:
+        """Kernel arguments with a fresh state (the command and the lag start at 0 N·m)."""
+        return ActuatorArgs(self.saturates or self.rate_limited, self.lagged, self.limit, self.max_step, self.lag,
+                            self.beta, np.zeros((self.B, self.n)), np.zeros((self.B, self.n)))
+
     def initial_state(self) -> ActuatorState:
         z = np.zeros((self.B, self.n))
         return ActuatorState(z, z)
 
+    def _args(self, state: ActuatorState) -> ActuatorArgs:
+        return self.args()._replace(u_sat=np.array(state.u_sat, dtype=float), y=np.array(state.y, dtype=float))
+
     def command(self, state: ActuatorState, u: np.ndarray) -> tuple[np.ndarray, ActuatorState]:
         """Once per control period: the saturated (and rate-limited) command to hold."""
-        if not (self.saturates or self.rate_limited):            # the identity
-            return u, ActuatorState(u, state.y)
-        u_sat = actuator_command(u, state.u_sat, self.limit, self.max_step)
-        return u_sat, ActuatorState(u_sat, state.y)
+        A = self._args(state)
+        bus = np.zeros((S.NSIG, self.B, self.n))
+        bus[S.TAU] = u
+        _command_rows(A, bus)
+        return bus[S.USAT].copy(), ActuatorState(A.u_sat, np.array(state.y, dtype=float))
 
     def deliver(self, state: ActuatorState, u_sat: np.ndarray) -> tuple[np.ndarray, ActuatorState]:
         """Once per plant step: the torque the healthy actuator holds over this step."""
         if not self.lagged:                                       # the identity
             return u_sat, state
-        held, y = actuator_deliver(u_sat, state.y, self.beta, self.lag)
-        return held, ActuatorState(state.u_sat, y)
+        A = self._args(state)
+        bus = np.zeros((S.NSIG, self.B, self.n))
+        bus[S.USAT] = u_sat
+        held = np.empty((self.B, self.n))
+        _deliver_rows(A, bus, held)
+        return held, ActuatorState(np.array(state.u_sat, dtype=float), A.y)

@@ -51,6 +51,7 @@ import pinocchio as pin
 
 from .arm_loading import (
     BASE_KINDS,
+    CONTINUOUS_LIMIT,
     ArmGeometry,
     ArmSource,
     base_source_fields,
@@ -121,6 +122,9 @@ class Arm:
     joint_names : list[str]
     joint_units : tuple[str, ...]
         ``"rad"`` or ``"m"`` (prismatic) per joint: the unit of q (and of q̇, q̈ per s).
+    continuous : (n,) bool
+        The continuous (unbounded revolute) joints of the URDF, loaded as revolute joints
+        of the same axis without limits; their errors are angle differences.
     friction : JointFriction
         Sized to the joints (one number given is every joint's).
     source : ArmSource
@@ -159,6 +163,11 @@ class Arm:
         joints = range(self._first_joint, model.njoints)
         self.joint_names = [model.names[j] for j in joints]
         self.joint_units = tuple(joint_unit(model.joints[j]) for j in joints)
+        #: (n,) bool: the continuous joints (loaded as their revolute twins, whose angle
+        #: limits are ±CONTINUOUS_LIMIT: :func:`~dsmc_pin.arm_loading.revolute_twin_xml`).
+        self.continuous = np.array([float(model.upperPositionLimit[model.joints[j].idx_q]) >= CONTINUOUS_LIMIT
+                                    and float(model.lowerPositionLimit[model.joints[j].idx_q]) <= -CONTINUOUS_LIMIT
+                                    for j in joints], dtype=bool)
         self.friction = JointFriction.none(self.n) if friction is None else friction.for_joints(self.n)
         self.data = model.createData()
         self.ee_frame = ee_frame or self._default_ee_frame()

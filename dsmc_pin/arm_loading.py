@@ -503,15 +503,51 @@ def _reasons(text: list[str]) -> str:
     return "; ".join(kept or lines)
 
 
+#: The angle limits a continuous joint's revolute twin gets (rad): never reached.
+CONTINUOUS_LIMIT = 1e9
+
+
+def revolute_twin_xml(path: Path) -> str | None:
+    """The URDF at ``path`` with every continuous joint made a revolute joint without
+    position limits (its "revolute twin"), or None when it has no continuous joint.
+
+    Pinocchio gives a continuous joint the configuration (cos θ, sin θ) (nq = 2, nv = 1);
+    the twin has the angle θ itself (nq = nv = 1) and the same kinematics and dynamics at
+    every θ (M, h and G are 2π-periodic in it).  The package keeps joint angles as
+    angles: the plant integrates θ, and the loop hands a controller the measured angle
+    within π of its reference, so its error is an angle difference
+    (:class:`~dsmc_pin.sensors.SensorArgs` ``wrap``; the metrics measure the error so too)."""
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(str(path))
+    joints = [j for j in tree.getroot().findall("joint") if j.get("type") == "continuous"]
+    if not joints:
+        return None
+    for j in joints:
+        j.set("type", "revolute")
+        lim = j.find("limit")
+        if lim is None:
+            lim = ET.SubElement(j, "limit", {"effort": "0", "velocity": "0"})
+        lim.set("lower", f"{-CONTINUOUS_LIMIT:g}")
+        lim.set("upper", f"{CONTINUOUS_LIMIT:g}")
+    return ET.tostring(tree.getroot(), encoding="unicode")
+
+
 def build_model(path: Path, floating: bool = False):
-    """Pinocchio's model of the URDF at ``path`` (free-flyer root if ``floating``); a
+    """Pinocchio's model of the URDF at ``path`` (free-flyer root if ``floating``; its
+    continuous joints as their revolute twins, :func:`revolute_twin_xml`); a
     :class:`ModelError` that quotes the parser's reasons (two roots, a joint without
     ``<limit>``, a name used twice, ...) when it fails, with nothing left on stderr."""
     model = error = None
+    twin = revolute_twin_xml(path)
     with _captured_fd2() as text:
         try:
-            model = (pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer()) if floating
-                     else pin.buildModelFromUrdf(str(path)))
+            if twin is not None:
+                model = (pin.buildModelFromXML(twin, pin.JointModelFreeFlyer()) if floating
+                         else pin.buildModelFromXML(twin))
+            else:
+                model = (pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer()) if floating
+                         else pin.buildModelFromUrdf(str(path)))
         except Exception as exc:  # noqa: BLE001 - Pinocchio raises ValueError/RuntimeError with C++ text
             error = exc
     if error is not None:

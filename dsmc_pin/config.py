@@ -299,6 +299,11 @@ FAULT_FIELD_DOCS = {
     "duty": "fraction of each period during which the loss acts, in (0, 1]",
     "rate": "decrease of k per second, 1/s",
     "floor": "k never drifts below this, in [0, 1]",
+    "offset": "what the sensor reads too much while the fault acts: rad (encoder), rad/s (velocity sensor)",
+    "std": "standard deviation of the extra encoder noise, rad",
+    "frozen": "the velocity reading holds its last value (instead of an offset)",
+    "gap": "the play in the gear train, rad",
+    "motor_inertia": "the motor side's inertia seen at the joint, kg·m² (how fast the gap is crossed)",
 }
 _FAULT_COMMON = ("joint", "onset", "end")
 

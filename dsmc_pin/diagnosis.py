@@ -139,7 +139,7 @@ Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decide
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -265,6 +265,22 @@ class DiagnosisParams:
         if self.k_free >= self.k_partial:
             raise ParameterError(f"DiagnosisParams.k_free ({self.k_free!r}) must be below k_partial "
                                  f"({self.k_partial!r})")
+
+    def for_controller(self, controller, hardware=None) -> DiagnosisParams:
+        """These parameters with the observer gain and the latency of the residual the
+        controller reports (:meth:`~dsmc_pin.controllers.base.Controller.residual_filter`):
+        the diagnosis must filter its regressor as the residual was filtered.  Unchanged
+        for a controller that reports none (the run then says the diagnosis did not run)."""
+        rf = controller.residual_filter()
+        if rf is None:
+            return self
+        gain, latency = rf
+        changes: dict = {}
+        if gain != self.observer_gain:
+            changes["observer_gain"] = float(gain)
+        if latency != self.latency:
+            changes["latency"] = int(latency)
+        return replace(self, **changes) if changes else self
 
 
 class DiagnosisState(NamedTuple):

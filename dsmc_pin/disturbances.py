@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -214,3 +215,30 @@ def is_zero_disturbance(dist) -> bool:
 # Sensor noise is part of the sensor stage (dsmc_pin/sensors.py); the old name stays
 # importable from here.
 from .sensors import SensorNoise  # noqa: E402
+
+
+class DisturbanceArgs(NamedTuple):
+    """The disturbance stage's kernel arguments for one block: u_d at the integrator's
+    stage times of every plant step (S, K·m, B, n) and at each period's start (K, B, n), N·m."""
+
+    any: bool                 # a disturbance at all (else u_d = 0)
+    at_stage: np.ndarray      # (S, K·m, B, n), or (1, 1, B, n) zeros
+    at_period: np.ndarray     # (K, B, n)
+
+
+def disturbance_args(dist, k0: int, k1: int, period: float, dt: float, m: int, offsets, B: int,
+                     n: int) -> DisturbanceArgs:
+    """:class:`DisturbanceArgs` of periods [k0, k1) (plant step j of period k at
+    (k · m + j) · dt, stage s at that plus ``offsets[s]``)."""
+    K = k1 - k0
+    if type(dist) is NoDisturbance:
+        return DisturbanceArgs(False, np.zeros((1, 1, B, n)), np.zeros((K, B, n)))
+    tj = np.arange(k0 * m, k1 * m) * dt
+
+    def batch(x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(x[:, None] if x.ndim == 2 else x, (x.shape[0], B, x.shape[-1]))
+    stages = np.ascontiguousarray(np.stack([batch(disturbance_table(dist, tj if off == 0.0 else tj + off))
+                                            for off in offsets]))
+    at_k = stages[0][::m] if offsets[0] == 0.0 else batch(disturbance_table(dist, np.arange(k0, k1) * period))
+    return DisturbanceArgs(True, stages, np.ascontiguousarray(at_k))

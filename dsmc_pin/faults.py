@@ -31,16 +31,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from .errors import ParameterError, UnknownNameError
-from .jit import kernel
+from .jit import array_kernel, kernel
 
 __all__ = ["Fault", "LossOfEffectiveness", "StuckActuator", "BiasFault", "IntermittentFault",
-           "DriftFault", "LockedJoint", "FaultBank", "FaultEffect", "fault_effect", "paper_faults", "fault_from_dict",
-           "FAULT_TYPES"]
+           "DriftFault", "LockedJoint", "FaultBank", "FaultEffect", "FaultArgs", "fault_effect", "effect_row",
+           "paper_faults", "fault_from_dict", "FAULT_TYPES", "ROLES", "Backlash", "BacklashArgs", "backlash_row",
+           "EncoderBias", "FrozenEncoder", "EncoderNoise", "VelocitySensorFault", "SENSOR_FAULTS"]
 
 
 def _check_time(name: str, value, allow_none=False):
@@ -74,6 +75,18 @@ def _check_factor(name: str, value) -> float:
     return v
 
 
+#: What a fault acts on, by role, and the stage that applies it (the one table of roles):
+#: the fault stage's effect u_f = stuck ? τ_s : k·u + b (gain, bias, override), the
+#: plant's constraint (lock), the transmission stage (faults with a state of their own,
+#: :mod:`dsmc_pin.transmission`) and the sensor stage (what the controller measures,
+#: :mod:`dsmc_pin.sensors`).
+ROLES = {"gain": "fault stage: effectiveness k", "bias": "fault stage: added torque",
+         "override": "fault stage: the torque imposed", "lock": "plant: the joint held",
+         "transmission": "transmission stage: a state of its own", "sensor": "sensor stage: the measurement"}
+#: Every fault type by its ``kind`` (the name in scenario files), registered by defining it.
+FAULT_TYPES: dict[str, type[Fault]] = {}
+
+
 def _window(t: np.ndarray, p: dict) -> np.ndarray:
     """onset <= t < end, (K, F)."""
     return (t >= p["onset"]) & (t < p["end"])
@@ -93,7 +106,16 @@ class Fault:
     end: float | None = field(default=None, kw_only=True)
 
     kind: ClassVar[str] = "fault"
-    role: ClassVar[str] = "gain"        # "gain" | "bias" | "override" | "lock"
+    role: ClassVar[str] = "gain"        # one of ROLES
+    #: A fault of role "transmission": its row kernel (dsmc_pin.transmission).
+    kernel: ClassVar[Any] = None
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "kind" in cls.__dict__:              # a concrete fault type: usable by name everywhere
+            if cls.role not in ROLES:
+                raise ParameterError(f"fault type {cls.__name__}: role {cls.role!r} unknown; valid: {sorted(ROLES)}")
+            FAULT_TYPES[cls.kind] = cls
 
     def __post_init__(self):
         object.__setattr__(self, "onset", _check_time("onset", self.onset))
@@ -157,6 +179,12 @@ class Fault:
         if joint_names is not None and 0 <= int(self.joint) < len(joint_names):
             return str(joint_names[int(self.joint)])
         return f"joint[{int(self.joint)}]"
+
+    @staticmethod
+    def transmission_args(faults: Sequence[Fault], first: np.ndarray) -> Any:
+        """A fault of role "transmission": its kernel's arguments for the batch's faults of
+        its kind (``first``: scenario b's are first[b]..first[b + 1] − 1), at rest."""
+        raise NotImplementedError
 
     def describe(self, joint: str) -> str:
         """What the fault does, for a person (``joint`` is the joint's label)."""
@@ -310,8 +338,189 @@ class LockedJoint(Fault):
         return "locked"
 
 
-FAULT_TYPES: dict[str, type[Fault]] = {c.kind: c for c in (LossOfEffectiveness, StuckActuator, BiasFault,
-                                                            IntermittentFault, DriftFault, LockedJoint)}
+# ---------------------------------------------------------------------------- sensor faults
+@dataclass(frozen=True)
+class EncoderBias(Fault):
+    """The joint's encoder reads ``offset`` rad too much from onset to end (a slipped or
+    re-zeroed encoder): q_m = encoder(q) + offset.  Applied by the sensor stage."""
+
+    offset: float = 0.05
+    kind: ClassVar[str] = "encoder_bias"
+    role: ClassVar[str] = "sensor"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not np.isfinite(_num("offset", self.offset)):
+            raise ParameterError(f"encoder bias offset must be finite (rad), got {self.offset!r}")
+        object.__setattr__(self, "offset", float(self.offset))
+
+    @classmethod
+    def rule_value(cls, t, p):
+        return np.broadcast_to(p["offset"], np.broadcast_shapes(t.shape, p["offset"].shape))
+
+    def describe(self, joint):
+        return f"encoder reads {self.offset:+g} rad"
+
+
+@dataclass(frozen=True)
+class FrozenEncoder(Fault):
+    """The joint's encoder output holds its last reading before the onset, until the end
+    (a stuck encoder or a lost count); a velocity differentiated from it then reads 0.
+    Applied by the sensor stage."""
+
+    kind: ClassVar[str] = "frozen_encoder"
+    role: ClassVar[str] = "sensor"
+
+    def describe(self, joint):
+        return "encoder frozen"
+
+
+@dataclass(frozen=True)
+class EncoderNoise(Fault):
+    """A burst of extra white noise of ``std`` rad on the joint's encoder from onset to
+    end (electrical interference), seeded like the sensors' own noise.  Applied by the
+    sensor stage."""
+
+    std: float = 1e-3
+    kind: ClassVar[str] = "encoder_noise"
+    role: ClassVar[str] = "sensor"
+
+    def __post_init__(self):
+        super().__post_init__()
+        v = _num("std", self.std)
+        if not (np.isfinite(v) and v > 0):
+            raise ParameterError(f"encoder noise std must be finite and > 0 (rad), got {self.std!r}")
+        object.__setattr__(self, "std", v)
+
+    @classmethod
+    def rule_value(cls, t, p):
+        return np.broadcast_to(p["std"], np.broadcast_shapes(t.shape, p["std"].shape))
+
+    def describe(self, joint):
+        return f"encoder noise {self.std:g} rad"
+
+
+@dataclass(frozen=True)
+class VelocitySensorFault(Fault):
+    """The joint's measured velocity (sensors with ``velocity = "measured"``: a tachometer)
+    reads ``offset`` rad/s too much, or holds its last reading before the onset with
+    ``frozen``, from onset to end.  Applied by the sensor stage."""
+
+    offset: float = 0.0
+    frozen: bool = False
+    kind: ClassVar[str] = "velocity_sensor"
+    role: ClassVar[str] = "sensor"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not np.isfinite(_num("offset", self.offset)):
+            raise ParameterError(f"velocity sensor offset must be finite (rad/s), got {self.offset!r}")
+        if not isinstance(self.frozen, (bool, np.bool_)):
+            raise ParameterError(f"velocity sensor frozen must be true or false, got {self.frozen!r}")
+        if not self.frozen and self.offset == 0.0:
+            raise ParameterError("a velocity sensor fault needs an offset (rad/s) or frozen = true")
+        object.__setattr__(self, "offset", float(self.offset))
+
+    @classmethod
+    def rule_value(cls, t, p):
+        return np.broadcast_to(p["offset"], np.broadcast_shapes(t.shape, p["offset"].shape))
+
+    def describe(self, joint):
+        return "velocity sensor frozen" if self.frozen else f"velocity sensor reads {self.offset:+g} rad/s"
+
+
+#: The sensor faults, by what they do to the measurement (the sensor stage's table).
+SENSOR_FAULTS = {"q_offset": EncoderBias, "q_hold": FrozenEncoder, "q_noise": EncoderNoise,
+                 "v_fault": VelocitySensorFault}
+
+
+# ---------------------------------------------------------------------------- transmission faults
+@dataclass(frozen=True)
+class Backlash(Fault):
+    """Play of ``gap`` rad in the joint's gear train: when the torque reverses, the motor
+    side (inertia ``motor_inertia``, kg·m², seen at the joint) crosses the gap under the
+    torque alone and nothing reaches the link until it closes (a dead zone in position).
+
+    Per plant step dt, with x ∈ [−g/2, g/2] the motor side's position in the gap relative
+    to the link and w its rate: while in contact on the side the torque pushes (x = ±g/2)
+    the torque passes (rigid contact); otherwise the link receives nothing, ẇ = u / J_m
+    and x advances (the link's own acceleration is neglected beside the light motor's),
+    and at the other wall the contact closes again (a plastic impact: w = 0).  At its
+    onset the train is in contact on the side of the torque it carries.  Applied by the
+    transmission stage (:mod:`dsmc_pin.transmission`) with :func:`backlash_row`.
+    """
+
+    gap: float = 0.01
+    motor_inertia: float = 1e-3
+    kind: ClassVar[str] = "backlash"
+    role: ClassVar[str] = "transmission"
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("gap", "motor_inertia"):
+            v = _num(name, getattr(self, name))
+            if not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"backlash {name} must be finite and > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+    def describe(self, joint):
+        return f"backlash {self.gap:g} rad"
+
+    @staticmethod
+    def transmission_args(faults: Sequence[Fault], first: np.ndarray) -> BacklashArgs:
+        """The kernel arguments of the batch's backlash faults (``first``: scenario b's are
+        first[b]..first[b + 1] − 1), state at rest; ``active`` is filled per block."""
+        F = len(faults)
+        gaps = [float(getattr(f, "gap")) for f in faults]
+        inertias = [float(getattr(f, "motor_inertia")) for f in faults]
+        return BacklashArgs(first, np.array([int(f.joint) for f in faults], dtype=np.int64),
+                            0.5 * np.array(gaps), 1.0 / np.array(inertias),
+                            np.zeros((1, F), dtype=np.bool_), np.zeros(F), np.zeros(F), np.full(F, _NOT_STARTED))
+
+
+_NOT_STARTED = 2.0
+
+
+class BacklashArgs(NamedTuple):
+    """The backlash faults of a batch as kernel arguments (state written in place)."""
+
+    first: np.ndarray         # (B + 1,)
+    joint: np.ndarray         # (F,) int64
+    half_gap: np.ndarray      # (F,) rad
+    inv_inertia: np.ndarray   # (F,) 1/(kg·m²)
+    active: np.ndarray        # (K·m, F) bool, this block
+    x: np.ndarray             # (F,) state: position in the gap, rad
+    w: np.ndarray             # (F,) state: its rate, rad/s
+    side: np.ndarray          # (F,) state: +1, −1 in contact, 0 crossing, 2 not started
+
+
+@kernel
+def backlash_row(b, c, jj, X, u, P):
+    """The backlash faults of scenario b at plant step jj on the torque u (n,), N·m
+    (see :class:`Backlash`); P.dt is the plant's step."""
+    for f in range(X.first[b], X.first[b + 1]):
+        if not X.active[jj, f]:
+            X.side[f], X.w[f] = _NOT_STARTED, 0.0          # re-engages at its next onset
+            continue
+        j = X.joint[f]
+        tau = u[j]
+        push = 1.0 if tau > 0.0 else (-1.0 if tau < 0.0 else 0.0)
+        if X.side[f] == _NOT_STARTED:                       # onset: in contact on the torque's side
+            X.side[f] = push if push != 0.0 else 1.0
+            X.x[f] = X.side[f] * X.half_gap[f]
+        if X.side[f] != 0.0 and (push == X.side[f] or push == 0.0):
+            continue                                        # in contact, pushing: the torque passes
+        X.side[f] = 0.0                                     # crossing the gap: nothing reaches the link
+        X.w[f] += P.dt * tau * X.inv_inertia[f]
+        X.x[f] += P.dt * X.w[f]
+        if X.x[f] >= X.half_gap[f]:
+            X.x[f], X.w[f], X.side[f] = X.half_gap[f], 0.0, 1.0
+        elif X.x[f] <= -X.half_gap[f]:
+            X.x[f], X.w[f], X.side[f] = -X.half_gap[f], 0.0, -1.0
+        u[j] = 0.0
+
+
+Backlash.kernel = backlash_row
 
 
 def fault_from_dict(d: dict) -> Fault:
@@ -351,7 +560,7 @@ class FaultEffect(NamedTuple):
     locked: np.ndarray | None = None   # (K, B, n) bool: joints held by a position fault
 
 
-@kernel
+@array_kernel
 def fault_effect(gain, bias, stuck, stuck_torque, i, u):
     """The tabulated faults' effect at row ``i`` of a table on torques ``u`` (B, n), N·m::
 
@@ -369,6 +578,36 @@ def fault_effect(gain, bias, stuck, stuck_torque, i, u):
                 if stuck[i, b, j]:
                     out[b, j] = stuck_torque[i, b, j]
     return out
+
+
+class FaultArgs(NamedTuple):
+    """The fault stage's kernel arguments for one block of plant steps (a table row per
+    step: row kk·m + j for plant step j of period kk of the block; see :class:`FaultEffect`)."""
+
+    any: bool                 # any fault in the batch (else u_f = u)
+    gain: np.ndarray          # (K·m, B, n)
+    bias: np.ndarray          # (K·m, B, n) N·m
+    stuck: np.ndarray         # (K·m, B, n) bool (or (1, B, n) False: no override in the block)
+    stuck_torque: np.ndarray  # (K·m, B, n) N·m
+    has_stuck: bool
+    locked: np.ndarray        # (K·m, B, n) bool (or (1, B, n) False: no lock in the block)
+    has_lock: bool
+    flags: np.ndarray         # (K·m, F) activity of every fault of the batch (FaultBank.flat order)
+    first: np.ndarray         # (B + 1,) the faults of scenario b are flat[first[b]:first[b + 1]]
+
+
+@kernel
+def effect_row(b, jj, F, u, out):
+    """The faults' effect on scenario b at table row jj: out = u_f of the actuator's
+    torque u (n,), N·m (the composition rule of the module doc: stuck ? τ_stuck : k·u + b)."""
+    for j in range(u.shape[0]):
+        if F.any:
+            x = F.gain[jj, b, j] * u[j] + F.bias[jj, b, j]
+            if F.has_stuck and F.stuck[jj, b, j]:
+                x = F.stuck_torque[jj, b, j]
+            out[j] = x
+        else:
+            out[j] = u[j]
 
 
 class FaultBank:
@@ -397,13 +636,27 @@ class FaultBank:
         self._b = np.array([b for b, _ in self.flat], dtype=np.intp)
         self._j = np.array([int(f.joint) for _, f in self.flat], dtype=np.intp)
         self._role = np.array([f.role for _, f in self.flat])
-        bad = sorted({r for r in self._role if r not in ("gain", "bias", "override", "lock")})
+        bad = sorted({r for r in self._role if r not in ROLES})
         if bad:
-            raise ParameterError(f"fault role(s) {bad} unknown; valid: 'gain', 'bias', 'override', 'lock'")
+            raise ParameterError(f"fault role(s) {bad} unknown; valid: {sorted(ROLES)}")
 
     @property
     def empty(self) -> bool:
         return not self.flat
+
+    def args(self, times) -> FaultArgs:
+        """The kernel arguments for the plant steps at ``times`` (K·m,) (one table row each)."""
+        B, n = self.B, self.n
+        first = np.zeros(B + 1, dtype=np.int64)
+        for b, _ in self.flat:
+            first[b + 1:] += 1
+        if self.empty:
+            one, zero, no = np.ones((1, B, n)), np.zeros((1, B, n)), np.zeros((1, B, n), dtype=np.bool_)
+            return FaultArgs(False, one, zero, no, zero, False, no, False, np.zeros((1, 0), dtype=np.bool_), first)
+        e = self.table(times)
+        no = np.zeros((1, B, n), dtype=np.bool_)
+        return FaultArgs(True, e.gain, e.bias, no if e.stuck is None else e.stuck, e.stuck_torque, e.stuck is not None,
+                         no if e.locked is None else e.locked, e.locked is not None, e.flags, first)
 
     def table(self, times) -> FaultEffect:
         """The effect at every time of ``times`` (K,) (see :class:`FaultEffect`)."""
@@ -427,9 +680,10 @@ class FaultBank:
                 bias[:, b, j] += np.where(a, value[:, i], 0.0)
             elif self._role[i] == "lock":
                 locked[:, b, j] |= a
-            else:                  # a later override wins over an earlier one on the same joint
+            elif self._role[i] == "override":   # a later override wins over an earlier one on the same joint
                 stuck_torque[:, b, j] = np.where(a, value[:, i], stuck_torque[:, b, j])
                 stuck[:, b, j] |= a
+            # "transmission" and "sensor" faults are applied by their own stages (their activity is in flags)
         return FaultEffect(gain, bias, stuck if stuck.any() else None, stuck_torque, active,
                            locked if locked.any() else None)
 

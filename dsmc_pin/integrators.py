@@ -27,9 +27,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import dynamics as _dyn
 from .errors import UnknownNameError
 from .jit import kernel
-from .native import aba as _native_aba
+from .plant import LAM_ROW, accel_row
 
 __all__ = ["Stepper", "get_stepper", "STEPPERS", "Chart", "VECTOR_CHART"]
 
@@ -100,32 +101,6 @@ def _euler_kernel(Q, V, A, dt, vec, Xn, Vn):
         xn[j] = (q[j] if vec else 0.0) + dt * vn[j]
 
 
-@kernel
-def _rk4_native(model, data, Q, V, U, ws, dt, A, Qn, Vn):
-    """One RK4 step of one fixed-base state (rows Q, V of shape (1, n)) with the stage
-    rates q̈ = ABA(q, q̇, U[s]) computed through the native bridge (:mod:`dsmc_pin.native`,
-    ``model``/``data``: a Handle's addresses): the same stage kernels as
-    :func:`_rk4_step`, in one call.  ``U`` (3, 1, n): the inputs at t, t + dt/2, t + dt;
-    ``A`` (n,): scratch."""
-    xs, vs, a = ws[_XS].ctypes.data, ws[_VS].ctypes.data, A.ctypes.data
-    _native_aba(model, data, Q.ctypes.data, V.ctypes.data, U[0].ctypes.data, a)
-    _rk4_first(Q, V, A, ws, dt, True)
-    _native_aba(model, data, xs, vs, U[1].ctypes.data, a)
-    _rk4_stage(2, A, ws, dt, True)
-    _native_aba(model, data, xs, vs, U[1].ctypes.data, a)
-    _rk4_stage(3, A, ws, dt, True)
-    _native_aba(model, data, xs, vs, U[2].ctypes.data, a)
-    _rk4_last(A, ws, dt, True, Qn, Vn)
-
-
-@kernel
-def _euler_native(model, data, Q, V, U, ws, dt, A, Qn, Vn):
-    """Semi-implicit Euler (:func:`_euler_kernel`) of one fixed-base state with
-    q̈ = ABA(q, q̇, U[0]) through the native bridge (see :func:`_rk4_native`)."""
-    _native_aba(model, data, Q.ctypes.data, V.ctypes.data, U[0].ctypes.data, A.ctypes.data)
-    _euler_kernel(Q, V, A, dt, True, Qn, Vn)
-
-
 class Workspace:
     """Preallocated arrays of a step for B states of nv rates: the stage point and rate
     as (B, nv) views (or 1-D for ``rows``: one state given as its 1-D row)."""
@@ -137,19 +112,6 @@ class Workspace:
         self.ku_in = self.ws[_KU_IN].reshape((B, nv))
 
 
-class Stepper(NamedTuple):
-    """An integrator: the distinct stage-time offsets and one step.
-
-    ``offsets(dt)`` are the stage-time offsets (s); ``step(fd, chart, Q, V, inputs, dt)``
-    advances one step given the input torque at each of those offsets.  (The same step
-    for one fixed-base state with ABA through the native bridge, in one kernel:
-    :func:`_rk4_native`, :func:`_euler_native`.)
-    """
-
-    name: str
-    order: int
-    offsets: Callable[[float], tuple[float, ...]]
-    step: Callable
 
 
 def _rk4_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = None):
@@ -192,14 +154,145 @@ def _euler_step(fd, chart: Chart, Q, V, inputs, dt, work: Workspace | None = Non
     return chart.point(Q, Un), Vn
 
 
-STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), _rk4_step),
-            "euler": Stepper("euler", 1, lambda dt: (0.0,), _euler_step)}
+
+
+# ============================================================================ row kernels of the loop
+# The loop's plant step for scenario b (dsmc_pin.plant.PlantArgs P, worker c), on the
+# rows of P.Q, P.V, with the stage inputs P.U[s, b] and the dynamics
+# dsmc_pin.plant.accel_row (the plant's forward dynamics, a lock's constraint).  The
+# arithmetic is that of the kernels above (_rk4_first, _rk4_stage, _rk4_last,
+# _euler_kernel), in the same order; on a floating base the chart Q0 ⊕ U of the module
+# doc, with dynamics.integrate and dynamics.tangent_rate.
+# Workspace rows of P.ws[c] (nv wide; _W_PT is nq wide):
+_W_X0, _W_V0, _W_XS, _W_VS, _W_KU, _W_KV, _W_KIN, _W_A, _W_UN, _W_VN, _W_PT = 0, 1, 2, 3, 4, 7, 10, 11, 12, 13, 14
+#: Rows of a plant workspace (dsmc_pin.plant.PlantArgs.ws).
+WORK_ROWS = 15
+
+
+@kernel
+def _rk4_stage_row(i, A, ws, dt, vec):
+    """:func:`_rk4_stage` on workspace rows: after the stage-i rate A, store the stage's
+    rates and write the next stage's point XS and rate VS."""
+    h = 0.5 * dt if i < 3 else dt
+    ku_row = (_W_V0 if i == 1 else _W_VS) if vec else _W_KIN
+    for j in range(A.shape[0]):
+        ku = ws[ku_row, j]
+        ws[_W_KU + i - 1, j], ws[_W_KV + i - 1, j] = ku, A[j]
+        ws[_W_XS, j] = ws[_W_X0, j] + h * ku
+        ws[_W_VS, j] = ws[_W_V0, j] + h * A[j]
+
+
+@kernel
+def _rk4_last_row(A, ws, dt, vec, Xn, Vn):
+    ku_row = _W_VS if vec else _W_KIN
+    h6 = dt / 6.0
+    for j in range(A.shape[0]):
+        Xn[j] = ws[_W_X0, j] + h6 * (ws[_W_KU, j] + 2.0 * ws[_W_KU + 1, j] + 2.0 * ws[_W_KU + 2, j] + ws[ku_row, j])
+        Vn[j] = ws[_W_V0, j] + h6 * (ws[_W_KV, j] + 2.0 * ws[_W_KV + 1, j] + 2.0 * ws[_W_KV + 2, j] + A[j])
+
+
+@kernel
+def rk4_row(P, c, b, lock, locked, lam):
+    """One classical RK4 step of scenario b (module doc; the plant stage's state rows
+    P.Q[b], P.V[b], inputs P.U[:, b]); λ of the first stage into ``lam`` when locked."""
+    A, ws, dt = P.A, P.ws[c], P.dt
+    nv = A.nv
+    Q, V = P.Q[b], P.V[b]
+    a = ws[_W_A, :nv]
+    scratch = P.w[c, LAM_ROW, :lock.shape[0]]
+    vec = not A.floating
+    if vec:
+        for j in range(nv):
+            ws[_W_X0, j], ws[_W_V0, j] = Q[j], V[j]
+        accel_row(P, c, Q, V, P.U[0, b], lock, locked, a, lam)
+        _rk4_stage_row(1, a, ws, dt, True)
+        accel_row(P, c, ws[_W_XS, :nv], ws[_W_VS, :nv], P.U[1, b], lock, locked, a, scratch)
+        _rk4_stage_row(2, a, ws, dt, True)
+        accel_row(P, c, ws[_W_XS, :nv], ws[_W_VS, :nv], P.U[1, b], lock, locked, a, scratch)
+        _rk4_stage_row(3, a, ws, dt, True)
+        accel_row(P, c, ws[_W_XS, :nv], ws[_W_VS, :nv], P.U[2, b], lock, locked, a, scratch)
+        _rk4_last_row(a, ws, dt, True, Q, V)
+    else:
+        pt = ws[_W_PT, :A.nq]
+        for j in range(nv):
+            ws[_W_X0, j], ws[_W_V0, j] = 0.0, V[j]
+            ws[_W_UN, j] = 0.0
+        _dyn.tangent_rate(A, c, Q, ws[_W_UN, :nv], V, ws[_W_KIN, :nv])
+        accel_row(P, c, Q, V, P.U[0, b], lock, locked, a, lam)
+        _rk4_stage_row(1, a, ws, dt, False)
+        for i in range(2, 4):
+            _dyn.tangent_rate(A, c, Q, ws[_W_XS, :nv], ws[_W_VS, :nv], ws[_W_KIN, :nv])
+            _dyn.integrate(A, c, Q, ws[_W_XS, :nv], pt)
+            accel_row(P, c, pt, ws[_W_VS, :nv], P.U[1, b], lock, locked, a, scratch)
+            _rk4_stage_row(i, a, ws, dt, False)
+        _dyn.tangent_rate(A, c, Q, ws[_W_XS, :nv], ws[_W_VS, :nv], ws[_W_KIN, :nv])
+        _dyn.integrate(A, c, Q, ws[_W_XS, :nv], pt)
+        accel_row(P, c, pt, ws[_W_VS, :nv], P.U[2, b], lock, locked, a, scratch)
+        _rk4_last_row(a, ws, dt, False, ws[_W_UN, :nv], V)
+        _dyn.integrate(A, c, Q, ws[_W_UN, :nv], pt)
+        for j in range(A.nq):
+            Q[j] = pt[j]
+    if locked:
+        for j in range(lock.shape[0]):
+            if lock[j]:
+                V[nv - lock.shape[0] + j] = 0.0
+
+
+@kernel
+def euler_row(P, c, b, lock, locked, lam):
+    """One semi-implicit Euler step of scenario b: v⁺ = v + dt·a, q⁺ = q ⊕ dt·v⁺."""
+    A, ws, dt = P.A, P.ws[c], P.dt
+    nv = A.nv
+    Q, V = P.Q[b], P.V[b]
+    a = ws[_W_A, :nv]
+    accel_row(P, c, Q, V, P.U[0, b], lock, locked, a, lam)
+    if not A.floating:
+        for j in range(nv):
+            V[j] = V[j] + dt * a[j]
+            Q[j] = Q[j] + dt * V[j]
+    else:
+        un = ws[_W_UN, :nv]
+        for j in range(nv):
+            V[j] = V[j] + dt * a[j]
+            un[j] = 0.0 + dt * V[j]
+        pt = ws[_W_PT, :A.nq]
+        _dyn.integrate(A, c, Q, un, pt)
+        for j in range(A.nq):
+            Q[j] = pt[j]
+    if locked:
+        for j in range(lock.shape[0]):
+            if lock[j]:
+                V[nv - lock.shape[0] + j] = 0.0
+
+
+# ============================================================================ the table
+class Stepper(NamedTuple):
+    """An integrator: its order, the distinct stage-time offsets and its steps.
+
+    ``offsets(dt)`` are the stage-time offsets (s); ``row`` is the loop's plant step of
+    one scenario (a kernel ``row(P, c, b, lock, locked, lam)``, see :func:`rk4_row`);
+    ``step(fd, chart, Q, V, inputs, dt)`` is the same step from Python on (B, ·) arrays
+    with a dynamics callable (for the arms' own utilities).
+    """
+
+    name: str
+    order: int
+    offsets: Callable[[float], tuple[float, ...]]
+    row: Callable
+    step: Callable
+
+
+#: The integrators, by name: the one table the loop and the options read (a new one is
+#: one entry here and its row kernel).
+STEPPERS = {"rk4": Stepper("rk4", 4, lambda dt: (0.0, 0.5 * dt, dt), rk4_row, _rk4_step),
+            "euler": Stepper("euler", 1, lambda dt: (0.0,), euler_row, _euler_step)}
 #: Integrator names, as accepted by ``SimOptions(integrator=...)``.
 INTEGRATORS = tuple(STEPPERS)
 
 
 def get_stepper(name: str) -> Stepper:
-    if name not in STEPPERS:
+    """The integrator called ``name``, or an error listing the valid names."""
+    if not isinstance(name, str) or name not in STEPPERS:
         raise UnknownNameError(f"unknown integrator {name!r}; valid integrators: {sorted(STEPPERS)}")
     return STEPPERS[name]
 

@@ -386,3 +386,40 @@ def _last_where(mask: np.ndarray, t: np.ndarray, old: np.ndarray) -> np.ndarray:
     """Per column, t at the last row where ``mask`` is True, else ``old`` (a running "last time")."""
     last = _last_index(mask)
     return np.where(last >= 0, t[np.maximum(last, 0)], old)
+
+
+# ============================================================================ the loop's metrics stage
+from typing import NamedTuple  # noqa: E402
+
+from . import bus as _S  # noqa: E402
+
+
+class MetricsArgs(NamedTuple):
+    """The metrics buffer as kernel arguments (a :class:`MetricsBuffer`'s arrays)."""
+
+    t: np.ndarray             # (K,) s
+    E: np.ndarray             # (K, B, n) e = q − q_d, rad
+    TAU: np.ndarray           # (K, B, n) command, N·m
+    TAU_A: np.ndarray         # (K, B, n) applied torque, N·m
+    K_HAT: np.ndarray         # (K, B, n) the controller's k̂ (if khat >= 0)
+    K_TRUE: np.ndarray        # (K, B, n) the true gain
+    ACTIVE: np.ndarray        # (K, B) bool: a sample was taken
+    khat: int                 # the diagnostics row of k̂, −1: none
+    wrap: np.ndarray          # (n,) bool: continuous joints, whose error is the angle difference in [−π, π)
+
+
+@kernel
+def metrics_row(b, kk, t, M, bus, D):
+    """Sample kk of the block for scenario b (what :meth:`MetricsBuffer.store` stores;
+    the block's times are filled in beforehand)."""
+    for j in range(bus.shape[2]):
+        e = bus[_S.Q, b, j] - bus[_S.QD, b, j]
+        if M.wrap[j]:
+            e = e - 2.0 * np.pi * np.floor((e + np.pi) / (2.0 * np.pi))
+        M.E[kk, b, j] = e
+        M.TAU[kk, b, j] = bus[_S.TAU, b, j]
+        M.TAU_A[kk, b, j] = bus[_S.UAPP, b, j]
+        M.K_TRUE[kk, b, j] = bus[_S.KTRUE, b, j]
+        if M.khat >= 0:
+            M.K_HAT[kk, b, j] = D[M.khat, b, j]
+    M.ACTIVE[kk, b] = True

@@ -4,7 +4,11 @@ The plant's state (Q, V) is the arm's full configuration and velocity, shape (B,
 and (B, nv): the joint angles and rates for a fixed-base arm (nq = nv = n); for an arm
 on a free-floating base, the base pose (position, unit quaternion) and twist first, then
 the joints (nq = 7 + n, nv = 6 + n).  Only the n arm joints are actuated; sensors see
-the joint part (:meth:`Plant.joints`).
+the joint part.
+
+A plant step of scenario b is the integrator's (:data:`~dsmc_pin.integrators.INTEGRATORS`)
+on the rigid-body dynamics :func:`accel_row`, then the joint friction over the step,
+implicitly (:func:`friction_row`).
 
 Locked joints (position faults, :class:`~dsmc_pin.faults.LockedJoint`) constrain the
 plant: with L the set of locked joints and S = M(q)⁻¹ restricted to its columns L,
@@ -23,141 +27,177 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .integrators import VECTOR_CHART, Chart, Workspace, get_stepper
+from . import dynamics as _dyn
+from .jit import kernel
 
-__all__ = ["Plant", "NativeStep"]
+__all__ = ["PlantArgs", "plant_args", "accel_row", "lock_impulse_row", "friction_row", "LAM_ROW"]
 
-
-class NativeStep(NamedTuple):
-    """What a plant step through the native bridge needs: the model's and its data's
-    addresses (:class:`~dsmc_pin.native.Handle`) and a scratch row for q̈ (n,)."""
-
-    model: int
-    data: int
-    acc: np.ndarray
-
-
-class Plant:
-    """``arm`` integrated by ``integrator`` at step ``dt`` for a batch of B scenarios."""
-
-    def __init__(self, arm, integrator: str, dt: float, B: int, threads: int | None = None):
-        self.arm, self.dt, self.B = arm, float(dt), B
-        self.reaction: np.ndarray | None = None
-        self.stepper = get_stepper(integrator)
-        self.offsets = self.stepper.offsets(self.dt)
-        self.n = arm.n
-        self.floating = getattr(arm, "floating", False)
-        if self.floating:
-            self.nq, self.nv = arm.nq, arm.nv
-            self._fd = lambda Q, V, U: arm.forward_dynamics_full_batch(Q, V, U, threads)
-            self._chart = Chart(arm.integrate_batch, arm.tangent_rate_batch)
-        else:
-            self.nq = self.nv = arm.n
-            self._fd = arm._forward_dynamics_kernel(B, threads) if B != 1 else _single_fd(arm)
-            self._chart = VECTOR_CHART
-        # One scenario on a fixed base: the step runs on the 1-D rows (ABA takes them as they are).
-        self._fd1 = arm._forward_dynamics_kernel(1) if B == 1 and not self.floating else None
-        #: The input torques at the stage offsets, (stages, B, n), N·m: the loop writes them,
-        #: :meth:`step` reads them (``inputs=None``).
-        self.inputs = np.zeros((len(self.offsets), B, self.n))
-        self._rows = [self.inputs[s, 0] for s in range(len(self.offsets))]
-        self._work = Workspace(B, self.nv, rows=self._fd1 is not None)
-        # One scenario on a frictionless fixed base: the simulator's step is one kernel calling
-        # ABA through the native bridge (dsmc_pin.native), when it is on
-        # (simulation._plant_step_native, with the faults' effect; step() stays the Python path).
-        handles = arm.native_handles() if self._fd1 is not None else None
-        #: The plant model's addresses and a scratch row for that kernel, or None.
-        self.native = None if handles is None else NativeStep(handles[0].model, handles[0].data, np.empty(self.n))
-        self.workspace = self._work.ws
-
-    def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Full state (B, nq), (B, nv) from the joints' initial angles and rates (B, n)."""
-        if self.floating:
-            pairs = [self.arm.full_state(q, v) for q, v in zip(q0, v0, strict=False)]
-            return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
-        return q0.copy(), v0.copy()
-
-    def joints(self, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The arm joints' angles and rates (B, n) (views)."""
-        if self.floating:
-            return Q[:, 7:], V[:, 6:]
-        return Q, V
-
-    def step(self, Q: np.ndarray, V: np.ndarray, inputs=None, locked: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
-        """One plant step; ``inputs`` are the joint torques (B, n) at the stage offsets
-        (None: :attr:`inputs`);
-        ``locked`` (B, n) bool marks joints held by a position fault (None: none).
-
-        After a step with locks, :attr:`reaction` holds the locks' reaction torques at the
-        step's start (B, n), N·m (0 where nothing is locked).
-        """
-        if locked is None or not locked.any():
-            self.reaction = None
-            if self._fd1 is not None:
-                rows = self._rows if inputs is None else [u[0] for u in inputs]
-                q, v = self.stepper.step(self._fd1, self._chart, Q[0], V[0], rows, self.dt, self._work)
-                return q[None], v[None]
-            return self.stepper.step(self._fd, self._chart, Q, V, self.inputs if inputs is None else inputs,
-                                     self.dt, self._work)
-        if inputs is None:
-            inputs = self.inputs
-        if self.floating:
-            from .errors import ParameterError
-
-            raise ParameterError("locked-joint faults are not modelled on a free-floating base")
-        V = self._lock_impulse(Q, V, locked)
-        self.reaction = None
-        first: list[np.ndarray] = []
-
-        def fd(Qs, Vs, U):
-            a, lam = self._constrained(Qs, Vs, U, locked)
-            if not first:
-                first.append(lam)
-            return a
-        Qn, Vn = self.stepper.step(fd, self._chart, Q, V, inputs, self.dt)
-        Vn = np.where(locked, 0.0, Vn)
-        self.reaction = first[0]
-        return Qn, Vn
-
-    def _minv_columns(self, Q, locked):
-        """S[b] = M(q_b)⁻¹ e_j for every locked joint j: (B, n, n) with unused columns zero."""
-        B, n = locked.shape
-        S = np.zeros((B, n, n))
-        for j in np.flatnonzero(locked.any(axis=0)):
-            X = np.zeros((B, n))
-            X[:, j] = 1.0
-            S[:, :, j] = np.where(locked[:, j:j + 1], self.arm.minv_batch(Q, X), 0.0)
-        return S
-
-    @staticmethod
-    def _solve_locked(S, x, locked):
-        """μ with (S μ)_L = −x_L and μ zero off L, per scenario (one small solve each)."""
-        B, n = locked.shape
-        mu = np.zeros((B, n))
-        for b in np.flatnonzero(locked.any(axis=1)):
-            L = np.flatnonzero(locked[b])
-            mu[b, L] = np.linalg.solve(S[b][np.ix_(L, L)], -x[b, L])
-        return mu
-
-    def _lock_impulse(self, Q, V, locked):
-        moving = locked & (V != 0.0)
-        if not moving.any():
-            return V
-        S = self._minv_columns(Q, locked)
-        mu = self._solve_locked(S, np.where(locked, V, 0.0), locked)
-        Vn = V + np.einsum("bij,bj->bi", S, mu)
-        return np.where(locked, 0.0, Vn)
-
-    def _constrained(self, Q, V, U, locked):
-        a_free = self._fd(Q, V, U)
-        S = self._minv_columns(Q, locked)
-        lam = self._solve_locked(S, np.where(locked, a_free, 0.0), locked)
-        a = a_free + np.einsum("bij,bj->bi", S, lam)
-        return np.where(locked, 0.0, a), lam
+# Rows of PlantArgs.w[c] (per worker, max(nq, nv) wide) and of its matrices and indices.
+_E, _COL, _MU, _RHS, _SOL = 0, 1, 2, 3, 4          # locks
+#: The row of PlantArgs.w the integrators use for λ of a step's later stages.
+LAM_ROW = 5
+_F, _D, _FRHS, _FD, _DV, _STEP, _QN, _FY = 6, 7, 8, 9, 10, 11, 12, 13   # friction
+_NW = 14
+_M_SL, _M_SLW, _M_H, _M_HM, _M_HW = 0, 1, 2, 3, 4
+_NM = 5
 
 
-def _single_fd(arm):
-    """ABA on the one row of (1, n) arrays, with no batch bookkeeping."""
-    fd1 = arm._forward_dynamics_kernel(1)
-    return lambda Q, V, U: fd1(Q[0], V[0], U[0])[None]
+class PlantArgs(NamedTuple):
+    """The plant stage's kernel arguments for a run (state rows written in place)."""
+
+    A: _dyn.ArmKernel         # the true arm's dynamics
+    Q: np.ndarray             # (B, nq) configuration
+    V: np.ndarray             # (B, nv) velocity
+    U: np.ndarray             # (S, B, n) joint torque at the step's stage offsets (written by the period), N·m
+    ws: np.ndarray            # (C, WORK_ROWS, max(nq, nv)) integrator workspace per worker
+    dt: float                 # plant step, s
+    friction: bool            # the arm has joint friction (treated implicitly, :func:`friction_row`)
+    w: np.ndarray             # (C, 14, max(nq, nv)) scratch vectors per worker
+    mats: np.ndarray          # (C, 5, nv, nv) scratch matrices per worker
+    idx: np.ndarray           # (C, nv) int64 scratch
+
+
+def plant_args(arm, Q: np.ndarray, V: np.ndarray, stages: int, dt: float, workers: int, work_rows: int) -> PlantArgs:
+    """The plant stage of a run: ``arm``'s dynamics for ``workers`` threads, the state
+    (B, nq), (B, nv) (the arrays are used, not copied) and its scratch."""
+    A = _dyn.arm_kernel(arm, workers)
+    B, n, W = Q.shape[0], A.n, max(A.nq, A.nv)
+    return PlantArgs(A, Q, V, np.zeros((stages, B, n)), np.zeros((workers, work_rows, W)), float(dt),
+                     not arm.friction.is_zero, np.zeros((workers, _NW, W)), np.zeros((workers, _NM, A.nv, A.nv)),
+                     np.zeros((workers, A.nv), dtype=np.int64))
+
+
+@kernel
+def _lock_columns(P, c, q, lock, S):
+    """S[:, j] = M(q)⁻¹ e_j for every locked joint j (ABA differences, dynamics.minv)."""
+    n = lock.shape[0]
+    w = P.w[c]
+    e, col = w[_E, :n], w[_COL, :n]
+    for j in range(n):
+        e[j] = 0.0
+    for j in range(n):
+        if lock[j]:
+            e[j] = 1.0
+            _dyn.minv(P.A, c, q, e, col)
+            e[j] = 0.0
+            for i in range(n):
+                S[i, j] = col[i]
+
+
+@kernel
+def _solve_locked(P, c, S, x, lock, mu):
+    """mu (n,) with (S mu)_L = −x_L, zero off the locked set L (module doc)."""
+    n = lock.shape[0]
+    w, idx = P.w[c], P.idx[c]
+    m = 0
+    for j in range(n):
+        mu[j] = 0.0
+        if lock[j]:
+            idx[m] = j
+            m += 1
+    SL = P.mats[c, _M_SL, :m, :m]
+    rhs, sol = w[_RHS, :m], w[_SOL, :m]
+    for a in range(m):
+        rhs[a] = -x[idx[a]]
+        for bb in range(m):
+            SL[a, bb] = S[idx[a], idx[bb]]
+    _dyn.solve(SL, rhs, sol, P.mats[c, _M_SLW], w[_FY])
+    for a in range(m):
+        mu[idx[a]] = sol[a]
+
+
+@kernel
+def accel_row(P, c, Qs, Vs, u, lock, locked, out, lam):
+    """The plant's acceleration at (Qs, Vs) under joint torques u: the forward dynamics
+    (dynamics.forward, no friction), and with locked joints (``locked``: any in ``lock``
+    (n,)) the constrained dynamics of the module doc, λ (the lock's reaction, N·m) into
+    ``lam``."""
+    _dyn.forward(P.A, c, Qs, Vs, u, out)
+    if locked:
+        n = lock.shape[0]
+        S = P.mats[c, _M_H, :n, :n]
+        _lock_columns(P, c, Qs, lock, S)
+        _solve_locked(P, c, S, out, lock, lam)
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                if lock[j]:
+                    s += S[i, j] * lam[j]
+            out[i] = 0.0 if lock[i] else out[i] + s
+
+
+@kernel
+def lock_impulse_row(P, c, b, lock):
+    """At a lock's onset: q̇⁺ = q̇ + S μ, μ = −(S_LL)⁻¹ q̇_L (the module doc's impulse), so
+    that q̇_L = 0; nothing when the locked joints are at rest."""
+    n = lock.shape[0]
+    V = P.V[b]
+    moving = False
+    for j in range(n):
+        if lock[j] and V[j] != 0.0:
+            moving = True
+    if not moving:
+        return
+    S = P.mats[c, _M_H, :n, :n]
+    _lock_columns(P, c, P.Q[b], lock, S)
+    mu = P.w[c, _MU, :n]
+    _solve_locked(P, c, S, V, lock, mu)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            if lock[j]:
+                s += S[i, j] * mu[j]
+        V[i] = 0.0 if lock[i] else V[i] + s
+
+
+@kernel
+def friction_row(P, c, b, lock):
+    """Joint friction F(q̇) (eq. 1) over one plant step, implicitly: after the rigid-body
+    step, v⁺ = v* + δ with (H + dt D) δ = −dt F(v*), D = ∂F/∂q̇ (linearised backward
+    Euler, unconditionally stable: a light link's viscous pole b/I may be far beyond what
+    an explicit step at dt can follow), then q⁺ = q* ⊕ dt δ.  The dofs of locked joints
+    are left out (they stay at rest).  First order in the friction (Lie splitting), like
+    MuJoCo's implicit damping."""
+    A = P.A
+    n, nv = A.n, A.nv
+    base = nv - n
+    Q, V = P.Q[b], P.V[b]
+    w, idx = P.w[c], P.idx[c]
+    v = V[base:]
+    F, D = w[_F, :n], w[_D, :n]
+    _dyn.friction_torque(A, v, F)
+    _dyn.friction_slope(A, v, D)
+    H = P.mats[c, _M_H]
+    _dyn.crba_full(A, c, Q, H)
+    m = 0
+    for i in range(nv):
+        if i < base or not lock[i - base]:
+            idx[m] = i
+            m += 1
+    Hm = P.mats[c, _M_HM, :m, :m]
+    rhs, d = w[_FRHS, :m], w[_FD, :m]
+    for a in range(m):
+        ia = idx[a]
+        for bb in range(m):
+            Hm[a, bb] = H[ia, idx[bb]]
+        rhs[a] = 0.0
+        if ia >= base:
+            Hm[a, a] += P.dt * D[ia - base]
+            rhs[a] = -P.dt * F[ia - base]
+    _dyn.solve(Hm, rhs, d, P.mats[c, _M_HW], w[_FY])
+    dv = w[_DV, :nv]
+    for i in range(nv):
+        dv[i] = 0.0
+    for a in range(m):
+        dv[idx[a]] = d[a]
+        V[idx[a]] += d[a]
+    if A.floating:
+        step, Qn = w[_STEP, :nv], w[_QN, :A.nq]
+        for i in range(nv):
+            step[i] = P.dt * dv[i]
+        _dyn.integrate(A, c, Q, step, Qn)
+        for i in range(A.nq):
+            Q[i] = Qn[i]
+    else:
+        for i in range(nv):
+            Q[i] += P.dt * dv[i]

@@ -1,22 +1,24 @@
 """Recording a run: preallocated histories of the recorded scenarios, one sample every
 ``record_every`` control periods, turned into :class:`~dsmc_pin.results.SimulationResult`
-objects when the run ends.  Separate from simulating (Drake's logger idea): the loop
-hands the recorder what each stage produced; the recorder only copies."""
+objects when the run ends.  Separate from simulating (Drake's logger idea): the loop's
+recorder stage (:func:`record_row`) copies what the other stages put on the bus; this
+module only stores and hands back."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from .controllers.base import SlotDiagnostics
+from . import bus as S
 from .faults import FaultBank
 from .jit import kernel
 from .results import SimulationResult
 
-__all__ = ["Recorder"]
+__all__ = ["Recorder", "RecorderArgs", "record_row", "SIGNALS"]
 
-#: Per-joint signals recorded every sample: name -> what it is.
+#: Per-joint signals recorded every sample: name -> what it is (the bus's first rows, in order).
 SIGNALS = {
     "q": "true joint angles, rad", "v": "true joint rates, rad/s",
     "q_meas": "what the sensors output, rad", "v_meas": "what the sensors output, rad/s",
@@ -24,119 +26,110 @@ SIGNALS = {
     "tau_cmd": "controller command, N·m", "tau_sat": "after saturation and rate limit, N·m",
     "tau_applied": "delivered by the (faulty) actuator, N·m", "disturbance": "u_d, N·m",
 }
+assert tuple(SIGNALS) == S.RECORDED
+
+
+class RecorderArgs(NamedTuple):
+    """The recorder's kernel arguments: one sample every ``every`` periods of the
+    scenarios whose ``row[b]`` >= 0, written in place."""
+
+    every: int                # 0: nothing recorded
+    row: np.ndarray           # (B,) int64 the history row of scenario b, −1: not recorded
+    signals: np.ndarray       # (S, 10, R, n) the bus's recorded rows
+    diag: np.ndarray          # (S, nd, R, n) the controller's diagnostics
+    fdi: np.ndarray           # (S, R, n) the diagnosis's codes (size 0: no diagnosis)
+    base: np.ndarray          # (S, R, 13) base pose and twist (size 0: fixed base)
+    lock: np.ndarray          # (S, R, n) the locks' reaction (size 0: no lock in the run)
+    flags: np.ndarray         # (S, F) activity of every fault
+    stored: np.ndarray        # (B,) int64 samples stored per scenario
+    start: np.ndarray         # (B, 13) the base's pose and twist at the period's start (size 0: fixed base)
 
 
 @kernel
-def _store_rows(out, i, rows, x0, x1, x2, x3, x4, x5, x6, x7, x8, x9):
-    """out[i, c, r] = x_c[rows[r]] for the ten signals (out: (S, 10, R, n))."""
-    for r in range(rows.size):
-        b = rows[r]
-        for j in range(out.shape[3]):
-            out[i, 0, r, j], out[i, 1, r, j], out[i, 2, r, j] = x0[b, j], x1[b, j], x2[b, j]
-            out[i, 3, r, j], out[i, 4, r, j], out[i, 5, r, j] = x3[b, j], x4[b, j], x5[b, j]
-            out[i, 6, r, j], out[i, 7, r, j], out[i, 8, r, j], out[i, 9, r, j] = x6[b, j], x7[b, j], x8[b, j], x9[b, j]
-
-
-@kernel
-def _store_slots(out, i, rows, X, slots):
-    """out[i, s, r] = X[slots[s], rows[r]] (diagnostics that are slots of one array)."""
-    for s in range(slots.size):
-        for r in range(rows.size):
-            for j in range(out.shape[3]):
-                out[i, s, r, j] = X[slots[s], rows[r], j]
+def record_row(b, k, jj, R, bus, D, codes, flags, first):
+    """Period k of scenario b (fault-table row jj of its first plant step): its sample,
+    if one is due: the bus's recorded rows, the controller's diagnostics D[:, b], the
+    diagnosis's codes, the base's state at the period's start, the locks' reaction and
+    the activity of the scenario's faults (flat[first[b]:first[b + 1]])."""
+    r = R.row[b]
+    if R.every == 0 or r < 0 or k % R.every != 0:
+        return
+    i = k // R.every
+    n = bus.shape[2]
+    for s in range(S.N_RECORDED):
+        for j in range(n):
+            R.signals[i, s, r, j] = bus[s, b, j]
+    for s in range(R.diag.shape[1]):
+        for j in range(n):
+            R.diag[i, s, r, j] = D[s, b, j]
+    if R.fdi.size:
+        for j in range(n):
+            R.fdi[i, r, j] = codes[b, j]
+    if R.base.size:
+        for j in range(13):
+            R.base[i, r, j] = R.start[b, j]
+    if R.lock.size:
+        for j in range(n):
+            R.lock[i, r, j] = bus[S.LOCK, b, j]
+    for f in range(first[b], first[b + 1]):
+        R.flags[i, f] = flags[jj, f]
+    R.stored[b] = i + 1
 
 
 class Recorder:
-    """Histories (samples, R, ·) of the R recorded scenarios ``idx`` of a batch of B."""
+    """Histories (samples, R, ·) of the R recorded scenarios ``idx`` of a batch of B.
 
-    def __init__(self, idx, periods: int, every: int, n: int, n_faults: int, B: int, base: bool = False):
+    ``diag_names``: the controller's diagnostics (rows of its D); ``codes``: record the
+    diagnosis's codes (as the diagnostic ``fdi_code``); ``base``: a floating base's pose
+    and twist; ``lock``: the locks' reaction (a run with a locked joint)."""
+
+    def __init__(self, idx, periods: int, every: int, n: int, n_faults: int, B: int, *,
+                 diag_names: Sequence[str] = (), codes: bool = False, base: bool = False, lock: bool = False):
         self.idx = np.asarray(idx, dtype=np.int64)
-        self.pos = {int(b): r for r, b in enumerate(idx)}
         self.every = every
         self.on = bool(every) and self.idx.size > 0
-        self.all = self.idx.size == B
-        S = -(-periods // every) if self.on else 0
-        R = self.idx.size
-        # One array for the ten signals (one copy per sample), named views of it.
-        self.signals = np.zeros((S, len(SIGNALS), R, n))
-        self.arrays = {k: self.signals[:, c] for c, k in enumerate(SIGNALS)}
-        self.base = np.zeros((S, R, 13)) if base and self.on else None   # pose (7) and twist (6)
-        self.lock: np.ndarray | None = None  # (S, R, n) reaction torque of locked joints, once one locks
-        self.flags = np.zeros((S, n_faults), dtype=bool)
-        self.diag: dict[str, np.ndarray] = {}
-        self._slots: tuple | None = None    # (slot indices, (S, k, R, n) block, the diagnostics' index)
-        self.shape = (S, R, n)
-        self.stored = 0
-        self.frozen: dict[int, int] = {}
+        S_ = -(-periods // every) if self.on else 0
+        R = self.idx.size if self.on else 0
+        row = np.full(B, -1, dtype=np.int64)
+        if self.on:
+            row[self.idx] = np.arange(R)
+        self.diag_names = tuple(diag_names)
+        z = np.zeros((0, 0, 0))
+        self.args = RecorderArgs(
+            every if self.on else 0, row, np.zeros((S_, S.N_RECORDED, R, n)),
+            np.zeros((S_, len(self.diag_names), R, n)), np.zeros((S_, R, n)) if codes and self.on else z,
+            np.zeros((S_, R, 13)) if base and self.on else z, np.zeros((S_, R, n)) if lock and self.on else z,
+            np.zeros((S_, n_faults), dtype=np.bool_), np.zeros(B, dtype=np.int64),
+            np.zeros((B, 13)) if base and self.on else np.zeros((B, 0)))
 
-    def due(self, k: int) -> bool:
-        return self.on and k % self.every == 0
-
-    def _rows(self, x):
-        return x if self.all else x[self.idx]
-
-    def store(self, k, Q, V, q, v, qm, vm, ref, tau, u_sat, u_applied, dist, flags, diag: Mapping,
-              lock=None) -> None:
-        i = k // self.every
-        _store_rows(self.signals, i, self.idx, q, v, qm, vm, ref[0], ref[1], tau, u_sat, u_applied, dist)
-        if self.base is not None:
-            self.base[i, :, :7] = self._rows(Q[:, :7])
-            self.base[i, :, 7:] = self._rows(V[:, :6])
-        if lock is not None:
-            if self.lock is None:
-                self.lock = np.zeros(self.shape)
-            self.lock[i] = self._rows(lock)
-        if flags is not None:
-            self.flags[i] = flags
-        slots = self._slots
-        if slots is not None and diag.__class__ is SlotDiagnostics and diag.index is slots[2]:
-            _store_slots(slots[1], i, self.idx, diag.array, slots[0])       # the same slots as before
-        else:
-            self._store_diag(i, diag)
-        self.stored = i + 1
-
-    def _store_diag(self, i: int, diag: Mapping) -> None:
-        if isinstance(diag, SlotDiagnostics) and len(diag) and self._slots is None and not self.diag:
-            slots = np.array(list(diag.index.values()), dtype=np.int64)
-            block = np.zeros((self.shape[0], slots.size) + self.shape[1:])
-            self._slots = (slots, block, diag.index)
-            self.diag.update({name: block[:, s] for s, name in enumerate(diag.index)})
-            _store_slots(block, i, self.idx, diag.array, slots)
-            return
-        for name, x in diag.items():
-            d = self.diag.get(name)
-            if d is None:
-                d = self.diag[name] = np.zeros(self.shape)
-            d[i] = self._rows(x)
-
-    def freeze(self, b: int, drop_last: bool = False) -> None:
-        """Scenario b retired: its history ends with the samples stored so far (without
-        the last one if ``drop_last``)."""
-        self.frozen.setdefault(b, max(self.stored - (1 if drop_last else 0), 0))
-
-    def result(self, b: int, bank: FaultBank, meta: dict, Tc: float, joint_names) -> SimulationResult:
-        r = self.pos.get(b)
-        count = self.frozen.get(b, self.stored) if r is not None else 0
-        n = self.shape[2]
+    def result(self, b: int, bank: FaultBank, meta: dict, Tc: float, joint_names,
+               estimate_keys: Sequence[str]) -> SimulationResult:
+        A = self.args
+        r = int(A.row[b])
+        count = int(A.stored[b]) if r >= 0 else 0
+        n = A.signals.shape[3]
         sl = slice(0, count)
         fidx = [i for i, (bb, _) in enumerate(bank.flat) if bb == b]
-        est_keys = set(meta["controller"].get("estimate_keys", ())) or {"k_hat", "d_hat"}
 
         def take(x):
-            return x[sl, r].copy() if r is not None else np.zeros((0,) + x.shape[2:])
+            return x[sl, r].copy() if r >= 0 else np.zeros((0,) + x.shape[2:])
 
-        est = {k: take(v) for k, v in self.diag.items() if k in est_keys}
-        sliding = {k: take(v) for k, v in self.diag.items() if k not in est_keys}
-        arrays = {k: take(v) if v.shape[0] else np.zeros((0, n)) for k, v in self.arrays.items()}
-        extra = {"q_meas": arrays.pop("q_meas"), "v_meas": arrays.pop("v_meas"), "tau_sat": arrays.pop("tau_sat")}
-        if self.base is not None:
-            both = take(self.base)
+        sig = {k: take(A.signals[:, s]) if A.signals.shape[0] else np.zeros((0, n)) for s, k in enumerate(SIGNALS)}
+        diag = {k: take(A.diag[:, s]) for s, k in enumerate(self.diag_names)}
+        if A.fdi.size:
+            diag["fdi_code"] = take(A.fdi)
+        est_keys = set(estimate_keys) or {"k_hat", "d_hat"}
+        est = {k: v for k, v in diag.items() if k in est_keys}
+        sliding = {k: v for k, v in diag.items() if k not in est_keys}
+        extra = {"q_meas": sig.pop("q_meas"), "v_meas": sig.pop("v_meas"), "tau_sat": sig.pop("tau_sat")}
+        if A.base.size:
+            both = take(A.base)
             extra["base_pose"], extra["base_twist"] = both[..., :7].copy(), both[..., 7:].copy()
-        if self.lock is not None:
-            extra["lock_torque"] = take(self.lock)
+        if A.lock.size:
+            extra["lock_torque"] = take(A.lock)
         t = (np.arange(count) * self.every) * Tc          # k · Tc with k = i · record_every
         return SimulationResult(
-            t=t, fault_active=self.flags[sl][:, fidx].copy() if r is not None else np.zeros((0, len(fidx)), bool),
+            t=t, fault_active=A.flags[sl][:, fidx].copy() if r >= 0 else np.zeros((0, len(fidx)), bool),
             fault_joints=np.array([bank.flat[i][1].joint for i in fidx], dtype=int),
             fault_labels=[bank.flat[i][1].label(joint_names) for i in fidx], estimates=est, sliding=sliding,
-            meta=meta, signals=extra, **arrays)
+            meta=meta, signals=extra, **sig)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -135,3 +135,22 @@ def reference_table(ref, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     qs, vs, acs = (np.stack([np.broadcast_to(np.asarray(smp[i], dtype=float), shape) for smp in samples])
                    for i in range(3))
     return qs, vs, acs
+
+
+class ReferenceArgs(NamedTuple):
+    """The reference stage's kernel arguments for one block of periods: (q_d, q̇_d, q̈_d)
+    at t = k · T for the block's periods, each (K, B, n) (rad, rad/s, rad/s²)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+def reference_args(ref, k0: int, k1: int, period: float, B: int) -> ReferenceArgs:
+    """:class:`ReferenceArgs` of periods [k0, k1) (t = k · period, as the loop's clock)."""
+    tk = np.arange(k0, k1) * period
+    out = []
+    for x in reference_table(ref, tk):
+        x = np.asarray(x, dtype=float)
+        out.append(np.ascontiguousarray(np.broadcast_to(x[:, None] if x.ndim == 2 else x, (k1 - k0, B, x.shape[-1]))))
+    return ReferenceArgs(*out)

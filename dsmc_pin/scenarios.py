@@ -66,6 +66,7 @@ import numpy as np
 from . import paper
 from .actuators import Actuators
 from .arm import Arm, ArmSource
+from .cases import prepare_cases
 from .config import (
     ActuatorsTable,
     ArmTable,
@@ -396,10 +397,7 @@ class Scenario:
         case = Case(controller, ref, q0, v0, faults, dist, noise, record,
                     {"scenario": self.spec, "scenario_key": self.key(), "scenario_name": self.name},
                     sensors=sensors, actuators=actuators, diagnosis=diagnosis, accommodate=accommodate)
-        from .simulation import prepare_cases
-
-        prepare_cases(plant, [case], opts)
-        return plant, case, opts
+        return plant, prepare_cases(plant, [case], opts)[0], opts
 
     @staticmethod
     def _sensors(t: SensorsTable, n: int, seed: int) -> Sensors:

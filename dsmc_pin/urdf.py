@@ -104,6 +104,7 @@ class UrdfFile:
     links: tuple[str, ...]
     mimics: tuple[Mimic, ...]
     meshes: tuple[MeshRef, ...]
+    continuous: tuple[str, ...] = ()   # the continuous (unbounded revolute) joints
 
     @property
     def folder(self) -> Path:
@@ -188,7 +189,8 @@ def read_urdf(path: str | os.PathLike) -> UrdfFile:
         if m is not None:
             mimics.append(Mimic(joint.get("name", ""), m.get("joint", ""),
                                 _float_or_raw(m.get("multiplier", "1")), _float_or_raw(m.get("offset", "0"))))
-    return UrdfFile(p.resolve(), root.get("name", ""), tuple(links), tuple(mimics), tuple(meshes))
+    continuous = tuple(j.get("name", "") for j in root.findall("joint") if j.get("type") == "continuous")
+    return UrdfFile(p.resolve(), root.get("name", ""), tuple(links), tuple(mimics), tuple(meshes), continuous)
 
 
 def _float_or_raw(raw: str) -> float | str:

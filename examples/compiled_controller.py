@@ -1,16 +1,22 @@
-"""Writing a compiled controller: computed-torque PD whose arithmetic is a numba kernel.
+"""Writing a compiled controller: computed-torque PD that runs inside the compiled loop.
 
 The law, per joint, with e = q − q_d (rad) and poles (−20, −20) rad/s by default:
 
-    a = q̈_d − K_d ė − K_p e   (rad/s², the kernel),     u = M(q) a + C(q, q̇) q̇ + G(q)   (N·m, RNEA)
+    a = q̈_d − K_d ė − K_p e   (rad/s²),     u = M(q) a + C(q, q̇) q̇ + G(q) = RNEA(q, q̇, a)   (N·m)
 
-The per-period arithmetic is a ``@kernel`` function (``dsmc_pin.jit``: numba, cached on
-disk, IEEE arithmetic) with explicit loops over the (B, n) arrays, B scenarios of a batch
-(B = 1 for one run) and n joints; the dynamics stay Pinocchio's (``self.arm.rnea_batch``).
-The class is what ``examples/my_controller.py`` shows for a plain-numpy controller:
-importing this file (as ``compiled_controller``) registers the name "compiled-ctc-pd",
-usable wherever a controller is named.  The first call compiles the kernel (about a
-second) and caches it; later runs and processes load it from the cache.
+A :class:`~dsmc_pin.controllers.base.CompiledController` is a validated parameter set,
+a ``bind`` that makes its constants and state (arrays with one row per scenario), and
+one row kernel (``@kernel``, ``dsmc_pin.jit``: numba, cached on disk, IEEE arithmetic)
+for scenario b of a batch: it reads the measurement and the reference from the loop's
+bus (rows QM, VM, QD, VD, AD of :mod:`dsmc_pin.bus`), writes its torque into row TAU and
+its diagnostics into D[:, b], and calls Pinocchio through :mod:`dsmc_pin.dynamics`
+(``rnea(dyn, c, q, v, a, out)``).  The whole closed loop then runs compiled (no Python
+between periods), alone or in a batch on several threads.  A kernel allocates nothing:
+its scratch (here the acceleration) is a row of an array it was bound with.
+
+Importing this file (as ``compiled_controller``) registers the name "compiled-ctc-pd",
+usable wherever a controller is named.  The first run compiles the loop with it (some
+seconds) and caches it; later runs and processes load it from the cache.
 
     python examples/compiled_controller.py --duration 4
 
@@ -37,22 +43,15 @@ if __name__ == "__main__":
     main(sys.argv[1:])
     sys.exit(0)
 
+from typing import NamedTuple  # noqa: E402
+
 import numpy as np  # noqa: E402
 
-from dsmc_pin.controllers import Controller, ControllerParams, StepOutput, gain, register_controller  # noqa: E402
-from dsmc_pin.controllers.base import joint_constant  # noqa: E402
+from dsmc_pin import bus  # noqa: E402
+from dsmc_pin.controllers import ControllerParams, gain, register_controller  # noqa: E402
+from dsmc_pin.controllers.base import Bound, CompiledController, joint_constant  # noqa: E402
+from dsmc_pin.dynamics import rnea  # noqa: E402
 from dsmc_pin.jit import kernel  # noqa: E402
-
-
-@kernel
-def pd_acceleration(q, v, qd, vd, ad, kp, kd):
-    """(a, e): a = q̈_d − K_d (q̇ − q̇_d) − K_p e and e = q − q_d, all (B, n)."""
-    a, e = np.empty_like(q), np.empty_like(q)
-    for i in range(q.shape[0]):
-        for j in range(q.shape[1]):
-            e[i, j] = q[i, j] - qd[i, j]
-            a[i, j] = ad[i, j] - kd[i, j] * (v[i, j] - vd[i, j]) - kp[i, j] * e[i, j]
-    return a, e
 
 
 @dataclass(frozen=True)
@@ -61,18 +60,32 @@ class CompiledPDParams(ControllerParams):
     kd: float = gain(40.0, ">0")    # K_d, 1/s
 
 
+class Gains(NamedTuple):            # per-run constants, (B, n), and the acceleration's scratch
+    kp: np.ndarray
+    kd: np.ndarray
+    acc: np.ndarray
+
+
+@kernel
+def pd_step(b, c, t, P, S, D, buf, codes, dyn):
+    for i in range(buf.shape[2]):
+        e = buf[bus.QM, b, i] - buf[bus.QD, b, i]
+        P.acc[b, i] = buf[bus.AD, b, i] - P.kd[b, i] * (buf[bus.VM, b, i] - buf[bus.VD, b, i]) - P.kp[b, i] * e
+        D[0, b, i] = e
+    rnea(dyn, c, buf[bus.QM, b], buf[bus.VM, b], P.acc[b], buf[bus.TAU, b])
+
+
 @register_controller
-class CompiledPD(Controller):
+class CompiledPD(CompiledController):
     name = "compiled-ctc-pd"
     Params = CompiledPDParams
+    diagnostics = ("e",)
+    kernel = pd_step
 
-    def initial_state(self, q0, v0, period):    # per-run constants: the gains as (B, n) arrays
-        B = q0.shape[0]
-        return joint_constant(self.params.kp, B, self.n), joint_constant(self.params.kd, B, self.n)
-
-    def step(self, state, t, q, v, ref):        # q, v and ref = (q_d, q̇_d, q̈_d): (B, n)
-        a, e = pd_acceleration(q, v, *ref, *state)
-        return StepOutput(self.arm.rnea_batch(q, v, a), state, {"e": e})
+    def bind(self, q0, v0, period):     # q0, v0: (B, n), the first measurement
+        B, n = q0.shape
+        g = Gains(joint_constant(self.params.kp, B, n), joint_constant(self.params.kd, B, n), np.zeros((B, n)))
+        return Bound(g, (), np.zeros((1, B, n)))
 
 
 def main(argv: list[str] | None = None) -> dict:

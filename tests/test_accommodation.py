@@ -90,11 +90,19 @@ def test_no_false_alarm_on_a_noisy_fault_free_run_and_with_a_mass_error(arm):
 
 
 def test_accommodate_keeps_at_least_one_joint(arm):
+    """Every joint lost (a free swing and a lock): nothing left to control, so the plain
+    law applies; one joint free-swinging: it gets no command, the other one does."""
     ctrl = make_controller("dsmc", arm)
-    st = ctrl.initial_state(np.zeros((1, 2)), np.zeros((1, 2)), 1e-3)
-    assert ctrl.accommodate(st, np.array([[2, 3]])) is st          # nothing left to control: unchanged
-    st2 = ctrl.accommodate(st, np.array([[0, 2]]))
-    assert st2.passive.tolist() == [[False, True]] and not st2.locked.any()
+    q, v = np.array([[0.4, -0.3]]), np.array([[0.2, 0.1]])
+    ref = paper_reference().sample(0.0)
+
+    def command(codes):
+        st = ctrl.accommodate(ctrl.initial_state(q, v, 1e-3), np.array([codes]))
+        return ctrl.step(st, 0.0, q, v, ref).tau[0]
+    plain = command([0, 0])
+    assert np.array_equal(command([2, 3]), plain)
+    passive = command([0, 2])
+    assert passive[1] == 0.0 and passive[0] != 0.0 and passive[0] != plain[0]
 
 
 @pytest.mark.slow

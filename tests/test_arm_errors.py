@@ -131,19 +131,20 @@ def test_inertia_violating_triangle_inequality(tmp_path):
     assert "'fore'" in msg and "triangle inequality" in msg
 
 
-def test_continuous_joint_in_urdf(tmp_path):
-    with pytest.raises(ModelError) as ei:
-        Arm.from_urdf(write_urdf(tmp_path, "continuous", shoulder_type="continuous"))
-    msg = raised(ei, ValueError)
-    assert "shoulder" in msg and "nq=2" in msg and "elbow" not in msg
-    assert "revolute or prismatic" in msg
+def test_continuous_joint_in_urdf_loads_as_its_revolute_twin(tmp_path):
+    """A continuous joint (Pinocchio's JointModelRUB, nq = 2) is loaded as the revolute
+    joint of the same axis without limits; the arm marks it (tests/test_continuous_joints.py
+    checks the dynamics and the angle-difference error)."""
+    arm = Arm.from_urdf(write_urdf(tmp_path, "continuous", shoulder_type="continuous"))
+    assert arm.model.nq == arm.n and arm.continuous.tolist() == [name == "shoulder" for name in arm.joint_names]
 
 
 def test_continuous_joints_in_example_robot():
-    with pytest.raises(ModelError) as ei:
-        Arm.from_example_robot_data("double_pendulum_continuous")
-    msg = raised(ei, ValueError)
-    assert "joint1" in msg and "joint2" in msg and "nq=2" in msg
+    arm = Arm.from_example_robot_data("double_pendulum_continuous")
+    twin = Arm.from_example_robot_data("double_pendulum")
+    assert arm.continuous.all() and not twin.continuous.any() and arm.model.nq == 2
+    q = np.array([0.7, -2.1])
+    np.testing.assert_allclose(arm.mass_matrix(q), twin.mass_matrix(q), rtol=0, atol=1e-12)
 
 
 def test_floating_base_example_robot():

@@ -174,12 +174,14 @@ def test_printed_law_adaptive_laws_are_the_lyapunov_ones(paper_arm):
     ctrl = make_controller("paper-printed", paper_arm, gamma=2.0, eta=0.5)
     q = np.array([[0.3, -0.2]])
     v = np.array([[0.1, 0.4]])
-    st = ctrl.initial_state(q, v, 1e-3)._replace(u=np.array([[3.0, -1.0]]))
+    st = ctrl.initial_state(q, v, 1e-3)
+    st.bound.S.u[:] = [[3.0, -1.0]]
     out = ctrl.step(st, 0.0, q, v, paper_reference().sample(0.0))
     s = out.diagnostics["s"][0]
     g_ls = np.linalg.inv(paper_arm.mass_matrix(q[0])) @ (-1.0 * s)
-    np.testing.assert_allclose(out.state.k_hat[0], 1.0 + 1e-3 * 2.0 * np.array([3.0, -1.0]) * g_ls, atol=1e-14)
-    np.testing.assert_allclose(out.state.d_hat[0], 1e-3 * 0.5 * g_ls, atol=1e-14)
+    new = out.state.bound.S
+    np.testing.assert_allclose(new.k_hat[0], 1.0 + 1e-3 * 2.0 * np.array([3.0, -1.0]) * g_ls, atol=1e-14)
+    np.testing.assert_allclose(new.d_hat[0], 1e-3 * 0.5 * g_ls, atol=1e-14)
 
 
 # --------------------------------------------------------------------------- simulator properties

@@ -41,13 +41,11 @@ from dsmc_pin.jit import kernel
 
 
 @kernel
-def pd(e, ed, kp, kd):
-    """-kp e - kd ed on (B, n) arrays, with explicit loops."""
-    out = np.empty_like(e)
+def pd(e, ed, kp, kd, out):
+    """out = -kp e - kd ed on (B, n) arrays, with explicit loops (a kernel allocates nothing)."""
     for i in range(e.shape[0]):
         for j in range(e.shape[1]):
             out[i, j] = -kp * e[i, j] - kd * ed[i, j]
-    return out
 '''
 
 CHILD = '''
@@ -62,7 +60,9 @@ e = np.arange(6.0).reshape(3, 2)
 ed = np.linspace(-1.0, 1.0, 6).reshape(3, 2)
 report = {"dsmc_pin": dsmc_pin.__file__, "results": {}, "stats": {}, "writable": {}}
 for name, mod in (("user", user_kernels), ("package", package_kernels)):
-    report["results"][name] = mod.pd(e, ed, 2.0, 3.0).tolist()
+    out = np.empty_like(e)
+    mod.pd(e, ed, 2.0, 3.0, out)
+    report["results"][name] = out.tolist()
     s = mod.pd.stats
     report["stats"][name] = {"hits": sum(s.cache_hits.values()), "misses": sum(s.cache_misses.values()),
                              "path": s.cache_path}
@@ -83,17 +83,25 @@ from numba.core.dispatcher import Dispatcher
 import dsmc_pin
 from dsmc_pin.scenarios import builtin_scenario
 
-r = builtin_scenario("paper-fault", duration=0.02,
+controller = sys.argv[1] if len(sys.argv) > 1 else "dsmc"
+r = builtin_scenario("paper-fault", duration=0.02, controller={"name": controller},
                      faults=[{"type": "loss", "joint": "joint2", "onset": 0.01, "factor": 0.5}]).run()
 kernels = {}
+def seen(name, fn):
+    if isinstance(fn, Dispatcher) and fn.signatures:
+        s = fn.stats
+        kernels[name] = {"hits": sum(s.cache_hits.values()), "misses": sum(s.cache_misses.values()),
+                         "path": s.cache_path}
 for name, mod in list(sys.modules.items()):
     if name != "dsmc_pin" and not name.startswith("dsmc_pin."):
         continue
     for attr, fn in list(vars(mod).items()):
-        if isinstance(fn, Dispatcher) and fn.py_func.__module__ == name and fn.signatures:
-            s = fn.stats
-            kernels[name + "." + attr] = {"hits": sum(s.cache_hits.values()),
-                                          "misses": sum(s.cache_misses.values()), "path": s.cache_path}
+        if isinstance(fn, Dispatcher) and fn.py_func.__module__ == name:
+            seen(name + "." + attr, fn)
+from dsmc_pin import loop
+for fn in loop._BOUND.values():                # the loop's kernels, bound to this run's stages
+    for f in (fn if isinstance(fn, tuple) else (fn,)):
+        seen("dsmc_pin.loop." + f.py_func.__name__.split("_")[0] + ":" + f.py_func.__name__, f)
 from dsmc_pin import native
 print(json.dumps({"dsmc_pin": dsmc_pin.__file__, "q": r.q[-1].tolist(), "kernels": kernels,
                   "native": native.STATUS}))
@@ -146,11 +154,11 @@ def readonly_trees(tmp_path):
         _set_writable(user, True)
 
 
-def run_child(env: dict, code: str = CHILD) -> dict:
-    preexec = _drop_file_capabilities if os.geteuid() == 0 else None
+def run_child(env: dict, code: str = CHILD, *args: str, drop: bool = True) -> dict:
+    preexec = _drop_file_capabilities if os.geteuid() == 0 and drop else None
     try:
-        proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=env["HOME"], capture_output=True,
-                              text=True, timeout=300, preexec_fn=preexec)
+        proc = subprocess.run([sys.executable, "-c", code, *args], env=env, cwd=env["HOME"], capture_output=True,
+                              text=True, timeout=900, preexec_fn=preexec)
     except subprocess.SubprocessError as exc:       # the capability could not be dropped
         pytest.skip(f"cannot run a child without CAP_DAC_OVERRIDE: {exc}")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -208,9 +216,8 @@ def test_the_engines_kernels_are_cached_from_a_read_only_package(readonly_trees)
     from dsmc_pin import native
 
     assert first["native"] == native.STATUS
-    if native.AVAILABLE:
-        assert {"dsmc_pin.compiled_loop.run_periods", "dsmc_pin.controllers.dsmc._period_native",
-                "dsmc_pin.simulation._plant_step_native"} <= set(kernels), sorted(kernels)
+    blocks = [k for k in kernels if k.startswith("dsmc_pin.loop.block:")]
+    assert blocks, sorted(kernels)             # the run took the compiled loop, bound to the DSMC
     for name, s in kernels.items():
         assert s["misses"] >= 1 and s["hits"] == 0, (name, s)
         assert Path(s["path"]).resolve().is_relative_to(cache.resolve()), (name, s)
@@ -223,3 +230,34 @@ def test_the_engines_kernels_are_cached_from_a_read_only_package(readonly_trees)
     for name, s in second["kernels"].items():
         assert s["hits"] >= 1 and s["misses"] == 0, (name, s)
     assert second["q"] == first["q"]
+
+
+@pytest.mark.slow
+def test_an_edited_kernel_in_another_module_recompiles_what_inlines_it(tmp_path):
+    """numba's own cache would keep the compiled loop of a run after an edit of a kernel
+    it inlines from another module (its stamp is the defining file's): here the loop
+    (loop.py, bound to ctc-pid) inlines finite_row of watch.py.  Editing finite_row in a
+    copy of the package (every row then reads as non-finite: the run retires at once)
+    must change the next run: every kernel carries a hash of the package's kernel
+    sources (dsmc_pin/jit.py)."""
+    site, home = tmp_path / "site", tmp_path / "home"
+    shutil.copytree(PACKAGE, site / "dsmc_pin", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    if not (site / "dsmc_pin" / "urdf_data").is_dir():
+        shutil.copytree(ROOT / "urdf", site / "dsmc_pin" / "urdf_data")
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(PYTHONPATH=str(site), HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"),
+               PYTHONDONTWRITEBYTECODE="1")
+    first = run_child(env, ENGINE_CHILD, "ctc-pid", drop=False)
+    again = run_child(env, ENGINE_CHILD, "ctc-pid", drop=False)
+    assert again["q"] == first["q"]
+    block = [k for k in again["kernels"] if k.startswith("dsmc_pin.loop.block:")]
+    assert block and all(again["kernels"][k]["hits"] >= 1 and not again["kernels"][k]["misses"] for k in block)
+    source = site / "dsmc_pin" / "watch.py"
+    text = source.read_text(encoding="utf-8")
+    edited = text.replace("            return False\n    return True", "            return False\n    return False", 1)
+    assert edited != text, "the edit did not apply"
+    source.write_text(edited, encoding="utf-8")
+    after = run_child(env, ENGINE_CHILD, "ctc-pid", drop=False)
+    assert after["q"] != first["q"], "the loop ran the stale machine code of the old clip_scalar"
+    assert all(after["kernels"][k]["misses"] >= 1 for k in block if k in after["kernels"]), after["kernels"]

@@ -13,6 +13,7 @@
 
 import dataclasses
 
+import numba
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -20,10 +21,12 @@ from reference.dsmc_numpy import ReferenceDSMC
 
 from dsmc_pin import Arm
 from dsmc_pin.controllers import make_controller
-from dsmc_pin.plant import Plant
+from dsmc_pin.integrators import WORK_ROWS, get_stepper
+from dsmc_pin.plant import plant_args
 from dsmc_pin.scenarios import builtin_scenario
 from dsmc_pin.sensors import Sensors
-from dsmc_pin.simulation import SimOptions, _state_codes, simulate_batch
+from dsmc_pin.simulation import SimOptions, simulate_batch
+from dsmc_pin.watch import REASONS, WatchArgs, finite_row, state_code
 
 TOL = 1e-9
 
@@ -93,26 +96,55 @@ def _textbook_rk4(arm, q, v, us, dt):
     return q + dt / 6 * (v + 2 * v2 + 2 * v3 + v4), v + dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
 
 
+def _stepper_rows(row):
+    """The integrator's row kernel over every row (what the loop does per scenario)."""
+    @numba.njit
+    def rows(P, lock, lam):
+        for b in range(P.Q.shape[0]):
+            row(P, 0, b, lock, False, lam)
+    return rows
+
+
 @pytest.mark.parametrize("B", [1, 3, 40])
 def test_integrator_kernels_equal_the_textbook_formulas(B):
     arm = Arm.paper()
     rng = np.random.default_rng(B)
     dt = 1e-3
+    lock, lam = np.zeros(2, dtype=np.bool_), np.zeros(2)
     for integ in ("rk4", "euler"):
-        pl = Plant(arm, integ, dt, B)
+        stepper = get_stepper(integ)
+        offsets = stepper.offsets(dt)
         Q, V = rng.normal(size=(B, 2)), rng.normal(size=(B, 2))
+        P = plant_args(arm, Q.copy(), V.copy(), len(offsets), dt, 1, WORK_ROWS)
+        rows = _stepper_rows(stepper.row)
         for _ in range(20):
-            U = rng.normal(scale=20.0, size=(len(pl.offsets), B, 2))
-            Qn, Vn = pl.step(Q, V, list(U))
+            U = rng.normal(scale=20.0, size=(len(offsets), B, 2))
+            P.U[:] = U
+            rows(P, lock, lam)
             for b in range(B):
                 if integ == "rk4":
                     qr, vr = _textbook_rk4(arm, Q[b], V[b], U[:, b], dt)
                 else:
                     vr = V[b] + dt * pin.aba(arm.model, arm.data, Q[b], V[b], U[0, b], pin.Convention.WORLD)
                     qr = Q[b] + dt * vr
-                np.testing.assert_allclose(Qn[b], qr, rtol=0, atol=1e-13)
-                np.testing.assert_allclose(Vn[b], vr, rtol=0, atol=1e-12)
-            Q, V = Qn, Vn
+                np.testing.assert_allclose(P.Q[b], qr, rtol=0, atol=1e-13)
+                np.testing.assert_allclose(P.V[b], vr, rtol=0, atol=1e-12)
+            Q, V = P.Q.copy(), P.V.copy()
+
+
+@numba.njit
+def _codes(W, Q, V, qm, vm, tau, u, n, out):
+    """The watch's rules in the order the period applies them: the sensors' output, the
+    command, the torque after actuators and faults, then the state after the step."""
+    for b in range(Q.shape[0]):
+        if not (finite_row(qm[b]) and finite_row(vm[b])):
+            out[b] = 1
+        elif not finite_row(tau[b]):
+            out[b] = 2
+        elif not finite_row(u[b]):
+            out[b] = 3
+        else:
+            out[b] = state_code(W, Q[b], V[b], n)
 
 
 def test_the_divergence_codes_follow_their_rules():
@@ -126,7 +158,9 @@ def test_the_divergence_codes_follow_their_rules():
     Q[rng.random((B, n)) < 0.05] = 5e3
     V[rng.random((B, n)) < 0.05] = -5e4
     codes = np.zeros(B, dtype=np.int64)
-    any_bad = _state_codes(Q, V, n, qm, vm, tau, u, 1e3, 1e4, codes)
+    W = WatchArgs(1e3, 1e4, np.ones(n, dtype=np.bool_), np.ones(B, dtype=np.bool_), np.zeros(B, np.int64),
+                  np.zeros(B, np.int64))
+    _codes(W, Q, V, qm, vm, tau, u, n, codes)
     fin = lambda x: np.isfinite(x).all(axis=1)  # noqa: E731
     rules = [~(fin(qm) & fin(vm)), ~fin(tau), ~fin(u), ~(fin(Q) & fin(V)),
              (np.abs(Q) > 1e3).any(axis=1), (np.abs(V) > 1e4).any(axis=1)]
@@ -134,7 +168,11 @@ def test_the_divergence_codes_follow_their_rules():
     for c, r in reversed(list(enumerate(rules, start=1))):
         expect[r] = c                    # the first rule that applies wins
     np.testing.assert_array_equal(codes, expect)
-    assert any_bad == bool(expect.any()) and set(expect) >= {0, 1, 2, 3, 4}
+    assert set(expect) >= {0, 1, 2, 3, 4} and set(REASONS) >= set(expect) - {0}
+    # a continuous joint's angle has no bound
+    W2 = W._replace(bounded=np.array([False, True]))
+    big = np.array([5e3, 0.0])
+    assert state_code(W, big, np.zeros(2), 2) == 5 and state_code(W2, big, np.zeros(2), 2) == 0
 
 
 def test_metrics_from_the_recorded_block_equal_the_buffered_ones():

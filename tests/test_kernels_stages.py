@@ -17,13 +17,12 @@ import numpy as np
 import pytest
 from reference.stages_numpy import RefActuatorBank, RefSensorBank, ref_apply_effect
 
-from dsmc_pin import native, simulation
+from dsmc_pin import simulation
 from dsmc_pin.actuators import ActuatorBank, Actuators
 from dsmc_pin.faults import (
     BiasFault,
     DriftFault,
     FaultBank,
-    FaultEffect,
     IntermittentFault,
     LockedJoint,
     LossOfEffectiveness,
@@ -266,46 +265,6 @@ def test_fault_kernel_equals_the_numpy_reference_in_mixed_batches(seed):
 
 
 # --------------------------------------------------------------------------- the closed loop
-class _Calls:
-    """Counts the reference stages' calls, to know that the loop ran on them."""
-
-    def __init__(self):
-        self.n = {"measure": 0, "command": 0, "deliver": 0, "apply_effect": 0}
-
-    def patch(self, monkeypatch):
-        calls = self.n
-
-        class Sens(RefSensorBank):
-            def measure(self, *a, **kw):
-                calls["measure"] += 1
-                return super().measure(*a, **kw)
-
-        class Act(RefActuatorBank):
-            def command(self, *a, **kw):
-                calls["command"] += 1
-                return super().command(*a, **kw)
-
-            def deliver(self, *a, **kw):
-                calls["deliver"] += 1
-                return super().deliver(*a, **kw)
-
-        def plant_inputs(jj, u, gain, bias, stuck, stuck_torque, d0, d1, d2, n_dist, u_f, U):
-            # the loop's kernel (faults' effect, then + u_d at each stage offset), with the
-            # reference fault rule
-            calls["apply_effect"] += 1
-            effect = FaultEffect(gain, bias, stuck, stuck_torque, np.zeros((0, 0), bool))
-            u_f[...] = ref_apply_effect(effect, jj, u) if gain.shape[0] else u
-            for s, d in enumerate((d0, d1, d2)[:U.shape[0]]):
-                U[s] = u_f + d[jj] if s < n_dist else u_f
-
-        # the Python loop's stages (one scenario would otherwise take the native bridge's
-        # fused plant step and the compiled loop, which call the package's kernels)
-        monkeypatch.setattr(native, "AVAILABLE", False)
-        monkeypatch.setattr(simulation, "SensorBank", Sens)
-        monkeypatch.setattr(simulation, "ActuatorBank", Act)
-        monkeypatch.setattr(simulation, "_plant_inputs", plant_inputs)
-
-
 def _realistic_cases(B):
     """paper-realistic (its sensors, actuator limits, controller) shortened to 0.3 s,
     with a rate limit and lag, and faults of every torque type inside the run."""
@@ -326,23 +285,44 @@ def _realistic_cases(B):
 
 
 @pytest.mark.parametrize("B", [1, 3])
-def test_closed_loop_with_every_stage_on_equals_the_numpy_stages(B, monkeypatch):
+def test_closed_loop_stages_equal_the_numpy_stages_fed_the_recorded_signals(B):
+    """Inside the closed loop, the stages do what their numpy references do: fed the
+    recorded true states (every period recorded, one plant step per period), the
+    reference sensors give the recorded measurements; fed the recorded commands, the
+    reference actuators give the recorded saturated commands and, with the reference
+    fault rule, the recorded applied torques.  Every stage acted (quantised, delayed,
+    saturated, lagged, faulty), so the comparison is not vacuous."""
     plant, cases, opts = _realistic_cases(B)
-    new = simulation.simulate_batch(plant, cases, opts)
-    calls = _Calls()
-    with monkeypatch.context() as mp:
-        calls.patch(mp)
-        plant, cases, opts = _realistic_cases(B)
-        old = simulation.simulate_batch(plant, cases, opts)
-    # the loop reached the reference stages through simulation's names (else this compares nothing)
-    assert all(c > 0 for c in calls.n.values()), calls.n
-    for b in range(B):
-        r, o = new[b].result, old[b].result
-        assert r is not None and o is not None and not r.diverged
-        for name in ("q", "v", "tau_cmd", "tau_applied"):
-            np.testing.assert_allclose(getattr(r, name), getattr(o, name), rtol=0, atol=1e-9, err_msg=name)
-        for name in ("q_meas", "v_meas", "tau_sat"):
-            np.testing.assert_allclose(r.signals[name], o.signals[name], rtol=0, atol=1e-9, err_msg=name)
-        # every stage acted: quantised positions, saturated and faulty torques
+    out = simulation.simulate_batch(plant, cases, opts)
+    res = [o.result for o in out]
+    assert all(r is not None and not r.diverged for r in res)
+    T = opts.control_dt
+    q, v = np.stack([r.q for r in res], axis=1), np.stack([r.v for r in res], axis=1)        # (N, B, n)
+    tau = np.stack([r.tau_cmd for r in res], axis=1)
+    N = q.shape[0]
+    sens = RefSensorBank([c.sensors for c in cases], plant.n, T)
+    noise = sens.noise_table(0, N)
+    st, qm, vm = sens.initial_state(q[0], v[0], None if noise is None else (noise[0][0], noise[1][0]))
+    meas_q, meas_v = [qm], [vm]
+    for k in range(1, N):
+        qm, vm, st = sens.measure(st, q[k], v[k], None if noise is None else (noise[0][k], noise[1][k]))
+        meas_q.append(qm)
+        meas_v.append(vm)
+    act = RefActuatorBank([c.actuators.resolve(plant.effort_limits) for c in cases], plant.n, T, opts.dt)
+    bank = FaultBank([c.faults for c in cases], plant.n)
+    effect = bank.table(np.arange(N) * opts.dt)
+    a_state = act.initial_state()
+    sat, applied = [], []
+    for k in range(N):
+        u_sat, a_state = act.command(a_state, tau[k])
+        held, a_state = act.deliver(a_state, u_sat)
+        sat.append(u_sat)
+        applied.append(ref_apply_effect(effect, k, held))
+    for b, r in enumerate(res):
+        np.testing.assert_allclose(r.signals["q_meas"], np.array(meas_q)[:, b], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r.signals["v_meas"], np.array(meas_v)[:, b], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(r.signals["tau_sat"], np.array(sat)[:, b], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r.tau_applied, np.array(applied)[:, b], rtol=0, atol=1e-12)
         assert np.any(r.signals["tau_sat"] != r.tau_cmd)
         assert np.any(np.abs(r.tau_applied - r.signals["tau_sat"]) > 1e-6)
+        assert np.any(r.signals["q_meas"] != r.q)

@@ -1,5 +1,6 @@
 """The position fault: a locked joint, against Pinocchio's reduced model."""
 
+import numba
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -7,7 +8,8 @@ import pytest
 from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import Controller, StepOutput
 from dsmc_pin.faults import LockedJoint, LossOfEffectiveness, fault_from_dict
-from dsmc_pin.plant import Plant
+from dsmc_pin.integrators import WORK_ROWS
+from dsmc_pin.plant import accel_row, lock_impulse_row, plant_args
 from dsmc_pin.references import ConstantReference
 from dsmc_pin.simulation import simulate
 
@@ -15,6 +17,16 @@ from dsmc_pin.simulation import simulate
 @pytest.fixture(scope="module")
 def ur5():
     return Arm.from_example_robot_data("ur5")
+
+
+@numba.njit
+def _accel(P, q, v, tau, lock, out, lam):
+    accel_row(P, 0, q, v, tau, lock, True, out, lam)
+
+
+@numba.njit
+def _impulse(P, lock):
+    lock_impulse_row(P, 0, 0, lock)
 
 
 def _reduced(arm, locked, q):
@@ -27,14 +39,15 @@ def _reduced(arm, locked, q):
 def test_constrained_acceleration_equals_the_reduced_model(ur5, locked):
     rng = np.random.default_rng(len(locked))
     n = ur5.n
-    plant = Plant(ur5, "rk4", 1e-3, 1)
-    mask = np.zeros((1, n), dtype=bool)
-    mask[0, locked] = True
+    P = plant_args(ur5, np.zeros((1, n)), np.zeros((1, n)), 3, 1e-3, 1, WORK_ROWS)
+    mask = np.zeros(n, dtype=np.bool_)
+    mask[locked] = True
     free = [j for j in range(n) if j not in locked]
     for _ in range(5):
         q, v, tau = rng.uniform(-2, 2, n), rng.normal(size=n), rng.normal(scale=5.0, size=n)
         v[locked] = 0.0
-        a, lam = plant._constrained(q[None], v[None], tau[None], mask)
+        a, lam = np.empty((1, n)), np.zeros((1, n))
+        _accel(P, q, v, tau, mask, a[0], lam[0])
         red = _reduced(ur5, locked, q)
         a_red = pin.aba(red, red.createData(), q[free], v[free], tau[free])
         np.testing.assert_allclose(a[0, free], a_red, rtol=1e-10, atol=1e-10)
@@ -49,11 +62,12 @@ def test_lock_impulse_stops_the_joint_and_conserves_the_constrained_momentum(ur5
     """The impulse μ on the locked joint leaves M q̇⁺ − M q̇ = e_L μ: the free joints'
     generalized momentum is unchanged by the lock (a pure constraint impulse)."""
     rng = np.random.default_rng(3)
-    plant = Plant(ur5, "rk4", 1e-3, 1)
     q, v = rng.uniform(-2, 2, ur5.n), rng.normal(size=ur5.n)
-    mask = np.zeros((1, ur5.n), dtype=bool)
-    mask[0, 2] = True
-    v1 = plant._lock_impulse(q[None], v[None], mask)[0]
+    P = plant_args(ur5, q[None].copy(), v[None].copy(), 3, 1e-3, 1, WORK_ROWS)
+    mask = np.zeros(ur5.n, dtype=np.bool_)
+    mask[2] = True
+    _impulse(P, mask)
+    v1 = P.V[0]
     assert v1[2] == 0.0
     M = ur5.mass_matrix(q)
     dp = M @ (v1 - v)

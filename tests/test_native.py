@@ -1,27 +1,32 @@
-"""The native bridge (dsmc_pin.native): Pinocchio's ABA and RNEA called from kernels.
+"""The native bridge (dsmc_pin.native): Pinocchio called from inside the compiled kernels.
 
-References: Pinocchio's own Python bindings (pin.aba, pin.rnea), which run the same
-compiled algorithms, so the bridge must agree with them exactly; and the closed loop
-through the Python path (the bridge switched off), which must give the same
-trajectory bit for bit.
+References: Pinocchio's own Python bindings, which run the same compiled algorithms, so
+the bridge must agree with them exactly; and the same runs without the bridge
+(``DSMC_PIN_NATIVE=0``, a fresh process: the kernels then call the bindings through
+Python stand-ins registered under the bridge's symbols), which must give the same
+numbers bit for bit.  The loading logic (a foreign library, a failing self-check, the
+interpreter's own build) falls back with a reason instead of failing the import.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import ctypes
+import ctypes.util
 import os
 import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
-from reference import assert_same_result
 
 from dsmc_pin import native
 from dsmc_pin.arm import Arm
-from dsmc_pin.scenarios import builtin_scenario
-from dsmc_pin.simulation import simulate_batch
+from dsmc_pin.controllers import make_controller
+from dsmc_pin.references import paper_reference
+from dsmc_pin.simulation import simulate
 
 needs_bridge = pytest.mark.skipif(not native.AVAILABLE, reason=f"native bridge {native.STATUS}")
 
@@ -39,23 +44,28 @@ def test_bridge_is_on_where_it_was_built():
 
 
 @needs_bridge
-@pytest.mark.parametrize("model_name", ["paper", "sample", "ur5"])
-def test_aba_rnea_equal_pinocchio_bindings(model_name):
+@pytest.mark.parametrize("model_name", ["paper", "sample", "ur5", "free-flyer"])
+def test_every_bridge_function_equals_pinocchio_bindings(model_name):
     if model_name == "paper":
         model = Arm.paper().model
     elif model_name == "sample":
         model = pin.buildSampleModelManipulator()
-    else:
+    elif model_name == "ur5":
         model = Arm.from_example_robot_data("ur5").model
+    else:
+        model = Arm.paper(base="free-floating", base_mass=50.0, base_inertia=[8.0] * 3).model
     h = native.handle(model)
-    assert h is not None
     data = model.createData()
     rng = np.random.default_rng(1)
-    for _ in range(50):
+    for _ in range(30):
         q = pin.randomConfiguration(model, -np.pi * np.ones(model.nq), np.pi * np.ones(model.nq))
         v, x = rng.normal(scale=3.0, size=(2, model.nv))
         assert np.array_equal(h.aba(q, v, x), pin.aba(model, data, q, v, x, pin.Convention.WORLD))
         assert np.array_equal(h.rnea(q, v, x), pin.rnea(model, data, q, v, x))
+        M = np.array(pin.crba(model, data, q))
+        assert np.array_equal(h.crba(q), np.triu(M) + np.triu(M, 1).T)
+        assert np.array_equal(h.integrate(q, v), pin.integrate(model, q, v))
+        assert np.array_equal(h.dintegrate(q, v), pin.dIntegrate(model, q, v, pin.ARG1))
 
 
 @needs_bridge
@@ -75,189 +85,181 @@ def test_handle_follows_the_model_and_checks_shapes():
         native.handle(object())
 
 
-def _run(scenario: str, duration: float, **changes):
-    plant, case, opts = builtin_scenario(scenario, **changes).build()
-    opts = dataclasses.replace(opts, duration=duration)
-    out = simulate_batch(plant, [dataclasses.replace(case, faults=[f for f in case.faults
-                                                                  if f.onset < duration])], opts)[0]
-    return out.result
+#: Runs written to an .npz by a child process, with and without the bridge.
+_CHILD = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from dsmc_pin import Arm, native
+    from dsmc_pin.actuators import Actuators
+    from dsmc_pin.controllers import make_controller
+    from dsmc_pin.diagnosis import DiagnosisParams
+    from dsmc_pin.faults import LockedJoint, LossOfEffectiveness
+    from dsmc_pin.friction import JointFriction
+    from dsmc_pin.references import paper_reference
+    from dsmc_pin.sensors import Sensors
+    from dsmc_pin.simulation import Case, SimOptions, simulate, simulate_batch
+    print(native.STATUS)
+    out = {}
+    real = dict(sensors=Sensors(counts_per_rev=2**17, q_std=1e-5, velocity="differentiated", latency=1, seed=3),
+                actuators=Actuators(limit="urdf"))
+    arm = Arm.paper()
+    runs = {
+        "dsmc": lambda: simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], duration=1.5,
+                                 faults=[LossOfEffectiveness(1, 0.8, factor=0.5)], **real),
+        "dsmc-euler-diag": lambda: simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0],
+                                            duration=1.5, integrator="euler", diagnosis=DiagnosisParams(),
+                                            faults=[LossOfEffectiveness(1, 0.8, factor=0.0)], **real),
+        "tde-friction-lock": lambda: simulate(
+            arm.with_friction(JointFriction([0.4, 0.2], [0.5, 0.3])), make_controller("tde", arm), paper_reference(),
+            [0.5, 0.0], duration=1.0, faults=[LockedJoint(0, 0.5)]),
+    }
+    space = Arm.paper(base="free-floating", base_mass=50.0, base_inertia=[50 / 6] * 3, gravity=[0, 0, 0])
+    runs["space"] = lambda: simulate(space, make_controller("dsmc", space), paper_reference(), [0.5, 0.0],
+                                     duration=0.5, **real)
+    for name, run in runs.items():
+        r = run()
+        for k in ("q", "v", "tau_cmd", "tau_applied"):
+            out[f"{name}.{k}"] = getattr(r, k)
+        for k, v in r.estimates.items():
+            out[f"{name}.est.{k}"] = v
+    np.savez(sys.argv[1], **out)
+""")
 
 
-def _python_path(monkeypatch):
-    """Switch the bridge off for arms built from now on and for cached handles."""
-    monkeypatch.setattr(native, "AVAILABLE", False)
-
-
-@needs_bridge
-@pytest.mark.parametrize("scenario", ["paper-fault", "paper-realistic"])
-@pytest.mark.parametrize("integrator", ["rk4", "euler"])
-def test_closed_loop_equals_python_path(monkeypatch, scenario, integrator):
-    """The DSMC period and the plant step through the bridge give the trajectory, the
-    controller's state and the metrics of the Python path, bit for bit (paper-realistic:
-    noisy quantised sensors, latency, torque limits, so the latency and saturation
-    branches of the native period run too)."""
-    fast = _run(scenario, 6.0, integrator=integrator)
-    _python_path(monkeypatch)
-    slow = _run(scenario, 6.0, integrator=integrator)
-    assert np.array_equal(fast.q, slow.q) and np.array_equal(fast.v, slow.v)
-    assert np.array_equal(fast.tau_cmd, slow.tau_cmd)
-    for key in ("k_hat", "d_hat", "k_var"):
-        assert np.array_equal(fast.estimates[key], slow.estimates[key]), key
-    for key in ("sigma", "z", "residual"):
-        assert np.array_equal(fast.sliding[key], slow.sliding[key]), key
-    assert fast.metrics["rms_error"] == slow.metrics["rms_error"]
-
-
-@needs_bridge
-def test_native_period_saturates_and_compensates_latency(monkeypatch):
-    """A run that saturates (the observer's M⁻¹ correction) with two periods of latency
-    (the law at the observer's state) is one of the cases above; check that it really
-    exercises both branches, so the equality test is not vacuous."""
-    res = _run("paper-realistic", 6.0)
-    limit = np.asarray(res.meta["actuators"]["limit"], dtype=float)
-    assert res.meta["sensors"]["latency"] >= 1
-    assert (np.abs(res.tau_cmd) > limit).any()
+def _child(tmp_path: Path, native_on: bool) -> tuple[str, dict]:
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD)
+    out = tmp_path / f"runs_{int(native_on)}.npz"
+    env = {k: v for k, v in os.environ.items() if k != "DSMC_PIN_NATIVE"}
+    if not native_on:
+        env["DSMC_PIN_NATIVE"] = "0"
+    # cwd: not the repository, whose source tree would shadow an installed wheel (and its bridge)
+    proc = subprocess.run([sys.executable, str(script), str(out)], capture_output=True, text=True, env=env,
+                          timeout=1800, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout.strip().splitlines()[-1], dict(np.load(out))
 
 
 @pytest.mark.slow
 @needs_bridge
-def test_bridge_switch_in_a_fresh_process(tmp_path):
-    """DSMC_PIN_NATIVE=0 turns the bridge off (STATUS says so), and a run there equals
-    the run with the bridge on in this process."""
-    code = ("import numpy as np, dataclasses; from dsmc_pin import native; "
-            "from dsmc_pin.scenarios import builtin_scenario; from dsmc_pin.simulation import simulate_batch; "
-            "p, c, o = builtin_scenario('paper-fault').build(); o = dataclasses.replace(o, duration=1.0); "
-            "r = simulate_batch(p, [dataclasses.replace(c, faults=[])], o)[0].result; "
-            "print(native.STATUS); print(repr(r.q[-1].tolist()))")
-    env = {**os.environ, "DSMC_PIN_NATIVE": "0"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,
-                          cwd=tmp_path)     # not the repository (its source tree would shadow the installed wheel)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    status, last = proc.stdout.strip().splitlines()[-2:]
-    assert status == "off: DSMC_PIN_NATIVE=0"
-    plant, case, opts = builtin_scenario("paper-fault").build()
-    here = simulate_batch(plant, [dataclasses.replace(case, faults=[])], dataclasses.replace(opts, duration=1.0))
-    assert eval(last) == here[0].result.q[-1].tolist()
+def test_the_same_runs_without_the_bridge_give_the_same_numbers(tmp_path):
+    """DSMC_PIN_NATIVE=0 turns the bridge off (STATUS says why) and the kernels reach
+    Pinocchio through Python instead; the DSMC (RK4 and Euler, sensors, limits,
+    latency, the diagnosis and its accommodation of a free swing), TDE on an arm with
+    friction and a lock, and the DSMC on a free-floating base give the same numbers."""
+    on_status, on = _child(tmp_path, True)
+    off_status, off = _child(tmp_path, False)
+    assert on_status == "on" and off_status == "off: DSMC_PIN_NATIVE=0"
+    assert set(on) == set(off) and len(on) >= 16
+    for k in on:
+        assert np.array_equal(on[k], off[k]), k
 
 
-def test_python_path_without_bridge_runs(monkeypatch):
-    """With the bridge off, single runs take Pinocchio's bindings and still work (the
-    path a machine without a compiler gets)."""
-    _python_path(monkeypatch)
+def test_a_replaced_model_is_the_one_the_kernels_see():
+    """Each run takes the arm's model as it is then (the kernels' handles are made per
+    run): a model assigned to arm.model moves the next run as that model does."""
     arm = Arm.paper()
-    assert arm.native_handles() is None
-    res = _run("paper-fault", 0.5)
-    assert np.isfinite(res.q).all() and res.q.shape == (500, 2)
+    simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=0.1)
+    model = pin.Model(arm.model)
+    inertia = model.inertias[2]
+    model.inertias[2] = pin.Inertia(inertia.mass * 1.5, inertia.lever, inertia.inertia * 1.5)
+    arm.model, arm.data = model, model.createData()
+    heavy = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=0.5)
+    fresh = Arm.paper()
+    fresh.model, fresh.data = pin.Model(model), model.createData()
+    same = simulate(fresh, make_controller("dsmc", fresh), paper_reference(), [0.5, -0.5], duration=0.5)
+    light = simulate(Arm.paper(), make_controller("dsmc", Arm.paper()), paper_reference(), [0.5, -0.5], duration=0.5)
+    assert np.array_equal(heavy.q, same.q) and not np.array_equal(heavy.q, light.q)
 
+
+@pytest.mark.xfail(strict=True, reason="documented limitation (Arm.gravity_free): the gravity-free copy is made "
+                                       "once per model object, so a body changed in place afterwards is not in it "
+                                       "(M(q) x, the DSMC's momentum, keeps the old masses); assign a changed copy "
+                                       "to arm.model instead")
+def test_gravity_free_copy_follows_an_in_place_change():
+    arm = Arm.paper()
+    q, x = np.array([[0.3, -0.4]]), np.array([[1.0, 2.0]])
+    arm.mass_product_batch(q, x)                                  # the copy is made here
+    inertia = arm.model.inertias[2]
+    arm.model.inertias[2] = pin.Inertia(inertia.mass * 1.5, inertia.lever, inertia.inertia * 1.5)
+    np.testing.assert_allclose(arm.mass_product_batch(q, x)[0], arm.mass_matrix(q[0]) @ x[0], rtol=1e-12)
+
+
+def test_a_library_without_the_symbols_falls_back(monkeypatch):
+    libm = ctypes.util.find_library("m")
+    if libm is None:
+        pytest.skip("no libm to stand in for a foreign library")
+    monkeypatch.delenv("DSMC_PIN_NATIVE", raising=False)
+    monkeypatch.setattr(native, "_library_path", lambda: Path(libm))
+    lib, status = native._load()
+    assert lib is None and status.startswith("off"), status
 
 
 @needs_bridge
-def test_single_runs_take_the_bridge(monkeypatch):
-    """The equality tests above compare two different paths: one scenario of the paper
-    arm takes the bridge in the plant and the DSMC, a batch or the switched-off bridge
-    does not."""
-    from dsmc_pin.plant import Plant
+def test_a_failing_self_check_falls_back(monkeypatch):
+    class NoModel:
+        """The loaded library, except that it recognises no pinocchio.Model."""
 
-    plant, case, _ = builtin_scenario("paper-fault").build()
-    q0 = np.zeros((1, 2))
-    assert Plant(plant, "rk4", 1e-3, 1).native is not None
-    assert Plant(plant, "rk4", 1e-3, 4).native is None
-    assert case.controller.initial_state(q0, q0, 1e-3).c.native is not None
-    assert case.controller.initial_state(np.zeros((3, 2)), np.zeros((3, 2)), 1e-3).c.native is None
-    _python_path(monkeypatch)
-    assert Plant(plant, "rk4", 1e-3, 1).native is None
-    assert case.controller.initial_state(q0, q0, 1e-3).c.native is None
+        def __init__(self, lib):
+            self._lib = lib
 
+        def __getattr__(self, name):
+            return getattr(self._lib, name)
 
-_same = assert_same_result
+        @staticmethod
+        def dsmc_pin_native_model(model):
+            return None
+    monkeypatch.setattr(native, "_LIB", NoModel(native._LIB))
+    assert native._self_check().startswith("off")
 
 
-def _both(monkeypatch, **kw):
-    """The same run with the bridge (and the compiled loop) and without."""
-    from dsmc_pin.controllers import make_controller
-    from dsmc_pin.references import paper_reference
-    from dsmc_pin.simulation import simulate
+def test_the_library_of_this_interpreter_is_chosen(monkeypatch, tmp_path):
+    import importlib.machinery
 
-    def run():
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    mine = tmp_path / f"_bridge{suffix}"
+    for name in ("_bridge.cpython-30-x86_64-linux-gnu.so", mine.name):
+        (tmp_path / name).write_bytes(b"")
+    monkeypatch.setattr(native, "__file__", str(tmp_path / "__init__.py"))
+    assert native._library_path() == mine
+
+
+def test_runs_in_threads_get_their_own_pinocchio_data():
+    """Three runs of one arm at once in three Python threads (the kernels release the
+    GIL) give what each gives alone: every run makes its own Pinocchio data."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    arm = Arm.paper()
+
+    def run(q1):
+        return simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, q1], duration=1.0).q
+    alone = [run(q1) for q1 in (0.0, 0.2, -0.3)]
+    with ThreadPoolExecutor(3) as pool:
+        together = list(pool.map(run, (0.0, 0.2, -0.3)))
+    for a, b in zip(alone, together, strict=True):
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_the_compiled_loop_is_a_keyboard_interrupt(tmp_path):
+    code = textwrap.dedent("""
+        import os, signal, threading
+        from dsmc_pin.arm import Arm
+        from dsmc_pin.controllers import make_controller
+        from dsmc_pin.references import paper_reference
+        from dsmc_pin.simulation import simulate
         arm = Arm.paper()
-        calls = []
-        res = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5],
-                       progress=lambda k, N: calls.append((k, N)), **kw)
-        return res, calls
-    fast = run()
-    with monkeypatch.context() as mp:
-        _python_path(mp)
-        slow = run()
-    return fast, slow
-
-
-@needs_bridge
-@pytest.mark.parametrize("case", ["record_every_7", "no_record", "substeps", "actuators", "lock_later",
-                                  "diverges"])
-def test_compiled_loop_equals_python_loop(monkeypatch, case):
-    """The compiled loop (dsmc_pin.compiled_loop) against the simulator's own loop:
-    decimated recording and metrics from the buffer, nothing recorded, two plant steps
-    per control period, saturating, rate-limited, lagged actuators with a fault, a lock
-    that starts later (the compiled loop runs up to it, the Python loop from then on),
-    and a run that diverges inside a block (the same time, reason and last sample); and
-    the progress reports."""
-    from dsmc_pin.actuators import Actuators
-    from dsmc_pin.faults import LockedJoint, LossOfEffectiveness
-
-    kw: dict = {"duration": 2.5, "faults": [LossOfEffectiveness(joint=1, onset=1.0, factor=0.4)]}
-    if case == "record_every_7":
-        kw["record_every"] = 7
-    elif case == "no_record":
-        kw["record_every"] = 0
-    elif case == "substeps":
-        kw.update(dt=5e-4, control_dt=1e-3, integrator="euler")
-    elif case == "actuators":
-        kw["actuators"] = Actuators(limit=[20.0, 10.0], rate_limit=2000.0, bandwidth=300.0)
-    elif case == "lock_later":
-        kw["faults"] = [LockedJoint(joint=1, onset=1.5)]
-    elif case == "diverges":
-        kw["q_max"] = 0.95          # |q1| reaches 1.0 rad at about 1 s
-    (fast, fast_calls), (slow, slow_calls) = _both(monkeypatch, **kw)
-    assert fast_calls == slow_calls and fast_calls[-1] == (2500, 2500)
-    assert len(fast_calls) == (1 if case == "diverges" else 3)
-    if case == "no_record":
-        assert fast.q.shape[0] == 0
-    if case == "diverges":
-        assert fast.meta["diverged"] and 0.5 < fast.meta["diverged_time"] < 2.0, fast.meta["diverged_time"]
-    _same(fast, slow)
-
-
-@needs_bridge
-def test_threads_get_their_own_pinocchio_data():
-    """The compiled kernels release the GIL: two runs of one arm in two threads must
-    each have their own Data (and give the numbers of a run alone)."""
-    import threading
-
-    from dsmc_pin.controllers import make_controller
-    from dsmc_pin.references import paper_reference
-    from dsmc_pin.simulation import simulate
-
-    arm = Arm.paper()
-    here = arm.native_handles()
-    seen = {}
-
-    def handles():
-        seen[threading.get_ident()] = arm.native_handles()
-    t = threading.Thread(target=handles)
-    t.start()
-    t.join()
-    other = next(iter(seen.values()))
-    assert other[0].data != here[0].data and other[1].data != here[1].data
-    assert arm.native_handles() is here
-
-    def run(out, i):
-        out[i] = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=3.0).q
-    out: dict = {}
-    threads = [threading.Thread(target=run, args=(out, i)) for i in range(3)]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
-    alone = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=3.0).q
-    for i in range(3):
-        assert np.array_equal(out[i], alone)
+        run = lambda d: simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, -0.5], duration=d,
+                                 record_every=0)
+        run(0.5)                                   # kernels loaded: the interrupt lands in the long run
+        threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+        try:
+            run(3000.0)
+            print("finished")
+        except KeyboardInterrupt:
+            print("KeyboardInterrupt")
+        except BaseException as e:
+            print(type(e).__name__)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.stdout.strip().splitlines()[-1:] == ["KeyboardInterrupt"], (proc.stdout, proc.stderr[-1500:])

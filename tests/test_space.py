@@ -8,8 +8,9 @@ from dsmc_pin.scenarios import builtin_scenario
 
 @pytest.fixture(scope="module")
 def space_run():
+    # the faults' windows (2.5-3.5 s, 3.5-4 s) are longer than the recovery dwell (0.5 s)
     sc = builtin_scenario("space-paper-fault", duration=4.0,
-                          faults=[{"type": "loss", "joint": "joint2", "onset": 3.0, "factor": 0.5},
+                          faults=[{"type": "loss", "joint": "joint2", "onset": 2.5, "factor": 0.5},
                                   {"type": "loss", "joint": "joint1", "onset": 3.5, "factor": 0.6}])
     plant, _, _ = sc.build()
     return plant, sc.run()

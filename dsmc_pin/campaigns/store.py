@@ -448,7 +448,7 @@ def table_frame(campaign, planned, done: Mapping[str, Mapping]):
     return pd.DataFrame(cols, index=pd.RangeIndex(len(finished)))
 
 
-def _columns(pd, rows: list[dict], dtypes: Mapping[str, str] | None = None) -> dict:
+def _columns(pd, rows: list[dict], dtypes: Mapping[str, Any] | None = None) -> dict:
     """Columns (in order of first appearance) of per-row dicts; a row without a key is
     missing there.  ``dtypes`` fixes the columns it names (also when no row has them)."""
     dtypes = dtypes or {}

@@ -43,9 +43,9 @@ which is ABA(q, q̇, u_{k−1}) exactly), then correct with the velocity innovat
 |d̂| is clamped to d_max (anti-windup: on a dead actuator d̂ would otherwise grow
 without bound, and with it the coupling torques reaching the healthy joints).
 
-The per-period arithmetic (errors, the observer's prediction and correction, the clamp
-and the commanded acceleration) is one compiled kernel, :func:`adrc_kernel`, on (B, n)
-arrays; Pinocchio's RNEA then turns the acceleration into torque.
+The whole period (errors, the observer's prediction and correction, the clamp, the
+commanded acceleration and Pinocchio's RNEA turning it into torque) is one compiled row
+kernel, :func:`adrc_step`, run inside the compiled closed loop.
 """
 
 from __future__ import annotations
@@ -56,12 +56,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import rnea
 from ..jit import kernel
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .baselines import clip_scalar
 from .registry import register_controller
 
-__all__ = ["ADRCParams", "ADRCState", "ModelADRC", "adrc_kernel", "observer_gains"]
+__all__ = ["ADRCConstants", "ADRCParams", "ADRCState", "ModelADRC", "adrc_step", "observer_gains"]
 
 
 def observer_gains(omega_o, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -85,99 +87,68 @@ class ADRCParams(ControllerParams):
     d_max: Any = gain(200.0, ">0", finite=False)
 
 
-class ADRCState(NamedTuple):
-    """State of :class:`ModelADRC` (arrays (B, n)) and its per-run constants.
+class ADRCConstants(NamedTuple):
+    """Per-run constants of :class:`ModelADRC`: ``K`` (6, B, n) stacks K_p, K_d, L1, L2
+    (1/s), d_max (rad/s²) and K_p/K_d, in that order."""
 
-    ``K`` (6, B, n) stacks K_p, K_d, L1, L2 (1/s), d_max (rad/s²) and K_p/K_d, in that
-    order; the properties name its rows.
-    """
-
-    started: bool            # False before the first measurement
-    z1: np.ndarray           # velocity estimate, rad/s
-    z2: np.ndarray           # d̂, rad/s²
-    a_prev: np.ndarray       # model acceleration commanded over the last period, rad/s²
-    T: float                 # control period, s
     K: np.ndarray
+    T: float                 # control period, s
 
-    @property
-    def kp(self) -> np.ndarray:
-        return self.K[0]
 
-    @property
-    def kd(self) -> np.ndarray:
-        return self.K[1]
+class ADRCState(NamedTuple):
+    """Evolving state of :class:`ModelADRC` (rows written in place)."""
 
-    @property
-    def L1(self) -> np.ndarray:
-        return self.K[2]
-
-    @property
-    def L2(self) -> np.ndarray:
-        return self.K[3]
-
-    @property
-    def d_max(self) -> np.ndarray:
-        return self.K[4]
-
-    @property
-    def s_gain(self) -> np.ndarray:
-        return self.K[5]
+    started: np.ndarray      # (B,) bool: False before the first measurement
+    z1: np.ndarray           # (B, n) velocity estimate, rad/s
+    z2: np.ndarray           # (B, n) d̂, rad/s²
+    a_prev: np.ndarray       # (B, n) model acceleration commanded over the last period, rad/s²
 
 
 @kernel
-def adrc_kernel(q, v, qd, vd, ad, z1, z2, a_prev, K, T, started):
-    """One period of the model-based ADRC for (B, n) arrays (module doc): returns (4, B, n),
-
-    [0] z1 after the correction  (rad/s),
-    [1] d̂ = z2 after the correction, |d̂| <= d_max  (rad/s²),
-    [2] the commanded acceleration  q̈_d − K_d ė − K_p e − d̂  (rad/s²),
-    [3] s = ė + (K_p/K_d) e  (rad/s).
-
-    Before the first measurement (``started`` false) z1 = q̇ and z2 is kept.
-    ``K``: the rows of :class:`ADRCState`; the reference may be (n,) or (B, n).
-    """
-    B, n = q.shape
-    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
-    out = np.empty((4, B, n))
-    for b in range(B):
-        for i in range(n):
-            e = q[b, i] - qd[b, i]
-            ed = v[b, i] - vd[b, i]
-            if started:
-                y1 = z1[b, i] + T * (a_prev[b, i] + z2[b, i])            # predict
-                nu = v[b, i] - y1                                        # velocity innovation
-                y1 = y1 + K[2, b, i] * nu
-                d_max = K[4, b, i]
-                y2 = clip_scalar(z2[b, i] + K[3, b, i] * nu, -d_max, d_max)
-            else:
-                y1, y2 = v[b, i], z2[b, i]
-            out[0, b, i] = y1
-            out[1, b, i] = y2
-            out[2, b, i] = ad[b, i] - K[1, b, i] * ed - K[0, b, i] * e - y2
-            out[3, b, i] = ed + K[5, b, i] * e
-    return out
+def adrc_step(b, c, t, P, St, D, bus, codes, dyn):
+    """One period of the model-based ADRC for scenario b (module doc): the observer
+    z1 (rad/s), d̂ = z2 (rad/s², |d̂| <= d_max) predicted and corrected, then
+    τ = RNEA(q, q̇, q̈_d − K_d ė − K_p e − d̂) into bus row TAU; D[0] = s = ė + (K_p/K_d) e
+    (rad/s), D[1] = d̂.  Before the first measurement z1 = q̇ and z2 is kept."""
+    n = bus.shape[2]
+    K = P.K
+    T = P.T
+    for i in range(n):
+        v = bus[S.VM, b, i]
+        e = bus[S.QM, b, i] - bus[S.QD, b, i]
+        ed = v - bus[S.VD, b, i]
+        if St.started[b]:
+            y1 = St.z1[b, i] + T * (St.a_prev[b, i] + St.z2[b, i])      # predict
+            nu = v - y1                                                 # velocity innovation
+            y1 = y1 + K[2, b, i] * nu
+            d_max = K[4, b, i]
+            y2 = clip_scalar(St.z2[b, i] + K[3, b, i] * nu, -d_max, d_max)
+        else:
+            y1, y2 = v, St.z2[b, i]
+        St.z1[b, i], St.z2[b, i] = y1, y2
+        St.a_prev[b, i] = bus[S.AD, b, i] - K[1, b, i] * ed - K[0, b, i] * e - y2
+        D[0, b, i] = ed + K[5, b, i] * e
+        D[1, b, i] = y2
+    St.started[b] = True
+    rnea(dyn, c, bus[S.QM, b], bus[S.VM, b], St.a_prev[b], bus[S.TAU, b])
 
 
 @register_controller
-class ModelADRC(Controller):
+class ModelADRC(CompiledController):
     """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − d̂), d̂ from an extended-state observer (module doc)."""
 
     name = "adrc"
     Params = ADRCParams
     params: ADRCParams
     estimate_keys = ("d_hat",)
+    diagnostics = ("s", "d_hat")
+    kernel = adrc_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p, T = q0.shape[0], self.params, float(period)
         j = partial(joint_constant, B=B, n=self.n)
         L1, L2 = observer_gains(p.omega_o, T)
-        zeros = np.zeros((B, self.n))
         K = np.stack([j(p.kp), j(p.kd), j(L1), j(L2), j(p.d_max), j(np.asarray(p.kp) / np.asarray(p.kd))])
-        return ADRCState(False, zeros, zeros, zeros, T, K)
-
-    def step(self, state: ADRCState, t, q, v, ref):
-        st = state
-        out = adrc_kernel(q, v, ref[0], ref[1], ref[2], st.z1, st.z2, st.a_prev, st.K, st.T, st.started)
-        tau = self.arm.rnea_batch(q, v, out[2])
-        return StepOutput(tau, ADRCState(True, out[0], out[1], out[2], st.T, st.K),
-                          {"s": out[3], "d_hat": out[1]})
+        z = np.zeros((B, self.n))
+        return Bound(ADRCConstants(K, T), ADRCState(np.zeros(B, dtype=np.bool_), z.copy(), z.copy(), z.copy()),
+                     np.zeros((2, B, self.n)))

@@ -27,6 +27,7 @@ turns the gains of a batch of scenarios into (B, n) arrays.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import inspect
 import math
 import re
@@ -37,11 +38,14 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import arm_kernel
 from ..errors import DimensionError, ParameterError, UnknownNameError
+from ..jit import bind
 from ..signals import as_joint_array
 
-__all__ = ["Controller", "ControllerParams", "SlotDiagnostics", "StepOutput", "gain", "gravity_batch",
-           "joint_constant", "sat"]
+__all__ = ["Bound", "CompiledController", "CompiledState", "Controller", "ControllerParams", "NAMERS",
+           "SlotDiagnostics", "StepOutput", "controller_rows", "gain", "gravity_batch", "joint_constant", "sat"]
 
 
 _MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
@@ -55,8 +59,9 @@ def sat(x: np.ndarray, width: np.ndarray) -> np.ndarray:
 
 
 def joint_constant(value, B: int, n: int) -> np.ndarray:
-    """A gain (scalar, (n,) or (B, n)) as a contiguous (B, n) float array."""
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (B, n)))
+    """A gain (scalar, (n,) or (B, n)) as a new, writable, contiguous (B, n) float array
+    (always the same array type, so a kernel compiles once for it)."""
+    return np.array(np.broadcast_to(np.asarray(value, dtype=float), (B, n)), dtype=float, order="C")
 
 
 def gravity_batch(arm, q: np.ndarray) -> np.ndarray:
@@ -143,11 +148,11 @@ def gain(default: Any, rule: str = ">0", *, finite: bool = True, optional: bool 
     if tune is not None and tune is not False:
         ok = isinstance(tune, tuple) and len(tune) == 2 and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in tune)
-        if not ok or not tune[0] < tune[1]:
+        if not ok or not tune[0] < tune[1]:  # type: ignore[index]
             raise ParameterError(f"gain tune range must be (lo, hi) with finite lo < hi, or False, got {tune!r}")
         if not parsed.holds(np.asarray(tune, dtype=float)):
             raise ParameterError(f"gain tune range {tune!r} leaves the gain's rule ({parsed.text})")
-        tune = (float(tune[0]), float(tune[1]))
+        tune = (float(tune[0]), float(tune[1]))  # type: ignore[index]
     return dataclasses.field(default=default, metadata={"gain": parsed, "finite": bool(finite),
                                                         "optional": bool(optional), "doc": doc, "tune": tune})
 
@@ -317,6 +322,12 @@ class ControllerParams:
         return dataclasses.replace(first, **changes) if changes else first
 
 
+#: Functions ``namer(controller) -> str | None`` that name a controller in its
+#: description, first answer wins (:mod:`dsmc_pin.controllers.registry` adds its presets'
+#: rule when it loads; this module knows no registry).
+NAMERS: list = []
+
+
 class Controller(ABC):
     """Base class.  Subclasses set ``name`` and ``Params`` and implement the two methods.
 
@@ -331,6 +342,8 @@ class Controller(ABC):
     Params: ClassVar[type[ControllerParams]] = ControllerParams
     #: Diagnostics this controller reports as estimates (k̂, û_d) rather than sliding variables.
     estimate_keys: ClassVar[tuple[str, ...]] = ()
+    #: Whether :meth:`accommodate` reconfigures it on a diagnosis.
+    accommodates: ClassVar[bool] = False
 
     def __init__(self, arm, params: ControllerParams | None = None, **overrides):
         if params is None:
@@ -355,6 +368,24 @@ class Controller(ABC):
         """The controller model's G(q) for q of shape (B, n), N·m (see :func:`gravity_batch`)."""
         return gravity_batch(self.arm, q)
 
+    def informed(self, hardware) -> Controller:
+        """This controller told what the hardware's datasheets say (a
+        :class:`~dsmc_pin.sensors.Hardware`: sensor noise and resolution, latency, torque
+        limits), before a run; never the faults or the disturbance.  The default ignores
+        it; a controller that uses it returns a copy with its parameters filled in."""
+        return self
+
+    def residual_filter(self) -> tuple[float, int] | None:
+        """(observer gain K_O in 1/s, latency in periods) of the generalized-momentum
+        residual this controller reports as the diagnostic ``residual``, for the
+        diagnosis stage to pair with; None when it reports none (no diagnosis then)."""
+        return None
+
+    def accommodate(self, state, codes: np.ndarray):
+        """The state reconfigured on a diagnosis (codes (B, n), :data:`dsmc_pin.diagnosis.CODES`);
+        the default keeps it (see :attr:`accommodates`)."""
+        return state
+
     def _constants(self, T: float, B: int, build):
         """Deprecated: compute per-run constants in :meth:`initial_state` and carry them in the state.
 
@@ -374,12 +405,10 @@ class Controller(ABC):
 
     def describe(self) -> dict:
         """``{"name", "params", "estimate_keys"}`` (what results record); the name is that of
-        the registered preset whose defaults these parameters match (e.g. ``smc-sat``),
-        else the class's ``name``."""
-        from .registry import describe_name
-
-        return {"name": describe_name(self), "params": self.params.to_dict(),
-                "estimate_keys": list(self.estimate_keys)}
+        the registered preset whose defaults these parameters match (e.g. ``smc-sat``; the
+        registry adds that rule to :data:`NAMERS`), else the class's ``name``."""
+        name = next((found for namer in NAMERS if (found := namer(self))), type(self).name)
+        return {"name": name, "params": self.params.to_dict(), "estimate_keys": list(self.estimate_keys)}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.arm.name!r}, {self.params})"
@@ -394,3 +423,106 @@ def _same(a, b) -> bool:
 
 def _is_unstacked(params: ControllerParams) -> bool:
     return all(np.ndim(getattr(params, f)) <= 1 for f in params.joint_fields())
+
+
+# ============================================================================ compiled controllers
+class Bound(NamedTuple):
+    """A compiled controller bound to a run (:meth:`CompiledController.bind`): its
+    per-run constants ``P`` (a NamedTuple of arrays and numbers), its evolving state ``S``
+    (a NamedTuple of arrays, rows written in place by its kernel, one row per scenario)
+    and its diagnostics ``D`` (nd, B, n), one row per name of ``diagnostics``."""
+
+    P: Any
+    S: Any
+    D: np.ndarray
+
+
+class CompiledState(NamedTuple):
+    """What :meth:`CompiledController.initial_state` returns: the bound arrays, the
+    controller arm's dynamics for the kernel (:func:`~dsmc_pin.dynamics.arm_kernel`) and
+    the diagnosis codes it accommodates (:meth:`CompiledController.accommodate`)."""
+
+    bound: Bound
+    dyn: Any
+    codes: np.ndarray
+
+
+class CompiledController(Controller):
+    """A controller whose whole period is one compiled row kernel, so that it runs
+    inside the compiled closed loop (:mod:`dsmc_pin.loop`).
+
+    A subclass sets ``name``, ``Params``, ``diagnostics`` (the names of its diagnostics'
+    rows) and ``kernel``, a :func:`~dsmc_pin.jit.kernel` with the signature::
+
+        kernel(b, c, t, P, S, D, bus, codes, dyn)
+
+    for scenario b of the batch (worker c, time t in s): it reads the measurement and
+    the reference from ``bus`` rows QM, VM, QD, VD, AD (:mod:`dsmc_pin.bus`), writes its
+    command into row TAU and its diagnostics into D[:, b], and updates its state row b
+    of S in place.  ``codes`` (B, n) int are the diagnosis's decisions it may
+    accommodate (zeros without a diagnosis); ``dyn`` is its arm's dynamics for
+    :mod:`dsmc_pin.dynamics` (``rnea(dyn, c, q, v, a, out)``, ...).
+
+    :meth:`bind` builds (P, S, D) from the first measurement.  :meth:`initial_state` and
+    :meth:`step` run the same kernel from Python on (B, n) arrays (a functional step:
+    the state handed in is not modified).
+    """
+
+    diagnostics: ClassVar[tuple[str, ...]] = ()
+    kernel: ClassVar[Any] = None
+
+    @abstractmethod
+    def bind(self, q0: np.ndarray, v0: np.ndarray, period: float) -> Bound:
+        """Constants, initial state and diagnostics of a run, from the first measurement
+        q0, v0 (B, n) and the control period (s)."""
+
+    def initial_state(self, q0, v0, period):
+        q0, v0 = np.asarray(q0, dtype=float), np.asarray(v0, dtype=float)
+        return CompiledState(self.bind(q0, v0, period), arm_kernel(self.arm, 1),
+                             np.zeros(q0.shape, dtype=np.int64))
+
+    def accommodate(self, state: CompiledState, codes: np.ndarray) -> CompiledState:
+        """The state with the diagnosis codes (B, n) the kernel reconfigures on (a
+        controller with ``accommodates``; inside the loop the diagnosis hands them over)."""
+        return state._replace(codes=np.ascontiguousarray(codes, dtype=np.int64))
+
+    def step(self, state: CompiledState, t, q, v, ref):
+        B, n = q.shape
+        bound = state.bound
+        new = Bound(bound.P, _copy_state(bound.S), bound.D.copy())
+        bus = np.zeros((S.NSIG, B, n))
+        bus[S.QM], bus[S.VM] = q, v
+        bus[S.QD], bus[S.VD], bus[S.AD] = (np.broadcast_to(x, (B, n)) for x in ref)
+        controller_rows(type(self))(float(t), new.P, new.S, new.D, bus, state.codes, state.dyn)
+        return StepOutput(bus[S.TAU].copy(), CompiledState(new, state.dyn, state.codes),
+                          SlotDiagnostics(new.D, {k: i for i, k in enumerate(self.diagnostics)}))
+
+
+def _copy_state(St):
+    """A copy of a state NamedTuple (arrays copied, the rest kept)."""
+    if not isinstance(St, tuple) or not hasattr(St, "_fields"):
+        return St
+    return type(St)(*(x.copy() if isinstance(x, np.ndarray) else x for x in St))
+
+
+#: The controller kernel :func:`_controller_rows` names (bound per class by jit.bind).
+CONTROL: Any = None
+
+
+def _controller_rows(t, P, St, D, bus, codes, dyn):
+    """A compiled controller's kernel ``CONTROL`` on every row of the bus."""
+    for b in range(bus.shape[1]):
+        CONTROL(b, 0, t, P, St, D, bus, codes, dyn)
+
+
+_ROWS: dict[type, Any] = {}
+
+
+def controller_rows(controller_cls: type):
+    """The compiled controller class's kernel over every row (what its Python ``step``
+    runs, and the loop's Python-driven periods), bound once per class."""
+    if controller_cls not in _ROWS:
+        tag = hashlib.sha1(f"{controller_cls.__module__}.{controller_cls.__qualname__}".encode()).hexdigest()[:12]
+        label = re.sub(r"[^A-Za-z0-9_]", "_", controller_cls.__name__)[:24]
+        _ROWS[controller_cls] = bind(_controller_rows, f"rows_{label}_{tag}", CONTROL=getattr(controller_cls, "kernel"))
+    return _ROWS[controller_cls]

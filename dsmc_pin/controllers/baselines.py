@@ -10,11 +10,11 @@ Neither estimates faults: they show what the fault costs without fault tolerance
 baselines with integral action or estimation (``ctc-pid``, ``tde``, ``eso``) live in
 their own modules.
 
-Each law's per-period arithmetic (errors, the sliding variable, the switching term and
-the commanded acceleration) is one compiled kernel (:func:`~dsmc_pin.jit.kernel`) on
-(B, n) arrays; Pinocchio's RNEA then turns the acceleration into torque.  The scalar
-functions :func:`clip_scalar`, :func:`sat_scalar` and :func:`sign_scalar` are the ones
-every baseline kernel calls.
+Each law's whole period (errors, the sliding variable, the switching term, the
+commanded acceleration and Pinocchio's RNEA turning it into torque) is one compiled row
+kernel (:func:`ctc_pd_step`, :func:`smc_step`), run inside the compiled closed loop.  The
+scalar functions :func:`clip_scalar`, :func:`sat_scalar` and :func:`sign_scalar` are the
+ones every baseline kernel calls.
 """
 
 from __future__ import annotations
@@ -25,13 +25,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import rnea
 from ..errors import ParameterError
 from ..jit import kernel
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .registry import register_controller, register_preset
 
 __all__ = ["CTCParams", "CTCState", "ClassicalSMC", "ComputedTorquePD", "SMCParams", "SMCState", "SaturatedSMC",
-           "clip_scalar", "ctc_pd_kernel", "sat_scalar", "sign_scalar", "smc_kernel"]
+           "clip_scalar", "ctc_pd_step", "sat_scalar", "sign_scalar", "smc_step"]
 
 
 # ----------------------------------------------------------------------------- switching functions
@@ -78,65 +80,43 @@ class CTCParams(ControllerParams):
 
 
 class CTCState(NamedTuple):
-    """Per-run constants of :class:`ComputedTorquePD` (it has no evolving state).
+    """Per-run constants of :class:`ComputedTorquePD` (it has no evolving state): ``K``
+    (3, B, n) stacks K_p (1/s²), K_d (1/s) and K_p/K_d (s = ė + (K_p/K_d) e is reported
+    as the sliding variable), in that order; ``acc`` (B, n) is the kernel's scratch."""
 
-    ``K`` (3, B, n) stacks K_p (1/s²), K_d (1/s) and K_p/K_d (s = ė + (K_p/K_d) e is
-    reported as the sliding variable), in that order; the properties name its rows.
-    """
-
-    period: float
     K: np.ndarray
-
-    @property
-    def kp(self) -> np.ndarray:
-        return self.K[0]
-
-    @property
-    def kd(self) -> np.ndarray:
-        return self.K[1]
-
-    @property
-    def s_gain(self) -> np.ndarray:
-        return self.K[2]
+    acc: np.ndarray
 
 
 @kernel
-def ctc_pd_kernel(q, v, qd, vd, ad, K):
-    """Computed-torque PD for (B, n) arrays: returns (2, B, n),
-
-    [0] the commanded acceleration  q̈_d − K_d ė − K_p e  (rad/s²),  e = q − q_d,
-    [1] s = ė + (K_p/K_d) e  (rad/s).
-
-    ``K``: the rows of :class:`CTCState`.  The reference (q_d, q̇_d, q̈_d) may be (n,) or (B, n).
-    """
-    B, n = q.shape
-    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
-    out = np.empty((2, B, n))
-    for b in range(B):
-        for i in range(n):
-            e = q[b, i] - qd[b, i]
-            ed = v[b, i] - vd[b, i]
-            out[0, b, i] = ad[b, i] - K[1, b, i] * ed - K[0, b, i] * e
-            out[1, b, i] = ed + K[2, b, i] * e
-    return out
+def ctc_pd_step(b, c, t, P, St, D, bus, codes, dyn):
+    """Computed-torque PD for scenario b: τ = RNEA(q, q̇, q̈_d − K_d ė − K_p e) into bus row
+    TAU (N·m), e = q − q_d; D[0] = s = ė + (K_p/K_d) e (rad/s)."""
+    n = bus.shape[2]
+    K = P.K
+    for i in range(n):
+        e = bus[S.QM, b, i] - bus[S.QD, b, i]
+        ed = bus[S.VM, b, i] - bus[S.VD, b, i]
+        P.acc[b, i] = bus[S.AD, b, i] - K[1, b, i] * ed - K[0, b, i] * e
+        D[0, b, i] = ed + K[2, b, i] * e
+    rnea(dyn, c, bus[S.QM, b], bus[S.VM, b], P.acc[b], bus[S.TAU, b])
 
 
 @register_controller
-class ComputedTorquePD(Controller):
+class ComputedTorquePD(CompiledController):
     """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e), e = q − q_d (N·m)."""
 
     name = "ctc-pd"
     Params = CTCParams
     params: CTCParams
+    diagnostics = ("s",)
+    kernel = ctc_pd_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p = q0.shape[0], self.params
         j = partial(joint_constant, B=B, n=self.n)
-        return CTCState(float(period), np.stack([j(p.kp), j(p.kd), j(np.asarray(p.kp) / np.asarray(p.kd))]))
-
-    def step(self, state: CTCState, t, q, v, ref):
-        out = ctc_pd_kernel(q, v, ref[0], ref[1], ref[2], state.K)
-        return StepOutput(self.arm.rnea_batch(q, v, out[0]), state, {"s": out[1]})
+        K = np.stack([j(p.kp), j(p.kd), j(np.asarray(p.kp) / np.asarray(p.kd))])
+        return Bound(CTCState(K, np.zeros((B, self.n))), (), np.zeros((1, B, self.n)))
 
 
 # ----------------------------------------------------------------------------- smc
@@ -158,73 +138,47 @@ class SMCParams(ControllerParams):
 
 
 class SMCState(NamedTuple):
-    """Per-run constants of :class:`ClassicalSMC` (it has no evolving state).
+    """Per-run constants of :class:`ClassicalSMC` (it has no evolving state): ``K``
+    (4, B, n) stacks Λ (1/s), k (rad/s²), k_lin (1/s) and δ (rad/s), in that order;
+    ``sign``: sign switching (else the boundary layer sat(s/δ)); ``acc``: scratch."""
 
-    ``K`` (4, B, n) stacks Λ (1/s), k (rad/s²), k_lin (1/s) and δ (rad/s), in that order.
-    """
-
-    period: float
     K: np.ndarray
-    sign: bool               # sign switching (else the boundary layer sat(s/δ))
-
-    @property
-    def lam(self) -> np.ndarray:
-        return self.K[0]
-
-    @property
-    def k(self) -> np.ndarray:
-        return self.K[1]
-
-    @property
-    def k_lin(self) -> np.ndarray:
-        return self.K[2]
-
-    @property
-    def delta(self) -> np.ndarray:
-        return self.K[3]
+    sign: bool
+    acc: np.ndarray
 
 
 @kernel
-def smc_kernel(q, v, qd, vd, ad, K, sign):
-    """Classical SMC for (B, n) arrays: returns (2, B, n),
-
-    [0] the commanded acceleration  q̈_d − Λ ė − k_lin s − k sw(s)  (rad/s²),
-    [1] s = ė + Λ e  (rad/s),
-
-    sw = sign (``sign`` true) or sat(s/δ).  ``K``: the rows of :class:`SMCState`.
-    """
-    B, n = q.shape
-    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
-    out = np.empty((2, B, n))
-    for b in range(B):
-        for i in range(n):
-            e = q[b, i] - qd[b, i]
-            ed = v[b, i] - vd[b, i]
-            lam = K[0, b, i]
-            s = ed + lam * e
-            sw = sign_scalar(s) if sign else sat_scalar(s, K[3, b, i])
-            out[0, b, i] = ad[b, i] - lam * ed - K[2, b, i] * s - K[1, b, i] * sw
-            out[1, b, i] = s
-    return out
+def smc_step(b, c, t, P, St, D, bus, codes, dyn):
+    """Classical SMC for scenario b: τ = RNEA(q, q̇, q̈_d − Λ ė − k_lin s − k sw(s)) into
+    bus row TAU (N·m), s = ė + Λ e, sw = sign (``sign``) or sat(s/δ); D[0] = s (rad/s)."""
+    n = bus.shape[2]
+    K = P.K
+    for i in range(n):
+        e = bus[S.QM, b, i] - bus[S.QD, b, i]
+        ed = bus[S.VM, b, i] - bus[S.VD, b, i]
+        lam = K[0, b, i]
+        s = ed + lam * e
+        sw = sign_scalar(s) if P.sign else sat_scalar(s, K[3, b, i])
+        P.acc[b, i] = bus[S.AD, b, i] - lam * ed - K[2, b, i] * s - K[1, b, i] * sw
+        D[0, b, i] = s
+    rnea(dyn, c, bus[S.QM, b], bus[S.VM, b], P.acc[b], bus[S.TAU, b])
 
 
 @register_controller
-class ClassicalSMC(Controller):
+class ClassicalSMC(CompiledController):
     """u = RNEA(q, q̇, q̈_d − Λė − k_lin s − k sw(s)), s = ė + Λe (see the module doc)."""
 
     name = "smc-sign"
     Params = SMCParams
     params: SMCParams
+    diagnostics = ("s",)
+    kernel = smc_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p = q0.shape[0], self.params
         j = partial(joint_constant, B=B, n=self.n)
-        return SMCState(float(period), np.stack([j(p.lam), j(p.k), j(p.k_lin), j(p.delta)]),
-                        p.switching == "sign")
-
-    def step(self, state: SMCState, t, q, v, ref):
-        out = smc_kernel(q, v, ref[0], ref[1], ref[2], state.K, state.sign)
-        return StepOutput(self.arm.rnea_batch(q, v, out[0]), state, {"s": out[1]})
+        K = np.stack([j(p.lam), j(p.k), j(p.k_lin), j(p.delta)])
+        return Bound(SMCState(K, p.switching == "sign", np.zeros((B, self.n))), (), np.zeros((1, B, self.n)))
 
 
 #: :class:`ClassicalSMC` with the boundary layer sat(s/δ): a named parameter set, not a subclass.

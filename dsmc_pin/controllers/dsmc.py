@@ -48,21 +48,20 @@ all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import pinocchio as pin
 
+from .. import bus as SIG
+from ..dynamics import crba, mass_product, minv, rnea, solve
 from ..errors import ParameterError
 from ..jit import kernel
-from ..native import aba as _native_aba
-from ..native import rnea as _native_rnea
-from .base import Controller, ControllerParams, SlotDiagnostics, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .registry import register_controller, register_preset
 
-__all__ = ["AdaptiveDSMC", "DSMCParams", "DSMCState", "NonAdaptiveDSMC"]
+__all__ = ["AdaptiveDSMC", "DSMCConstants", "DSMCParams", "DSMCState", "NonAdaptiveDSMC", "dsmc_step"]
 
 
 @dataclass(frozen=True)
@@ -171,44 +170,42 @@ class DSMCParams(ControllerParams):
             raise ParameterError(f"DSMCParams.observer_bandwidth must be finite and > 0 rad/s, got {w!r}")
 
 
-# Slots of the state array X (S, B, n) of AdaptiveDSMC (one array: the kernels write a
-# new one each period, and the diagnostics are views of it).
+# Slots of the state array X (S, B, n) of AdaptiveDSMC (one array, rows written in place).
 _E0, _ED0, _I, _Z, _SIG, _QH, _VH, _P, _BETA, _R, _PHI = range(11)
 _K, _B, _BD, _P00, _P01, _P02, _P11, _P12, _P22, _CUS, _HOLD, _RVAR = range(11, 23)
 _PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT = range(23, 29)
 _NX = 29
-#: Diagnostics of AdaptiveDSMC: name -> slot of X.
+#: Diagnostics of AdaptiveDSMC, in the order of its D rows, and the slot of X each copies.
 _DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R}
+_DIAG_SLOTS = np.array(list(_DIAG.values()), dtype=np.int64)
 # Rows of the work array W (9, B, n) (scratch, rewritten every period): q_now, q̇_now,
-# a_cmd, e; rows 4-5 and 6-7 are PQ and PV as (2B, n); 8 the accommodated a_pred.
+# a_cmd, e; rows 4-5 and 6-7 the momentum's q± and q̇±; 8 the accommodated a_pred.
 _QN, _VN, _ACMD, _EE, _PQ, _PV, _APRED = 0, 1, 2, 3, 4, 6, 8
+# Rows of N (10, B, n) (scratch): R+, R−, law, law at q̂, x, two ABA, the accommodation's
+# velocity, a solve's scratch and right-hand side.
+_NRP, _NRM, _NLAW, _NLAWH, _NX_, _NM1, _NM0, _NZERO, _NY, _NRHS = range(10)
 # Rows of G (14, B, n) past the gains: the kinematic observer's gain (00, 01, 10, 11),
 # whether a joint is observed (1/0), the latency in periods.
 _KO, _OBS, _LAT = 8, 12, 13
 #: ε of the momentum's central difference along the commanded motion, s.
 _EPS = 1e-5
+#: Diagnosis codes (dsmc_pin.diagnosis.CODES) that make a joint passive or locked.
+PASSIVE_CODES = (2, 4)      # free swing, stuck actuator
+LOCKED_CODES = (3,)         # locked joint
 
 
-class _Constants(NamedTuple):
-    """Per-run constants, computed once in :meth:`AdaptiveDSMC.initial_state`."""
+class DSMCConstants(NamedTuple):
+    """Per-run constants of :class:`AdaptiveDSMC`, computed once in :meth:`AdaptiveDSMC.bind`."""
 
-    T: float
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
     S: np.ndarray             # (20,) scalar settings of the kernels (see _settings)
     observe: bool             # False: no scenario has an observer
-    observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
-    Lmax: int                 # the largest latency, periods
-    W: np.ndarray             # (9, B, n) scratch of the kernels (see _QN)
-    PQ: np.ndarray            # (2B, n) the momentum's two configurations q̂ ± ε q̂̇ ...
-    PV: np.ndarray            # (2B, n) ... and rates q̂̇ ± ε a_cmd (scratch)
-    pair: Callable            # () -> (2B, n): M(q) q̇ at the rows of PQ, PV (Pinocchio)
-    law: Callable             # () -> (B, n): RNEA(q_now, q̇_now, a_cmd) from the rows of W
-    native: np.ndarray | None  # the native bridge's (model, data, gravity-free model, data) addresses
-    N: np.ndarray             # (7, B, n) scratch of _period_native
+    adapt: bool               # estimate K and b
+    diag_slots: np.ndarray    # (7,) the slots of X the diagnostics copy
 
 
 class DSMCState(NamedTuple):
-    """Evolving state of :class:`AdaptiveDSMC`.
+    """Evolving state of :class:`AdaptiveDSMC` (rows written in place by :func:`dsmc_step`).
 
     ``X`` (29, B, n) holds, per joint: e(0), ė(0) (z(0) = 0); the integral part I of z and
     z (rad/s²); ∫σ at the last period; the kinematic observer's q̂, q̂̇; the generalized
@@ -218,16 +215,18 @@ class DSMCState(NamedTuple):
     residual's noise variance; the running mean and variance of φ (excitation); whether
     the estimator runs (armed); and the diagnostics s, σ̂, k̂.  ``H`` (L + 1, 2, B, n)
     holds the last L + 1 accelerations a_r + z commanded and commands after saturation,
-    newest last.  ``passive`` and ``locked`` (B, n) mark accommodated joints.
+    newest last.  ``W``, ``N``, ``M`` and ``idx`` are the kernel's scratch.
     """
 
-    c: _Constants
-    started: bool
+    started: np.ndarray       # (B,) bool
     X: np.ndarray
     H: np.ndarray
-    passive: np.ndarray
-    locked: np.ndarray
-    accommodated: bool = False        # any joint passive or locked
+    W: np.ndarray             # (9, B, n)
+    N: np.ndarray             # (10, B, n)
+    M: np.ndarray             # (B, n, n) scratch: the mass matrix of an accommodated row
+    Mw: np.ndarray            # (B, n, n) scratch: its passive block
+    Ms: np.ndarray            # (B, n, n) scratch of the solve
+    idx: np.ndarray           # (B, 2, n) int64 scratch: passive and active joints
 
 
 def _settings(p: DSMCParams, T: float) -> np.ndarray:
@@ -239,15 +238,43 @@ def _settings(p: DSMCParams, T: float) -> np.ndarray:
 
 
 @register_controller
-class AdaptiveDSMC(Controller):
+class AdaptiveDSMC(CompiledController):
     """Corrected adaptive dynamic sliding-mode fault-tolerant controller (see module doc)."""
 
     name = "dsmc"
     Params = DSMCParams
     params: DSMCParams
     estimate_keys = ("k_hat", "d_hat", "k_var")
+    diagnostics = tuple(_DIAG)
+    accommodates = True
 
-    def initial_state(self, q0, v0, period):
+    def informed(self, hardware) -> AdaptiveDSMC:
+        """Told the datasheets (:class:`~dsmc_pin.sensors.Hardware`): ``u_max`` (left at inf)
+        from the actuators' limits; ``q_noise`` and ``v_noise`` (both left at 0) from the
+        sensors' noise and quantisation (q: √(σ_q² + Δ²/12); q̇: σ_v for a measured
+        velocity, inf for one differentiated from the positions); ``latency`` (left at 0)
+        from the sensors' latency.  Never the faults or the disturbance."""
+        p, hw = self.params, hardware
+        changes: dict = {}
+        if hw.u_max is not None and np.any(np.isfinite(hw.u_max)) \
+                and not np.all(np.isfinite(np.asarray(p.u_max, dtype=float))):
+            changes["u_max"] = np.asarray(hw.u_max, dtype=float)
+        if not hw.ideal:
+            if not np.any(np.asarray(p.q_noise)) and not np.any(np.asarray(p.v_noise)) \
+                    and (np.any(hw.q_noise > 0) or np.any(hw.v_std > 0)):
+                changes["q_noise"] = np.maximum(hw.q_noise, 1e-9)
+                changes["v_noise"] = np.inf if hw.differentiated else np.maximum(hw.v_std, 1e-9)
+            if not np.any(np.asarray(p.latency)) and hw.latency > 0:
+                changes["latency"] = float(hw.latency)
+        if not changes:
+            return self
+        return type(self)(self.arm, dataclasses.replace(p, **changes))
+
+    def residual_filter(self) -> tuple[float, int]:
+        """The momentum residual's observer gain K_O and the latency it pairs with."""
+        return float(self.params.observer_gain), int(np.max(np.asarray(self.params.latency)))
+
+    def bind(self, q0, v0, period):
         p, B, n, T = self.params, q0.shape[0], self.n, float(period)
         if p.observer_gain * T >= 1.0:
             raise ParameterError(f"DSMCParams.observer_gain · control period = {p.observer_gain * T:g} must be < 1 "
@@ -259,163 +286,47 @@ class AdaptiveDSMC(Controller):
                       j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), Ko[..., 0, 0], Ko[..., 0, 1], Ko[..., 1, 0],
                       Ko[..., 1, 1], observed.astype(float), np.repeat(lat[:, None].astype(float), n, axis=1)])
         Lmax = int(lat.max())
-        W = np.zeros((9, B, n))
-        PQ, PV = W[_PQ:_PQ + 2].reshape(2 * B, n), W[_PV:_PV + 2].reshape(2 * B, n)
-        handles = self.arm.native_handles() if B == 1 else None
-        native = None if handles is None else np.array([handles[0].model, handles[0].data, handles[1].model,
-                                                         handles[1].data], dtype=np.int64)
-        pair, law = self._dynamics(W, PQ, PV)
-        c = _Constants(T, G, _settings(p, T), observe, observed, Lmax, W, PQ, PV, pair, law, native,
-                       np.zeros((7, B, n)))
         X = np.zeros((_NX, B, n))
         X[_QH], X[_VH] = q0, v0
         X[_K] = X[_KHAT] = 1.0
         # covariance: k certain-ish, b and ḃ a few N·m
         X[_P00], X[_P11], X[_P22] = p.p_k0, 4.0, 4.0
         X[_RVAR] = p.sigma_r ** 2
-        X[_P], X[_BETA], _ = self._momentum(c, np.asarray(q0, dtype=float), np.asarray(v0, dtype=float),
-                                            np.zeros((B, n)))
+        X[_P], X[_BETA] = self._momentum(np.asarray(q0, dtype=float), np.asarray(v0, dtype=float))
         H = np.zeros((Lmax + 1, 2, B, n))
-        return DSMCState(c, False, X, H, np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+        St = DSMCState(np.zeros(B, dtype=np.bool_), X, H, np.zeros((9, B, n)), np.zeros((10, B, n)),
+                       np.zeros((B, n, n)), np.zeros((B, n, n)), np.zeros((B, n, n)),
+                       np.zeros((B, 2, n), dtype=np.int64))
+        P = DSMCConstants(np.ascontiguousarray(G), _settings(p, T), bool(observe), bool(p.adapt), _DIAG_SLOTS)
+        return Bound(P, St, np.zeros((len(_DIAG), B, n)))
 
-    def _dynamics(self, W, PQ, PV):
-        """The two Pinocchio evaluations of a period, bound to the scratch arrays: the
-        momentum pair M(q±) q̇± at the rows of PQ, PV and the law RNEA(q_now, q̇_now, a_cmd)
-        at W's.  One state of a plain arm calls Pinocchio on the rows directly."""
-        arm = self.arm
-        gf = getattr(arm, "gravity_free", None)
-        if W.shape[1] != 1 or gf is None or not arm.friction.is_zero or getattr(arm, "floating", False):
-            return (lambda: arm.mass_product_batch(PQ, PV)), (lambda: arm.rnea_batch(W[_QN], W[_VN], W[_ACMD]))
-        m0, d0 = gf()
-        m, d, rnea, zero = arm.model, arm.data, pin.rnea, np.zeros(self.n)
-        R = np.empty((2, self.n))
-        pq0, pq1, pv0, pv1 = PQ[0], PQ[1], PV[0], PV[1]
-        wq, wv, wa = W[_QN, 0], W[_VN, 0], W[_ACMD, 0]
-
-        def pair():
-            R[0], R[1] = rnea(m0, d0, pq0, zero, pv0), rnea(m0, d0, pq1, zero, pv1)
-            return R
-        return pair, (lambda: rnea(m, d, wq, wv, wa)[None])
-
-    def _momentum(self, c: _Constants, q, v, a):
-        """p = M(q) q̇, β = Ṁ q̇ − h(q, q̇) and RNEA(q, q̇, a), from three RNEA evaluations.
+    def _momentum(self, q, v):
+        """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇) at the first measurement, from three RNEA
+        evaluations (the kernel's rule at a = 0).
 
         Along the motion (q, q̇, q̈ = a): with q± = q ± ε q̇ and q̇± = q̇ ± ε a,
         R± = M(q±) q̇± = p(t ± ε) + O(ε²), so (R+ + R−)/2 = M q̇ + O(ε²) and
         (R+ − R−)/(2ε) = ṗ = Ṁ q̇ + M a + O(ε²); with RNEA(q, q̇, a) = M a + h,
         β = (R+ − R−)/(2ε) − RNEA(q, q̇, a) for any a.  R± are RNEA(q±, 0, q̇±) of the
-        gravity-free model (one call for both, 2B rows).
+        gravity-free model.
         """
         B = q.shape[0]
         eps = _EPS
-        c.PQ[:B], c.PQ[B:] = q + eps * v, q - eps * v
-        c.PV[:B], c.PV[B:] = v + eps * a, v - eps * a
-        R = self.arm.mass_product_batch(c.PQ, c.PV)
+        a = np.zeros_like(q)
+        PQ = np.concatenate([q + eps * v, q - eps * v])
+        PV = np.concatenate([v + eps * a, v - eps * a])
+        R = self.arm.mass_product_batch(PQ, PV)
         law = self.arm.rnea_batch(q, v, a)
-        return 0.5 * (R[:B] + R[B:]), (R[:B] - R[B:]) / (2.0 * eps) - law, law
+        return 0.5 * (R[:B] + R[B:]), (R[:B] - R[B:]) / (2.0 * eps) - law
 
-    def step(self, state: DSMCState, t, q, v, ref):
-        c, prm = state.c, self.params
-        qd, vd, ad = ref
-        B = q.shape[0]
-        X, H, W = state.X, state.H, c.W
-        Xn, Hn = np.empty_like(X), np.empty_like(H)
-        if c.native is not None and not state.accommodated:      # the whole period in one kernel
-            tau = np.empty((B, self.n))
-            _period_native(state.started, c.observe, state.started and prm.adapt, X, H, q, v, qd, vd, ad, c.G, c.S,
-                           Xn, Hn, W, c.N, c.native, tau)
-            return StepOutput(tau, DSMCState(c, True, Xn, Hn, state.passive, state.locked, False),
-                              SlotDiagnostics(Xn, _DIAG))
-        _observe(state.started, c.observe, X, H, q, v, qd, vd, ad, c.G, c.S, Xn, W)
-        # Dynamics (Pinocchio): the momentum pair and the inverse dynamics at the
-        # observer's state (their difference is β), the law at the latency-compensated one.
-        a_cmd = W[_ACMD]
-        estimate = state.started and prm.adapt
-        R = c.pair() if estimate else None
-        law = c.law()
-        if c.Lmax == 0 or not estimate:      # q_now = q̂: one inverse dynamics serves both
-            law_hat = law
-        else:
-            law_hat = self.arm.rnea_batch(Xn[_QH], Xn[_VH], a_cmd)
-        tau = np.empty((B, self.n))
-        if R is None:
-            R = c.PQ                        # not read (no estimate this period)
-        if not state.accommodated:
-            saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat, law, c.G, c.S, tau)
-        else:
-            _estimate(1 if estimate else 0, X, H, Xn, Hn, W, R, law_hat, law, c.G, c.S, tau)
-            u_acc, a_acc = self._accommodated(state, W[_QN], W[_VN], a_cmd, Xn[_KHAT], Xn[_B], Xn[_R] + Xn[_PHI])
-            W[_APRED] = a_acc
-            saturated = _estimate(4, X, H, Xn, Hn, W, R, law_hat, u_acc, c.G, c.S, tau)
-        if saturated and c.observe:
-            # The observer predicts with the acceleration the *saturated* command gives in
-            # the model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
-            Hn[-1, 0] += np.where(c.observed, self.arm.minv_batch(W[_QN], Xn[_KHAT] * (Hn[-1, 1] - tau)), 0.0)
-        new = DSMCState(c, True, Xn, Hn, state.passive, state.locked, state.accommodated)
-        return StepOutput(tau, new, SlotDiagnostics(Xn, _DIAG))
-
-    # ------------------------------------------------------------------ accommodation
-    #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.
-    PASSIVE_CODES = (2, 4)      # free swing, stuck actuator
-    LOCKED_CODES = (3,)         # locked joint
-
-    def accommodate(self, state: DSMCState, codes: np.ndarray) -> DSMCState:
-        """Reconfigure on a diagnosis (codes (B, n), see :mod:`dsmc_pin.diagnosis`).
-
-        A free-swinging or stuck joint becomes *passive*: its command is 0 and the other
-        joints are controlled by collocated partial feedback linearisation on the full
-        coupled dynamics; a locked joint is held in the model (q̇ = q̈ = 0) and the others
-        keep tracking on the reduced dynamics.  Partial losses and biases need no
-        reconfiguration (the estimator handles them).  At least one joint must stay
-        active per scenario; otherwise nothing is changed (there is nothing to control).
-        """
-        passive = np.isin(codes, self.PASSIVE_CODES)
-        locked = np.isin(codes, self.LOCKED_CODES)
-        lost = passive | locked
-        keep = lost.all(axis=1, keepdims=True)         # no joint left: do not reconfigure
-        passive, locked = passive & ~keep, locked & ~keep
-        if np.array_equal(passive, state.passive) and np.array_equal(locked, state.locked):
-            return state
-        return state._replace(passive=passive, locked=locked, accommodated=bool(passive.any() or locked.any()))
-
-    def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
-        """Torques with passive and locked joints (see :meth:`accommodate`).
-
-        Partition the joints into active A, passive P (delivering τ_P, estimated as the
-        residual plus the filtered command, ``delivered``) and locked L (q̇_L = q̈_L = 0):
-
-            q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
-
-        with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
-        Returns the commands u (passive and locked joints 0) and the accelerations the
-        model then predicts (for the kinematic observer).  A rare path (after a
-        diagnosis), in numpy: per scenario, a few small solves.
-        """
-        B, n = q.shape
-        v = np.where(state.locked, 0.0, v)
-        a_cmd = np.where(state.locked, 0.0, a_des)
-        tau = (self.arm.rnea_batch(q, v, a_cmd) - b_hat) / k_hat
-        acc = a_cmd.copy()
-        rows = np.flatnonzero(state.passive.any(axis=1))
-        if rows.size:
-            h = self.arm.rnea_batch(q[rows], v[rows], np.zeros((rows.size, n)))
-            for r_i, b in enumerate(rows):
-                P = np.flatnonzero(state.passive[b])
-                A = np.flatnonzero(~state.passive[b] & ~state.locked[b])
-                M = self.arm.mass_matrix(q[b])
-                aA = a_cmd[b, A]
-                aP = np.linalg.solve(M[np.ix_(P, P)], delivered[b, P] - h[r_i, P] - M[np.ix_(P, A)] @ aA)
-                tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
-                tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
-                acc[b, P] = aP
-        tau = np.where(state.passive | state.locked, 0.0, tau)
-        return tau, acc
+    PASSIVE_CODES = PASSIVE_CODES
+    LOCKED_CODES = LOCKED_CODES
 
 
 @kernel
-def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, Xn, W):  # noqa: C901
-    """The first half of a period, per scenario b and joint i (writes Xn's e0, ė0, I, z,
-    ∫σ, q̂, q̂̇, s, σ̂ and W's q_now, q̇_now, a_cmd, e; and the momentum's PQ, PV).
+def _observe_row(b, started, observe, X, H, bus, G, S_, W):  # noqa: C901
+    """The first half of a period for scenario b, per joint i (writes X's e0, ė0, I, z,
+    ∫σ, q̂, q̂̇, s, σ̂ and W's q_now, q̇_now, a_cmd, e; and the momentum's q±, q̇±).
 
     The measurement (q, q̇) is of time t − L T; the histories H hold the last Lmax + 1
     periods, newest last, and a scenario with latency L reads entry Lmax − L (the same
@@ -424,171 +335,123 @@ def _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, Xn, W):  # noqa: C9
     measured q, q̇; joints with ideal sensors are fed back as measured); the state is
     then carried forward over the latency with the accelerations commanded since.
     """
-    T, z_max, eps = S[0], S[1], S[19]
+    T, z_max, eps = S_[0], S_[1], S_[19]
     Lmax = H.shape[0] - 1
-    B, n = q.shape
-    for b in range(B):
-        first = Lmax - int(G[_LAT, b, 0])
-        for i in range(n):
-            if started and observe and G[_OBS, b, i] > 0.0:
-                a_del = H[first, 0, b, i]
-                qp = X[_QH, b, i] + T * X[_VH, b, i] + (0.5 * T * T) * a_del
-                vp = X[_VH, b, i] + T * a_del
-                iq = q[b, i] - qp
-                iv = v[b, i] - vp if np.isfinite(v[b, i]) else 0.0
-                qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
-                vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
-            else:
-                qh, vh = q[b, i], v[b, i]
-            Xn[_QH, b, i], Xn[_VH, b, i] = qh, vh
-            qn, vn = qh, vh
-            for k in range(1, Lmax + 1):
-                if k > first:
-                    qn, vn = qn + T * vn + (0.5 * T * T) * H[k, 0, b, i], vn + T * H[k, 0, b, i]
-            e, ed = qn - qd[b, i], vn - vd[b, i]
-            if started:
-                e0, ed0 = X[_E0, b, i], X[_ED0, b, i]
-            else:
-                e0, ed0 = e, ed
-            lam_sum, lam_prod, lam_e = G[0, b, i], G[1, b, i], G[2, b, i]
-            rho1, rho2, delta, i_gain, u_max = G[3, b, i], G[4, b, i], G[5, b, i], G[6, b, i], G[7, b, i]
-            a_r = ad[b, i] - lam_sum * ed - lam_prod * e
-            # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
-            sig_pd = (ed - ed0) + lam_sum * (e - e0)
-            I = X[_I, b, i]
-            sigma_hat = 0.0
-            if started:
-                sigma_hat = (sig_pd - X[_SIG, b, i]) / T + lam_prod * e
-                # Anti-windup: integrate only where the last command was not saturated, or
-                # where integrating moves the command back from the limit.
-                dI = T * (i_gain * e + rho2 * min(max(sigma_hat / delta, -1.0), 1.0))
-                u_last = H[Lmax, 1, b, i]
-                if not (abs(u_last) >= u_max and np.sign(dI) == -np.sign(u_last)):
-                    I = I + dI
-            z = -rho1 * sig_pd - I
-            # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
-            z_cl = min(max(z, -z_max), z_max)
-            I = I + (z - z_cl)
-            a_cmd = a_r + z_cl
-            Xn[_E0, b, i], Xn[_ED0, b, i], Xn[_I, b, i], Xn[_Z, b, i] = e0, ed0, I, z_cl
-            Xn[_SIG, b, i], Xn[_S, b, i], Xn[_SIGMA, b, i] = sig_pd, ed + lam_e * e, sigma_hat
-            W[_QN, b, i], W[_VN, b, i], W[_ACMD, b, i], W[_EE, b, i] = qn, vn, a_cmd, e
-            W[_PQ, b, i], W[_PQ + 1, b, i] = qh + eps * vh, qh - eps * vh
-            W[_PV, b, i], W[_PV + 1, b, i] = vh + eps * a_cmd, vh - eps * a_cmd
+    n = bus.shape[2]
+    first = Lmax - int(G[_LAT, b, 0])
+    for i in range(n):
+        q, v = bus[SIG.QM, b, i], bus[SIG.VM, b, i]
+        if started and observe and G[_OBS, b, i] > 0.0:
+            a_del = H[first, 0, b, i]
+            qp = X[_QH, b, i] + T * X[_VH, b, i] + (0.5 * T * T) * a_del
+            vp = X[_VH, b, i] + T * a_del
+            iq = q - qp
+            iv = v - vp if np.isfinite(v) else 0.0
+            qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
+            vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
+        else:
+            qh, vh = q, v
+        X[_QH, b, i], X[_VH, b, i] = qh, vh
+        qn, vn = qh, vh
+        for k in range(1, Lmax + 1):
+            if k > first:
+                qn, vn = qn + T * vn + (0.5 * T * T) * H[k, 0, b, i], vn + T * H[k, 0, b, i]
+        e, ed = qn - bus[SIG.QD, b, i], vn - bus[SIG.VD, b, i]
+        if started:
+            e0, ed0 = X[_E0, b, i], X[_ED0, b, i]
+        else:
+            e0, ed0 = e, ed
+        lam_sum, lam_prod, lam_e = G[0, b, i], G[1, b, i], G[2, b, i]
+        rho2, delta, i_gain, u_max = G[4, b, i], G[5, b, i], G[6, b, i], G[7, b, i]
+        rho1 = G[3, b, i]
+        a_r = bus[SIG.AD, b, i] - lam_sum * ed - lam_prod * e
+        # ∫σ dt up to its initial value: ė + (Λ + λ) e + λΛ ∫e (the last term is in I).
+        sig_pd = (ed - ed0) + lam_sum * (e - e0)
+        I = X[_I, b, i]
+        sigma_hat = 0.0
+        if started:
+            sigma_hat = (sig_pd - X[_SIG, b, i]) / T + lam_prod * e
+            # Anti-windup: integrate only where the last command was not saturated, or
+            # where integrating moves the command back from the limit.
+            dI = T * (i_gain * e + rho2 * min(max(sigma_hat / delta, -1.0), 1.0))
+            u_last = H[Lmax, 1, b, i]
+            if not (abs(u_last) >= u_max and np.sign(dI) == -np.sign(u_last)):
+                I = I + dI
+        z = -rho1 * sig_pd - I
+        # Anti-windup on |z| <= z_max: the integral part absorbs the clamp.
+        z_cl = min(max(z, -z_max), z_max)
+        I = I + (z - z_cl)
+        a_cmd = a_r + z_cl
+        X[_E0, b, i], X[_ED0, b, i], X[_I, b, i], X[_Z, b, i] = e0, ed0, I, z_cl
+        X[_SIG, b, i], X[_S, b, i], X[_SIGMA, b, i] = sig_pd, ed + lam_e * e, sigma_hat
+        W[_QN, b, i], W[_VN, b, i], W[_ACMD, b, i], W[_EE, b, i] = qn, vn, a_cmd, e
+        W[_PQ, b, i], W[_PQ + 1, b, i] = qh + eps * vh, qh - eps * vh
+        W[_PV, b, i], W[_PV + 1, b, i] = vh + eps * a_cmd, vh - eps * a_cmd
 
 
 @kernel
-def _estimate(mode, X, H, Xn, Hn, W, R, law_hat, law, G, S, tau):  # noqa: C901
-    """The second half of a period.  ``mode`` bits: 1 — the estimator (momentum
-    residual, excitation, start gate, Kalman filter, CUSUM; otherwise its slots are
-    carried over); 2 — the command τ = (law − b̂)/k̂ from the inverse dynamics ``law``,
-    4 — the command given in ``law`` (an accommodated one); with 2 or 4, the command
-    after saturation and ``a_pred`` enter the histories (module doc for the filter).
-    ``R`` (2B, n): the momentum pair M(q±) q̇± (rows b and B + b).  Returns whether any
-    command saturated.
-    """
-    T, a, adapt, k_min, k_max = S[0], S[2], S[3] > 0.0, S[4], S[5]
-    w_ex, arm_error, gate2, q_k, q_bd = S[6], S[7], S[8], S[9], S[10]
-    q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump, pb_jump, eps = (S[11], S[12], S[13], S[14], S[15],
-                                                                           S[16], S[17], S[18], S[19])
+def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
+    """The second half of a period for scenario b.  ``mode`` bits: 1 — the estimator
+    (momentum residual, excitation, start gate, Kalman filter, CUSUM; otherwise its slots
+    are carried over); 2 — the command τ = (law − b̂)/k̂ from the inverse dynamics
+    N[law_row], 4 — the command given in N[law_row] (an accommodated one); with 2 or 4,
+    the command after saturation and ``a_pred`` enter the histories (module doc for the
+    filter).  N rows R+, R−, the law at q̂.  Returns whether any command saturated."""
+    T, a, adapt, k_min, k_max = S_[0], S_[2], S_[3] > 0.0, S_[4], S_[5]
+    w_ex, arm_error, gate2, q_k, q_bd = S_[6], S_[7], S_[8], S_[9], S_[10]
+    q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump, pb_jump, eps = (S_[11], S_[12], S_[13], S_[14],
+                                                                           S_[15], S_[16], S_[17], S_[18], S_[19])
     Lmax = H.shape[0] - 1
-    B, n = W.shape[1], W.shape[2]
+    n = W.shape[2]
     saturated = False
     a_row = _APRED if mode & 4 else _ACMD      # what the observer predicts with
-    for b in range(B):
-        first = Lmax - int(G[_LAT, b, 0])
+    first = Lmax - int(G[_LAT, b, 0])
+    armed = False
+    if mode & 1:
+        armed = X[_ARMED, b, 0] > 0.0
+        if not armed:
+            armed = True
+            for i in range(n):
+                if not abs(W[_EE, b, i]) < arm_error:
+                    armed = False
+    for i in range(n):
         if mode & 1:
-            armed = X[_ARMED, b, 0] > 0.0
-            if not armed:
-                armed = True
-                for i in range(n):
-                    if not abs(W[_EE, b, i]) < arm_error:
-                        armed = False
-        for i in range(n):
-            if mode & 1:
-                u_del = H[first, 1, b, i]
-                rp, rm = R[b, i], R[B + b, i]
-                pk = 0.5 * (rp + rm)
-                beta = (rp - rm) / (2.0 * eps) - law_hat[b, i]
-                rho = (pk - X[_P, b, i]) / T - u_del - 0.5 * (beta + X[_BETA, b, i])
-                r = a * X[_R, b, i] + (1.0 - a) * rho
-                phi = a * X[_PHI, b, i] + (1.0 - a) * u_del
-                phi_mean = X[_PMEAN, b, i] + w_ex * (phi - X[_PMEAN, b, i])
-                phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
-                Xn[_P, b, i], Xn[_BETA, b, i], Xn[_R, b, i], Xn[_PHI, b, i] = pk, beta, r, phi
-                Xn[_PMEAN, b, i], Xn[_PVAR, b, i], Xn[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
-                if armed:
-                    _kalman(X, Xn, b, i, phi, r + phi, phi_var > gate2, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
-                            threshold, w_r, pk_jump, pb_jump, k_min, k_max)
-                else:
-                    for s in range(_K, _RVAR + 1):
-                        Xn[s, b, i] = X[s, b, i]
-            elif not (mode & 4):          # no estimate this period: carry its slots over
-                for s in range(_P, _PHI + 1):
-                    Xn[s, b, i] = X[s, b, i]
-                for s in range(_K, _ARMED + 1):
-                    Xn[s, b, i] = X[s, b, i]
-            k_hat = min(max(Xn[_K, b, i], k_min), k_max) if adapt else 1.0
-            Xn[_KHAT, b, i] = k_hat
-            if mode & 6:
-                b_hat = Xn[_B, b, i] if adapt else 0.0
-                u = (law[b, i] - b_hat) / k_hat if mode & 2 else law[b, i]
-                tau[b, i] = u
-                u_max = G[7, b, i]
-                u_c = min(max(u, -u_max), u_max)
-                if u_c != u:
-                    saturated = True
-                for k in range(Lmax):
-                    Hn[k, 0, b, i], Hn[k, 1, b, i] = H[k + 1, 0, b, i], H[k + 1, 1, b, i]
-                Hn[Lmax, 0, b, i], Hn[Lmax, 1, b, i] = W[a_row, b, i], u_c
+            u_del = H[first, 1, b, i]
+            rp, rm = N[_NRP, b, i], N[_NRM, b, i]
+            pk = 0.5 * (rp + rm)
+            beta = (rp - rm) / (2.0 * eps) - N[_NLAWH, b, i]
+            rho = (pk - X[_P, b, i]) / T - u_del - 0.5 * (beta + X[_BETA, b, i])
+            r = a * X[_R, b, i] + (1.0 - a) * rho
+            phi = a * X[_PHI, b, i] + (1.0 - a) * u_del
+            phi_mean = X[_PMEAN, b, i] + w_ex * (phi - X[_PMEAN, b, i])
+            phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
+            X[_P, b, i], X[_BETA, b, i], X[_R, b, i], X[_PHI, b, i] = pk, beta, r, phi
+            X[_PMEAN, b, i], X[_PVAR, b, i], X[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
+            if armed:
+                _kalman(X, b, i, phi, r + phi, phi_var > gate2, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
+                        threshold, w_r, pk_jump, pb_jump, k_min, k_max)
+        k_hat = min(max(X[_K, b, i], k_min), k_max) if adapt else 1.0
+        X[_KHAT, b, i] = k_hat
+        if mode & 6:
+            b_hat = X[_B, b, i] if adapt else 0.0
+            u = (N[law_row, b, i] - b_hat) / k_hat if mode & 2 else N[law_row, b, i]
+            tau[i] = u
+            u_max = G[7, b, i]
+            u_c = min(max(u, -u_max), u_max)
+            if u_c != u:
+                saturated = True
+            for k in range(Lmax):
+                H[k, 0, b, i], H[k, 1, b, i] = H[k + 1, 0, b, i], H[k + 1, 1, b, i]
+            H[Lmax, 0, b, i], H[Lmax, 1, b, i] = W[a_row, b, i], u_c
     return saturated
 
 
 @kernel
-def _period_native(started, observe, estimate, X, H, q, v, qd, vd, ad, G, S, Xn, Hn, W, N, P, tau):
-    """A whole period of :meth:`AdaptiveDSMC.step` (not accommodated) in one kernel, its
-    Pinocchio calls through the native bridge (:mod:`dsmc_pin.native`; P: the model's
-    and the gravity-free model's (model, data) addresses): :func:`_observe`, the
-    momentum pair R± = RNEA_0(q±, 0, q̇±), the law RNEA(q_now, q̇_now, a_cmd) and, with
-    a latency, the inverse dynamics at the observer's state, then :func:`_estimate` and,
-    when a command saturated, the observer's correction M⁻¹ k̂ (u_c − τ) =
-    ABA(q, 0, x) − ABA(q, 0, 0).  The same calls, in the same order, as ``step`` makes
-    from Python.  ``N`` (7, B, n): scratch (R± as rows 0-1, law, law at q̂, x, two ABA)."""
-    _observe(started, observe, X, H, q, v, qd, vd, ad, G, S, Xn, W)
-    B, n = q.shape
-    Lmax = H.shape[0] - 1
-    R = N[0:2].reshape((2 * B, n))
-    law, law_hat, x, m1, m0 = N[2], N[3], N[4], N[5], N[6]
-    zero = np.zeros(n)
-    z = zero.ctypes.data
-    hm, hd, gm, gd = P[0], P[1], P[2], P[3]
-    for b in range(B):
-        if estimate:
-            _native_rnea(gm, gd, W[_PQ, b].ctypes.data, z, W[_PV, b].ctypes.data, R[b].ctypes.data)
-            _native_rnea(gm, gd, W[_PQ + 1, b].ctypes.data, z, W[_PV + 1, b].ctypes.data, R[B + b].ctypes.data)
-        _native_rnea(hm, hd, W[_QN, b].ctypes.data, W[_VN, b].ctypes.data, W[_ACMD, b].ctypes.data,
-                     law[b].ctypes.data)
-        if Lmax > 0 and estimate:
-            _native_rnea(hm, hd, Xn[_QH, b].ctypes.data, Xn[_VH, b].ctypes.data, W[_ACMD, b].ctypes.data,
-                         law_hat[b].ctypes.data)
-    saturated = _estimate(3 if estimate else 2, X, H, Xn, Hn, W, R, law_hat if Lmax > 0 and estimate else law, law,
-                          G, S, tau)
-    if saturated and observe:
-        for b in range(B):
-            for i in range(n):
-                x[b, i] = Xn[_KHAT, b, i] * (Hn[Lmax, 1, b, i] - tau[b, i])
-            _native_aba(hm, hd, W[_QN, b].ctypes.data, z, x[b].ctypes.data, m1[b].ctypes.data)
-            _native_aba(hm, hd, W[_QN, b].ctypes.data, z, z, m0[b].ctypes.data)
-            for i in range(n):
-                Hn[Lmax, 0, b, i] += m1[b, i] - m0[b, i] if G[_OBS, b, i] > 0.0 else 0.0
-
-
-@kernel
-def _kalman(X, Xn, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump,
+def _kalman(X, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump,
             pb_jump, k_min, k_max):
     """One predict/update of joint i's filter on y = k φ + b (module doc), with
     F = [[1, 0, 0], [0, 1, T], [0, 0, 1]] and H = [φ, 1, 0]; k is not updated while φ
-    is not excited (H[0] = 0).  Reads X, writes Xn at (b, i)."""
+    is not excited (H[0] = 0).  Reads and writes X at (b, i)."""
     k, bb, bd = X[_K, b, i], X[_B, b, i], X[_BD, b, i]
     p00, p01, p02 = X[_P00, b, i], X[_P01, b, i], X[_P02, b, i]
     p11, p12, p22 = X[_P11, b, i], X[_P12, b, i], X[_P22, b, i]
@@ -626,10 +489,157 @@ def _kalman(X, Xn, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0,
         cusum = 0.0
         hold = hold_n
     k = min(max(k, k_min), k_max)
-    Xn[_K, b, i], Xn[_B, b, i], Xn[_BD, b, i] = k, bb, bd
-    Xn[_P00, b, i], Xn[_P01, b, i], Xn[_P02, b, i] = p00, p01, p02
-    Xn[_P11, b, i], Xn[_P12, b, i], Xn[_P22, b, i] = p11, p12, p22
-    Xn[_CUS, b, i], Xn[_HOLD, b, i], Xn[_RVAR, b, i] = cusum, hold, r_var
+    X[_K, b, i], X[_B, b, i], X[_BD, b, i] = k, bb, bd
+    X[_P00, b, i], X[_P01, b, i], X[_P02, b, i] = p00, p01, p02
+    X[_P11, b, i], X[_P12, b, i], X[_P22, b, i] = p11, p12, p22
+    X[_CUS, b, i], X[_HOLD, b, i], X[_RVAR, b, i] = cusum, hold, r_var
+
+
+@kernel
+def _lost(codes, b, n):
+    """(joints lost, any of them passive) of scenario b's codes: free swing (2) and stuck
+    (4) make a joint passive, locked (3) holds it."""
+    lost, passive = 0, False
+    for i in range(n):
+        cd = codes[b, i]
+        if cd == 2 or cd == 4 or cd == 3:
+            lost += 1
+            if cd != 3:
+                passive = True
+    return lost, passive
+
+
+@kernel
+def _passive_law(b, c, St, codes, dyn, q, v, a_cmd, out):
+    """The torques of the active joints A with the passive joints P delivering τ_P (the
+    residual plus the filtered command), by collocated partial feedback linearisation
+    (see :func:`_accommodated_row`); a_cmd's passive entries get q̈_P."""
+    X, N = St.X, St.N
+    n = X.shape[2]
+    h, zero = N[_NM1, b], N[_NM0, b]
+    for i in range(n):
+        zero[i] = 0.0
+    rnea(dyn, c, q, v, zero, h)
+    M = St.M[b]
+    crba(dyn, c, q, M)
+    Pi, Ai = St.idx[b, 0], St.idx[b, 1]
+    npas, nact = 0, 0
+    for i in range(n):
+        cd = codes[b, i]
+        if cd == 2 or cd == 4:
+            Pi[npas] = i
+            npas += 1
+        elif cd != 3:
+            Ai[nact] = i
+            nact += 1
+    MPP = St.Mw[b, :npas, :npas]
+    rhs = N[_NRHS, b, :npas]
+    for r in range(npas):
+        pr = Pi[r]
+        dot = 0.0
+        for k in range(nact):
+            dot += M[pr, Ai[k]] * a_cmd[Ai[k]]
+        rhs[r] = (X[_R, b, pr] + X[_PHI, b, pr] - h[pr]) - dot
+        for k in range(npas):
+            MPP[r, k] = M[pr, Pi[k]]
+    sol = N[_NLAWH, b, :npas]
+    solve(MPP, rhs, sol, St.Ms[b], N[_NY, b])
+    for r in range(nact):
+        ai = Ai[r]
+        s1 = 0.0
+        for k in range(nact):
+            s1 += M[ai, Ai[k]] * a_cmd[Ai[k]]
+        s2 = 0.0
+        for k in range(npas):
+            s2 += M[ai, Pi[k]] * sol[k]
+        out[ai] = ((s1 + s2 + h[ai]) - X[_B, b, ai]) / X[_KHAT, b, ai]
+    for k in range(npas):
+        a_cmd[Pi[k]] = sol[k]
+
+
+@kernel
+def _accommodated_row(b, c, St, codes, dyn, out):
+    """The accommodated command of scenario b (see :meth:`AdaptiveDSMC.accommodate`):
+    returns False (nothing accommodated: the plain law applies) or writes into ``out``
+    the torques with passive and locked joints and into W[_APRED] the accelerations the
+    model then predicts, and returns True.
+
+    Partition the joints into active A, passive P (delivering τ_P, estimated as the
+    residual plus the filtered command) and locked L (q̇_L = q̈_L = 0):
+
+        q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
+
+    with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
+    At least one joint must stay active; otherwise nothing is changed."""
+    X, W, N = St.X, St.W, St.N
+    n = X.shape[2]
+    lost, passive_any = _lost(codes, b, n)
+    if lost == 0 or lost == n:
+        return False
+    q, v, a_cmd = W[_QN, b], N[_NZERO, b], W[_APRED, b]
+    for i in range(n):
+        lk = codes[b, i] == 3
+        v[i] = 0.0 if lk else W[_VN, b, i]
+        a_cmd[i] = 0.0 if lk else W[_ACMD, b, i]
+    law = N[_NLAW, b]
+    rnea(dyn, c, q, v, a_cmd, law)
+    for i in range(n):
+        out[i] = (law[i] - X[_B, b, i]) / X[_KHAT, b, i]
+    if passive_any:
+        _passive_law(b, c, St, codes, dyn, q, v, a_cmd, out)
+    for i in range(n):
+        cd = codes[b, i]
+        if cd == 2 or cd == 4 or cd == 3:
+            out[i] = 0.0
+    return True
+
+
+@kernel
+def dsmc_step(b, c, t, P, St, D, bus, codes, dyn):
+    """A whole period of :class:`AdaptiveDSMC` for scenario b (module doc):
+    :func:`_observe_row`; the momentum pair R± = RNEA₀(q±, 0, q̇±), the law
+    RNEA(q_now, q̇_now, a_cmd) and, with a latency, the inverse dynamics at the observer's
+    state; :func:`_estimate_row` (the command into bus row TAU); with a diagnosis that
+    lost joints (``codes``), the accommodated command (:func:`_accommodated_row`); when a
+    command saturated, the observer's correction M⁻¹ k̂ (u_c − τ) = ABA(q, 0, x) −
+    ABA(q, 0, 0).  D gets the diagnostics (s, σ̂, z, k̂, b̂, k's variance, the residual)."""
+    X, H, W, N = St.X, St.H, St.W, St.N
+    n = bus.shape[2]
+    Lmax = H.shape[0] - 1
+    started = St.started[b]
+    _observe_row(b, started, P.observe, X, H, bus, P.G, P.S, W)
+    estimate = started and P.adapt
+    if estimate:
+        mass_product(dyn, c, W[_PQ, b], W[_PV, b], N[_NRP, b])
+        mass_product(dyn, c, W[_PQ + 1, b], W[_PV + 1, b], N[_NRM, b])
+    rnea(dyn, c, W[_QN, b], W[_VN, b], W[_ACMD, b], N[_NLAW, b])
+    law_h = _NLAW
+    if Lmax > 0 and estimate:
+        rnea(dyn, c, X[_QH, b], X[_VH, b], W[_ACMD, b], N[_NLAWH, b])
+        law_h = _NLAWH
+    if law_h == _NLAW:
+        for i in range(n):
+            N[_NLAWH, b, i] = N[_NLAW, b, i]
+    tau = bus[SIG.TAU, b]
+    _estimate_row(b, 1 if estimate else 0, X, H, W, N, _NLAW, P.G, P.S, tau)
+    if _accommodated_row(b, c, St, codes, dyn, N[_NX_, b]):
+        saturated = _estimate_row(b, 4, X, H, W, N, _NX_, P.G, P.S, tau)
+    else:
+        saturated = _estimate_row(b, 2, X, H, W, N, _NLAW, P.G, P.S, tau)
+    if saturated and P.observe:
+        x, m1 = N[_NX_, b], N[_NM1, b]
+        for i in range(n):
+            x[i] = X[_KHAT, b, i] * (H[Lmax, 1, b, i] - tau[i])
+        minv(dyn, c, W[_QN, b], x, m1)
+        for i in range(n):
+            H[Lmax, 0, b, i] += m1[i] if P.G[_OBS, b, i] > 0.0 else 0.0
+    St.started[b] = True
+    for s in range(D.shape[0]):
+        for i in range(n):
+            D[s, b, i] = X[P.diag_slots[s], b, i]
+
+
+AdaptiveDSMC.kernel = dsmc_step
 
 
 def _observer_gains(q_noise: np.ndarray, v_noise: np.ndarray, bandwidth: float, T: float):

@@ -37,9 +37,9 @@ follow (a dead actuator) must not wind up an integral whose coupling torques rea
 other joints.  Discrete form, period T: ξ_{k+1} = ξ_k + T e_k (the clamped ξ_k is used at
 step k).
 
-The per-period arithmetic (errors, bumpless start, anti-windup clamp, integral and the
-law's combination) is one compiled kernel, :func:`pid_kernel`, on (B, n) arrays;
-Pinocchio's RNEA then turns its acceleration into torque.
+The whole period (errors, bumpless start, anti-windup clamp, integral, the law's
+combination and Pinocchio's RNEA turning its acceleration into torque) is one compiled
+row kernel, :func:`pid_step`, run inside the compiled closed loop.
 """
 
 from __future__ import annotations
@@ -51,13 +51,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import rnea
 from ..errors import ParameterError
 from ..jit import kernel
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .baselines import clip_scalar
 from .registry import register_controller
 
-__all__ = ["ComputedTorquePID", "PIDParams", "PIDState", "gains_from_poles", "pid_kernel", "slow_factor"]
+__all__ = ["ComputedTorquePID", "PIDConstants", "PIDParams", "PIDState", "gains_from_poles", "pid_step",
+           "slow_factor"]
 
 #: The closed-loop poles of the defaults, rad/s.
 DEFAULT_POLES = (-8.0, -8.0, -30.0)
@@ -147,104 +150,78 @@ def _equal(a, b) -> bool:
     return bool(np.all(np.asarray(a, dtype=float) == np.asarray(b, dtype=float)))
 
 
-class PIDState(NamedTuple):
-    """State of :class:`ComputedTorquePID` (arrays (B, n)) and its per-run constants.
+class PIDConstants(NamedTuple):
+    """Per-run constants of :class:`ComputedTorquePID`: ``K`` (7, B, n) stacks K_p, K_d,
+    K_i, the slow factor's b and c (module doc), i_max (bound on |z|, rad/s²) and K_p/K_d
+    (s = ė + (K_p/K_d) e is reported as the sliding variable), in that order."""
 
-    ``K`` (7, B, n) stacks K_p, K_d, K_i, the slow factor's b and c (module doc), i_max
-    (bound on |z|, rad/s²) and K_p/K_d (s = ė + (K_p/K_d) e is reported as the sliding
-    variable), in that order; the properties name its rows.
-    """
-
-    started: bool            # False before the first measurement
-    xi: np.ndarray           # ξ = ∫ e dt, rad·s
-    T: float                 # control period, s
     K: np.ndarray
+    T: float                 # control period, s
+    bumpless: bool
 
-    @property
-    def kp(self) -> np.ndarray:
-        return self.K[0]
 
-    @property
-    def kd(self) -> np.ndarray:
-        return self.K[1]
+class PIDState(NamedTuple):
+    """Evolving state of :class:`ComputedTorquePID` (rows written in place by the kernel)."""
 
-    @property
-    def ki(self) -> np.ndarray:
-        return self.K[2]
-
-    @property
-    def b(self) -> np.ndarray:
-        return self.K[3]
-
-    @property
-    def c(self) -> np.ndarray:
-        return self.K[4]
-
-    @property
-    def i_max(self) -> np.ndarray:
-        return self.K[5]
-
-    @property
-    def s_gain(self) -> np.ndarray:
-        return self.K[6]
+    started: np.ndarray      # (B,) bool: False before the first measurement
+    xi: np.ndarray           # (B, n) ξ = ∫ e dt, rad·s
+    acc: np.ndarray          # (B, n) scratch: the commanded acceleration, rad/s²
 
 
 @kernel
-def pid_kernel(q, v, qd, vd, ad, xi, K, T, init):
-    """One period of the computed-torque PID for (B, n) arrays (module doc): returns (4, B, n),
+def pid_step(b, c, t, P, St, D, bus, codes, dyn):
+    """One period of the computed-torque PID for scenario b (module doc):
 
-    [0] the commanded acceleration  q̈_d − b ė − c e + z  (rad/s²),
-    [1] ξ_{k+1} = ξ_k + T e_k  (rad·s, from the clamped ξ_k),
-    [2] s = ė + (K_p/K_d) e  (rad/s),
-    [3] z = −(K_d − b) ė − (K_p − c) e − K_i ξ_k  (rad/s²), |z| <= i_max.
+    the commanded acceleration  q̈_d − b ė − c e + z  (rad/s²) through RNEA into bus row
+    TAU (N·m); ξ_{k+1} = ξ_k + T e_k (rad·s, from the clamped ξ_k); diagnostics
+    D[0] = s = ė + (K_p/K_d) e (rad/s), D[1] = z = −(K_d − b) ė − (K_p − c) e − K_i ξ_k
+    (rad/s², |z| <= i_max).
 
-    ``init``: the bumpless start, ξ_k = −((K_d − b) ė + (K_p − c) e)/K_i (z = 0; ξ = 0
-    where K_i = 0).  The anti-windup clamps ξ_k to (−pd_extra ± i_max)/K_i where K_i > 0.
-    ``K``: the rows of :class:`PIDState`; the reference may be (n,) or (B, n).
+    The bumpless start (first period, ``bumpless``): ξ_k = −((K_d − b) ė + (K_p − c) e)/K_i
+    (z = 0; ξ = 0 where K_i = 0).  The anti-windup clamps ξ_k to (−pd_extra ± i_max)/K_i
+    where K_i > 0.
     """
-    B, n = q.shape
-    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
-    out = np.empty((4, B, n))
-    for b in range(B):
-        for i in range(n):
-            e = q[b, i] - qd[b, i]
-            ed = v[b, i] - vd[b, i]
-            kp, kd, ki, sb, sc, i_max = K[0, b, i], K[1, b, i], K[2, b, i], K[3, b, i], K[4, b, i], K[5, b, i]
-            pd_extra = (kd - sb) * ed + (kp - sc) * e                   # z = −pd_extra − K_i ξ
-            x = xi[b, i]
-            if ki > 0.0:
-                if init:                                                # bumpless start: z(0) = 0
-                    x = -pd_extra / ki
-                # anti-windup: |z| <= i_max  <=>  ξ within (−pd_extra ± i_max) / K_i
-                x = clip_scalar(x, (-pd_extra - i_max) / ki, (-pd_extra + i_max) / ki)
-            elif init:
-                x = 0.0
-            z = -pd_extra - ki * x
-            out[0, b, i] = ad[b, i] - sb * ed - sc * e + z
-            out[1, b, i] = x + T * e
-            out[2, b, i] = ed + K[6, b, i] * e
-            out[3, b, i] = z
-    return out
+    n = bus.shape[2]
+    K = P.K
+    init = P.bumpless and not St.started[b]
+    for i in range(n):
+        e = bus[S.QM, b, i] - bus[S.QD, b, i]
+        ed = bus[S.VM, b, i] - bus[S.VD, b, i]
+        kp, kd, ki, sb, sc, i_max = K[0, b, i], K[1, b, i], K[2, b, i], K[3, b, i], K[4, b, i], K[5, b, i]
+        pd_extra = (kd - sb) * ed + (kp - sc) * e                   # z = −pd_extra − K_i ξ
+        x = St.xi[b, i]
+        if ki > 0.0:
+            if init:                                                # bumpless start: z(0) = 0
+                x = -pd_extra / ki
+            # anti-windup: |z| <= i_max  <=>  ξ within (−pd_extra ± i_max) / K_i
+            x = clip_scalar(x, (-pd_extra - i_max) / ki, (-pd_extra + i_max) / ki)
+        elif init:
+            x = 0.0
+        z = -pd_extra - ki * x
+        St.acc[b, i] = bus[S.AD, b, i] - sb * ed - sc * e + z
+        St.xi[b, i] = x + P.T * e
+        D[0, b, i] = ed + K[6, b, i] * e
+        D[1, b, i] = z
+    St.started[b] = True
+    rnea(dyn, c, bus[S.QM, b], bus[S.VM, b], St.acc[b], bus[S.TAU, b])
 
 
 @register_controller
-class ComputedTorquePID(Controller):
+class ComputedTorquePID(CompiledController):
     """u = RNEA(q, q̇, q̈_d − K_d ė − K_p e − K_i ∫e), poles (−8, −8, −30) by default (see module doc)."""
 
     name = "ctc-pid"
     Params = PIDParams
     params: PIDParams
+    diagnostics = ("s", "z")
+    kernel = pid_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p = q0.shape[0], self.params
         j = partial(joint_constant, B=B, n=self.n)
         b, c = slow_factor(p.kp, p.kd, p.ki)
         K = np.stack([j(p.kp), j(p.kd), j(p.ki), j(b), j(c), j(p.i_max), j(np.asarray(p.kp) / np.asarray(p.kd))])
         # with ``bumpless`` the first step sets ξ(0) from e(0), ė(0) (not known before it)
-        return PIDState(False, np.zeros((B, self.n)), float(period), K)
-
-    def step(self, state: PIDState, t, q, v, ref):
-        st = state
-        out = pid_kernel(q, v, ref[0], ref[1], ref[2], st.xi, st.K, st.T, not st.started and self.params.bumpless)
-        tau = self.arm.rnea_batch(q, v, out[0])
-        return StepOutput(tau, PIDState(True, out[1], st.T, st.K), {"s": out[2], "z": out[3]})
+        return Bound(PIDConstants(K, float(period), bool(p.bumpless)),
+                     PIDState(np.zeros(B, dtype=np.bool_), np.zeros((B, self.n)), np.zeros((B, self.n))),
+                     np.zeros((2, B, self.n)))

@@ -17,10 +17,9 @@ converge (docs/corrections.md, "Why the printed law does not track").
 f(x) = −M⁻¹(C q̇ + G + F) and g(x) = M⁻¹ come from Pinocchio (eq. 3):
 f + g τ = ABA(q, q̇, τ).
 
-The per-period arithmetic is two compiled kernels on (B, n) arrays around the Pinocchio
-calls (ABA for f + g(K̂u + û_d), two ABAs for gᵀLᵀs): :func:`printed_surface_kernel`
-(s, K̂u + û_d, L s) before them and :func:`printed_update_kernel` (u̇, the adaptive laws,
-the integral (15)) after.
+The whole period is one compiled row kernel, :func:`printed_step`, run inside the
+compiled closed loop: s, K̂u + û_d and L s, then the Pinocchio calls (ABA for
+f + g(K̂u + û_d), two ABAs for gᵀLᵀs), then u̇, the adaptive laws and the integral (15).
 """
 
 from __future__ import annotations
@@ -31,13 +30,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import aba, minv
 from ..errors import ParameterError
 from ..jit import kernel
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .baselines import sat_scalar
 from .registry import register_controller
 
-__all__ = ["PaperPrintedDSMC", "PrintedParams", "PrintedState", "printed_surface_kernel", "printed_update_kernel"]
+__all__ = ["PaperPrintedDSMC", "PrintedConstants", "PrintedParams", "PrintedState", "printed_step"]
 
 
 @dataclass(frozen=True)
@@ -66,121 +67,74 @@ class PrintedParams(ControllerParams):
             raise ParameterError(f"PrintedParams.adapt must be true or false, got {self.adapt!r}")
 
 
-class PrintedState(NamedTuple):
-    """Evolving state of :class:`PaperPrintedDSMC` and its per-run constants; arrays (B, n).
+class PrintedConstants(NamedTuple):
+    """Per-run constants of :class:`PaperPrintedDSMC`: ``K`` (7, B, n) stacks L, P, ρ1,
+    ρ2, δ, T·Γ and T·η, in that order."""
 
-    ``K`` (7, B, n) stacks L, P, ρ1, ρ2, δ, T·Γ and T·η, in that order; the properties
-    name its rows.
-    """
-
-    u: np.ndarray        # integrated torque of (15), N·m
-    k_hat: np.ndarray
-    d_hat: np.ndarray    # N·m
-    # constants
-    T: float             # control period, s
     K: np.ndarray
+    T: float                 # control period, s
     adapt: bool
 
-    @property
-    def L(self) -> np.ndarray:
-        return self.K[0]
 
-    @property
-    def P(self) -> np.ndarray:
-        return self.K[1]
+class PrintedState(NamedTuple):
+    """Evolving state of :class:`PaperPrintedDSMC` (rows written in place) and its scratch."""
 
-    @property
-    def rho1(self) -> np.ndarray:
-        return self.K[2]
-
-    @property
-    def rho2(self) -> np.ndarray:
-        return self.K[3]
-
-    @property
-    def delta(self) -> np.ndarray:
-        return self.K[4]
-
-    @property
-    def T_gamma(self) -> np.ndarray:
-        return self.K[5]
-
-    @property
-    def T_eta(self) -> np.ndarray:
-        return self.K[6]
+    u: np.ndarray            # (B, n) integrated torque of (15), N·m
+    k_hat: np.ndarray        # (B, n)
+    d_hat: np.ndarray        # (B, n) N·m
+    w: np.ndarray            # (4, B, n) scratch: K̂u + û_d, L s, f + g(K̂u + û_d), gᵀLᵀs
 
 
 @kernel
-def printed_surface_kernel(v, vd, u, k_hat, d_hat, K):
-    """Before the dynamics, for (B, n) arrays: returns (3, B, n),
+def printed_step(b, c, t, P, St, D, bus, codes, dyn):
+    """One period of the printed law for scenario b (module doc; eqs. 4, 8, 14, 15):
 
-    [0] s = L ė + P u  (eq. 4),   [1] K̂ u + û_d  (N·m, the torque ABA is asked about),
-    [2] L s  (what gᵀ Lᵀ s multiplies: g = M⁻¹ is symmetric and L diagonal).
-
-    ``K``: the rows of :class:`PrintedState`; q̇_d may be (n,) or (B, n).
+    s = L ė + P u (4);  acc = f(x) + g(x)(K̂u + û_d) = ABA(q, q̇, K̂u + û_d);
+    g_ls = gᵀLᵀs = M⁻¹ (L s) (g = M⁻¹ symmetric, L diagonal);
+    u̇ = (−ρ1 s − ρ2 sat(s/δ) − L acc + L q̈_d) / P  (8, 14),  u ← u + T u̇ (15) -> bus row TAU;
+    k̂ ← k̂ + T Γ u g_ls,  û_d ← û_d + T η g_ls (the adaptive laws; kept if not ``adapt``).
+    D[0] = s (rad/s), D[1] = k̂, D[2] = û_d (N·m).
     """
-    B, n = v.shape
-    vd = np.broadcast_to(vd, (B, n))
-    out = np.empty((3, B, n))
-    for b in range(B):
-        for i in range(n):
-            L = K[0, b, i]
-            s = L * (v[b, i] - vd[b, i]) + K[1, b, i] * u[b, i]
-            out[0, b, i] = s
-            out[1, b, i] = k_hat[b, i] * u[b, i] + d_hat[b, i]
-            out[2, b, i] = L * s
-    return out
-
-
-@kernel
-def printed_update_kernel(s, u, k_hat, d_hat, acc_model, g_ls, ad, K, T, adapt):
-    """After the dynamics, for (B, n) arrays: returns (3, B, n),
-
-    [0] u + T u̇,  u̇ = (−ρ1 s − ρ2 sat(s/δ) − L acc_model + L q̈_d) / P   (eqs. 8, 14, 15),
-    [1] k̂ + T Γ u g_ls,   [2] û_d + T η g_ls   (the adaptive laws; kept if not ``adapt``),
-
-    acc_model = f(x) + g(x)(K̂u + û_d) (rad/s²) and g_ls = gᵀ Lᵀ s from Pinocchio
-    (g_ls is not read when ``adapt`` is false).  ``K``: the rows of :class:`PrintedState`.
-    """
-    B, n = s.shape
-    ad = np.broadcast_to(ad, (B, n))
-    out = np.empty((3, B, n))
-    for b in range(B):
-        for i in range(n):
-            L, sb = K[0, b, i], s[b, i]
-            u_dot = (-K[2, b, i] * sb - K[3, b, i] * sat_scalar(sb, K[4, b, i]) - L * acc_model[b, i]
-                     + L * ad[b, i]) / K[1, b, i]                                   # (8), (14)
-            out[0, b, i] = u[b, i] + T * u_dot                                      # (15): u = ∫ u̇
-            if adapt:
-                out[1, b, i] = k_hat[b, i] + K[5, b, i] * u[b, i] * g_ls[b, i]      # k̂̇ = Γ diag(u) gᵀLᵀs
-                out[2, b, i] = d_hat[b, i] + K[6, b, i] * g_ls[b, i]                # û̇_d = η gᵀLᵀs
-            else:
-                out[1, b, i] = k_hat[b, i]
-                out[2, b, i] = d_hat[b, i]
-    return out
+    n = bus.shape[2]
+    K = P.K
+    pre, ls, acc, g_ls = St.w[0, b], St.w[1, b], St.w[2, b], St.w[3, b]
+    for i in range(n):
+        L = K[0, b, i]
+        s = L * (bus[S.VM, b, i] - bus[S.VD, b, i]) + K[1, b, i] * St.u[b, i]
+        D[0, b, i] = s
+        pre[i] = St.k_hat[b, i] * St.u[b, i] + St.d_hat[b, i]
+        ls[i] = L * s
+    aba(dyn, c, bus[S.QM, b], bus[S.VM, b], pre, acc)
+    if P.adapt:
+        minv(dyn, c, bus[S.QM, b], ls, g_ls)
+    for i in range(n):
+        L, sb, u = K[0, b, i], D[0, b, i], St.u[b, i]
+        u_dot = (-K[2, b, i] * sb - K[3, b, i] * sat_scalar(sb, K[4, b, i]) - L * acc[i]
+                 + L * bus[S.AD, b, i]) / K[1, b, i]                                  # (8), (14)
+        St.u[b, i] = u + P.T * u_dot                                                  # (15): u = ∫ u̇
+        if P.adapt:
+            St.k_hat[b, i] = St.k_hat[b, i] + K[5, b, i] * u * g_ls[i]                # k̂̇ = Γ diag(u) gᵀLᵀs
+            St.d_hat[b, i] = St.d_hat[b, i] + K[6, b, i] * g_ls[i]                    # û̇_d = η gᵀLᵀs
+        bus[S.TAU, b, i] = St.u[b, i]
+        D[1, b, i], D[2, b, i] = St.k_hat[b, i], St.d_hat[b, i]
 
 
 @register_controller
-class PaperPrintedDSMC(Controller):
+class PaperPrintedDSMC(CompiledController):
     """The paper's adaptive dynamic sliding-mode law, as printed (it does not track)."""
 
     name = "paper-printed"
     Params = PrintedParams
     params: PrintedParams
     estimate_keys = ("k_hat", "d_hat")
+    diagnostics = ("s", "k_hat", "d_hat")
+    kernel = printed_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p, T = q0.shape[0], self.params, float(period)
         j = partial(joint_constant, B=B, n=self.n)
         K = np.stack([j(p.L), j(p.P), j(p.rho1), j(p.rho2), j(p.delta), j(T * np.asarray(p.gamma)),
                       j(T * np.asarray(p.eta))])
-        return PrintedState(np.zeros((B, self.n)), j(p.k_hat0), j(p.d_hat0), T, K, bool(p.adapt))
-
-    def step(self, state: PrintedState, t, q, v, ref):
-        c = state
-        pre = printed_surface_kernel(v, ref[1], c.u, c.k_hat, c.d_hat, c.K)
-        acc_model = self.arm.aba_batch(q, v, pre[1])                  # f(x) + g(x)(K̂u + û_d)
-        g_ls = self.arm.minv_batch(q, pre[2]) if c.adapt else acc_model   # gᵀ Lᵀ s (g = M⁻¹ symmetric)
-        post = printed_update_kernel(pre[0], c.u, c.k_hat, c.d_hat, acc_model, g_ls, ref[2], c.K, c.T, c.adapt)
-        return StepOutput(post[0], PrintedState(post[0], post[1], post[2], c.T, c.K, c.adapt),
-                          {"s": pre[0], "k_hat": post[1], "d_hat": post[2]})
+        return Bound(PrintedConstants(K, T, bool(p.adapt)),
+                     PrintedState(np.zeros((B, self.n)), j(p.k_hat0), j(p.d_hat0), np.zeros((4, B, self.n))),
+                     np.zeros((3, B, self.n)))

@@ -45,7 +45,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..errors import DsmcError, ParameterError, UnknownNameError
-from .base import Controller, ControllerParams
+from .base import NAMERS, Controller, ControllerParams
 
 __all__ = [
     "CONTROLLERS",
@@ -374,3 +374,5 @@ def describe_name(ctrl: Controller) -> str:
             best = obj
     return best.name if best is not None else type(ctrl).name
 
+
+NAMERS.append(describe_name)

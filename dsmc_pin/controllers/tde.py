@@ -43,8 +43,9 @@ RNEA(q0, q̇0, 0) of the controller's model (a warm start: with Ĥ_0 = 0, UR5's 
 sags by 4 mrad while the slow estimation mode absorbs its 50 N·m of gravity); TDE uses
 no model afterwards.
 
-The per-period arithmetic (errors, Ĥ and its low-pass, the law) is one compiled
-kernel, :func:`tde_kernel`, on (B, n) arrays; only the warm start calls Pinocchio.
+The whole period (errors, Ĥ and its low-pass, the law) is one compiled row kernel,
+:func:`tde_step`, run inside the compiled closed loop; only the warm start calls
+Pinocchio.
 """
 
 from __future__ import annotations
@@ -55,11 +56,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .. import bus as S
+from ..dynamics import rnea
 from ..jit import kernel
-from .base import Controller, ControllerParams, StepOutput, gain, joint_constant
+from .base import Bound, CompiledController, ControllerParams, gain, joint_constant
 from .registry import register_controller
 
-__all__ = ["TDEParams", "TDEState", "TimeDelayEstimation", "default_m_bar", "mass_matrix_batch", "tde_kernel"]
+__all__ = ["TDEConstants", "TDEParams", "TDEState", "TimeDelayEstimation", "default_m_bar", "mass_matrix_batch",
+           "tde_step"]
 
 
 @dataclass(frozen=True)
@@ -77,70 +81,52 @@ class TDEParams(ControllerParams):
     estimate_bandwidth: Any = gain(np.inf, ">0", finite=False)
 
 
-class TDEState(NamedTuple):
-    """State of :class:`TimeDelayEstimation` (arrays (B, n)) and its per-run constants.
+class TDEConstants(NamedTuple):
+    """Per-run constants of :class:`TimeDelayEstimation`: ``K`` (5, B, n) stacks K_p, K_d,
+    M̄ (kg·m²), α = 1 − exp(−ω_f T) (1 without the filter) and K_p/K_d, in that order."""
 
-    ``K`` (5, B, n) stacks K_p, K_d, M̄ (kg·m²), α = 1 − exp(−ω_f T) (1 without the
-    filter) and K_p/K_d, in that order; the properties name its rows.
-    """
-
-    k: int                   # control periods done (0: warm start of Ĥ)
-    v_prev: np.ndarray       # q̇ measured one period ago, rad/s
-    u_prev: np.ndarray       # torque commanded over the last period, N·m
-    h_hat: np.ndarray        # Ĥ, N·m
-    T: float                 # control period, s
     K: np.ndarray
+    T: float                 # control period, s
 
-    @property
-    def kp(self) -> np.ndarray:
-        return self.K[0]
 
-    @property
-    def kd(self) -> np.ndarray:
-        return self.K[1]
+class TDEState(NamedTuple):
+    """Evolving state of :class:`TimeDelayEstimation` (rows written in place)."""
 
-    @property
-    def m_bar(self) -> np.ndarray:
-        return self.K[2]
-
-    @property
-    def alpha(self) -> np.ndarray:
-        return self.K[3]
-
-    @property
-    def s_gain(self) -> np.ndarray:
-        return self.K[4]
+    started: np.ndarray      # (B,) bool: False before the first period (warm start of Ĥ)
+    v_prev: np.ndarray       # (B, n) q̇ measured one period ago, rad/s
+    u_prev: np.ndarray       # (B, n) torque commanded over the last period, N·m
+    h_hat: np.ndarray        # (B, n) Ĥ, N·m
+    zero: np.ndarray         # (B, n) zeros (scratch of the warm start)
 
 
 @kernel
-def tde_kernel(q, v, qd, vd, ad, v_prev, u_prev, h, K, T, warm):
-    """One period of TDE for (B, n) arrays (module doc): returns (4, B, n),
+def tde_step(b, c, t, P, St, D, bus, codes, dyn):
+    """One period of TDE for scenario b (module doc):
 
-    [0] u_k = M̄ (q̈_d − K_d ė − K_p e) + Ĥ_k  (N·m),
-    [1] Ĥ_k = Ĥ_{k−1} + α (u_{k−1} − M̄ (q̇_k − q̇_{k−1})/T − Ĥ_{k−1})  (N·m),
-    [2] s = ė + (K_p/K_d) e  (rad/s),
-    [3] q̇_k (a copy: the next period's q̇_{k−1}).
-
-    ``warm``: the first period, Ĥ_k = ``h`` (the model's h(q, q̇)) with no velocity
-    difference; otherwise ``h`` is Ĥ_{k−1}.  ``K``: the rows of :class:`TDEState`.
+    u_k = M̄ (q̈_d − K_d ė − K_p e) + Ĥ_k into bus row TAU (N·m), with
+    Ĥ_k = Ĥ_{k−1} + α (u_{k−1} − M̄ (q̇_k − q̇_{k−1})/T − Ĥ_{k−1}) (N·m); D[0] = s =
+    ė + (K_p/K_d) e (rad/s), D[1] = Ĥ_k.  The first period: Ĥ_k = h(q, q̇) of the
+    controller's model (RNEA with zero acceleration), with no velocity difference.
     """
-    B, n = q.shape
-    qd, vd, ad = np.broadcast_to(qd, (B, n)), np.broadcast_to(vd, (B, n)), np.broadcast_to(ad, (B, n))
-    out = np.empty((4, B, n))
-    for b in range(B):
-        for i in range(n):
-            e = q[b, i] - qd[b, i]
-            ed = v[b, i] - vd[b, i]
-            m_bar = K[2, b, i]
-            hh = h[b, i]
-            if not warm:
-                h_raw = u_prev[b, i] - m_bar * ((v[b, i] - v_prev[b, i]) / T)   # Ĥ_k = u_{k−1} − M̄ q̈̂_{k−1}
-                hh = hh + K[3, b, i] * (h_raw - hh)        # low-pass from the warm start (α = 1: none)
-            out[0, b, i] = m_bar * (ad[b, i] - K[1, b, i] * ed - K[0, b, i] * e) + hh
-            out[1, b, i] = hh
-            out[2, b, i] = ed + K[4, b, i] * e
-            out[3, b, i] = v[b, i]
-    return out
+    n = bus.shape[2]
+    K = P.K
+    warm = not St.started[b]
+    if warm:
+        rnea(dyn, c, bus[S.QM, b], bus[S.VM, b], St.zero[b], St.h_hat[b])
+    for i in range(n):
+        e = bus[S.QM, b, i] - bus[S.QD, b, i]
+        ed = bus[S.VM, b, i] - bus[S.VD, b, i]
+        m_bar = K[2, b, i]
+        hh = St.h_hat[b, i]
+        if not warm:
+            h_raw = St.u_prev[b, i] - m_bar * ((bus[S.VM, b, i] - St.v_prev[b, i]) / P.T)   # u_{k−1} − M̄ q̈̂_{k−1}
+            hh = hh + K[3, b, i] * (h_raw - hh)        # low-pass from the warm start (α = 1: none)
+        u = m_bar * (bus[S.AD, b, i] - K[1, b, i] * ed - K[0, b, i] * e) + hh
+        bus[S.TAU, b, i] = u
+        St.u_prev[b, i], St.h_hat[b, i], St.v_prev[b, i] = u, hh, bus[S.VM, b, i]
+        D[0, b, i] = ed + K[4, b, i] * e
+        D[1, b, i] = hh
+    St.started[b] = True
 
 
 def mass_matrix_batch(arm, q: np.ndarray) -> np.ndarray:
@@ -167,30 +153,24 @@ def default_m_bar(arm, q0: np.ndarray) -> np.ndarray:
 
 
 @register_controller
-class TimeDelayEstimation(Controller):
+class TimeDelayEstimation(CompiledController):
     """u_k = M̄(q̈_d − K_d ė − K_p e) + u_{k−1} − M̄ q̈̂_{k−1} (see the module doc)."""
 
     name = "tde"
     Params = TDEParams
     params: TDEParams
     estimate_keys = ("h_hat",)
+    diagnostics = ("s", "h_hat")
+    kernel = tde_step
 
-    def initial_state(self, q0, v0, period):
+    def bind(self, q0, v0, period):
         B, p, T = q0.shape[0], self.params, float(period)
         j = partial(joint_constant, B=B, n=self.n)
         m_bar = default_m_bar(self.arm, np.asarray(q0, dtype=float)) if p.m_bar is None else j(p.m_bar)
         w = np.asarray(p.estimate_bandwidth, dtype=float)
         alpha = j(np.where(np.isfinite(w), -np.expm1(-np.where(np.isfinite(w), w, 0.0) * T), 1.0))
-        zeros = np.zeros((B, self.n))
-        K = np.stack([j(p.kp), j(p.kd), m_bar, alpha, j(np.asarray(p.kp) / np.asarray(p.kd))])
-        return TDEState(0, np.array(v0, dtype=float), zeros, zeros, T, K)
-
-    def step(self, state: TDEState, t, q, v, ref):
-        st = state
-        warm = st.k == 0
-        # warm start: no velocity difference exists yet, so Ĥ_0 = h(q, q̇) of the model
-        # (gravity, Coriolis); without it a heavy arm sags while the estimate converges
-        h = self.arm.rnea_batch(q, v, np.zeros_like(q)) if warm else st.h_hat
-        out = tde_kernel(q, v, ref[0], ref[1], ref[2], st.v_prev, st.u_prev, h, st.K, st.T, warm)
-        return StepOutput(out[0], TDEState(st.k + 1, out[3], out[0], out[1], st.T, st.K),
-                          {"s": out[2], "h_hat": out[1]})
+        K = np.ascontiguousarray(np.stack([j(p.kp), j(p.kd), m_bar, alpha, j(np.asarray(p.kp) / np.asarray(p.kd))]))
+        z = np.zeros((B, self.n))
+        return Bound(TDEConstants(K, T),
+                     TDEState(np.zeros(B, dtype=np.bool_), np.array(v0, dtype=float), z.copy(), z.copy(), z.copy()),
+                     np.zeros((2, B, self.n)))

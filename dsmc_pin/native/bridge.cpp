@@ -15,6 +15,8 @@
 #include <boost/python.hpp>
 
 #include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/config.hpp>
 #include <pinocchio/multibody.hpp>
@@ -80,6 +82,40 @@ DSMC_PIN_EXPORT void dsmc_pin_native_rnea(std::intptr_t model, std::intptr_t dat
         [](const Model& m, Data& d, const CRef& x, const CRef& y, const CRef& z) -> const Eigen::VectorXd& {
     return pinocchio::rnea(m, d, x, y, z);
   });
+}
+
+// out (nv x nv, row-major, both triangles) = CRBA(q): the joint-space inertia M(q).
+DSMC_PIN_EXPORT void dsmc_pin_native_crba(std::intptr_t model, std::intptr_t data, std::intptr_t q,
+                                          std::intptr_t out) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  Data& d = *reinterpret_cast<Data*>(data);
+  const CRef Q = CMap(reinterpret_cast<const double*>(q), m.nq);
+  pinocchio::crba(m, d, Q);
+  d.M.triangularView<Eigen::StrictlyLower>() = d.M.transpose().triangularView<Eigen::StrictlyLower>();
+  // row-major out == column-major M (symmetric)
+  Eigen::Map<Eigen::MatrixXd>(reinterpret_cast<double*>(out), m.nv, m.nv) = d.M;
+}
+
+// out (nq) = q (+) v: Pinocchio's integrate (the configuration manifold's exponential).
+DSMC_PIN_EXPORT void dsmc_pin_native_integrate(std::intptr_t model, std::intptr_t q, std::intptr_t v,
+                                               std::intptr_t out) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  const CRef Q = CMap(reinterpret_cast<const double*>(q), m.nq);
+  const CRef V = CMap(reinterpret_cast<const double*>(v), m.nv);
+  Map O(reinterpret_cast<double*>(out), m.nq);
+  pinocchio::integrate(m, Q, V, O);
+}
+
+// out (nv x nv, row-major) = d(q (+) v)/dv: Pinocchio's dIntegrate with respect to v.
+DSMC_PIN_EXPORT void dsmc_pin_native_dintegrate(std::intptr_t model, std::intptr_t q, std::intptr_t v,
+                                                std::intptr_t out) {
+  const Model& m = *reinterpret_cast<const Model*>(model);
+  const CRef Q = CMap(reinterpret_cast<const double*>(q), m.nq);
+  const CRef V = CMap(reinterpret_cast<const double*>(v), m.nv);
+  Eigen::MatrixXd J = Eigen::MatrixXd::Zero(m.nv, m.nv);
+  pinocchio::dIntegrate(m, Q, V, J, pinocchio::ARG1);
+  Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(
+      reinterpret_cast<double*>(out), m.nv, m.nv) = J;
 }
 
 }  // extern "C"

@@ -80,6 +80,15 @@ class ReferenceDSMC(Controller):
     Params = DSMCParams
     params: DSMCParams
     estimate_keys = ("k_hat", "d_hat", "k_var")
+    accommodates = True
+
+    def informed(self, hardware):
+        """Told the hardware as the package's DSMC is (the same parameters filled in)."""
+        told = AdaptiveDSMC(self.arm, self.params).informed(hardware)
+        return self if told.params is self.params else type(self)(self.arm, told.params)
+
+    def residual_filter(self):
+        return AdaptiveDSMC(self.arm, self.params).residual_filter()
 
     def initial_state(self, q0, v0, period):
         p, B, n, T = self.params, q0.shape[0], self.n, float(period)
@@ -247,10 +256,40 @@ class ReferenceDSMC(Controller):
             return state
         return state._replace(passive=passive, locked=locked)
 
-    # The accommodated law (a rare path, after a diagnosis) is numpy in the package too and
-    # is taken from it, not written again: it reads only state.passive / state.locked and
-    # the arm.  The accommodation's physics is checked in tests/test_accommodation.py.
-    _accommodated = AdaptiveDSMC._accommodated
+    # The accommodated law, in numpy (the package's is the kernel dsmc._accommodated_row):
+    # the accommodation's physics is checked in tests/test_accommodation.py.
+    def _accommodated(self, state: DSMCState, q, v, a_des, k_hat, b_hat, delivered):
+        """Torques with passive and locked joints (see :meth:`accommodate`).
+
+        Partition the joints into active A, passive P (delivering τ_P, estimated as the
+        residual plus the filtered command, ``delivered``) and locked L (q̇_L = q̈_L = 0):
+
+            q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
+
+        with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
+        Returns the commands u (passive and locked joints 0) and the accelerations the
+        model then predicts (for the kinematic observer).  A rare path (after a
+        diagnosis), in numpy: per scenario, a few small solves.
+        """
+        B, n = q.shape
+        v = np.where(state.locked, 0.0, v)
+        a_cmd = np.where(state.locked, 0.0, a_des)
+        tau = (self.arm.rnea_batch(q, v, a_cmd) - b_hat) / k_hat
+        acc = a_cmd.copy()
+        rows = np.flatnonzero(state.passive.any(axis=1))
+        if rows.size:
+            h = self.arm.rnea_batch(q[rows], v[rows], np.zeros((rows.size, n)))
+            for r_i, b in enumerate(rows):
+                P = np.flatnonzero(state.passive[b])
+                A = np.flatnonzero(~state.passive[b] & ~state.locked[b])
+                M = self.arm.mass_matrix(q[b])
+                aA = a_cmd[b, A]
+                aP = np.linalg.solve(M[np.ix_(P, P)], delivered[b, P] - h[r_i, P] - M[np.ix_(P, A)] @ aA)
+                tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
+                tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
+                acc[b, P] = aP
+        tau = np.where(state.passive | state.locked, 0.0, tau)
+        return tau, acc
 
     @staticmethod
     def _kalman(x, P, cusum, hold, r_var, phi, y, c: _Constants, prm: DSMCParams, excited):
