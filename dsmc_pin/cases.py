@@ -12,6 +12,7 @@ cases are never modified: :func:`prepare_cases` returns new ones.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -208,11 +209,25 @@ def _prepared(plant, c: Case, opts: SimOptions, where: str, first: Case) -> Case
                                  f"got {type(actuators).__name__}")
         actuators = actuators.resolve(plant.effort_limits)
     hardware = Hardware.of(sensors, None if actuators is None else actuators.limit, n)
-    controller = c.controller.informed(hardware)
+    controller = _informed(c.controller, hardware.key())
     diagnosis = None if c.diagnosis is None else _diagnosis_for(c.diagnosis, controller, hardware)
     return dataclasses.replace(c, controller=controller, q0=q0, v0=v0, disturbance=disturbance, sensor_noise=None,
                                sensors=sensors, actuators=actuators, diagnosis=diagnosis, meta=dict(c.meta),
                                faults=_resolved_faults(plant, c.faults, opts, where))
+
+
+@functools.lru_cache(maxsize=1024)
+def _informed_cached(controller: Controller, key: tuple) -> Controller:
+    return controller.informed(Hardware.from_key(key))
+
+
+def _informed(controller: Controller, key: tuple) -> Controller:
+    """``controller.informed(hardware)``, shared by the scenarios of a campaign with the
+    same controller and hardware (controllers never change once built)."""
+    try:
+        return _informed_cached(controller, key)
+    except TypeError:                   # an unhashable user controller: told anew
+        return controller.informed(Hardware.from_key(key))
 
 
 def _initial_state(c: Case, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:

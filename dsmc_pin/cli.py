@@ -255,21 +255,10 @@ def _diagnosis_warning(sc, metrics: dict) -> str | None:
 
 
 def _applied_max(outcome, opts) -> list | str:
-    """Per joint max |applied torque| over the recorded samples, or why there is none.
-
-    The metrics hold the commanded torque's maximum (``max_abs_torque``) only; the
-    applied one (after the actuators and the faults) is read from the recorded result.
-    """
-    import numpy as np
-
-    result = outcome.result
-    if result is None or len(result.t) == 0:
-        return "n/a (record_every = 0: not recorded)"
-    a = np.abs(np.asarray(result.tau_applied, dtype=float))
-    a = np.where(np.isfinite(a), a, np.nan)
-    with np.errstate(all="ignore"):
-        peak = [None if np.all(np.isnan(col)) else float(np.nanmax(col)) for col in a.T]
-    return peak
+    """Per joint max |applied torque| (the metrics' ``max_abs_applied_torque``: after the
+    actuators and the faults, every period), or why there is none."""
+    peak = outcome.metrics.get("max_abs_applied_torque")
+    return peak if peak is not None else "n/a"
 
 
 def cmd_simulate(args) -> int:
@@ -299,10 +288,7 @@ def cmd_simulate(args) -> int:
         if warning:
             print(f"dsmc-pin: warning: {warning}", file=sys.stderr)
         applied = _applied_max(outcome, opts)
-        if isinstance(applied, list) and opts.record_every > 1:
-            applied_note = f" (at the recorded samples, one every {opts.record_every} periods)"
-        else:
-            applied_note = ""
+        applied_note = ""
         print(_summary(outcome.metrics, names, steady_from=opts.metrics.steady_from, units=joint_units(plant),
                        applied=applied, applied_note=applied_note))
         if args.view and not recorded:

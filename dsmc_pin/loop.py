@@ -309,7 +309,7 @@ def block_kernel(controller_cls: type, step, diagnose, transmit):
     if key not in _BOUND:
         rest, _ = _rest_kernel(step, transmit)
         t = _tag(controller_cls, step, diagnose, transmit)
-        period = bind(_period, f"period_{_label(controller_cls)}_{t}", CONTROL=getattr(controller_cls, "kernel"),
+        period = bind(_period, f"period_{_label(controller_cls)}_{t}", CONTROL=controller_cls.kernel,
                       DIAGNOSE=diagnose, REST=rest)
         _BOUND[key] = bind(_block, f"block_{_label(controller_cls)}_{t}", PERIOD=period, RETIRE=_retire_k)
     return _BOUND[key]

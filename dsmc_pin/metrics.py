@@ -8,7 +8,8 @@ numbers, which the tests check.
 Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
 
 * ``rms_error``: per joint, sqrt(mean e²) over the run.
-* ``max_abs_torque``: per joint, max |u| of the commanded torque.
+* ``max_abs_torque``: per joint, max |u| of the commanded torque;
+  ``max_abs_applied_torque``: of the torque the (faulty) actuator applied (N·m).
 * ``steady_max_error``: per joint, max |e| from ``steady_from`` (2 s) to the first fault
   onset (or the end); null when that window is empty (a run shorter than 2 s, or a
   fault at or before 2 s).
@@ -175,6 +176,7 @@ class MetricsAccumulator:
         self.t_last = np.zeros(B)
         self.max_step = np.zeros((B, n))
         self.max_step_applied = np.zeros((B, n))
+        self.max_applied = np.zeros((B, n))
         self.prev_tau_applied: np.ndarray | None = None
         self.f_joint = np.array([int(f.joint) for f in self.fault_objs], dtype=int)
         self.f_has_gain = np.array([f.role == "gain" for f in self.fault_objs], dtype=bool)
@@ -252,6 +254,9 @@ class MetricsAccumulator:
             self.tv = np.add.accumulate(D, axis=0)[-1].copy()
         self.prev_tau = TAU[-1].copy()
         if tau_applied is not None:
+            abs_a = np.abs(tau_applied)
+            self.max_applied = np.maximum(self.max_applied, abs_a.max(axis=0) if a is None
+                                          else np.where(a, abs_a, 0.0).max(axis=0))
             if self.prev_tau_applied is None:
                 DA, sa = np.abs(tau_applied[1:] - tau_applied[:-1]), 1
             else:
@@ -332,6 +337,7 @@ class MetricsAccumulator:
         return {
             "rms_error": np.sqrt(self.sum_e2[b] / cnt).tolist(),
             "max_abs_torque": self.max_tau[b].tolist(),
+            "max_abs_applied_torque": self.max_applied[b].tolist(),
             # null when the window [steady_from, first onset) holds no sample
             "steady_max_error": self.steady[b].tolist() if self.steady_count[b] else None,
             # per joint, max |e| over the run's final window (null if the run ended before it)

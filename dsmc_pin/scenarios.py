@@ -158,6 +158,14 @@ def load_toml(path: str | os.PathLike) -> dict:
 
 
 @functools.lru_cache(maxsize=256)
+def _controller_cached(name: str, arm: Arm, gains_json: str):
+    """make_controller(name, arm, **gains), shared by the scenarios that name the same
+    controller on the same (cached) arm: a controller never changes once built, and a
+    campaign's scenarios mostly share theirs (validating each anew cost 3 ms)."""
+    return make_controller(name, arm, **json.loads(gains_json))
+
+
+@functools.lru_cache(maxsize=256)
 def _arm_cached(source_json: str, contents: str) -> Arm:
     """The arm of a source, cached per process by the source and the contents of its URDF
     file (``contents``: their digest), so that an edited file is read again."""
@@ -378,7 +386,8 @@ class Scenario:
         c = self.config
         plant = self.plant()
         n = plant.n
-        controller = make_controller(c.controller.name, self.controller_arm(), **c.controller.gains)
+        controller = _controller_cached(c.controller.name, self.controller_arm(),
+                                        canonical_json(c.controller.gains))
         q0 = np.zeros(n) if c.q0 is None else np.asarray(c.q0, dtype=float)
         v0 = np.zeros(n) if c.v0 is None else np.asarray(c.v0, dtype=float)
         ref = self._reference(c.reference, n)

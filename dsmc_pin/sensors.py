@@ -167,6 +167,18 @@ class Hardware(NamedTuple):
     latency: int = 0
     u_max: np.ndarray | None = None
 
+    def key(self) -> tuple:
+        """The hardware as a hashable tuple (:meth:`from_key` rebuilds it)."""
+        arr = lambda x: None if x is None else tuple(np.asarray(x, dtype=float).tolist())  # noqa: E731
+        return (self.ideal, arr(self.q_noise), arr(self.v_std), self.differentiated, arr(self.resolution),
+                self.latency, arr(self.u_max))
+
+    @classmethod
+    def from_key(cls, key: tuple) -> Hardware:
+        arr = lambda x: None if x is None else np.array(x, dtype=float)  # noqa: E731
+        ideal, q, v, diff, res, lat, u = key
+        return cls(ideal, arr(q), arr(v), diff, arr(res), lat, arr(u))
+
     @classmethod
     def of(cls, sensors: Sensors | None, limit, n: int) -> Hardware:
         """The hardware of a scenario: its sensors (None: ideal) and its actuators' limits

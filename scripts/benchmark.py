@@ -1,30 +1,34 @@
 #!/usr/bin/env python
-"""Speed of the dsmc-pin engine, measured on the machine it runs on (issues 6 and 14).
+"""Speed of the dsmc-pin engine, measured on the machine it runs on (issue 21's targets).
 
-    python scripts/benchmark.py            # full run, about ten minutes
-    python scripts/benchmark.py --quick    # smoke run, about a minute
+    python scripts/benchmark.py            # full run, about fifteen minutes
+    python scripts/benchmark.py --quick    # smoke run, a few minutes (targets not assessed)
 
 Every target is a ratio of two times measured in this process (or, for batches, in one
 child process), so that a slower or busier machine moves both sides:
 
-(a) the paper experiment (40 s, dt = 1 ms, 40 000 steps, ``dsmc``) through the engine,
-    RK4 and semi-implicit Euler, and the first-call compilation of the kernels (a fresh
-    numba cache in a child process, then the same run with that cache warm);
-(b) in the same process, interleaved, best of a few: the bare Pinocchio loop (4 ``pin.aba``
-    per RK4 step, nothing else), the same experiment written on MuJoCo (``mj_step`` RK4
-    with a numpy computed-torque PID, scripts/mujoco_loop.py; needs the ``bench`` extra)
-    and the engine (``dsmc``, and ``ctc-pid``, the MuJoCo loop's law: they agree);
-    targets: engine dsmc <= 1.5x the bare loop and <= 0.8x the MuJoCo loop;
-(c) batched throughput (scenario-steps per second) for B = 1, 16, 256, 1024 on 1 and 2
-    threads, each in a fresh process (its own peak memory), with Pinocchio's parallel
-    floor measured in the same process: 4 ``abaInParallel`` + 2 ``rneaInParallel`` per
-    RK4 step (1 + 2 for Euler), the issue's floor; and the floor of the calls the
-    engine's dsmc makes (4 + 3: its momentum pair is one call on 2B rows, its law one);
-    target: >= 0.9x the issue's floor at B = 1024 on 2 threads, both integrators;
-(d) a 1000-scenario, 40 s campaign through ``simulate_batch`` chunks with
-    ``record=False`` on worker processes; target: within 1.2x the time the floor of (c)
-    implies (40 M scenario-steps at the B = 1024, 2-thread floor rate);
-(e) where the time goes: a cProfile of batch steps and the single path's parts.
+(a) the paper run (40 s, dt = 1 ms, RK4) of every built-in controller through the
+    engine, interleaved with the bare Pinocchio loop (4 ``pin.aba`` per RK4 step from
+    Python, nothing else) and the same experiment on MuJoCo (``mj_step`` RK4 with a numpy
+    computed-torque PID, scripts/mujoco_loop.py; the ``bench`` extra), best of three;
+    targets: dsmc <= 0.45x the bare loop, every other built-in controller <= 0.5x;
+(b) whole processes, interleaved, best of three: ``dsmc-pin simulate paper-fault
+    --no-plots`` (warm cache) against ``python scripts/mujoco_loop.py`` (the same 40 s
+    run); target <= 0.8x;
+(c) the first run after install: a child with an empty numba cache (NUMBA_CACHE_DIR),
+    its time and whether it said it was compiling;
+(d) batches of B = 1024 on 2 threads, dsmc (RK4 and Euler) and ctc-pid, each in a fresh
+    child that also measures the floor of the Pinocchio calls the controller makes
+    (``abaInParallel`` / ``rneaInParallel`` on 2 threads: dsmc 4 ABA + 3 RNEA per RK4
+    step, 1 + 3 Euler, ctc-pid 4 + 1); target >= 0.9x that floor;
+(e) the diagnosis stage: µs per scenario-period, from a batch with and without it;
+    target <= 5 µs;
+(f) a realistic campaign as a user runs it (``dsmc-pin campaign FILE``, default chunking
+    and workers): 512 headline-like scenarios x 10 s (random fault types, the
+    paper-realistic sensors and limits, dsmc), with and without the diagnosis, against
+    the time its scenario-steps imply at (d)'s floor; target <= 1.3x; and where its time
+    goes (expansion and validation, the workers' batches, the rest);
+(g) the code: simulate_batch's length, the largest parameter count, import circles.
 
 Wall time is what the targets are about; CPU time is printed beside it because on a
 shared virtual machine the hypervisor can take ("steal") a share of the cores.  No test
@@ -34,38 +38,35 @@ ever fails on time: this script reports "met" or "MISSED" with the measured figu
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
-import cProfile
-import dataclasses
-import io
+import ast
 import json
 import math
-import multiprocessing as mp
 import os
 import platform
-import pstats
-import resource
+import shutil
 import subprocess
 import sys
+import tempfile
+import textwrap
 import time
-import tracemalloc
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 
 from dsmc_pin import Arm  # noqa: E402
-from dsmc_pin.faults import LossOfEffectiveness  # noqa: E402
 from dsmc_pin.scenarios import builtin_scenario  # noqa: E402
 from dsmc_pin.simulation import SimOptions, simulate_batch  # noqa: E402
 
-TARGET_VS_BARE = 1.5             # paper run / bare Pinocchio loop (issue 14)
-TARGET_VS_MUJOCO = 0.8           # paper run / MuJoCo + numpy computed-torque PID loop
-TARGET_VS_FLOOR = 0.9            # batched throughput / Pinocchio's parallel floor, B = 1024, 2 threads
-TARGET_CAMPAIGN_VS_FLOOR = 1.2   # 1000 x 40 s campaign / the time the floor implies
+TARGET_DSMC_VS_BARE = 0.45
+TARGET_OTHERS_VS_BARE = 0.5
+TARGET_PROCESS_VS_MUJOCO = 0.8
+TARGET_VS_FLOOR = 0.9
+TARGET_DIAGNOSIS_US = 5.0
+TARGET_CAMPAIGN_VS_FLOOR = 1.3
+BUILT_IN = ("dsmc", "dsmc-noadapt", "ctc-pid", "ctc-pd", "tde", "adrc", "smc-sign", "smc-sat", "paper-printed")
 
 
 # ------------------------------------------------------------------ measuring
@@ -96,46 +97,30 @@ class Steal:
 
 
 def timed(fn, *args, **kw):
-    """(result, wall s, CPU s of this process, steal share during the call)."""
-    with Steal() as st:
-        w, c = time.perf_counter(), time.process_time()
-        out = fn(*args, **kw)
-        wall, cpu = time.perf_counter() - w, time.process_time() - c
-    return out, wall, cpu, st
-
-
-def rss_mib() -> float:
-    """Peak resident set of this process so far (ru_maxrss), MiB."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _native_status() -> str:
-    from dsmc_pin import native
-
-    return native.STATUS
+    """(result, wall s, CPU s of this process)."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - w, time.process_time() - c
 
 
 def machine() -> str:
     model = platform.processor() or "?"
     try:
         with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
+            model = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), model)
     except OSError:
         pass
-    avail = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    import numba
+
+    from dsmc_pin import native
+
     load = os.getloadavg() if hasattr(os, "getloadavg") else ("?",)
     return "\n".join([
-        f"CPU       : {model}",
-        f"cores     : {os.cpu_count()} logical, {avail} available to this process",
-        f"python    : {platform.python_version()} ({platform.python_implementation()})",
-        f"pinocchio : {pin.__version__}    numpy: {np.__version__}    platform: {platform.platform()}",
+        f"CPU       : {model}, {os.cpu_count()} logical cores",
+        f"python    : {platform.python_version()}   pinocchio {pin.__version__}   numpy {np.__version__}   "
+        f"numba {numba.__version__}",
         f"load avg  : {' '.join(f'{x:.2f}' for x in load)} (1, 5, 15 min) at start",
-        f"native    : {_native_status()} (dsmc_pin.native: single runs call Pinocchio from compiled kernels)",
-        f"threads   : DSMC_PIN_THREADS={os.environ.get('DSMC_PIN_THREADS', '(unset)')}, "
-        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '(unset)')}",
+        f"native    : {native.STATUS}",
     ])
 
 
@@ -144,37 +129,15 @@ def header(title: str) -> None:
 
 
 def verdict(ok: bool) -> str:
-    return "MET" if ok else "MISSED"
+    return "met" if ok else "MISSED"
 
 
-# ------------------------------------------------------------------ scenarios
-def paper_case(duration: float, integrator: str = "rk4"):
-    """The paper experiment (builtin 'paper-fault'); for runs shorter than 40 s the
-    faults move to 0.5·duration (joint 2) and 0.75·duration (joint 1)."""
-    changes = {"duration": duration, "integrator": integrator}
-    if duration < 30.0:
-        changes["faults"] = [{"type": "loss", "joint": 1, "onset": 0.5 * duration, "factor": 0.5},
-                             {"type": "loss", "joint": 0, "onset": 0.75 * duration, "factor": 0.6}]
-    plant, case, opts = builtin_scenario("paper-fault", **changes).build()
-    return plant, case, opts
+def _env() -> dict:
+    """A child's environment: this checkout's package first (a source tree or an installed one)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
-def varied_cases(B: int, duration: float, record: bool = False, offset: int = 0, total: int | None = None):
-    """B copies of the paper scenario whose joint-2 fault factor runs over [0.2, 1]
-    (onset at 0.5·duration) and, every other scenario, a joint-1 loss at 0.75·duration."""
-    plant, case, _ = paper_case(duration)
-    total = total or B
-    cases = []
-    for i in range(offset, offset + B):
-        k2 = 0.2 + 0.8 * i / max(total - 1, 1)
-        faults = [LossOfEffectiveness(1, 0.5 * duration, factor=k2)]
-        if i % 2:
-            faults.append(LossOfEffectiveness(0, 0.75 * duration, factor=0.6))
-        cases.append(dataclasses.replace(case, faults=faults, record=record, meta={"i": i}))
-    return plant, cases
-
-
-# ------------------------------------------------------------------ (b) baselines in the same process
+# ------------------------------------------------------------------ (a) single runs
 def bare_pinocchio_loop(arm: Arm, duration: float, dt: float = 1e-3) -> np.ndarray:
     """The floor of any Python loop on Pinocchio: RK4 with 4 × ``pin.aba`` per step on 1-D
     arrays, a constant torque, no controller, no recording beyond q."""
@@ -197,132 +160,7 @@ def bare_pinocchio_loop(arm: Arm, duration: float, dt: float = 1e-3) -> np.ndarr
     return log
 
 
-def plain_ctc_pd_loop(arm: Arm, duration: float, dt: float = 1e-3):
-    """The paper run with computed-torque PD written plainly (the loop a researcher would
-    write: numpy on 1-D arrays, ``pin.rnea`` for the control, RK4 with ``pin.aba``, the
-    paper's faults and disturbance, q and u logged).  The same mathematics as the
-    engine's ``ctc-pd`` on the same scenario, so the two can be compared number for number."""
-    from dsmc_pin.controllers.baselines import CTCParams
-
-    p = CTCParams()
-    kp, kd = float(np.atleast_1d(p.kp)[0]), float(np.atleast_1d(p.kd)[0])
-    model, data = arm.model, arm.data
-    N = int(round(duration / dt))
-    on2, on1 = (25.0, 30.0) if duration >= 30.0 else (0.5 * duration, 0.75 * duration)
-    A, W, PH = np.array([1.0, 1.0]), np.array([np.pi, np.pi]), np.array([np.pi / 2, 0.0])
-    DA = np.array([0.5, 0.5])
-    q, v = np.array([0.5, 0.0]), np.zeros(2)
-    log_q, log_u = np.empty((N, 2)), np.empty((N, 2))
-    h = 0.5 * dt
-    for k in range(N):
-        t = k * dt
-        arg = W * t + PH
-        qd, vd, ad = A * np.sin(arg), A * W * np.cos(arg), -A * W * W * np.sin(arg)
-        u = pin.rnea(model, data, q, v, ad - kd * (v - vd) - kp * (q - qd))
-        log_q[k], log_u[k] = q, u
-        K = np.array([0.6 if t >= on1 else 1.0, 0.5 if t >= on2 else 1.0])
-        uf = K * u
-        d1, dm, d4 = DA * np.sin(W * t + PH), DA * np.sin(W * (t + h) + PH), DA * np.sin(W * (t + dt) + PH)
-        a1 = pin.aba(model, data, q, v, uf + d1)
-        q2, v2 = q + h * v, v + h * a1
-        a2 = pin.aba(model, data, q2, v2, uf + dm)
-        q3, v3 = q + h * v2, v + h * a2
-        a3 = pin.aba(model, data, q3, v3, uf + dm)
-        q4, v4 = q + dt * v3, v + dt * a3
-        a4 = pin.aba(model, data, q4, v4, uf + d4)
-        q = q + (dt / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    return log_q, log_u
-
-
-# ------------------------------------------------------------------ children
-def parallel_floor(plant: Arm, B: int, threads: int, steps: int, n_aba: int, n_rnea: int) -> float:
-    """Seconds per step of ``n_aba`` abaInParallel + ``n_rnea`` rneaInParallel on B states
-    (best of three runs of ``steps`` steps): Pinocchio's own floor for a batch."""
-    pool = pin.ModelPool(plant.model, threads)
-    rng = np.random.default_rng(0)
-    Q, V, U = (np.asfortranarray(rng.normal(size=(plant.n, B))) for _ in range(3))
-    out = np.empty((plant.n, B), order="F")
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            for _ in range(n_aba):
-                pin.abaInParallel(threads, pool, Q, V, U, out)
-            for _ in range(n_rnea):
-                pin.rneaInParallel(threads, pool, Q, V, U, out)
-        best = min(best, time.perf_counter() - t0)
-    return best / steps
-
-
-def child_batch(B: int, threads: int, duration: float, integrator: str = "rk4") -> dict:
-    """(c) in a fresh process: one batch, its time and memory (ru_maxrss of the process,
-    and the peak of what the run itself allocates, by tracemalloc on a second run), and
-    Pinocchio's parallel floors measured in the same process."""
-    plant, cases = varied_cases(B, duration)
-    opts = SimOptions(duration=duration, dt=1e-3, integrator=integrator)
-    warm = [dataclasses.replace(c, faults=[]) for c in cases[:16]]     # the thread pool, caches
-    simulate_batch(plant, warm, SimOptions(duration=0.01, dt=1e-3, integrator=integrator), threads=threads)
-    before = rss_mib()
-    outs, wall, cpu, st = timed(simulate_batch, plant, cases, opts, threads=threads)
-    assert not any(o.diverged for o in outs) and all(o.result is None for o in outs)
-    peak = rss_mib()
-    n_aba = 4 if integrator == "rk4" else 1
-    floor = issue = own = None
-    if B >= 8:           # smaller batches run the single-state calls, not the OpenMP ones
-        steps = max(20, min(2000, int(2e6 // (B * 6))))
-        floor = parallel_floor(plant, B, threads, steps, n_aba, 2)
-        own = parallel_floor(plant, B, threads, steps, n_aba, 3)
-        issue = floor
-    # The same run again under tracemalloc (slower, not timed): the peak of the memory
-    # it allocates (numpy arrays included), independent of what the imports left behind.
-    tracemalloc.start()
-    simulate_batch(plant, cases, opts, threads=threads)
-    traced = tracemalloc.get_traced_memory()[1] / 2**20
-    tracemalloc.stop()
-    return {"B": B, "threads": threads, "integrator": integrator, "wall": wall, "cpu": cpu, "steal": st.share,
-            "steps": opts.periods, "rss_before": before, "rss_peak": peak, "traced_peak": traced,
-            "floor_step": issue, "own_floor_step": own}
-
-
-def campaign_chunk(args) -> dict:
-    """(d) one chunk of the campaign, in a worker process."""
-    lo, hi, total, duration, threads = args
-    plant, cases = varied_cases(hi - lo, duration, offset=lo, total=total)
-    opts = SimOptions(duration=duration, dt=1e-3)
-    w, c = time.perf_counter(), time.process_time()
-    outs = simulate_batch(plant, cases, opts, threads=threads)
-    return {"n": len(outs), "wall": time.perf_counter() - w, "cpu": time.process_time() - c,
-            "diverged": sum(o.diverged for o in outs), "rss_peak": rss_mib(),
-            "rms_max": max(max(o.metrics["rms_error"]) for o in outs)}
-
-
-# ------------------------------------------------------------------ sections
-def section_paper(duration: float) -> dict:
-    header(f"(a) the paper experiment through the engine: {duration:g} s, dt = 1 ms, "
-           f"{int(round(duration * 1000))} steps, controller 'dsmc'")
-    res = {}
-    for integ in ("rk4", "euler"):
-        plant, case, opts = paper_case(duration, integ)
-        simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05, integrator=integ))
-        best = None
-        for _ in range(2 if duration >= 20 else 3):
-            out, wall, cpu, st = timed(simulate_batch, plant, [dataclasses.replace(case)], opts)
-            if best is None or wall < best[0]:
-                best = (wall, cpu, st, out[0])
-        wall, cpu, st, o = best
-        steps = opts.periods
-        res[integ] = {"wall": wall, "cpu": cpu, "result": o.result}
-        print(f"  {integ:5s}: wall {wall:7.3f} s  ({wall / steps * 1e6:6.1f} us/step, "
-              f"{duration / wall:6.1f}x real time)"
-              f"   CPU {cpu:7.3f} s ({cpu / steps * 1e6:6.1f} us/step, {duration / cpu:6.1f}x)   "
-              f"steal {st.text()}"
-              f"   rms error {max(o.metrics['rms_error']):.2e} rad")
-    return res
-
-
 def _mujoco_loop():
-    """scripts/mujoco_loop.py's loop, or None when mujoco is not installed."""
     try:
         import mujoco  # noqa: F401
     except ImportError:
@@ -332,273 +170,319 @@ def _mujoco_loop():
     return mujoco_ctc_pid_loop
 
 
-def section_compare(duration: float, reps: int) -> dict:
-    header(f"(b) in one process, interleaved, best of {reps}: the bare Pinocchio loop, the MuJoCo loop and the "
-           f"engine ({duration:g} s, RK4, 1 ms)")
-    from dsmc_pin.controllers import make_controller
+def section_single(duration: float, reps: int) -> dict:
+    header(f"(a) the paper run ({duration:g} s, RK4, 1 ms) of every built-in controller, interleaved with the bare "
+           f"Pinocchio loop and the MuJoCo loop in this process, best of {reps}")
     from dsmc_pin.urdf import paper_urdf_path
 
     arm = Arm.paper()
+    runs = {"bare Pinocchio loop (4 aba per step)": lambda: bare_pinocchio_loop(arm, duration)}
     mj = _mujoco_loop()
-    plant, case, opts = paper_case(duration)
-    pid_case = dataclasses.replace(case, controller=make_controller("ctc-pid", plant))
-    runs = {"bare Pinocchio loop (4 aba per step, no controller)": lambda: bare_pinocchio_loop(arm, duration),
-            "engine, dsmc (the paper run)": lambda: simulate_batch(plant, [dataclasses.replace(case)], opts),
-            "engine, ctc-pid (the MuJoCo loop's law)":
-                lambda: simulate_batch(plant, [dataclasses.replace(pid_case)], opts)}
     if mj is not None:
-        runs["MuJoCo mj_step RK4 + numpy computed-torque PID"] = lambda: mj(paper_urdf_path(), duration)
-    simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
-    simulate_batch(plant, [dataclasses.replace(pid_case, faults=[])], SimOptions(duration=0.05))
+        runs["MuJoCo mj_step RK4 + numpy ctc-pid"] = lambda: mj(paper_urdf_path(), duration)
+    built = {}
+    for name in BUILT_IN:
+        plant, case, opts = builtin_scenario("paper-fault", controller={"name": name}, duration=duration).build()
+        built[name] = (plant, case, opts)
+        simulate_batch(plant, [case], SimOptions(duration=0.05))              # compiled or loaded
+        runs[name] = (lambda p=plant, c=case, o=opts: simulate_batch(p, [c], o))
     if mj is not None:
         mj(paper_urdf_path(), 0.05)
     best = {k: (math.inf, math.inf) for k in runs}
-    outs = {}
     for _ in range(reps):
         for k, f in runs.items():
-            out, wall, cpu, _ = timed(f)
-            outs[k] = out
-            best[k] = (min(best[k][0], wall), min(best[k][1], cpu))
-    bare_key = next(iter(runs))
-    bw, bc = best[bare_key]
+            _, w, c = timed(f)
+            best[k] = (min(best[k][0], w), min(best[k][1], c))
+    bare = best["bare Pinocchio loop (4 aba per step)"][0]
+    res = {"bare": bare, "runs": {k: v[0] for k, v in best.items()}}
     for k, (w, c) in best.items():
-        print(f"  {k:52s} wall {w:6.3f} s ({w / bw:5.2f}x bare)   CPU {c:6.3f} s ({c / bc:5.2f}x bare)")
-    res = {"bare": best[bare_key], "dsmc": best["engine, dsmc (the paper run)"]}
-    dw, dc = res["dsmc"]
-    print(f"  target: paper run <= {TARGET_VS_BARE}x the bare Pinocchio loop: {verdict(dw / bw <= TARGET_VS_BARE)}"
-          f" (wall {dw / bw:.2f}x, CPU {dc / bc:.2f}x)")
-    if mj is None:
-        print("  MuJoCo loop: skipped (pip install '.[bench]')")
-        return res
-    mkey = "MuJoCo mj_step RK4 + numpy computed-torque PID"
-    mw, mc = best[mkey]
-    res["mujoco"] = best[mkey]
-    lq, _ = outs[mkey]
-    rq = outs["engine, ctc-pid (the MuJoCo loop's law)"][0].result.q
-    print(f"  MuJoCo loop and engine ctc-pid agree to {float(np.abs(lq - rq).max()):.1e} rad (the engine samples "
-          "u_d at the RK4 stage times, MuJoCo holds it over the step)")
-    print(f"  target: paper run <= {TARGET_VS_MUJOCO}x the MuJoCo loop: {verdict(dw / mw <= TARGET_VS_MUJOCO)}"
-          f" (wall {dw / mw:.2f}x, CPU {dc / mc:.2f}x; the MuJoCo loop itself is {mw / bw:.2f}x the bare loop)")
+        target = TARGET_DSMC_VS_BARE if k == "dsmc" else TARGET_OTHERS_VS_BARE if k in BUILT_IN else None
+        tail = f"   target <= {target}: {verdict(w / bare <= target)}" if target else ""
+        print(f"  {k:40s} wall {w:6.3f} s ({w / bare:5.2f}x bare, {w / (duration * 1000) * 1e6:5.1f} us/period)"
+              f"   CPU {c:6.3f} s{tail}")
     return res
 
 
-def section_compile() -> dict:
-    header("(a') first-call compilation of the kernels: a child process with an empty numba cache, then "
-           "the same with that cache")
-    import tempfile
+# ------------------------------------------------------------------ (b) whole processes
+def section_process(reps: int, out_dir: Path) -> dict:
+    header(f"(b) whole processes, interleaved, best of {reps}: dsmc-pin simulate paper-fault --no-plots (warm cache) "
+           "and python scripts/mujoco_loop.py (the same 40 s run)")
+    exe = shutil.which("dsmc-pin") or str(Path(sys.executable).parent / "dsmc-pin")
+    cmds = {"dsmc-pin simulate paper-fault --no-plots": [exe, "simulate", "paper-fault", "--no-plots", "--out",
+                                                          str(out_dir / "simulate")],
+            "python scripts/mujoco_loop.py": [sys.executable, str(ROOT / "scripts" / "mujoco_loop.py")]}
+    if _mujoco_loop() is None:
+        del cmds["python scripts/mujoco_loop.py"]
+    best = dict.fromkeys(cmds, math.inf)
+    subprocess.run(cmds["dsmc-pin simulate paper-fault --no-plots"], capture_output=True, env=_env())   # warm
+    for _ in range(reps):
+        for k, cmd in cmds.items():
+            t = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=out_dir)
+            w = time.perf_counter() - t
+            if proc.returncode:
+                print(f"  {k}: FAILED (exit {proc.returncode})\n{proc.stderr[-1500:]}")
+                return {}
+            best[k] = min(best[k], w)
+    for k, w in best.items():
+        print(f"  {k:45s} {w:6.2f} s")
+    if len(best) == 2:
+        r = best["dsmc-pin simulate paper-fault --no-plots"] / best["python scripts/mujoco_loop.py"]
+        print(f"  target: <= {TARGET_PROCESS_VS_MUJOCO}x the MuJoCo script: {verdict(r <= TARGET_PROCESS_VS_MUJOCO)} "
+              f"(measured {r:.2f}x)")
+    else:
+        print("  MuJoCo script: skipped (pip install '.[bench]')")
+    # where the simulate process's time goes: python -X importtime, the run itself
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-c", "import dsmc_pin.cli"], capture_output=True,
+                          text=True, env=_env())
+    rows = []
+    for ln in proc.stderr.splitlines():
+        parts = ln.split("|")
+        if len(parts) == 3 and parts[1].strip().isdigit():
+            rows.append((int(parts[1]), parts[2].rstrip()))
+    top = [r for r in rows if r[1].strip() in ("numpy", "pinocchio", "numba", "dsmc_pin", "matplotlib", "msgspec",
+                                               "pandas", "tqdm", "yourdfpy")]
+    print("  imports of the CLI (cumulative, ms): " + ", ".join(f"{n.strip()} {us / 1000:.0f}" for us, n in top))
+    return best
 
-    code = ("import time; t0 = time.perf_counter(); import dataclasses; "
-            "from dsmc_pin.scenarios import builtin_scenario; from dsmc_pin.simulation import simulate_batch, "
-            "SimOptions; p, c, o = builtin_scenario('paper-realistic').build(); "
-            "t1 = time.perf_counter(); simulate_batch(p, [dataclasses.replace(c, faults=[])], "
-            "SimOptions(duration=0.01)); t2 = time.perf_counter(); print(t1 - t0, t2 - t1)")
+
+# ------------------------------------------------------------------ (c) the first run
+def section_compile() -> dict:
+    header("(c) the first run after install: a child with an empty numba cache, then the same with it")
+    code = ("import time; t0 = time.perf_counter(); from dsmc_pin.scenarios import builtin_scenario; "
+            "sc = builtin_scenario('paper-realistic', duration=0.1); t1 = time.perf_counter(); sc.run(); "
+            "print(t1 - t0, time.perf_counter() - t1)")
     out = {}
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT)}
-        for label in ("cold cache", "warm cache"):
+        env = {**_env(), "NUMBA_CACHE_DIR": cache}
+        env.pop("DSMC_PIN_QUIET", None)
+        for label in ("empty cache", "warm cache"):
             proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
             if proc.returncode:
                 print(f"  {label}: FAILED\n{proc.stderr[-1500:]}")
                 return out
             imp, first = (float(x) for x in proc.stdout.split())
+            said = "compiling the simulation kernels" in proc.stderr
             out[label] = first
-            print(f"  {label}: import {imp:5.2f} s, first 10 ms run (compiling or loading the kernels) {first:6.2f} s")
+            print(f"  {label:11s}: import {imp:5.2f} s, a 0.1 s paper-realistic run {first:6.2f} s"
+                  f"   message on stderr: {'yes' if said else 'no'}")
     return out
 
 
-def section_batches(sizes, duration: float, threads_list) -> list[dict]:
-    header(f"(c) batched throughput: paper scenario, varied fault factors, {duration:g} s runs, record=False "
-           "(one fresh process per line); floor = 4 abaInParallel + 2 rneaInParallel per RK4 step (1 + 2 Euler), "
-           "dsmc's calls = 4 (1) + 3")
-    rows = []
-    jobs = [(B, th, "rk4") for B in sizes for th in threads_list if not (B == 1 and th > 1)]
-    jobs.append((max(sizes), max(threads_list), "euler"))
-    for B, th, integ in jobs:
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--child-batch", str(B), str(th), str(duration), integ]
-        proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-        if proc.returncode:
-            print(f"  B={B} threads={th} {integ}: FAILED\n{proc.stderr[-2000:]}")
+# ------------------------------------------------------------------ (d) batches, in a child each
+def _floor(arm: Arm, B: int, threads: int, steps: int, n_aba: int, n_rnea_free: int, n_rnea: int) -> float:
+    """Seconds per step of Pinocchio's parallel calls on B states (best of three)."""
+    pool = pin.ModelPool(arm.model, threads)
+    free = pin.Model(arm.model)
+    free.gravity = pin.Motion.Zero()
+    fpool = pin.ModelPool(free, threads)
+    rng = np.random.default_rng(0)
+    Q, V, U = (np.asfortranarray(rng.normal(size=(arm.n, B))) for _ in range(3))
+    out = np.empty((arm.n, B), order="F")
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            for _ in range(n_aba):
+                pin.abaInParallel(threads, pool, Q, V, U, out)
+            for _ in range(n_rnea_free):
+                pin.rneaInParallel(threads, fpool, Q, V, U, out)
+            for _ in range(n_rnea):
+                pin.rneaInParallel(threads, pool, Q, V, U, out)
+        best = min(best, time.perf_counter() - t0)
+    return best / steps
+
+
+#: Pinocchio calls per plant step (ABA, gravity-free RNEA, RNEA) by controller and integrator.
+CALLS = {("dsmc", "rk4"): (4, 2, 1), ("dsmc", "euler"): (1, 2, 1), ("ctc-pid", "rk4"): (4, 0, 1)}
+
+
+def child_batch(B: int, threads: int, duration: float, controller: str, integrator: str, diagnosis: bool) -> dict:
+    """In a fresh process: one batch (the paper scenario, fault factors over [0.2, 1],
+    record_every = 0) and the floor of its Pinocchio calls, interleaved twice."""
+    import dataclasses as dc
+
+    from dsmc_pin.diagnosis import DiagnosisParams
+    from dsmc_pin.faults import LossOfEffectiveness
+
+    plant, case, _ = builtin_scenario("paper-fault", controller={"name": controller}).build()
+    cases = [dc.replace(case, faults=[LossOfEffectiveness(1, 0.5 * duration, factor=0.2 + 0.8 * i / (B - 1))],
+                        record=False, diagnosis=DiagnosisParams() if diagnosis else None) for i in range(B)]
+    opts = SimOptions(duration=duration, dt=1e-3, integrator=integrator, record_every=0)
+    simulate_batch(plant, [dc.replace(c, faults=[]) for c in cases[:4]], SimOptions(duration=0.01,
+                   integrator=integrator), threads=threads)
+    n = CALLS.get((controller, integrator), (4, 0, 1))
+    steps = max(20, min(500, int(2e6 // (B * 7))))
+    best_run, best_floor = math.inf, math.inf
+    for _ in range(2):
+        _, w, _ = timed(simulate_batch, plant, cases, opts, threads=threads)
+        best_run = min(best_run, w)
+        best_floor = min(best_floor, _floor(plant, B, threads, steps, *n))
+    return {"B": B, "threads": threads, "controller": controller, "integrator": integrator, "diagnosis": diagnosis,
+            "wall": best_run, "steps": opts.periods, "floor_step": best_floor, "calls": n}
+
+
+def _child(args: list[str]) -> dict:
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child-batch", *args],
+                          capture_output=True, text=True, env=_env())
+    if proc.returncode:
+        raise RuntimeError(proc.stderr[-2000:])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def section_batches(B: int, duration: float) -> dict:
+    header(f"(d) batches: B = {B}, 2 threads, {duration:g} s runs, record_every = 0, one fresh process each; floor = "
+           "the Pinocchio calls the controller makes, on 2 threads (abaInParallel, rneaInParallel)")
+    out = {}
+    for ctrl, integ in (("dsmc", "rk4"), ("dsmc", "euler"), ("ctc-pid", "rk4")):
+        row = _child([str(B), "2", str(duration), ctrl, integ, "0"])
+        rate, floor = B * row["steps"] / row["wall"], B / row["floor_step"]
+        out[(ctrl, integ)] = {"rate": rate, "floor": floor}
+        a, rf, r = row["calls"]
+        print(f"  {ctrl:8s} {integ:5s}: {rate:11,.0f} scenario-steps/s; floor ({a} ABA + {rf + r} RNEA per step) "
+              f"{floor:11,.0f}: {rate / floor:4.2f}x   target >= {TARGET_VS_FLOOR}: "
+              f"{verdict(rate / floor >= TARGET_VS_FLOOR)}", flush=True)
+    return out
+
+
+# ------------------------------------------------------------------ (e) the diagnosis stage
+def section_diagnosis(B: int, duration: float) -> float:
+    header(f"(e) the diagnosis stage: B = {B}, 2 threads, {duration:g} s, dsmc, with and without it")
+    on = _child([str(B), "2", str(duration), "dsmc", "rk4", "1"])
+    off = _child([str(B), "2", str(duration), "dsmc", "rk4", "0"])
+    per = (on["wall"] - off["wall"]) / (B * on["steps"]) * 1e6 * 2          # CPU µs: two threads
+    print(f"  {off['wall']:.2f} s without, {on['wall']:.2f} s with: {per:.2f} µs of CPU per scenario-period "
+          f"(target <= {TARGET_DIAGNOSIS_US}: {verdict(per <= TARGET_DIAGNOSIS_US)})")
+    return per
+
+
+# ------------------------------------------------------------------ (f) a realistic campaign
+CAMPAIGN = """
+name = "bench-realistic"
+description = "headline-like: random fault types, paper-realistic sensors and limits, 10 s, dsmc"
+mode = "random"
+samples = {samples}
+seed = 7
+
+[base]
+scenario = "paper-realistic"
+duration = {duration}
+faults = []
+controller = {{name = "dsmc"}}
+{diagnosis}
+
+[fault]
+type = {{choice = ["loss", "locked", "stuck", "bias", "intermittent", "drift"]}}
+joint = [0, 1]
+onset = {{uniform = [0.4, 0.7]}}
+factor = {{choice = [0.0, 0.3, 0.6]}}
+torque = {{uniform = [-30.0, 30.0]}}
+bias = {{uniform = [-5.0, 5.0]}}
+period = {{uniform = [0.2, 2.0]}}
+rate = {{uniform = [0.05, 0.5]}}
+
+[vary]
+"controller_arm.mass_scale" = {{choice = [[0.9, 0.9], [1.0, 1.0], [1.1, 1.1]]}}
+"""
+
+
+def section_campaign(samples: int, duration: float, floor_rate: float | None, work: Path) -> dict:
+    header(f"(f) a realistic campaign as a user runs it: dsmc-pin campaign FILE ({samples} x {duration:g} s, "
+           "default chunking and workers), with and without the diagnosis")
+    exe = shutil.which("dsmc-pin") or str(Path(sys.executable).parent / "dsmc-pin")
+    out = {}
+    for diag in (False, True):
+        path = work / f"campaign_{int(diag)}.toml"
+        path.write_text(CAMPAIGN.format(samples=samples, duration=duration,
+                                        diagnosis="[base.diagnosis]\nenabled = true" if diag else "")
+                        .replace("onset = {uniform = [0.4, 0.7]}",
+                                 f"onset = {{uniform = [{0.4 * duration}, {0.7 * duration}]}}"))
+        dest = work / f"out_{int(diag)}"
+        t = time.perf_counter()
+        dry = subprocess.run([exe, "campaign", str(path), "--dry-run"], capture_output=True, text=True, env=_env())
+        t_dry = time.perf_counter() - t
+        with Steal() as st:
+            t = time.perf_counter()
+            proc = subprocess.run([exe, "campaign", str(path), "--out", str(dest), "--no-progress"],
+                                  capture_output=True, text=True, env=_env())
+            wall = time.perf_counter() - t
+        if proc.returncode or dry.returncode:
+            print(f"  diagnosis {diag}: FAILED\n{(proc.stderr or dry.stderr)[-2000:]}")
             continue
-        row = json.loads(proc.stdout.strip().splitlines()[-1])
-        rate, rate_cpu = B * row["steps"] / row["wall"], B * row["steps"] / row["cpu"]
-        row.update(rate=rate, rate_cpu=rate_cpu)
-        rows.append(row)
-        steal = "n/a" if row["steal"] is None else f"{100 * row['steal']:.0f} %"
-        fl = ""
-        if row["floor_step"]:
-            floor_rate, own_rate = B / row["floor_step"], B / row["own_floor_step"]
-            row.update(floor_rate=floor_rate, own_rate=own_rate)
-            fl = f"   floor {floor_rate:10,.0f} ({rate / floor_rate:4.2f}x), dsmc's calls {own_rate:10,.0f} " \
-                 f"({rate / own_rate:4.2f}x)"
-        print(f"  B={B:5d} threads={th} {integ:5s}: {rate:10,.0f} scenario-steps/s wall ({row['wall']:6.2f} s)"
-              f"   {rate_cpu:10,.0f} per CPU-second   steal {steal:>4s}{fl}"
-              f"   peak RSS {row['rss_peak']:4.0f} MiB, run allocations peak {row['traced_peak']:5.1f} MiB",
+        rows = [json.loads(ln) for ln in (dest / "results.jsonl").read_text().splitlines() if ln.strip()]
+        sim = sum(float((r.get("metrics") or {}).get("wall_time_s") or 0.0) for r in rows)
+        steps = samples * int(round(duration * 1000))
+        implied = steps / floor_rate if floor_rate else math.nan
+        out[diag] = wall / implied if floor_rate else math.nan
+        print(f"  diagnosis {'on ' if diag else 'off'}: {wall:6.1f} s wall (steal {st.text()}); of it: expansion "
+              f"and validation (the --dry-run) {t_dry:5.1f} s, the batches' own time {sim:5.1f} s (summed over "
+              f"workers); floor-implied {implied:5.1f} s ({steps:,} scenario-steps): {wall / implied:4.2f}x   "
+              f"target <= {TARGET_CAMPAIGN_VS_FLOOR}: {verdict(wall / implied <= TARGET_CAMPAIGN_VS_FLOOR)}",
               flush=True)
-    for r in rows:
-        if r["B"] == max(sizes) and r["threads"] == max(threads_list) and "floor_rate" in r:
-            q = r["rate"] / r["floor_rate"]
-            print(f"  target: B = {r['B']}, {r['threads']} threads, {r['integrator']}: >= {TARGET_VS_FLOOR}x the "
-                  f"floor: {verdict(q >= TARGET_VS_FLOOR)} (measured {q:.2f}x; {r['rate'] / r['own_rate']:.2f}x the "
-                  f"floor of the calls dsmc makes)")
-    return rows
+    return out
 
 
-def section_campaign(n: int, duration: float, workers: int, chunk: int, floor_rate: float | None) -> float:
-    header(f"(d) campaign: {n} scenarios x {duration:g} s (dt = 1 ms) through simulate_batch chunks of "
-           f"{chunk}, record=False, {workers} worker process(es) x 1 thread")
-    jobs = [(lo, min(n, lo + chunk), n, duration, 1) for lo in range(0, n, chunk)]
-    with Steal() as st:
-        w = time.perf_counter()
-        if workers <= 1:
-            rows = [campaign_chunk(j) for j in jobs]
-        else:
-            with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-                rows = list(ex.map(campaign_chunk, jobs))
-        wall = time.perf_counter() - w
-    done = sum(r["n"] for r in rows)
-    steps = done * int(round(duration * 1000))
-    print(f"  {done} scenarios in {wall:.1f} s wall: {done / wall:.1f} scenarios/s, "
-          f"{steps / wall:,.0f} scenario-steps/s"
-          f"   (worker CPU {sum(r['cpu'] for r in rows):.1f} s, steal {st.text()})")
-    print(f"  diverged: {sum(r['diverged'] for r in rows)}; worst rms error {max(r['rms_max'] for r in rows):.3e} rad;"
-          f" peak RSS per worker {max(r['rss_peak'] for r in rows):.0f} MiB, parent {rss_mib():.0f} MiB")
-    if floor_rate:
-        implied = steps / floor_rate
-        print(f"  target: within {TARGET_CAMPAIGN_VS_FLOOR}x of the time the floor implies ({steps:,} scenario-steps "
-              f"at {floor_rate:,.0f}/s = {implied:.1f} s): {verdict(wall <= TARGET_CAMPAIGN_VS_FLOOR * implied)} "
-              f"(measured {wall / implied:.2f}x)")
-    return wall
+# ------------------------------------------------------------------ (g) the code
+def section_code() -> None:
+    header("(g) the code")
+    import inspect
 
+    from dsmc_pin import simulation
 
-_GROUPS = {"Pinocchio ABA (plant, RK4: 4 per step)": ("arm.py", ("aba_batch", "_pinocchio_batch", "<lambda>")),
-           "Pinocchio RNEA (controller: 3 per period)": ("arm.py", ("rnea_batch", "mass_product_batch", "pair")),
-           "controller (its kernels and the Python around them)": ("controllers", None),
-           "integrator (kernels)": ("integrators.py", None),
-           "metrics": ("metrics.py", None),
-           "signal tables (references, disturbance)": (("signals.py", "references.py", "disturbances.py"), None),
-           "faults": ("faults.py", None),
-           "engine loop, recording, setup": (("simulation.py", "recording.py", "plant.py"), None)}
-
-
-def _report_profile(prof: cProfile.Profile, top: int = 10) -> None:
-    """Own time by part of the code (Pinocchio's C++ is counted in the arm methods that
-    call it), then the top functions."""
-    stats = pstats.Stats(prof)
-    total = sum(v[2] for v in stats.stats.values())
-    sums = dict.fromkeys(_GROUPS, 0.0)
-    other = 0.0
-    for (fname, _, func), (_, _, tt, _, _) in stats.stats.items():
-        for g, (files, funcs) in _GROUPS.items():
-            files = files if isinstance(files, tuple) else (files,)
-            if any(f in fname for f in files) and (funcs is None or func in funcs):
-                sums[g] += tt
-                break
-        else:
-            other += tt
-    for g, tt in sums.items():
-        print(f"  {100 * tt / total:5.1f} %  {g}")
-    print(f"  {100 * other / total:5.1f} %  other (numpy internals, validation, Python builtins)")
-    s = io.StringIO()
-    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(top)
-    lines = [ln for ln in s.getvalue().splitlines() if ln.strip()]
-    start = next(i for i, ln in enumerate(lines) if "ncalls" in ln)
-    print("\n".join("  " + ln for ln in lines[start:start + top + 1]))
-
-
-def section_profile(B: int, steps: int) -> None:
-    header(f"where the time goes: cProfile of {steps} batch steps, B = {B}, 1 thread (RK4, 'dsmc', record=False)")
-    plant, cases = varied_cases(B, steps * 1e-3)    # faults act from half-way
-    opts = SimOptions(duration=steps * 1e-3, dt=1e-3)
-    simulate_batch(plant, [dataclasses.replace(c, faults=[]) for c in cases], SimOptions(duration=0.01), threads=1)
-    prof = cProfile.Profile()
-    prof.enable()
-    simulate_batch(plant, cases, opts, threads=1)
-    prof.disable()
-    _report_profile(prof)
-
-
-def section_single(duration: float) -> None:
-    header(f"where the time goes on the single-scenario path (paper run, {duration:g} s, RK4, best of 3)")
-    from dsmc_pin import native
-    from dsmc_pin.controllers import make_controller
-
-    plant, case, opts = paper_case(duration)
-    pid_case = dataclasses.replace(case, controller=make_controller("ctc-pid", plant))
-    simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
-    simulate_batch(plant, [dataclasses.replace(pid_case, faults=[])], SimOptions(duration=0.05))
-
-    def best(c):
-        return min(timed(simulate_batch, plant, [dataclasses.replace(c)], opts)[1] for _ in range(3)) \
-            / opts.periods * 1e6
-    paths = {"dsmc, compiled loop (whole blocks in one kernel)": best(case),
-             "ctc-pid, Python loop, native plant step": best(pid_case)}
-    was = native.AVAILABLE
-    try:
-        native.AVAILABLE = False          # Pinocchio's Python bindings, the staged loop
-        paths["dsmc, Python loop, Pinocchio's bindings (DSMC_PIN_NATIVE=0)"] = best(case)
-        paths["ctc-pid, Python loop, Pinocchio's bindings"] = best(pid_case)
-    finally:
-        native.AVAILABLE = was
-    for k, us in paths.items():
-        print(f"  {k:62s} {us:6.1f} us per period")
-    x, y = np.array([[0.5, 0.1]]), np.array([[0.1, 0.2]])
-    t = time.process_time()
-    for _ in range(20000):
-        x + y
-    op = (time.process_time() - t) / 2e4 * 1e6
-    print(f"  {'one numpy operation on 2 elements':62s} {op:6.2f} us  <- what the Python loop's stages are made of")
-    prof = cProfile.Profile()
-    prof.enable()
-    simulate_batch(plant, [dataclasses.replace(pid_case)], opts)
-    prof.disable()
-    print("  cProfile of the ctc-pid run (the Python loop; profiling overhead inflates the Python-level parts):")
-    _report_profile(prof, 8)
+    src = inspect.getsource(inspect.unwrap(simulation.simulate_batch))
+    tree = ast.parse(textwrap.dedent(src))
+    branches = sum(isinstance(n, (ast.If, ast.For, ast.While, ast.BoolOp, ast.IfExp, ast.Try, ast.With,
+                                  ast.comprehension)) for n in ast.walk(tree))
+    print(f"  simulate_batch: {len(src.splitlines())} lines, cyclomatic complexity about {1 + branches} "
+          "(ruff C901 holds every function to <= 15)")
+    most = (0, "")
+    for path in sorted((ROOT / "dsmc_pin").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+                most = max(most, (count, f"{path.relative_to(ROOT)}:{node.name}"))
+    print(f"  most parameters of any function: {most[0]} ({most[1]})")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           str(ROOT / "tests" / "test_structure.py")], capture_output=True, text=True, env=_env(),
+                          cwd=ROOT)
+    print(f"  tests/test_structure.py (no import circles, no private imports, <= 20 parameters): "
+          f"{proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr[-300:]}")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="short runs (smoke test, < 1 min)")
-    ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                    else (os.cpu_count() or 1), help="worker processes for the campaign (default: all cores)")
-    ap.add_argument("--child-batch", nargs=4, metavar=("B", "THREADS", "DURATION", "INTEGRATOR"),
-                    help=argparse.SUPPRESS)
+    ap.add_argument("--quick", action="store_true", help="short runs (smoke test)")
+    ap.add_argument("--only", default="abcdefg", help="the sections to run (letters; default all)")
+    ap.add_argument("--child-batch", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child_batch:
-        B, th, dur = int(args.child_batch[0]), int(args.child_batch[1]), float(args.child_batch[2])
-        print(json.dumps(child_batch(B, th, dur, args.child_batch[3])))
+        B, th, dur, ctrl, integ, diag = args.child_batch
+        print(json.dumps(child_batch(int(B), int(th), float(dur), ctrl, integ, diag == "1")))
         return 0
-
     quick = args.quick
     print("dsmc-pin engine benchmark" + (" (--quick: shortened runs, targets not assessed)" if quick else ""))
     print(machine())
     t0 = time.perf_counter()
-    paper_dur = 4.0 if quick else 40.0
-    engine = section_paper(paper_dur)
-    compile_times = section_compile()
-    cmp = section_compare(paper_dur, 2 if quick else 3)
-    rows = section_batches((1, 16, 256, 1024), 0.2 if quick else 2.0, (1, 2))
-    big = [r for r in rows if r["B"] == 1024 and r["threads"] == 2 and r["integrator"] == "rk4" and "floor_rate" in r]
-    n, dur = (100, 4.0) if quick else (1000, 40.0)
-    chunk = max(1, min(512, math.ceil(n / max(args.workers, 1))))
-    camp = section_campaign(n, dur, args.workers, chunk, big[0]["floor_rate"] if big else None)
-    section_profile(256 if quick else 1024, 100 if quick else 200)
-    section_single(1.0 if quick else 4.0)
-
-    header("summary (ratios measured in this run" + ("; --quick: shortened runs" if quick else "") + ")")
-    w = engine["rk4"]["wall"]
-    print(f"  paper run ({paper_dur:g} s, RK4): {w:.2f} s wall; first-call compilation "
-          f"{compile_times.get('cold cache', math.nan):.1f} s with an empty cache, "
-          f"{compile_times.get('warm cache', math.nan):.2f} s with it")
-    bw = cmp["bare"][0]
-    print(f"  paper run / bare Pinocchio loop {cmp['dsmc'][0] / bw:.2f} (target <= {TARGET_VS_BARE})"
-          + (f"; / MuJoCo loop {cmp['dsmc'][0] / cmp['mujoco'][0]:.2f} (target <= {TARGET_VS_MUJOCO})"
-             if "mujoco" in cmp else ""))
-    for r in rows:
-        if "floor_rate" in r and r["B"] == 1024 and r["threads"] == 2:
-            print(f"  B = 1024, 2 threads, {r['integrator']}: {r['rate']:,.0f} scenario-steps/s = "
-                  f"{r['rate'] / r['floor_rate']:.2f}x the floor (target >= {TARGET_VS_FLOOR})")
-    print(f"  campaign {n} x {dur:g} s: {camp:.1f} s wall")
-    print(f"  benchmark wall time {time.perf_counter() - t0:.0f} s")
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if "a" in args.only:
+            section_single(4.0 if quick else 40.0, 1 if quick else 3)
+        if "b" in args.only:
+            section_process(1 if quick else 3, work)
+        if "c" in args.only:
+            section_compile()
+        batches = {}
+        if "d" in args.only:
+            batches = section_batches(256 if quick else 1024, 0.2 if quick else 2.0)
+        if "e" in args.only:
+            section_diagnosis(64 if quick else 256, 0.2 if quick else 2.0)
+        if "f" in args.only:
+            floor = batches.get(("dsmc", "rk4"), {}).get("floor")
+            section_campaign(32 if quick else 512, 2.0 if quick else 10.0, floor, work)
+        if "g" in args.only:
+            section_code()
+    print(f"\nbenchmark wall time {time.perf_counter() - t0:.0f} s")
     return 0
 
 

@@ -383,11 +383,17 @@ def test_the_summary_labels_commanded_and_prints_applied_torque(tmp_path, capsys
     assert f"max |u| applied    [{applied[0]:.3g}, {applied[1]:.3g}] N·m" in out, out
 
 
-def test_applied_torque_without_recorded_samples_is_na(tmp_path, capsys):
+def test_applied_torque_without_recorded_samples_is_in_the_metrics(tmp_path, capsys):
+    """The metrics hold the applied torque's maximum over every period (not only the
+    recorded samples): with record_every = 0 the summary still prints it, and it equals
+    the recorded run's."""
     p = _write(tmp_path, SHORT + "record_every = 0\n", "f.toml")
     rc, out, err = _main(capsys, "simulate", p, "--out", tmp_path / "o", "--no-plots")
     assert rc == 0, err
-    assert "max |u| applied    n/a (record_every = 0: not recorded)" in out, out
+    rec = _write(tmp_path, SHORT, "g.toml")
+    rc, out2, err = _main(capsys, "simulate", rec, "--out", tmp_path / "o2", "--no-plots")
+    applied = np.abs(load_result(tmp_path / "o2" / "result.npz").tau_applied).max(axis=0)
+    assert f"max |u| applied    [{applied[0]:.3g}, {applied[1]:.3g}] N·m" in out, out
 
 
 # ----------------------------------------------------------------------------- item 23

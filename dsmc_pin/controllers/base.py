@@ -84,6 +84,11 @@ class _Rule(NamedTuple):
     hi_closed: bool
     text: str
 
+    def holds_scalar(self, x: float) -> bool:
+        ok_lo = (x >= self.lo) if self.lo_closed else (x > self.lo)
+        ok_hi = (x <= self.hi) if self.hi_closed else (x < self.hi)
+        return ok_lo and ok_hi
+
     def holds(self, x: np.ndarray) -> bool:
         ok_lo = (x >= self.lo) if self.lo_closed else (x > self.lo)
         ok_hi = (x <= self.hi) if self.hi_closed else (x < self.hi)
@@ -206,6 +211,12 @@ class ControllerParams:
             raw = getattr(self, name)
             if raw is None and optional:
                 continue
+            if type(raw) is float or type(raw) is int:       # the common case, without numpy
+                if math.isnan(raw) or (finite and math.isinf(raw)):
+                    raise ParameterError(f"{type(self).__name__}.{name} must be finite, got {raw!r}")
+                if not rule.holds_scalar(float(raw)):
+                    raise ParameterError(f"{type(self).__name__}.{name} must be {rule.text}, got {raw!r}")
+                continue
             try:
                 if isinstance(raw, (bool, str)) or (isinstance(raw, (list, tuple))
                                                     and any(isinstance(x, (bool, str)) for x in raw)):
@@ -226,7 +237,16 @@ class ControllerParams:
     @classmethod
     def _gain_rules(cls) -> dict[str, tuple[_Rule, bool, bool]]:
         """Every per-joint gain with (rule, finite, optional): declared by :func:`gain` or
-        listed in the legacy tuples."""
+        listed in the legacy tuples (worked out once per class)."""
+        cached = cls.__dict__.get("_rules_cache")
+        if cached is not None:
+            return cached
+        rules = cls._collect_rules()
+        cls._rules_cache = rules                # type: ignore[attr-defined]
+        return rules
+
+    @classmethod
+    def _collect_rules(cls) -> dict[str, tuple[_Rule, bool, bool]]:
         rules: dict[str, tuple[_Rule, bool, bool]] = {}
         for f in dataclasses.fields(cls):
             if "gain" in f.metadata:
@@ -524,5 +544,5 @@ def controller_rows(controller_cls: type):
     if controller_cls not in _ROWS:
         tag = hashlib.sha1(f"{controller_cls.__module__}.{controller_cls.__qualname__}".encode()).hexdigest()[:12]
         label = re.sub(r"[^A-Za-z0-9_]", "_", controller_cls.__name__)[:24]
-        _ROWS[controller_cls] = bind(_controller_rows, f"rows_{label}_{tag}", CONTROL=getattr(controller_cls, "kernel"))
+        _ROWS[controller_cls] = bind(_controller_rows, f"rows_{label}_{tag}", CONTROL=controller_cls.kernel)
     return _ROWS[controller_cls]
