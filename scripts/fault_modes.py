@@ -27,10 +27,18 @@ from dsmc_pin.scenarios import builtin_scenario
 from dsmc_pin.simulation import simulate_batch
 
 
-def torque_limited(r, joint: int, limit: float, hold: float = 0.5) -> np.ndarray:
-    """Samples within ``hold`` s after the joint's command reached its limit."""
-    sat = np.abs(r.tau_cmd[:, joint]) >= limit - 1e-9
-    w = max(1, int(round(hold / (r.t[1] - r.t[0]))))
+def at_limit(r, joint: int, limit: float) -> np.ndarray:
+    """Samples at which the joint's command is at its limit (plain, no hold)."""
+    return np.abs(r.tau_cmd[:, joint]) >= limit - 1e-9
+
+
+def after_limit(sat: np.ndarray, dt: float, hold: float = 0.5) -> np.ndarray:
+    """Samples within ``hold`` s after the command was last at its limit.
+
+    The hold reads the error the limit leaves behind: after a saturated stretch the
+    joint is off its reference and takes a while to return, at full authority. It is
+    reported beside the plain shares, never in place of them (issue 22 item 22)."""
+    w = max(1, int(round(hold / dt)))
     return np.convolve(sat.astype(float), np.ones(w), mode="full")[:len(sat)] > 0
 
 
@@ -45,16 +53,20 @@ def free_swing(lines, out):
     onset = f["onset"]
     win = (r.t >= onset) & (r.t < onset + 3.0)
     after = r.t >= onset + 3.0
-    lim = torque_limited(r, 0, 150.0)
+    sat = at_limit(r, 0, 150.0)
+    held = after_limit(sat, r.t[1] - r.t[0])
     ok = e1 <= 5e-3
     share_ok = float(np.mean(ok[after]))
-    share_lim = float(np.mean((~ok & lim)[after]))
-    share_bad = float(np.mean((~ok & ~lim)[after]))
     res = {"detected_after": None if f["detected_at"] is None else f["detected_at"] - onset,
            "classified_after": None if f["classified_at"] is None else f["classified_at"] - onset,
            "isolated": f["isolated_joint_name"], "classified_as": f["classified_as"],
            "peak_e1_3s": float(e1[win].max()), "share_within_5e-3": share_ok,
-           "share_torque_limited": share_lim, "share_beyond_not_limited": share_bad,
+           # plain shares, each sample counted once
+           "share_at_limit": float(np.mean(sat[after])),
+           "share_beyond_at_limit": float(np.mean((~ok & sat)[after])),
+           "share_beyond_not_at_limit": float(np.mean((~ok & ~sat)[after])),
+           # of the last: within 0.5 s after the command left its limit
+           "share_beyond_within_0.5s_after_limit": float(np.mean((~ok & ~sat & held)[after])),
            "max_applied_u1": float(np.abs(r.tau_applied[after, 0]).max()),
            "max_v2": float(np.abs(r.v[:, 1]).max()), "outcome": m["outcome"], "diverged": m["diverged"]}
     met = (res["detected_after"] is not None and res["detected_after"] <= 0.3 and res["isolated"] == "joint2"
@@ -63,8 +75,12 @@ def free_swing(lines, out):
     lines.append(f"| total loss on joint2 at 10 s | detected {fmt(res['detected_after'])} s, classified "
                  f"{res['classified_as']} after {fmt(res['classified_after'])} s, isolated {res['isolated']}; "
                  f"joint1 peak {res['peak_e1_3s']:.3g} rad in the 3 s after; afterwards |e1| <= 5e-3 rad "
-                 f"{100 * share_ok:.1f} % of the time, beyond it while torque-limited {100 * share_lim:.1f} % and "
-                 f"not limited {100 * share_bad:.1f} %; max applied |u1| {res['max_applied_u1']:.1f} N·m; "
+                 f"{100 * share_ok:.1f} % of the time; the command at its limit "
+                 f"{100 * res['share_at_limit']:.1f} %; beyond 5e-3 at the limit "
+                 f"{100 * res['share_beyond_at_limit']:.1f} % and not at it "
+                 f"{100 * res['share_beyond_not_at_limit']:.1f} % (of which "
+                 f"{100 * res['share_beyond_within_0.5s_after_limit']:.1f} % within 0.5 s after the limit); "
+                 f"max applied |u1| {res['max_applied_u1']:.1f} N·m; "
                  f"passive link up to {res['max_v2']:.1f} rad/s; outcome {res['outcome']} | "
                  f"{'met' if met else 'missed'} |")
     out["free_swing"] = res

@@ -255,3 +255,30 @@ def test_the_cmaes_sampler_is_optunas_and_needs_cmaes(monkeypatch):
     monkeypatch.setitem(sys.modules, "cmaes", None)
     with pytest.raises(DsmcError, match="needs the cmaes package"):
         _sampler(optuna, "cmaes", 3)
+
+
+def test_the_built_in_baselines_declare_their_search_ranges_and_no_clamp_is_tuned():
+    pid = {g.name: g for g in search_space("ctc-pid")}
+    assert set(pid) == {"kp", "kd", "ki"} and all(g.declared for g in pid.values())   # i_max: tune=False
+    adrc = {g.name for g in search_space("adrc")}
+    assert "d_max" not in adrc and {"kp", "kd", "omega_o"} <= adrc
+    printed = {g.name for g in search_space("paper-printed")}
+    assert "k_hat0" not in printed and "d_hat0" not in printed       # initial conditions, not gains
+
+
+@pytest.mark.slow
+def test_gains_the_controller_refuses_together_score_nothing_and_the_study_goes_on(tmp_path, capsys, monkeypatch):
+    optuna = pytest.importorskip("optuna")
+    from dsmc_pin.campaigns import tune
+    from dsmc_pin.campaigns.tune import GainRange
+
+    # kp in [1, 2] with kd 46 and ki 1920: K_d K_p <= K_i, which the PID refuses (Routh-Hurwitz)
+    monkeypatch.setattr(tune, "search_space", lambda name: [GainRange("kp", 1.0, 2.0, True, None, True)])
+    (tmp_path / "c.toml").write_text(TINY)
+    assert main(_tune(tmp_path)) == 2
+    captured = capsys.readouterr()
+    assert "gains refused" in captured.out and "Routh" in captured.out
+    assert "every trial's gains were refused" in captured.err
+    db = tmp_path / "presets" / "pid.db"
+    study = optuna.load_study(study_name="ctc-pid-tiny-tune", storage=f"sqlite:///{db}")
+    assert len(study.trials) == 2 and all(t.value == 0.0 and "refused" in t.user_attrs for t in study.trials)

@@ -66,7 +66,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
-from ..errors import DsmcError
+from ..errors import DsmcError, ParameterError, ScenarioError
 
 __all__ = ["DEFAULT_SPAN", "GainRange", "Evaluation", "add_parser", "evaluate", "objective_value", "run",
            "search_space"]
@@ -334,7 +334,14 @@ def run(args) -> int:
 
     def objective(trial) -> float:
         gains = {g.name: trial.suggest_float(g.name, g.low, g.high, log=g.log) for g in space}
-        ev = evaluate(train_set, name, {**fixed, **gains}, campaign, args.tie_break)
+        try:
+            ev = evaluate(train_set, name, {**fixed, **gains}, campaign, args.tie_break)
+        except (ParameterError, ScenarioError) as exc:
+            # gains the controller refuses together (e.g. a PID with K_d K_p <= K_i): a finished
+            # trial that scores nothing, with the reason, so the budget still counts it
+            trial.set_user_attr("refused", str(exc))
+            print(f"trial {trial.number}: gains refused ({exc}); objective 0", file=stream, flush=True)
+            return 0.0
         for k in ("n", "successes", "torque_tv_median", "worst_error_median"):
             v = getattr(ev, k)
             trial.set_user_attr(k, v if math.isfinite(v) else None)
@@ -354,7 +361,12 @@ def run(args) -> int:
                                                                  states=(optuna.trial.TrialState.COMPLETE,))])
     else:
         print(f"the study holds {done_trials()} finished trials (budget {args.trials}): nothing to run", file=stream)
-    best = study.best_trial
+    accepted = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+                if "refused" not in t.user_attrs]
+    if not accepted:
+        raise DsmcError(f"every trial's gains were refused by {name!r} (the last: "
+                        f"{study.trials[-1].user_attrs.get('refused')}); narrow the search ranges")
+    best = max(accepted, key=lambda t: (t.value, -t.number))
     gains = {**fixed, **{g.name: float(best.params[g.name]) for g in space}}
     print(f"best: trial {best.number}, objective {best.value:.6f}, {best.user_attrs.get('successes')}/"
           f"{best.user_attrs.get('n')} training successes; gains " + ", ".join(f"{k} = {v:.6g}"

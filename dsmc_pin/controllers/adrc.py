@@ -81,10 +81,10 @@ class ADRCParams(ControllerParams):
     d_max : bound on |d̂|, rad/s², > 0 (inf: none).
     """
 
-    kp: Any = gain(64.0, ">0")
-    kd: Any = gain(16.0, ">0")
-    omega_o: Any = gain(60.0, ">0")
-    d_max: Any = gain(200.0, ">0", finite=False)
+    kp: Any = gain(64.0, ">0", tune=(25.0, 1e4))
+    kd: Any = gain(16.0, ">0", tune=(2.0, 400.0))
+    omega_o: Any = gain(60.0, ">0", tune=(10.0, 500.0))
+    d_max: Any = gain(200.0, ">0", finite=False, tune=False)
 
 
 class ADRCConstants(NamedTuple):

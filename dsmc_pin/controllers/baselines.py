@@ -75,8 +75,8 @@ class CTCParams(ControllerParams):
     The defaults (a double pole at −8 rad/s) match the corrected DSMC's Λ = λ = 8; it
     has no integral pole (``ctc-pid`` adds the DSMC's third pole, −60 rad/s)."""
 
-    kp: float | np.ndarray = gain(64.0, ">0")
-    kd: float | np.ndarray = gain(16.0, ">0")
+    kp: float | np.ndarray = gain(64.0, ">0", tune=(25.0, 1e4))
+    kd: float | np.ndarray = gain(16.0, ">0", tune=(2.0, 400.0))
 
 
 class CTCState(NamedTuple):
@@ -125,10 +125,10 @@ class SMCParams(ControllerParams):
     """lam (Λ, 1/s) > 0, k (switching gain, rad/s²) > 0, k_lin (1/s) >= 0,
     switching ``"sign"`` or ``"sat"`` with boundary layer delta (rad/s) > 0."""
 
-    lam: float | np.ndarray = gain(8.0, ">0")
-    k: float | np.ndarray = gain(20.0, ">0")
-    k_lin: float | np.ndarray = gain(8.0, ">=0")
-    delta: float | np.ndarray = gain(0.05, ">0")
+    lam: float | np.ndarray = gain(8.0, ">0", tune=(1.0, 50.0))
+    k: float | np.ndarray = gain(20.0, ">0", tune=(1.0, 500.0))
+    k_lin: float | np.ndarray = gain(8.0, ">=0", tune=(0.0, 100.0))
+    delta: float | np.ndarray = gain(0.05, ">0", tune=(0.005, 1.0))
     switching: str = "sign"
 
     def __post_init__(self):

@@ -99,10 +99,10 @@ class PIDParams(ControllerParams):
     together with gains that differ from the defaults.
     """
 
-    kp: Any = gain(544.0, ">0")
-    kd: Any = gain(46.0, ">0")
-    ki: Any = gain(1920.0, ">=0")
-    i_max: Any = gain(200.0, ">0", finite=False)
+    kp: Any = gain(544.0, ">0", tune=(25.0, 1e4))
+    kd: Any = gain(46.0, ">0", tune=(2.0, 400.0))
+    ki: Any = gain(1920.0, ">=0", tune=(1.0, 1e5))
+    i_max: Any = gain(200.0, ">0", finite=False, tune=False)
     bumpless: bool = True
     poles: dataclasses.InitVar[Any] = None
 

@@ -57,8 +57,8 @@ class PrintedParams(ControllerParams):
     delta: float | np.ndarray = gain(0.1, ">0")
     gamma: float | np.ndarray = gain(1.0, ">0")
     eta: float | np.ndarray = gain(1.0, ">0")
-    k_hat0: float | np.ndarray = gain(1.0, ">=0")
-    d_hat0: float | np.ndarray = gain(0.0, "finite")
+    k_hat0: float | np.ndarray = gain(1.0, ">=0", tune=False)
+    d_hat0: float | np.ndarray = gain(0.0, "finite", tune=False)
     adapt: bool = True
 
     def __post_init__(self):

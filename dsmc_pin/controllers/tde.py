@@ -75,10 +75,10 @@ class TDEParams(ControllerParams):
     estimate_bandwidth : ω_f of the low-pass on Ĥ, rad/s, > 0 (inf: no filter, classic TDE).
     """
 
-    kp: Any = gain(64.0, ">0")
-    kd: Any = gain(16.0, ">0")
-    m_bar: Any = gain(None, ">0", optional=True)
-    estimate_bandwidth: Any = gain(np.inf, ">0", finite=False)
+    kp: Any = gain(64.0, ">0", tune=(25.0, 1e4))
+    kd: Any = gain(16.0, ">0", tune=(2.0, 400.0))
+    m_bar: Any = gain(None, ">0", optional=True, tune=False)
+    estimate_bandwidth: Any = gain(np.inf, ">0", finite=False, tune=False)
 
 
 class TDEConstants(NamedTuple):
