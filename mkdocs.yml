@@ -50,6 +50,7 @@ nav:
   - Topics:
       - The paper's two-link arm: two_link_arm.md
       - Corrections to the paper: corrections.md
+      - Fault diagnosis and accommodation: diagnosis.md
       - Free-floating base: floating_base.md
       - Fault campaigns: campaigns.md
       - Replays: replay.md

@@ -240,6 +240,13 @@ class Arm:
                   base_com=None) -> Arm:
         """Load an arm from a URDF file.
 
+        A ``<mimic>`` joint (one that follows another, e.g. a gripper's second finger) is
+        refused unless it is locked: Pinocchio's ABA, which the plant integrates, has no
+        mimic joints, and loading it as an independent actuated joint would simulate
+        another robot (:func:`dsmc_pin.arm_loading.check_mimic_joints`;
+        ``docs/file_formats.md``).  A file the URDF parser refuses raises a
+        :class:`~dsmc_pin.errors.ModelError` that quotes the parser's reason.
+
         Parameters
         ----------
         path : URDF file.
@@ -261,13 +268,6 @@ class Arm:
         base_inertia : kg·m², 3×3 symmetric positive definite about the base COM in the
             root link's axes, or its 3 diagonal entries.  Replaces the base body's.
         base_com : m, (3,), the base COM in the root link frame.  Replaces the base body's.
-
-        A ``<mimic>`` joint (one that follows another, e.g. a gripper's second finger) is
-        refused unless it is locked: Pinocchio's ABA, which the plant integrates, has no
-        mimic joints, and loading it as an independent actuated joint would simulate
-        another robot (:func:`dsmc_pin.arm_loading.check_mimic_joints`;
-        ``docs/file_formats.md``).  A file the URDF parser refuses raises a
-        :class:`~dsmc_pin.errors.ModelError` that quotes the parser's reason.
         """
         return cls._from_urdf_file(Path(path), package_dirs, locked_joints, gravity, friction,
                                    kind="urdf", ee_frame=ee_frame, base=base, base_mass=base_mass,

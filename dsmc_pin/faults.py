@@ -471,8 +471,10 @@ class Backlash(Fault):
         """The kernel arguments of the batch's backlash faults (``first``: scenario b's are
         first[b]..first[b + 1] − 1), state at rest; ``active`` is filled per block."""
         F = len(faults)
-        gaps = [float(f.gap) for f in faults]
-        inertias = [float(f.motor_inertia) for f in faults]
+        own = [f for f in faults if isinstance(f, Backlash)]
+        assert len(own) == F, "transmission_args is called with the faults of its own kind"
+        gaps = [float(f.gap) for f in own]
+        inertias = [float(f.motor_inertia) for f in own]
         return BacklashArgs(first, np.array([int(f.joint) for f in faults], dtype=np.int64),
                             0.5 * np.array(gaps), 1.0 / np.array(inertias),
                             np.zeros((1, F), dtype=np.bool_), np.zeros(F), np.zeros(F), np.full(F, _NOT_STARTED))

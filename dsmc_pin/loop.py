@@ -303,7 +303,7 @@ def _rest_kernel(step, transmit):
     return _BOUND[key]
 
 
-def block_kernel(controller_cls: type, step, diagnose, transmit):
+def block_kernel(controller_cls: type[CompiledController], step, diagnose, transmit):
     """The compiled loop of a block (:func:`_block`) for this choice of stages."""
     key = ("block", controller_cls, step, diagnose, transmit)
     if key not in _BOUND:

@@ -109,7 +109,10 @@ def _max_difference(r_batch, r_single) -> float:
 
 @pytest.fixture
 def parallel_calls(monkeypatch):
-    """Counts the calls of Pinocchio's OpenMP routines."""
+    """Counts the calls of Pinocchio's OpenMP routines, and records each run's plan
+    (dsmc_pin.loop.plan: compiled or Python-driven, and on how many threads)."""
+    from dsmc_pin import engine
+
     calls = []
     for name in ("abaInParallel", "rneaInParallel"):
         original = getattr(pin, name)
@@ -119,7 +122,15 @@ def parallel_calls(monkeypatch):
             return _orig(*args)
 
         monkeypatch.setattr(pin, name, spy)
-    return calls
+    plans = []
+    original_plan = engine.plan
+
+    def plan_spy(*args, **kwargs):
+        plans.append(original_plan(*args, **kwargs))
+        return plans[-1]
+
+    monkeypatch.setattr(engine, "plan", plan_spy)
+    return calls, plans
 
 
 @pytest.mark.parametrize("controller,constant_reference", [("dsmc", False), ("smc-sat", True)])
@@ -128,8 +139,16 @@ def test_batch_equals_single_runs_and_retires_the_diverging_one(paper_arm, paral
                                                                 constant_reference):
     cases = _cases(paper_arm, controller, 11, constant_reference)
     cases.insert(4, _diverging(paper_arm, controller))
+    calls, plans = parallel_calls
     batch = simulate_batch(paper_arm, cases, OPTS, threads=2)
-    assert "abaInParallel" in parallel_calls and "rneaInParallel" in parallel_calls   # B = 12: OpenMP path
+    from dsmc_pin import native
+
+    if native.AVAILABLE:     # B = 12 in the compiled loop on 2 threads, Pinocchio through the bridge
+        # (the pool's RNEA only at set-up: the controller's first momentum; none per period)
+        assert plans[0].compiled and plans[0].workers == 2, plans
+        assert "abaInParallel" not in calls and len(calls) <= 2, calls
+    else:                    # without the bridge, Pinocchio's OpenMP routines on the pool
+        assert "abaInParallel" in calls and "rneaInParallel" in calls
     worst = 0.0
     for i, (case, out) in enumerate(zip(cases, batch, strict=True)):
         alone = _alone(paper_arm, case)

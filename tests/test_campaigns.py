@@ -253,7 +253,10 @@ def test_smoke_campaign_end_to_end(smoke_reference, tmp_path, capsys):
     assert not any(c.endswith(("_0", "_1")) for c in cols)       # joints by URDF name, not index
     assert {r["fault_joint_name"] for r in rows} == {"joint2"}     # joint = 1 in the file
     assert {r["outcome"] for r in rows} == {"ok"}
-    assert {r["fault.type"] for r in rows} == set(FAULT_TYPES)
+    # every fault the fault stage and the plant apply (the sensor and transmission faults
+    # are run through the campaign path in tests/test_sensor_faults_backlash.py)
+    actuator = {kind for kind, cls in FAULT_TYPES.items() if cls.role in ("gain", "bias", "override", "lock")}
+    assert actuator and {r["fault.type"] for r in rows} == actuator
     stuck = [r for r in rows if r["fault.type"] == "stuck"]
     assert all(r["fault.factor"] == "" for r in stuck)            # not a stuck fault's parameter
     assert all(int(r["steps"]) == 3500 for r in rows)      # 7 s at 2 ms

@@ -528,7 +528,8 @@ def _installed_copy(site: Path) -> Path:
 
     shutil.copytree(Path(dsmc_pin.__file__).parent, site / "dsmc_pin",
                     ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(ROOT / "urdf", site / "dsmc_pin" / "urdf_data", ignore=shutil.ignore_patterns("__pycache__"))
+    if not (site / "dsmc_pin" / "urdf_data").is_dir():     # a source tree (an installed wheel has it)
+        shutil.copytree(ROOT / "urdf", site / "dsmc_pin" / "urdf_data", ignore=shutil.ignore_patterns("__pycache__"))
     return site
 
 

@@ -114,3 +114,14 @@ def test_a_continuous_joint_tracks_the_angle_difference(tmp_path):
     on_twin = simulate(twin, make_controller("ctc-pid", twin), ref, [0.1, 0.2], duration=1.0)
     assert np.abs(on_a.q[:, 1] - 0.2).max() < 1e-9 and max(on_a.metrics["final_max_error"]) < 1e-9
     assert on_twin.q[-1, 1] > 2 * np.pi
+
+
+def test_a_controller_name_that_is_not_a_string_is_named_in_the_error():
+    """make_controller(arm_list...) by mistake (a list where the name goes): a named error,
+    not numpy's "unhashable type"."""
+    from dsmc_pin.controllers import CONTROLLERS
+    from dsmc_pin.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="must be a string, got list"):
+        make_controller(["dsmc"], Arm.paper())
+    assert ["dsmc"] not in CONTROLLERS

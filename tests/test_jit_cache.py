@@ -103,7 +103,7 @@ for fn in loop._BOUND.values():                # the loop's kernels, bound to th
     for f in (fn if isinstance(fn, tuple) else (fn,)):
         seen("dsmc_pin.loop." + f.py_func.__name__.split("_")[0] + ":" + f.py_func.__name__, f)
 from dsmc_pin import native
-print(json.dumps({"dsmc_pin": dsmc_pin.__file__, "q": r.q[-1].tolist(), "kernels": kernels,
+print(json.dumps({"dsmc_pin": dsmc_pin.__file__, "q": r.q[-1].tolist() if len(r.q) else [], "kernels": kernels,
                   "native": native.STATUS}))
 '''
 
@@ -226,7 +226,8 @@ def test_the_engines_kernels_are_cached_from_a_read_only_package(readonly_trees)
     # Kernels that only other kernels call (compiled into their callers) are compiled in
     # the first process and not needed in the second, which loads the callers: the second
     # process compiles nothing at all.
-    assert len(second["kernels"]) >= 3 and set(second["kernels"]) <= set(kernels), second["kernels"]
+    assert set(second["kernels"]) <= set(kernels), second["kernels"]
+    assert [k for k in second["kernels"] if k.startswith("dsmc_pin.loop.block:")] == blocks, second["kernels"]
     for name, s in second["kernels"].items():
         assert s["hits"] >= 1 and s["misses"] == 0, (name, s)
     assert second["q"] == first["q"]

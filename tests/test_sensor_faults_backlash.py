@@ -131,3 +131,40 @@ def test_the_new_faults_are_named_in_scenario_files():
     f = fault_from_dict({"type": "backlash", "joint": 1, "onset": 0.5, "gap": 0.03})
     assert isinstance(f, Backlash) and f.gap == 0.03 and f.role == "transmission"
     assert fault_from_dict({"type": "encoder_bias", "joint": 0, "onset": 1.0, "offset": 0.1}).role == "sensor"
+
+
+@pytest.mark.slow
+def test_sensor_and_transmission_faults_run_as_a_campaign(tmp_path):
+    """The campaign path (file, grid, batch, table) takes the sensor-stage and
+    transmission-stage faults like the actuator ones: each row says its type and runs to
+    the end with finite metrics."""
+    from dsmc_pin.campaigns.store import read_table
+    from dsmc_pin.cli import main
+
+    spec = tmp_path / "sensor.toml"
+    spec.write_text("""name = "sensor"
+mode = "grid"
+seed = 3
+[base]
+scenario = "paper-fault-free"
+duration = 1.2
+dt = 0.002
+controller = { name = "ctc-pid" }
+[fault]
+type = ["encoder_bias", "frozen_encoder", "encoder_noise", "velocity_sensor", "backlash"]
+joint = 1
+onset = 0.6
+offset = 0.02                 # encoder_bias (rad) and velocity_sensor (rad/s)
+[run]
+chunk_size = 5
+[output]
+plots = false
+""", encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "0", "--no-progress"]) == 0
+    rows = read_table(out / "results.csv")
+    kinds = ("encoder_bias", "frozen_encoder", "encoder_noise", "velocity_sensor", "backlash")
+    assert sorted(r["fault.type"] for r in rows) == sorted(kinds)
+    assert {r["outcome"] for r in rows} == {"ok"}
+    errors = {r["fault.type"]: float(r["rms_error_joint2"]) for r in rows}
+    assert all(np.isfinite(v) for v in errors.values()), errors

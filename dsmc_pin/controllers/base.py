@@ -538,7 +538,7 @@ def _controller_rows(t, P, St, D, bus, codes, dyn):
 _ROWS: dict[type, Any] = {}
 
 
-def controller_rows(controller_cls: type):
+def controller_rows(controller_cls: type[CompiledController]):
     """The compiled controller class's kernel over every row (what its Python ``step``
     runs, and the loop's Python-driven periods), bound once per class."""
     if controller_cls not in _ROWS:

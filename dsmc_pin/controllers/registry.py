@@ -259,22 +259,24 @@ class ControllerRegistry(Mapping[str, Factory]):
 
     # ------------------------------------------------------------ mapping
     def __getitem__(self, name: str) -> Factory:
+        if not isinstance(name, str):
+            raise UnknownNameError(f"a controller name must be a string, got {type(name).__name__} {name!r}; "
+                                   f"valid controllers: {sorted(self)}")
         if name in self._items:
             return self._items[name]
-        if isinstance(name, str):
-            self._scan(name)
-            if name in self._items:
-                return self._items[name]
-            if name in self._failed:
-                raise UnknownNameError(f"controller {name!r} is unavailable: {self._failed[name]}")
+        self._scan(name)
+        if name in self._items:
+            return self._items[name]
+        if name in self._failed:
+            raise UnknownNameError(f"controller {name!r} is unavailable: {self._failed[name]}")
         extra = "".join(f"; {m}" for m in self._module_errors)
         raise UnknownNameError(f"unknown controller {name!r}; valid controllers: {sorted(self)}{extra}")
 
     def __contains__(self, name: object) -> bool:
-        if name in self._items:
-            return True
         if not isinstance(name, str):
             return False
+        if name in self._items:
+            return True
         self._scan(name)
         return name in self._items
 
