@@ -368,6 +368,8 @@ def _summary(m: dict, joint_names=None, steady_from: float = 2.0, units: list[st
                      f"peak {pk}, recovery {rec}")
     if m.get("k_hat_final") is not None:
         lines.append(f"  k_hat final        {_fmt(m['k_hat_final'])}")
+    if m.get("k_hat_held") and any(h != "estimated" for h in m["k_hat_held"]):
+        lines.append("  k_hat              " + ", ".join(m["k_hat_held"]))
     div = m.get("diverged")
     lines.append(f"  diverged           {div}" + (f" at {g('diverged_time')} s ({m.get('diverged_reason')})"
                                                    if div else ""))

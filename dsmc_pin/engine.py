@@ -292,9 +292,10 @@ class Run:
         log = None if self.diagnosis is None else self.diagnosis[2]
         accommodated = [c.accommodate and (isinstance(self.controller, CompiledController)
                                            or hasattr(self.controller, "accommodate")) for c in self.cases]
+        held = self.D[self.diag_names.index("k_held")] if "k_held" in self.diag_names else None
         return outcomes(self.plant, self.cases, self.opts, self.metrics, self.recorder, self.faults, div_time,
                         div_reason, self.wall, log, self.diagnosis_note, accommodated,
-                        self.controller.estimate_keys)
+                        self.controller.estimate_keys, held)
 
 
 def _initial_state(plant, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

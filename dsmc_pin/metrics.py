@@ -39,6 +39,9 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
 * ``max_torque_step``, ``max_applied_torque_step``: per joint, the largest per-period
   change |u_k − u_{k−1}| of the commanded and of the applied torque (N·m).
 * ``k_hat_final``: the controller's last fault-factor estimate (null if it has none).
+* ``k_hat_held`` (added by :func:`dsmc_pin.outcomes.outcomes` for a controller that
+  reports ``k_held``, the DSMC): per joint, whether the law used its estimate at the end
+  ("estimated") or held it ("held: low excitation", "held: not confident").
 """
 
 from __future__ import annotations

@@ -13,15 +13,24 @@ from .faults import FaultBank
 from .metrics import MetricsAccumulator
 from .recording import Recorder
 
-__all__ = ["outcomes", "diagnosis_metrics", "decide_outcome"]
+__all__ = ["outcomes", "diagnosis_metrics", "decide_outcome", "K_HELD"]
+
+#: What a controller's ``k_held`` diagnostic says of its gain estimate k̂ at the end of the
+#: run (``k_hat_held`` per joint): the law used the estimate, or held it because the
+#: command was too steady to tell k u from b, or because the estimate was too uncertain
+#: (noise, resolution, a k/b confusion).  A k̂ that did not settle on a fault is explained
+#: by the last two (issue 22 item 13).
+K_HELD = {0: "estimated", 1: "held: low excitation", 2: "held: not confident"}
 
 
 def outcomes(plant, cases: Sequence[Case], opts: SimOptions, metrics: MetricsAccumulator, rec: Recorder,
              bank: FaultBank, div_time: np.ndarray, div_reason: list[str | None], wall: float,
              code_log: list | None, diagnosis_note: str | None, accommodated: Sequence[bool],
-             estimate_keys: Sequence[str]) -> list[CaseOutcome]:
+             estimate_keys: Sequence[str], k_held: np.ndarray | None = None) -> list[CaseOutcome]:
     """Per scenario: metrics (with the diagnosis's when ``code_log`` is given, or the note
-    of why it did not run), divergence, outcome, and the recorded result of recorded ones."""
+    of why it did not run), divergence, outcome, and the recorded result of recorded ones.
+    ``k_held`` (B, n): the controller's last ``k_held`` diagnostic, if it reports one
+    (written as ``k_hat_held``, :data:`K_HELD`)."""
     B, n = len(cases), plant.n
     Tc, dt, N = opts.control_dt, opts.dt, opts.periods
     assert Tc is not None                                   # set by SimOptions.__post_init__
@@ -30,6 +39,8 @@ def outcomes(plant, cases: Sequence[Case], opts: SimOptions, metrics: MetricsAcc
         diverged = not np.isnan(div_time[b])
         run_time = float(div_time[b]) if diverged else N * Tc
         mt = metrics.finish(b, run_time, plant.joint_names)
+        if k_held is not None:
+            mt["k_hat_held"] = [K_HELD.get(int(round(float(x))), "unknown") for x in k_held[b]]
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
         if code_log is not None:

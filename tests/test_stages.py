@@ -264,14 +264,16 @@ def test_a_lasting_bias_stays_a_disturbance(arm):
     """A constant 2 N·m offset on joint 1 is a disturbance, not a gain change."""
     from dsmc_pin.faults import BiasFault
 
-    r = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], duration=4.0,
+    r = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], duration=4.5,
                  faults=[BiasFault(0, 2.0, bias=2.0)], disturbance=paper_disturbance())
     kh, d = r.estimates["k_hat"], r.estimates["d_hat"]
-    late = r.t > 3.0
-    # the onset moves k̂ a little while b̂ catches up (the CUSUM re-learns k; measured 5.2 %
-    # at its worst), then k̂ returns
+    late = r.t > 3.5
+    # the onset moves k̂ a little while b̂ catches up (the CUSUM re-learns k; measured 3.6 %
+    # at its worst), then k̂ returns: within 1.5 % from 4.0 s (3.8 s before issue 19: the
+    # filter now counts the residual's correlated noise, n_c = 12.3 periods, as the
+    # evidence it is, so k and b separate about 0.2 s later)
     assert np.abs(kh[r.t > 2.0, 0] - 1.0).max() <= 0.06, np.abs(kh[r.t > 2.0, 0] - 1.0).max()
-    assert np.abs(kh[r.t > 3.8, 0] - 1.0).max() <= 0.015, np.abs(kh[r.t > 3.8, 0] - 1.0).max()
+    assert np.abs(kh[r.t > 4.0, 0] - 1.0).max() <= 0.015, np.abs(kh[r.t > 4.0, 0] - 1.0).max()
     # the estimate explains the torque the joint really gets: k̂ u + b̂ against u + 2 + u_d
     # (on average over the last second: b̂ is seen through the observer's 7 ms lag)
     delivered = r.tau_applied[late, 0] + r.disturbance[late, 0]

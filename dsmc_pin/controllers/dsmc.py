@@ -40,7 +40,28 @@ for: the estimator does not read saturation as a fault).  b is an integrated ran
 lasting offset stays a disturbance (a bias is not a gain change); k is updated only
 while |u_c| > u_gate (otherwise K and b cannot be told apart); a CUSUM on the
 normalised innovation inflates k's variance when the residual stops fitting (a fault),
-so k̂ re-converges in tens of milliseconds.  k̂ is projected onto [k_min, 1].
+so k̂ re-converges in tens of milliseconds.  k̂ is projected onto [k_min, k_max].
+
+Two rules keep the estimator from doing harm (issue 19; docs/corrections.md):
+
+* the residual's noise is correlated (it is seen through F, pole a): its long-run
+  variance is n_c = (1 + a)/(1 − a) ≈ 12 times its per-period variance σ², so the
+  filter's measurement variance is n_c σ² (σ² learnt online), not σ².  Counting each
+  period as independent evidence made k̂ follow the noise (±10 % in 10 ms with a 14-bit
+  encoder), re-learn on noise (the CUSUM fired every 0.3 s) and, at a zero crossing of
+  the command, swing between its bounds with both actuators saturating;
+* the gain the law uses, k̂_law, follows the filter's estimate only while it is
+  *excited* (std of φ over ``excitation_time`` > u_gate) and *confident* (posterior
+  std of k below ``k_confident``), and at most at the rate ``k_slew`` in ln k̂ per
+  second; otherwise it holds, and it starts at the model's value 1.  After an alarm
+  of the CUSUM (the residual stopped fitting: k changed) and until the estimate is
+  confident again, it returns to 1 instead of holding: the plain law is the safe one
+  when the old estimate is known to be stale (a fault that ends).  So where the data
+  do not support an estimate the law is the fixed-gain one, and a change of k̂ never
+  steps the command by more than a factor exp(k_slew T) per period.  ``k_held`` says
+  which: 0 estimated, 1 held (low excitation, or before the estimator starts), 2 held
+  (excited but not confident: noise or a k/b confusion too large for the data);
+  ``k_est`` is the filter's own estimate.
 
 k̂ is the actuator gain *relative to the controller's model*: a plant whose masses are
 all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
@@ -98,6 +119,19 @@ class DSMCParams(ControllerParams):
         saturation, an observer that is still converging) is not read as a fault.
     k_rate_alarm, alarm_hold : after an alarm, k's random-walk intensity is k_rate_alarm
         (1/√s) for alarm_hold seconds, so k̂ keeps re-converging while b̂ settles.
+    k_confident : the filter's posterior standard deviation of k below which the law uses
+        its estimate, > 0 (0.05: half the 10 % a partial loss must differ by to be told
+        from model error).  Otherwise the law *holds* the gain it used last, and starts
+        from the model's value 1: where the data cannot support an estimate the law is the
+        fixed-gain one (docs/corrections.md, issue 19).
+    k_slew : the largest rate of ln k̂ in the law, 1/s, > 0 (100: k̂ = 1 → 0.5 in 7 ms; the
+        command changes by at most a factor exp(k_slew T) per period from the estimate,
+        10 % at T = 1 ms).
+    noise_correlation : periods over which the residual's noise stays correlated, >= 0
+        (0: (1 + a)/(1 − a) with a = 1 − K_O T, the long-run variance factor of white noise
+        seen through the residual's filter F, 12.3 at K_O = 150/s, T = 1 ms); the filter's
+        measurement variance is this times the per-period variance it learns, so that
+        correlated samples are not counted as independent evidence.
     q_noise, v_noise : the sensors' noise the controller assumes (datasheet values), rad
         and rad/s, >= 0; v_noise = inf: the measured velocity is not used (it is itself
         made from the positions).  Both 0: the measurements are fed back as they are.
@@ -138,6 +172,9 @@ class DSMCParams(ControllerParams):
     arm_error: float = 0.02
     k_rate_alarm: float = 1.0  # noqa: E501
     alarm_hold: float = 0.3
+    k_confident: float = 0.05
+    k_slew: float = 100.0
+    noise_correlation: float = 0.0
     q_noise: float = gain(0.0, ">=0")
     v_noise: float = gain(0.0, ">=0", finite=False)
     observer_bandwidth: float = 150.0
@@ -153,7 +190,8 @@ class DSMCParams(ControllerParams):
         checks = {"k_min": "(0, 1]", "z_max": ">0", "observer_gain": ">0", "sigma_r": ">0", "k_rate": ">0",
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0",
                   "cusum_drift": ">=0", "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0",
-                  "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0"}
+                  "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0", "k_confident": ">0", "k_slew": ">0",
+                  "noise_correlation": ">=0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -173,10 +211,11 @@ class DSMCParams(ControllerParams):
 # Slots of the state array X (S, B, n) of AdaptiveDSMC (one array, rows written in place).
 _E0, _ED0, _I, _Z, _SIG, _QH, _VH, _P, _BETA, _R, _PHI = range(11)
 _K, _B, _BD, _P00, _P01, _P02, _P11, _P12, _P22, _CUS, _HOLD, _RVAR = range(11, 23)
-_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT = range(23, 29)
-_NX = 29
+_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT, _HELD = range(23, 30)
+_NX = 30
 #: Diagnostics of AdaptiveDSMC, in the order of its D rows, and the slot of X each copies.
-_DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R}
+_DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R,
+         "k_est": _K, "k_held": _HELD}
 _DIAG_SLOTS = np.array(list(_DIAG.values()), dtype=np.int64)
 # Rows of the work array W (9, B, n) (scratch, rewritten every period): q_now, q̇_now,
 # a_cmd, e; rows 4-5 and 6-7 the momentum's q± and q̇±; 8 the accommodated a_pred.
@@ -198,22 +237,23 @@ class DSMCConstants(NamedTuple):
     """Per-run constants of :class:`AdaptiveDSMC`, computed once in :meth:`AdaptiveDSMC.bind`."""
 
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
-    S: np.ndarray             # (20,) scalar settings of the kernels (see _settings)
+    S: np.ndarray             # (23,) scalar settings of the kernels (see _settings)
     observe: bool             # False: no scenario has an observer
     adapt: bool               # estimate K and b
-    diag_slots: np.ndarray    # (7,) the slots of X the diagnostics copy
+    diag_slots: np.ndarray    # (9,) the slots of X the diagnostics copy
 
 
 class DSMCState(NamedTuple):
     """Evolving state of :class:`AdaptiveDSMC` (rows written in place by :func:`dsmc_step`).
 
-    ``X`` (29, B, n) holds, per joint: e(0), ė(0) (z(0) = 0); the integral part I of z and
+    ``X`` (30, B, n) holds, per joint: e(0), ė(0) (z(0) = 0); the integral part I of z and
     z (rad/s²); ∫σ at the last period; the kinematic observer's q̂, q̂̇; the generalized
     momentum p and β = Ṁq̇ − h at the last period; the residual r and the filtered
     regressor φ (N·m); the Kalman state (k, b, ḃ) and covariance (p00, p01, p02, p11,
     p12, p22); the CUSUM statistic, the periods left of the re-learning window, the
     residual's noise variance; the running mean and variance of φ (excitation); whether
-    the estimator runs (armed); and the diagnostics s, σ̂, k̂.  ``H`` (L + 1, 2, B, n)
+    the estimator runs (armed); and the diagnostics s, σ̂, k̂ (the law's gain) and whether
+    it is held (0 estimated, 1 held for low excitation, 2 held, not confident).  ``H`` (L + 1, 2, B, n)
     holds the last L + 1 accelerations a_r + z commanded and commands after saturation,
     newest last.  ``W``, ``N``, ``M`` and ``idx`` are the kernel's scratch.
     """
@@ -231,10 +271,13 @@ class DSMCState(NamedTuple):
 
 def _settings(p: DSMCParams, T: float) -> np.ndarray:
     """The scalar settings the kernels read, in the order _estimate unpacks them."""
-    return np.array([T, p.z_max, 1.0 - p.observer_gain * T, float(p.adapt), p.k_min, p.k_max,
+    a = 1.0 - p.observer_gain * T
+    n_c = p.noise_correlation if p.noise_correlation > 0 else (1.0 + a) / (1.0 - a)
+    return np.array([T, p.z_max, a, float(p.adapt), p.k_min, p.k_max,
                      T / p.excitation_time, p.arm_error, p.u_gate ** 2, p.k_rate ** 2 * T, p.b_jerk ** 2 * T,
                      p.k_rate_alarm ** 2 * T, float(np.round(p.alarm_hold / T)), p.sigma_r ** 2, p.cusum_drift,
-                     p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS])
+                     p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS, n_c, p.k_confident ** 2,
+                     p.k_slew * T])
 
 
 @register_controller
@@ -244,7 +287,7 @@ class AdaptiveDSMC(CompiledController):
     name = "dsmc"
     Params = DSMCParams
     params: DSMCParams
-    estimate_keys = ("k_hat", "d_hat", "k_var")
+    estimate_keys = ("k_hat", "d_hat", "k_var", "k_est", "k_held")
     diagnostics = tuple(_DIAG)
     accommodates = True
 
@@ -288,7 +331,7 @@ class AdaptiveDSMC(CompiledController):
         Lmax = int(lat.max())
         X = np.zeros((_NX, B, n))
         X[_QH], X[_VH] = q0, v0
-        X[_K] = X[_KHAT] = 1.0
+        X[_K] = X[_KHAT] = X[_HELD] = 1.0
         # covariance: k certain-ish, b and ḃ a few N·m
         X[_P00], X[_P11], X[_P22] = p.p_k0, 4.0, 4.0
         X[_RVAR] = p.sigma_r ** 2
@@ -401,6 +444,7 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
     w_ex, arm_error, gate2, q_k, q_bd = S_[6], S_[7], S_[8], S_[9], S_[10]
     q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump, pb_jump, eps = (S_[11], S_[12], S_[13], S_[14],
                                                                            S_[15], S_[16], S_[17], S_[18], S_[19])
+    n_c, conf2, slew = S_[20], S_[21], S_[22]
     Lmax = H.shape[0] - 1
     n = W.shape[2]
     saturated = False
@@ -427,10 +471,32 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
             phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
             X[_P, b, i], X[_BETA, b, i], X[_R, b, i], X[_PHI, b, i] = pk, beta, r, phi
             X[_PMEAN, b, i], X[_PVAR, b, i], X[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
+            excited = phi_var > gate2
             if armed:
-                _kalman(X, b, i, phi, r + phi, phi_var > gate2, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
-                        threshold, w_r, pk_jump, pb_jump, k_min, k_max)
-        k_hat = min(max(X[_K, b, i], k_min), k_max) if adapt else 1.0
+                _kalman(X, b, i, phi, r + phi, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
+                        threshold, w_r, pk_jump, pb_jump, k_min, k_max, n_c)
+            # The gain the law uses follows the filter's estimate only while that is excited
+            # and confident, at most at the rate k_slew of ln k̂; else it holds (1 = the
+            # model's value until a first confident estimate), except after an alarm (the
+            # residual stopped fitting: the gain changed, e.g. a fault began or ended):
+            # then, until confident again, it returns to the model's value 1, the plain
+            # law's (a held k̂ = 0.5 after a fault ended doubled the command).
+            if not armed or not excited:
+                held = 1.0
+            elif X[_P00, b, i] > conf2:
+                held = 2.0
+            else:
+                held = 0.0
+            k_law = X[_KHAT, b, i]
+            if held == 0.0:
+                k_t = min(max(X[_K, b, i], k_min), k_max)
+            elif X[_HOLD, b, i] > 0.0:
+                k_t = 1.0
+            else:
+                k_t = k_law
+            X[_KHAT, b, i] = min(max(k_t, k_law * np.exp(-slew)), k_law * np.exp(slew))
+            X[_HELD, b, i] = held
+        k_hat = X[_KHAT, b, i] if adapt else 1.0
         X[_KHAT, b, i] = k_hat
         if mode & 6:
             b_hat = X[_B, b, i] if adapt else 0.0
@@ -448,10 +514,12 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
 
 @kernel
 def _kalman(X, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump,
-            pb_jump, k_min, k_max):
+            pb_jump, k_min, k_max, n_c):
     """One predict/update of joint i's filter on y = k φ + b (module doc), with
     F = [[1, 0, 0], [0, 1, T], [0, 0, 1]] and H = [φ, 1, 0]; k is not updated while φ
-    is not excited (H[0] = 0).  Reads and writes X at (b, i)."""
+    is not excited (H[0] = 0).  The measurement variance is n_c times the per-period
+    variance learnt (``r_var``): the residual's noise is correlated over n_c periods, so
+    n_c samples carry the information of about one.  Reads and writes X at (b, i)."""
     k, bb, bd = X[_K, b, i], X[_B, b, i], X[_BD, b, i]
     p00, p01, p02 = X[_P00, b, i], X[_P01, b, i], X[_P02, b, i]
     p11, p12, p22 = X[_P11, b, i], X[_P12, b, i], X[_P22, b, i]
@@ -469,7 +537,7 @@ def _kalman(X, b, i, phi, y, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, dri
     # update
     h0 = phi if excited else 0.0
     ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
-    R = max(r_var, r_var0)
+    R = n_c * max(r_var, r_var0)
     Sv = h0 * ph0 + ph1 + R
     innov = y - (k * phi + bb)
     g0, g1, g2 = ph0 / Sv, ph1 / Sv, ph2 / Sv

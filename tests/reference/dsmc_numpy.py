@@ -41,6 +41,7 @@ class _Constants(NamedTuple):
     Ko: np.ndarray            # (B, n, 2, 2) steady-state gain of the kinematic observer
     observe: bool             # False: no scenario has an observer
     observed: np.ndarray      # (B, n) bool: the joints whose measurements are filtered
+    n_c: float                # long-run variance factor of the residual's noise, (1 + a)/(1 − a)
 
 
 class DSMCState(NamedTuple):
@@ -71,6 +72,8 @@ class DSMCState(NamedTuple):
     phi_var: np.ndarray
     passive: np.ndarray       # (B, n) bool: joints accommodated as passive (free swing, stuck)
     locked: np.ndarray        # (B, n) bool: joints accommodated as locked
+    k_law: np.ndarray         # the gain the law uses (follows x[0] while confident, slew-limited)
+    held: np.ndarray          # 0: k̂ estimated; 1: held, low excitation (or not armed); 2: held, not confident
 
 
 class ReferenceDSMC(Controller):
@@ -104,7 +107,8 @@ class ReferenceDSMC(Controller):
         c = _Constants(T, j(p.lam_e + p.lam_s), j(p.lam_s * p.lam_e), j(p.lam_e), j(p.rho1), j(p.rho2), j(p.delta),
                        j(p.rho1 * p.lam_s * p.lam_e), j(p.u_max), a, F, Qn, p.sigma_r ** 2,
                        j(p.latency)[:, :1].astype(np.intp),
-                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T))
+                       *_observer_gains(j(p.q_noise), j(p.v_noise), p.observer_bandwidth, T),
+                       p.noise_correlation if p.noise_correlation > 0 else (1.0 + a) / (1.0 - a))
         zeros = np.zeros((B, n))
         x = (np.ones((B, n)), zeros, zeros)
         # covariance entries (p00, p01, p02, p11, p12, p22): k certain-ish, b a few N·m
@@ -114,7 +118,7 @@ class ReferenceDSMC(Controller):
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
                          np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool))
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool), np.ones((B, n)), np.ones((B, n)))
 
     def _momentum_terms(self, q, v, a):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇) by a central difference along the motion
@@ -169,6 +173,7 @@ class ReferenceDSMC(Controller):
         x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
                                             state.r_var)
         armed = state.armed
+        k_law, held = state.k_law, state.held
         phi_mean, phi_var = state.phi_mean, state.phi_var
         I = state.I
         if state.started:
@@ -203,6 +208,15 @@ class ReferenceDSMC(Controller):
                         P = tuple(np.where(armed, a, b) for a, b in zip(Pn, P, strict=True))
                         cusum, hold, r_var = (np.where(armed, a, b) for a, b in ((cn, cusum), (hn, hold),
                                                                                   (rn, r_var)))
+                # The law's gain follows the estimate only while it is excited and confident,
+                # at most k_slew in ln k per second; otherwise it holds (1 before any estimate).
+                excited = phi_var > prm.u_gate ** 2
+                held = np.where(~armed | ~excited, 1.0, np.where(P[0] > prm.k_confident ** 2, 2.0, 0.0))
+                step = np.exp(prm.k_slew * c.T)
+                k_t = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max)
+                # after an alarm (hold > 0: the gain changed) and until confident, back to 1
+                k_t = np.where(held == 0.0, k_t, np.where(hold > 0, 1.0, k_law))
+                k_law = np.minimum(np.maximum(k_t, k_law / step), k_law * step)
             else:
                 pk, beta = state.p_prev, state.beta_prev
         else:
@@ -213,7 +227,7 @@ class ReferenceDSMC(Controller):
         z_cl = np.minimum(np.maximum(z, -prm.z_max), prm.z_max)
         I = I + (z - z_cl)
         z = z_cl
-        k_hat = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max) if prm.adapt else np.ones_like(q)
+        k_hat = k_law if prm.adapt else np.ones_like(q)
         b_hat = x[1] if prm.adapt else np.zeros_like(q)
         if state.passive.any() or state.locked.any():
             tau, a_acc = self._accommodated(state, q_now, v_now, a_r + z, k_hat, b_hat, r + phi)
@@ -228,9 +242,9 @@ class ReferenceDSMC(Controller):
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
-                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked)
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked, k_law, held)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
-                                     "k_var": P[0], "residual": r})
+                                     "k_var": P[0], "residual": r, "k_est": x[0], "k_held": held})
 
     # ------------------------------------------------------------------ accommodation
     #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.
@@ -316,7 +330,8 @@ class ReferenceDSMC(Controller):
         # update; k is not updated while it is not excited (φ too steady): H[0] = 0
         h0 = np.where(excited, phi, 0.0)
         ph0, ph1, ph2 = p00 * h0 + p01, p01 * h0 + p11, p02 * h0 + p12
-        R = np.maximum(r_var, c.r_var)
+        # the residual's noise is correlated: n_c samples carry about one sample's evidence
+        R = c.n_c * np.maximum(r_var, c.r_var)
         S = h0 * ph0 + ph1 + R
         innov = y - (k * phi + b)
         g0, g1, g2 = ph0 / S, ph1 / S, ph2 / S
