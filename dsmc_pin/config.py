@@ -97,6 +97,10 @@ class ArmTable(_Table):
         description="gravity vector, m/s² (default the model's, [0, 0, −9.8] for the paper's arm)")] = None
     mass_scale: Annotated[PerJoint | None, Meta(
         description="factor on every link's mass and inertia: one number, or one per joint")] = None
+    mass_error: Annotated[float, Meta(ge=0, lt=1, description=(
+        "independent per-link mass errors: each moving link's mass and inertia times its own factor drawn "
+        "uniformly from [1 − mass_error, 1 + mass_error] (seeded by `mass_error_seed`; after `mass_scale`)"))] = 0.0
+    mass_error_seed: Annotated[int, Meta(ge=0, description="seed of the `mass_error` draws")] = 0
     friction: Annotated[FrictionTable | None, Meta(
         description="joint friction (keys `friction.*` below)")] = None
     base: Annotated[Literal["fixed", "free-floating"], Meta(

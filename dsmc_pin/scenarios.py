@@ -190,7 +190,17 @@ def build_arm(spec: Mapping, base_dir: Path | None = None, where: str = "arm") -
 
 def _build_arm(table: ArmTable, base_dir: Path | None) -> Arm:
     source = _arm_source(table, base_dir)
-    return _arm_cached(json.dumps(source.to_dict(), sort_keys=True), _urdf_digest(source))
+    arm = _arm_cached(json.dumps(source.to_dict(), sort_keys=True), _urdf_digest(source))
+    if table.mass_error > 0.0:
+        arm = arm.with_scaled_masses(mass_errors(arm.n, table.mass_error, table.mass_error_seed))
+    return arm
+
+
+def mass_errors(n: int, spread: float, seed: int) -> np.ndarray:
+    """The ``[arm] mass_error`` factors: n independent draws, uniform in [1 − spread,
+    1 + spread], from ``seed`` (the first n of one stream, so joint j's factor does not
+    depend on how many joints the arm has)."""
+    return np.random.default_rng([int(seed), 0x6D617373]).uniform(1.0 - spread, 1.0 + spread, n)
 
 
 def _arm_source(a: ArmTable, base_dir: Path | None) -> ArmSource:

@@ -14,6 +14,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 import msgspec
+import numpy as np
 import pytest
 
 from dsmc_pin import config
@@ -269,3 +270,31 @@ def test_scenario_and_campaign_keys_are_one_canonical_json_hash():
     camp = load_campaign(ROOT / "campaigns" / "smoke.toml")
     ident = json.dumps(camp.identity(), sort_keys=True, separators=(",", ":"))
     assert camp.identity_hash() == hashlib.sha256(ident.encode()).hexdigest()[:16] == content_key(camp.identity())
+
+
+def test_mass_error_draws_independent_per_link_factors_from_its_seed():
+    """[controller_arm] mass_error: each link's mass times its own factor in
+    [1 − e, 1 + e], the same for the same seed, another for another seed; a uniform
+    mass_scale on top multiplies (issue 19: a uniform error tests nothing for the DSMC)."""
+    from dsmc_pin.scenarios import mass_errors
+
+    def model_masses(spec):
+        plant, case, _ = Scenario(spec).build()
+        return (np.array([i.mass for i in plant.model.inertias[1:]]),
+                np.array([i.mass for i in case.controller.arm.model.inertias[1:]]))
+
+    spec = {"controller_arm": {"mass_error": 0.15, "mass_error_seed": 3}, "duration": 0.1}
+    true, model = model_masses(spec)
+    ratio = model / true
+    np.testing.assert_allclose(ratio, mass_errors(2, 0.15, 3), rtol=1e-12)
+    assert np.all(np.abs(ratio - 1.0) <= 0.15) and abs(ratio[0] - ratio[1]) > 1e-3
+    _, again = model_masses(spec)
+    np.testing.assert_array_equal(again, model)
+    _, other = model_masses({**spec, "controller_arm": {"mass_error": 0.15, "mass_error_seed": 4}})
+    assert not np.allclose(other, model)
+    _, scaled = model_masses({**spec, "controller_arm": {"mass_error": 0.15, "mass_error_seed": 3,
+                                                         "mass_scale": 2.0}})
+    np.testing.assert_allclose(scaled, 2.0 * model, rtol=1e-12)
+    np.testing.assert_array_equal(mass_errors(5, 0.1, 7)[:3], mass_errors(3, 0.1, 7))
+    with pytest.raises(DsmcError, match="mass_error"):
+        Scenario({"controller_arm": {"mass_error": 1.5}}).build()
