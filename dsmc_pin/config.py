@@ -432,8 +432,9 @@ class CampaignFile(_Table):
                     "campaign file), or a table of scenario keys with an optional `scenario` (a name or file "
                     "whose keys the others override)")] = "paper-fault-free"
     fault: Annotated[dict[str, Any] | None, Meta(
-        description="the varied fault, appended to the base's faults: fault keys (`type`, `joint`, `onset`, ...) "
-                    "whose lists are axes; the type `\"none\"` is a fault-free scenario")] = None
+        description="the varied fault, appended to the scenario's faults (the base's, or a [vary] variant's): "
+                    "fault keys (`type`, `joint`, `onset`, ...) whose lists are axes; the type `\"none\"` adds "
+                    "none")] = None
     vary: Annotated[dict[str, Any], Meta(
         description="dotted scenario keys -> a list (grid axis), `{linspace = [start, stop, n]}`, a random "
                     "range `{uniform|loguniform|normal|randint|choice = [...]}`, or an axis of named variants "

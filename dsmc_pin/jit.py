@@ -156,12 +156,16 @@ def _outside_sources(globals_: dict) -> list[str]:
     return sorted(files)
 
 
-def bind(template: Callable, name: str, *, parallel: bool = False, **stages: Any):
+def bind(template: Callable, name: str, *, parallel: bool = False, inline: bool = False, **stages: Any):
     """The kernel of ``template``'s code with the globals ``stages`` bound (module doc).
 
     ``name`` must identify the choice of stages (it names the cache entry); the
     template's own globals stay visible.  ``parallel``: compile with numba's
-    ``parallel=True`` (``prange`` runs on its thread pool)."""
+    ``parallel=True`` (``prange`` runs on its thread pool).  ``inline``: numba inlines
+    the kernel into its callers at the IR level (``inline="always"``): a call through
+    which the loop's NamedTuple of some hundred arrays is passed every period then costs
+    nothing (measured, the period and its plant stages: ctc-pid RK4 7.75 -> 6.75 µs per
+    scenario-step, and the first compilation 23 s -> 12 s); it stays callable alone."""
     g = dict(template.__globals__)
     g.update(stages)
     fn = types.FunctionType(template.__code__, g, name, template.__defaults__, template.__closure__)
@@ -172,7 +176,7 @@ def bind(template: Callable, name: str, *, parallel: bool = False, **stages: Any
 
     def stamp() -> str:
         return kernel_stamp() + "".join(_file_hash(f) for f in outside)
-    d = _njit(**_OPTIONS, parallel=parallel)(fn)
+    d = _njit(**_OPTIONS, parallel=parallel, inline="always" if inline else "never")(fn)
     return _stamped(d, stamp)
 
 

@@ -298,7 +298,7 @@ def _rest_kernel(step, transmit):
     key = ("rest", step, transmit)
     if key not in _BOUND:
         t = _tag(step, transmit)
-        rest = bind(_rest, f"rest_{_label(step)}_{t}", STEP=step, TRANSMIT=transmit)
+        rest = bind(_rest, f"rest_{_label(step)}_{t}", inline=True, STEP=step, TRANSMIT=transmit)
         _BOUND[key] = (rest, bind(_rest_rows, f"rest_rows_{_label(step)}_{t}", REST=rest, RETIRE=_retire_k))
     return _BOUND[key]
 
@@ -309,7 +309,7 @@ def block_kernel(controller_cls: type[CompiledController], step, diagnose, trans
     if key not in _BOUND:
         rest, _ = _rest_kernel(step, transmit)
         t = _tag(controller_cls, step, diagnose, transmit)
-        period = bind(_period, f"period_{_label(controller_cls)}_{t}", CONTROL=controller_cls.kernel,
+        period = bind(_period, f"period_{_label(controller_cls)}_{t}", inline=True, CONTROL=controller_cls.kernel,
                       DIAGNOSE=diagnose, REST=rest)
         _BOUND[key] = bind(_block, f"block_{_label(controller_cls)}_{t}", PERIOD=period, RETIRE=_retire_k)
     return _BOUND[key]

@@ -39,6 +39,9 @@ Definitions (e = q − q_d, all angles in rad, torques in N·m, times in s):
 * ``max_torque_step``, ``max_applied_torque_step``: per joint, the largest per-period
   change |u_k − u_{k−1}| of the commanded and of the applied torque (N·m).
 * ``k_hat_final``: the controller's last fault-factor estimate (null if it has none).
+* ``k_hat_steady_min``, ``k_hat_steady_max``: per joint, the range of k̂ over the
+  steady window of ``steady_max_error`` (null without k̂ or without a sample there): a
+  healthy arm's estimate should stay near 1 and never reach k_min or k_max (issue 19).
 * ``k_hat_held`` (added by :func:`dsmc_pin.outcomes.outcomes` for a controller that
   reports ``k_held``, the DSMC): per joint, whether the law used its estimate at the end
   ("estimated") or held it ("held: low excitation", "held: not confident").
@@ -176,6 +179,8 @@ class MetricsAccumulator:
         self.last_exceed = np.full(F, np.nan)
         self.last_in_window = np.full(F, np.nan)
         self.k_hat: np.ndarray | None = None
+        self.k_lo = np.full((B, n), np.inf)      # k̂'s range over the steady window
+        self.k_hi = np.full((B, n), -np.inf)
         self.t_last = np.zeros(B)
         self.max_step = np.zeros((B, n))
         self.max_step_applied = np.zeros((B, n))
@@ -238,6 +243,9 @@ class MetricsAccumulator:
         if in_steady.any():
             self.steady_count = self.steady_count + in_steady.sum(axis=0)
             self.steady = np.maximum(self.steady, np.where(in_steady[:, :, None], abs_e, 0.0).max(axis=0))
+            if K_HAT is not None:
+                self.k_lo = np.minimum(self.k_lo, np.where(in_steady[:, :, None], K_HAT, np.inf).min(axis=0))
+                self.k_hi = np.maximum(self.k_hi, np.where(in_steady[:, :, None], K_HAT, -np.inf).max(axis=0))
         in_final = (t >= self.final_from - 1e-12)[:, None] & np.ones((1, self.B), dtype=bool)
         if ACTIVE is not None:
             in_final &= ACTIVE
@@ -351,6 +359,9 @@ class MetricsAccumulator:
             "max_torque_step": self.max_step[b].tolist(),
             "max_applied_torque_step": self.max_step_applied[b].tolist(),
             "k_hat_final": None if self.k_hat is None else self.k_hat[b].tolist(),
+            # k̂'s range over the steady window (null without k̂ or without a steady sample)
+            "k_hat_steady_min": self.k_lo[b].tolist() if self.k_hat is not None and self.steady_count[b] else None,
+            "k_hat_steady_max": self.k_hi[b].tolist() if self.k_hat is not None and self.steady_count[b] else None,
         }
 
 

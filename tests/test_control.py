@@ -75,7 +75,8 @@ def test_dsmc_fault_estimate_converges(faulted_run):
 
 def test_metrics_online_equal_recomputed(faulted_run):
     online, offline = faulted_run.metrics, metrics_from_result(faulted_run)
-    for key in ("rms_error", "max_abs_torque", "steady_max_error", "torque_total_variation", "k_hat_final"):
+    for key in ("rms_error", "max_abs_torque", "steady_max_error", "torque_total_variation", "k_hat_final",
+                "k_hat_steady_min", "k_hat_steady_max"):
         np.testing.assert_allclose(online[key], offline[key], rtol=1e-12, err_msg=key)
     for a, b in zip(online["faults"], offline["faults"], strict=True):
         assert a["peak_error"] == pytest.approx(b["peak_error"], rel=1e-12)

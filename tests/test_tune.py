@@ -60,12 +60,14 @@ def test_gain_takes_a_validated_tuning_range_and_lists_it():
 
 
 def test_the_search_space_derives_ranges_from_defaults_where_none_is_declared():
-    space = {g.name: g for g in search_space("dsmc")}
+    space = {g.name: g for g in search_space("paper-printed")}     # its gains declare no range
     # positive finite scalar defaults: [d / 4, 4 d], log-uniform
-    assert space["rho1"].low == pytest.approx(30.0 / DEFAULT_SPAN) and space["rho1"].high == pytest.approx(120.0)
+    assert space["rho1"].low == pytest.approx(3.0 / DEFAULT_SPAN) and space["rho1"].high == pytest.approx(12.0)
     assert space["rho1"].log and not space["rho1"].declared
-    # inf (u_max), 0 (q_noise, latency) are not searched
-    assert "u_max" not in space and "q_noise" not in space and "latency" not in space
+    # the DSMC declares its ranges; inf (u_max), 0 (q_noise, latency) are never searched
+    dsmc = {g.name: g for g in search_space("dsmc")}
+    assert set(dsmc) == {"lam_e", "lam_s", "rho1", "rho2", "delta"} and all(g.declared for g in dsmc.values())
+    assert (dsmc["rho1"].low, dsmc["rho1"].high) == (1.0, 300.0) and not dsmc["rho2"].log   # rho2 from 0: uniform
     smc = {g.name: g for g in search_space("smc-sat")}       # a preset: its own defaults
     assert smc and all(g.low < g.default < g.high for g in smc.values())
     with pytest.raises(DsmcError, match="unknown"):

@@ -11,7 +11,7 @@ A campaign is a TOML file (format in ``docs/campaigns.md``) or the equivalent
     scenario = "paper-fault-free"  # built-in name or a scenario .toml (relative to this file)
     duration = 2.0                 # any scenario key: an override (tables are merged)
 
-    [fault]                        # the varied fault, appended to the base's faults
+    [fault]                        # the varied fault, appended to the scenario's faults
     type = ["loss", "stuck"]       # a list is a grid axis; a single value is fixed
     joint = [0, 1]
     onset = 1.0
@@ -254,7 +254,9 @@ _NOT_VARIED = {"name": "the campaign names its scenarios",
 def _check_varied_key(where: str, k: Any) -> None:
     if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
         raise ScenarioError(f"{where} key {k!r} must be a dotted scenario key like 'disturbance.scale'")
-    if k == "fault" or k.startswith("fault.") or k == "faults":
+    # "faults" (the whole list, e.g. a variant with a second fault) may be varied: the
+    # [fault] table's fault is appended to it
+    if k == "fault" or k.startswith("fault."):
         raise ScenarioError(f"{where} key {k!r}: vary the fault in the [fault] table (e.g. factor = [0.2, 0.5])")
     if k in _NOT_VARIED and not (k == "seed" and where == "[vary]"):
         raise ScenarioError(f"{where} cannot set {k!r}: {_NOT_VARIED[k]}")
@@ -778,7 +780,9 @@ class Campaign:
                 changes.update(overlays[k][v])      # a variant sets its keys
             else:
                 changes[k] = v
-        base_faults = list(self.base.get("faults", []))
+        # the varied fault is appended to the scenario's faults: the base's, or those a
+        # variant sets (e.g. a second fault in a "two faults at once" variant)
+        base_faults = list(changes.get("faults", self.base.get("faults", [])))
         fault_index = 0 if base_faults else None
         if self.fault is not None:
             kind = assign["fault.type"]

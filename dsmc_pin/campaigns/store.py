@@ -58,7 +58,7 @@ FORMAT_VERSION = 1
 #: Columns that differ between two runs of the same campaign (timings).
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
 #: Per-joint metrics that get no ``<name>_max`` column (an estimate or a state, not a cost).
-NO_MAX = ("k_hat_final", "k_hat_held")
+NO_MAX = ("k_hat_final", "k_hat_held", "k_hat_steady_min", "k_hat_steady_max")
 #: Keys of a fault's metrics that are already in the row (axes, parameters).
 _FAULT_KNOWN = ("joint", "type", "onset", "peak_error", "recovery_time")
 #: What a scenario's row can say about its run.

@@ -55,10 +55,13 @@ Two rules keep the estimator from doing harm (issue 19; docs/corrections.md):
   std of k below ``k_confident``), and at most at the rate ``k_slew`` in ln k̂ per
   second; otherwise it holds, and it starts at the model's value 1.  After an alarm
   of the CUSUM (the residual stopped fitting: k changed) and until the estimate is
-  confident again, it returns to 1 instead of holding: the plain law is the safe one
-  when the old estimate is known to be stale (a fault that ends).  So where the data
+  confident again, it follows the estimate where that moves it towards 1 and holds
+  where it would move it away: towards the plain law is the safe direction when the old
+  estimate is known to be stale (a fault that ends).  So where the data
   do not support an estimate the law is the fixed-gain one, and a change of k̂ never
-  steps the command by more than a factor exp(k_slew T) per period.  ``k_held`` says
+  steps the command by more than a factor exp(k_slew T) per period.  A confident
+  estimate within ``k_deadband`` (2 %) of 1 is used as 1: a smaller change is no fault,
+  and on an arm with large, alike commands its error is not harmless.  ``k_held`` says
   which: 0 estimated, 1 held (low excitation, or before the estimator starts), 2 held
   (excited but not confident: noise or a k/b confusion too large for the data);
   ``k_est`` is the filter's own estimate.
@@ -127,6 +130,16 @@ class DSMCParams(ControllerParams):
     k_slew : the largest rate of ln k̂ in the law, 1/s, > 0 (100: k̂ = 1 → 0.5 in 7 ms; the
         command changes by at most a factor exp(k_slew T) per period from the estimate,
         10 % at T = 1 ms).
+    k_deadband : a confident estimate within this of 1 is used as 1, the model's value,
+        >= 0 (0.02: a change of effectiveness below 2 % is no fault worth compensating).
+        Where the commands are large and alike across joints a tiny k̂ error is not
+        harmless: on a 60-joint planar chain (|τ| ~ 2e4 N·m, cond M = 8.7e6) the
+        residual's O(T²) discretisation error moved k̂ by 1e-4, which through M⁻¹ made
+        the loop diverge at T = 2 ms (issue 22 item 14); with the dead band k̂ stays 1.
+    b_slew : the law's b̂ follows the filter's b except while k is held for too little
+        confidence (then k and b trade off and the filter's b drifts with its k); it then
+        holds and rejoins at most at this rate, N·m/s, > 0 (200: 0.2 N·m per period at 1
+        ms, so the rejoining is no torque step).
     noise_correlation : periods over which the residual's noise stays correlated, >= 0
         (0: (1 + a)/(1 − a) with a = 1 − K_O T, the long-run variance factor of white noise
         seen through the residual's filter F, 12.3 at K_O = 150/s, T = 1 ms); the filter's
@@ -147,12 +160,12 @@ class DSMCParams(ControllerParams):
         from the sensor stage by the simulator when left at 0.
     """
 
-    lam_e: float = gain(8.0, ">0")
-    lam_s: float = gain(8.0, ">0")
-    rho1: float = gain(30.0, ">0")
-    rho2: float = gain(2.0, ">=0")
-    delta: float = gain(1.0, ">0")
-    u_max: float = gain(np.inf, ">0", finite=False)
+    lam_e: float = gain(8.0, ">0", tune=(1.0, 50.0))
+    lam_s: float = gain(8.0, ">0", tune=(1.0, 50.0))
+    rho1: float = gain(30.0, ">0", tune=(1.0, 300.0))
+    rho2: float = gain(2.0, ">=0", tune=(0.0, 20.0))
+    delta: float = gain(1.0, ">0", tune=(0.05, 10.0))
+    u_max: float = gain(np.inf, ">0", finite=False, tune=False)
     adapt: bool = True
     k_min: float = 0.05
     k_max: float = 1.5
@@ -174,11 +187,13 @@ class DSMCParams(ControllerParams):
     alarm_hold: float = 0.3
     k_confident: float = 0.05
     k_slew: float = 100.0
+    k_deadband: float = 0.02
+    b_slew: float = 200.0
     noise_correlation: float = 0.0
-    q_noise: float = gain(0.0, ">=0")
-    v_noise: float = gain(0.0, ">=0", finite=False)
+    q_noise: float = gain(0.0, ">=0", tune=False)
+    v_noise: float = gain(0.0, ">=0", finite=False, tune=False)
     observer_bandwidth: float = 150.0
-    latency: float = gain(0, ">=0")
+    latency: float = gain(0, ">=0", tune=False)
 
     def __post_init__(self):
         super().__post_init__()
@@ -191,7 +206,7 @@ class DSMCParams(ControllerParams):
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0",
                   "cusum_drift": ">=0", "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0",
                   "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0", "k_confident": ">0", "k_slew": ">0",
-                  "noise_correlation": ">=0"}
+                  "noise_correlation": ">=0", "k_deadband": ">=0", "b_slew": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -211,11 +226,11 @@ class DSMCParams(ControllerParams):
 # Slots of the state array X (S, B, n) of AdaptiveDSMC (one array, rows written in place).
 _E0, _ED0, _I, _Z, _SIG, _QH, _VH, _P, _BETA, _R, _PHI = range(11)
 _K, _B, _BD, _P00, _P01, _P02, _P11, _P12, _P22, _CUS, _HOLD, _RVAR = range(11, 23)
-_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT, _HELD = range(23, 30)
-_NX = 30
+_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT, _HELD, _BLAW = range(23, 31)
+_NX = 31
 #: Diagnostics of AdaptiveDSMC, in the order of its D rows, and the slot of X each copies.
-_DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _B, "k_var": _P00, "residual": _R,
-         "k_est": _K, "k_held": _HELD}
+_DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _BLAW, "k_var": _P00, "residual": _R,
+         "k_est": _K, "k_held": _HELD, "d_est": _B}
 _DIAG_SLOTS = np.array(list(_DIAG.values()), dtype=np.int64)
 # Rows of the work array W (9, B, n) (scratch, rewritten every period): q_now, q̇_now,
 # a_cmd, e; rows 4-5 and 6-7 the momentum's q± and q̇±; 8 the accommodated a_pred.
@@ -237,7 +252,7 @@ class DSMCConstants(NamedTuple):
     """Per-run constants of :class:`AdaptiveDSMC`, computed once in :meth:`AdaptiveDSMC.bind`."""
 
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
-    S: np.ndarray             # (23,) scalar settings of the kernels (see _settings)
+    S: np.ndarray             # (25,) scalar settings of the kernels (see _settings)
     observe: bool             # False: no scenario has an observer
     adapt: bool               # estimate K and b
     diag_slots: np.ndarray    # (9,) the slots of X the diagnostics copy
@@ -277,7 +292,7 @@ def _settings(p: DSMCParams, T: float) -> np.ndarray:
                      T / p.excitation_time, p.arm_error, p.u_gate ** 2, p.k_rate ** 2 * T, p.b_jerk ** 2 * T,
                      p.k_rate_alarm ** 2 * T, float(np.round(p.alarm_hold / T)), p.sigma_r ** 2, p.cusum_drift,
                      p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS, n_c, p.k_confident ** 2,
-                     p.k_slew * T])
+                     p.k_slew * T, p.k_deadband, p.b_slew * T])
 
 
 @register_controller
@@ -287,7 +302,7 @@ class AdaptiveDSMC(CompiledController):
     name = "dsmc"
     Params = DSMCParams
     params: DSMCParams
-    estimate_keys = ("k_hat", "d_hat", "k_var", "k_est", "k_held")
+    estimate_keys = ("k_hat", "d_hat", "k_var", "k_est", "k_held", "d_est")
     diagnostics = tuple(_DIAG)
     accommodates = True
 
@@ -444,7 +459,7 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
     w_ex, arm_error, gate2, q_k, q_bd = S_[6], S_[7], S_[8], S_[9], S_[10]
     q_alarm, hold_n, r_var0, drift, threshold, w_r, pk_jump, pb_jump, eps = (S_[11], S_[12], S_[13], S_[14],
                                                                            S_[15], S_[16], S_[17], S_[18], S_[19])
-    n_c, conf2, slew = S_[20], S_[21], S_[22]
+    n_c, conf2, slew, deadband, b_slew = S_[20], S_[21], S_[22], S_[23], S_[24]
     Lmax = H.shape[0] - 1
     n = W.shape[2]
     saturated = False
@@ -479,8 +494,10 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
             # and confident, at most at the rate k_slew of ln k̂; else it holds (1 = the
             # model's value until a first confident estimate), except after an alarm (the
             # residual stopped fitting: the gain changed, e.g. a fault began or ended):
-            # then, until confident again, it returns to the model's value 1, the plain
-            # law's (a held k̂ = 0.5 after a fault ended doubled the command).
+            # then, until confident again, it follows the estimate where that moves it
+            # towards the model's value 1, the plain law's, never away from it (a held
+            # k̂ = 0.5 after a fault ended doubled the command; a return to 1 on a second
+            # alarm during a fault doubled its error).
             if not armed or not excited:
                 held = 1.0
             elif X[_P00, b, i] > conf2:
@@ -490,16 +507,24 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
             k_law = X[_KHAT, b, i]
             if held == 0.0:
                 k_t = min(max(X[_K, b, i], k_min), k_max)
-            elif X[_HOLD, b, i] > 0.0:
-                k_t = 1.0
+                if abs(k_t - 1.0) < deadband:
+                    k_t = 1.0
+            elif X[_HOLD, b, i] > 0.0 and (X[_K, b, i] - k_law) * (1.0 - k_law) > 0.0:
+                k_t = min(X[_K, b, i], 1.0) if k_law < 1.0 else max(X[_K, b, i], 1.0)   # towards 1, not past
             else:
                 k_t = k_law
             X[_KHAT, b, i] = min(max(k_t, k_law * np.exp(-slew)), k_law * np.exp(slew))
             X[_HELD, b, i] = held
+            # The law's b̂ is the filter's except while k is not confident (k and b then
+            # trade off: a b̂ that drifts with a wrong k_est is not the torque the joint
+            # lacks); it then holds, and rejoins the filter's at most b_slew T per period.
+            if held != 2.0:
+                db = X[_B, b, i] - X[_BLAW, b, i]
+                X[_BLAW, b, i] += min(max(db, -b_slew), b_slew)
         k_hat = X[_KHAT, b, i] if adapt else 1.0
         X[_KHAT, b, i] = k_hat
         if mode & 6:
-            b_hat = X[_B, b, i] if adapt else 0.0
+            b_hat = X[_BLAW, b, i] if adapt else 0.0
             u = (N[law_row, b, i] - b_hat) / k_hat if mode & 2 else N[law_row, b, i]
             tau[i] = u
             u_max = G[7, b, i]
@@ -620,7 +645,7 @@ def _passive_law(b, c, St, codes, dyn, q, v, a_cmd, out):
         s2 = 0.0
         for k in range(npas):
             s2 += M[ai, Pi[k]] * sol[k]
-        out[ai] = ((s1 + s2 + h[ai]) - X[_B, b, ai]) / X[_KHAT, b, ai]
+        out[ai] = ((s1 + s2 + h[ai]) - X[_BLAW, b, ai]) / X[_KHAT, b, ai]
     for k in range(npas):
         a_cmd[Pi[k]] = sol[k]
 
@@ -652,7 +677,7 @@ def _accommodated_row(b, c, St, codes, dyn, out):
     law = N[_NLAW, b]
     rnea(dyn, c, q, v, a_cmd, law)
     for i in range(n):
-        out[i] = (law[i] - X[_B, b, i]) / X[_KHAT, b, i]
+        out[i] = (law[i] - X[_BLAW, b, i]) / X[_KHAT, b, i]
     if passive_any:
         _passive_law(b, c, St, codes, dyn, q, v, a_cmd, out)
     for i in range(n):

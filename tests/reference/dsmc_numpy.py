@@ -74,6 +74,7 @@ class DSMCState(NamedTuple):
     locked: np.ndarray        # (B, n) bool: joints accommodated as locked
     k_law: np.ndarray         # the gain the law uses (follows x[0] while confident, slew-limited)
     held: np.ndarray          # 0: k̂ estimated; 1: held, low excitation (or not armed); 2: held, not confident
+    b_law: np.ndarray         # the b̂ the law uses (follows x[1] except while held for confidence, slew-limited)
 
 
 class ReferenceDSMC(Controller):
@@ -82,7 +83,7 @@ class ReferenceDSMC(Controller):
     name = "dsmc-numpy-reference"
     Params = DSMCParams
     params: DSMCParams
-    estimate_keys = ("k_hat", "d_hat", "k_var")
+    estimate_keys = ("k_hat", "d_hat", "k_var", "k_est", "k_held", "d_est")
     accommodates = True
 
     def informed(self, hardware):
@@ -118,7 +119,7 @@ class ReferenceDSMC(Controller):
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
                          np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool), np.ones((B, n)), np.ones((B, n)))
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool), np.ones((B, n)), np.ones((B, n)), np.zeros((B, n)))
 
     def _momentum_terms(self, q, v, a):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇) by a central difference along the motion
@@ -173,7 +174,7 @@ class ReferenceDSMC(Controller):
         x, P, cusum, r, phi, hold, r_var = (state.x, state.P, state.cusum, state.r, state.phi, state.hold,
                                             state.r_var)
         armed = state.armed
-        k_law, held = state.k_law, state.held
+        k_law, held, b_law = state.k_law, state.held, state.b_law
         phi_mean, phi_var = state.phi_mean, state.phi_var
         I = state.I
         if state.started:
@@ -214,9 +215,17 @@ class ReferenceDSMC(Controller):
                 held = np.where(~armed | ~excited, 1.0, np.where(P[0] > prm.k_confident ** 2, 2.0, 0.0))
                 step = np.exp(prm.k_slew * c.T)
                 k_t = np.minimum(np.maximum(x[0], prm.k_min), prm.k_max)
-                # after an alarm (hold > 0: the gain changed) and until confident, back to 1
-                k_t = np.where(held == 0.0, k_t, np.where(hold > 0, 1.0, k_law))
+                k_t = np.where(np.abs(k_t - 1.0) < prm.k_deadband, 1.0, k_t)   # the dead band around 1
+                # after an alarm (hold > 0: the gain changed) and until confident: the
+                # estimate where it moves the gain towards 1, else held
+                towards = (hold > 0) & ((x[0] - k_law) * (1.0 - k_law) > 0.0)
+                k_e = np.where(k_law < 1.0, np.minimum(x[0], 1.0), np.maximum(x[0], 1.0))   # not past 1
+                k_t = np.where(held == 0.0, k_t, np.where(towards, k_e, k_law))
                 k_law = np.minimum(np.maximum(k_t, k_law / step), k_law * step)
+                # the law's b̂: the filter's, except while k is held for confidence (then it
+                # holds), rejoining at most b_slew T per period
+                db = np.clip(x[1] - b_law, -prm.b_slew * c.T, prm.b_slew * c.T)
+                b_law = np.where(held != 2.0, b_law + db, b_law)
             else:
                 pk, beta = state.p_prev, state.beta_prev
         else:
@@ -228,7 +237,7 @@ class ReferenceDSMC(Controller):
         I = I + (z - z_cl)
         z = z_cl
         k_hat = k_law if prm.adapt else np.ones_like(q)
-        b_hat = x[1] if prm.adapt else np.zeros_like(q)
+        b_hat = b_law if prm.adapt else np.zeros_like(q)
         if state.passive.any() or state.locked.any():
             tau, a_acc = self._accommodated(state, q_now, v_now, a_r + z, k_hat, b_hat, r + phi)
         else:
@@ -242,9 +251,10 @@ class ReferenceDSMC(Controller):
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
-                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked, k_law, held)
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked, k_law, held, b_law)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
-                                     "k_var": P[0], "residual": r, "k_est": x[0], "k_held": held})
+                                     "k_var": P[0], "residual": r, "k_est": x[0], "k_held": held,
+                                     "d_est": x[1]})
 
     # ------------------------------------------------------------------ accommodation
     #: Diagnosis codes (dsmc_pin.diagnosis.Diagnoser.CODES) that make a joint passive or locked.

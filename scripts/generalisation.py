@@ -1,0 +1,180 @@
+"""The targets table of issue 19 from a finished ``campaigns/generalisation.toml`` folder.
+
+Every sample of that campaign is run by three controllers with the same seed: ``dsmc+diag``
+(the adaptive DSMC with the diagnosis and accommodation), ``dsmc`` (without them) and
+``ctc-pid``.  From the campaign's table (``results.csv``: the strict verdict of
+:mod:`dsmc_pin.verdict` per run) and its metrics (``results.jsonl``) this prints, as
+README-ready markdown (also written to ``DIR/generalisation.md``):
+
+* healthy joints abandoned by ``dsmc+diag`` (the verdict's ``healthy_abandoned``);
+* fault-free samples (no varied fault, no second fault) where the diagnosis raised any
+  alarm (metrics ``diagnosis_events`` not empty);
+* do no harm, per pair: the worst final-second error over the judged joints (the
+  verdict's ``worst_final_error``, the same judged joints for every controller) of A
+  within ``max(1.5 × B's, 0.01 rad)``, and A never diverged where B did not; for A =
+  ``dsmc+diag`` against B = ``ctc-pid`` and against B = ``dsmc``, and ``dsmc`` against
+  ``ctc-pid``; per arm too;
+* healthy arm (fault-free samples): ``dsmc``'s steady error (metrics
+  ``steady_max_error``, max over joints) within 2× ``ctc-pid``'s; its k̂ over the steady
+  window (``k_hat_steady_min/max``) within 10 % of 1, and never at a bound;
+* sensor faults: share classified as a sensor fault by the diagnosis (a class of
+  :data:`dsmc_pin.diagnosis.CODES` whose name starts with ``encoder`` or ``velocity`` or
+  is ``sensor_suspect``), and share with an actuator accommodation (``lost_joints``).
+
+    dsmc-pin campaign campaigns/generalisation.toml --out results/generalisation
+    python scripts/generalisation.py results/generalisation
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from dsmc_pin.atomic import atomic_write_text
+from dsmc_pin.campaigns.store import read_results, read_table
+
+A_DIAG, A_PLAIN, BASE = "dsmc+diag", "dsmc", "ctc-pid"
+SENSOR_FAULTS = ("encoder_bias", "frozen_encoder", "encoder_noise", "velocity_sensor")
+#: The DSMC's default projection bounds of k̂ (DSMCParams.k_min, k_max).
+K_BOUNDS = (0.05, 1.5)
+
+
+def _num(x) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return math.nan
+    return v
+
+
+def _true(x) -> bool:
+    return str(x).strip().lower() in ("true", "1", "1.0")
+
+
+def load(out: Path) -> dict:
+    """{sample: {controller label: run}} with each run's table row and metrics."""
+    rows = read_table(out / "results.csv")
+    metrics = {k: r.get("metrics") or {} for k, r in read_results(out).items()}
+    samples: dict = {}
+    for r in rows:
+        run = dict(r)
+        run["metrics"] = metrics.get(r["key"], {})
+        samples.setdefault(int(r["sample"]), {})[r["controller"]] = run
+    return samples
+
+
+def _no_harm(a: dict, b: dict) -> bool:
+    """A's worst final error within max(1.5 × B's, 0.01) and A not diverged unless B is."""
+    if a["outcome"] == "diverged":
+        return b["outcome"] == "diverged"
+    if b["outcome"] == "diverged":
+        return True
+    ea, eb = _num(a.get("worst_final_error")), _num(b.get("worst_final_error"))
+    if math.isnan(ea):
+        return math.isnan(eb)
+    return ea <= max(1.5 * (0.0 if math.isnan(eb) else eb), 0.01)
+
+
+def _share(ok: int, n: int) -> str:
+    return "–" if n == 0 else f"{ok}/{n} = {100.0 * ok / n:.1f} %"
+
+
+def _fault_free(run: dict) -> bool:
+    return run.get("fault.type") == "none" and run.get("second") == "single"
+
+
+def _classified_sensor(m: dict) -> bool:
+    for ev in m.get("diagnosis_events") or []:
+        cls = str(ev.get("class", ev.get("classified_as", "")))
+        if cls.startswith(("encoder", "velocity")) or cls == "sensor_suspect":
+            return True
+    return False
+
+
+def table(samples: dict) -> tuple[str, dict]:
+    full = {s: c for s, c in samples.items() if {A_DIAG, A_PLAIN, BASE} <= set(c)}
+    n = len(full)
+    out: dict = {"samples": n}
+    abandoned = sum(_true(c[A_DIAG].get("healthy_abandoned")) for c in full.values())
+    free = [c for c in full.values() if _fault_free(c[A_DIAG])]
+    alarms = sum(bool(c[A_DIAG]["metrics"].get("diagnosis_events")) for c in free)
+    pairs = {(A_DIAG, BASE): 0, (A_DIAG, A_PLAIN): 0, (A_PLAIN, BASE): 0}
+    div = {k: 0 for k in pairs}
+    per_arm: dict = {}
+    for c in full.values():
+        arm = c[BASE].get("arm", "?")
+        pa = per_arm.setdefault(arm, {"n": 0, **{k: 0 for k in pairs}})
+        pa["n"] += 1
+        for a, b in pairs:
+            ok = _no_harm(c[a], c[b])
+            pairs[(a, b)] += ok
+            pa[(a, b)] += ok
+            div[(a, b)] += c[a]["outcome"] == "diverged" and c[b]["outcome"] != "diverged"
+    steady_ok = k_ok = k_bound = 0
+    k_dev = 0.0
+    for c in free:
+        mp, mb = c[A_PLAIN]["metrics"], c[BASE]["metrics"]
+        sp, sb = mp.get("steady_max_error"), mb.get("steady_max_error")
+        if sp and sb:
+            steady_ok += max(sp) <= 2.0 * max(sb)
+        lo, hi = mp.get("k_hat_steady_min"), mp.get("k_hat_steady_max")
+        if lo and hi:
+            dev = max(max(abs(x - 1.0) for x in lo), max(abs(x - 1.0) for x in hi))
+            k_dev = max(k_dev, dev)
+            k_ok += dev <= 0.1
+            k_bound += min(lo) <= K_BOUNDS[0] or max(hi) >= K_BOUNDS[1]
+    sensor = [c for c in full.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
+    sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
+    sensor_acc = sum(bool(c[A_DIAG]["metrics"].get("lost_joints")) for c in sensor)
+    out.update(abandoned=abandoned, fault_free=len(free), alarms=alarms,
+               no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
+               diverged_where_base_did_not={f"{a} vs {b}": div[(a, b)] for a, b in pairs},
+               steady_ok=steady_ok, k_ok=k_ok, k_at_bound=k_bound, k_max_deviation=k_dev,
+               sensor=len(sensor), sensor_classified=sensor_cls, sensor_accommodated=sensor_acc)
+    rows = [
+        ("healthy joints abandoned by dsmc+diag", "0", str(abandoned)),
+        ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free))),
+        ("do no harm: dsmc+diag vs ctc-pid (final-second worst error ≤ max(1.5×, 0.01 rad))", "≥ 99 %",
+         _share(pairs[(A_DIAG, BASE)], n) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),
+        ("diagnosis does no harm: dsmc+diag vs dsmc, same rule", "≥ 99 %",
+         _share(pairs[(A_DIAG, A_PLAIN)], n) + f"; diverged where dsmc did not: {div[(A_DIAG, A_PLAIN)]}"),
+        ("(for reference) dsmc vs ctc-pid, same rule", "", _share(pairs[(A_PLAIN, BASE)], n)
+         + f"; diverged where ctc-pid did not: {div[(A_PLAIN, BASE)]}"),
+        ("healthy arm: dsmc's steady error ≤ 2× ctc-pid's", "all", _share(steady_ok, len(free))),
+        ("healthy arm: dsmc's k̂ within 10 % of 1 after 2 s", "all",
+         _share(k_ok, len(free)) + f"; largest deviation {k_dev:.3g}"),
+        ("healthy arm: dsmc's k̂ at a bound (0.05 or 1.5)", "never", str(k_bound)),
+        ("sensor faults classified as sensor faults (dsmc+diag)", "≥ 90 %", _share(sensor_cls, len(sensor))),
+        ("sensor faults with an actuator accommodation (dsmc+diag)", "never", str(sensor_acc)),
+    ]
+    md = ["| what | target | measured |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    md += ["", "Do no harm per arm (share of the arm's samples):", "",
+           "| arm | samples | dsmc+diag vs ctc-pid | dsmc+diag vs dsmc | dsmc vs ctc-pid |", "|---|---|---|---|---|"]
+    for arm, pa in sorted(per_arm.items()):
+        md.append(f"| {arm} | {pa['n']} | " + " | ".join(_share(pa[k], pa["n"]) for k in pairs) + " |")
+    return "\n".join(md), out
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python scripts/generalisation.py CAMPAIGN_OUT_DIR", file=sys.stderr)
+        return 2
+    out = Path(argv[0])
+    for name in ("campaign.json", "results.csv", "results.jsonl"):
+        if not (out / name).is_file():
+            print(f"generalisation: {out / name} not found: give a finished campaign folder", file=sys.stderr)
+            return 2
+    text, numbers = table(load(out))
+    head = (f"Campaign `{out.name}`: {numbers['samples']} paired samples × 3 controllers "
+            f"({numbers['fault_free']} fault-free); the strict verdict of dsmc_pin/verdict.py.\n\n")
+    print(head + text)
+    atomic_write_text(out / "generalisation.md", head + text + "\n")
+    atomic_write_text(out / "generalisation.json", json.dumps(numbers, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
