@@ -192,7 +192,7 @@ def _build_arm(table: ArmTable, base_dir: Path | None) -> Arm:
     source = _arm_source(table, base_dir)
     arm = _arm_cached(json.dumps(source.to_dict(), sort_keys=True), _urdf_digest(source))
     if table.mass_error > 0.0:
-        arm = arm.with_scaled_masses(mass_errors(arm.n, table.mass_error, table.mass_error_seed))
+        arm = arm.with_scaled_masses(mass_errors(arm.n, table.mass_error, table.mass_error_seed).tolist())
     return arm
 
 

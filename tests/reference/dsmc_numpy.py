@@ -119,7 +119,8 @@ class ReferenceDSMC(Controller):
         return DSMCState(c, False, zeros, zeros, zeros, zeros, zeros, q0.copy(), v0.copy(), hist, hist, p0, beta0,
                          zeros, zeros, x, P, zeros, zeros, np.full((B, n), p.sigma_r ** 2),
                          np.zeros((B, 1), dtype=bool), zeros, zeros,
-                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool), np.ones((B, n)), np.ones((B, n)), np.zeros((B, n)))
+                         np.zeros((B, n), dtype=bool), np.zeros((B, n), dtype=bool), np.ones((B, n)), np.ones((B, n)),
+                         np.zeros((B, n)))
 
     def _momentum_terms(self, q, v, a):
         """p = M(q) q̇ and β = Ṁ q̇ − h(q, q̇) by a central difference along the motion
