@@ -60,8 +60,8 @@ Two rules keep the estimator from doing harm (issue 19; docs/corrections.md):
   estimate is known to be stale (a fault that ends).  So where the data
   do not support an estimate the law is the fixed-gain one, and a change of k̂ never
   steps the command by more than a factor exp(k_slew T) per period.  A confident
-  estimate within ``k_deadband`` (2 %) of 1 is used as 1: a smaller change is no fault,
-  and on an arm with large, alike commands its error is not harmless.  ``k_held`` says
+  estimate within ``k_deadband`` (0.5 %) of 1 is used as 1: on an arm with large, alike
+  commands the error of so small an estimate is not harmless.  ``k_held`` says
   which: 0 estimated, 1 held (low excitation, or before the estimator starts), 2 held
   (excited but not confident: noise or a k/b confusion too large for the data);
   ``k_est`` is the filter's own estimate.
@@ -131,11 +131,13 @@ class DSMCParams(ControllerParams):
         command changes by at most a factor exp(k_slew T) per period from the estimate,
         10 % at T = 1 ms).
     k_deadband : a confident estimate within this of 1 is used as 1, the model's value,
-        >= 0 (0.02: a change of effectiveness below 2 % is no fault worth compensating).
-        Where the commands are large and alike across joints a tiny k̂ error is not
-        harmless: on a 60-joint planar chain (|τ| ~ 2e4 N·m, cond M = 8.7e6) the
-        residual's O(T²) discretisation error moved k̂ by 1e-4, which through M⁻¹ made
-        the loop diverge at T = 2 ms (issue 22 item 14); with the dead band k̂ stays 1.
+        >= 0 (0.005).  Where the commands are large and alike across joints a tiny k̂
+        error is not harmless: on a 60-joint planar chain (|τ| ~ 2e4 N·m, cond M =
+        8.7e6) the residual's O(T²) discretisation error moved k̂ by 1.9e-4, which
+        through M⁻¹ made the loop diverge at T = 2 ms (issue 22 item 14); any band from
+        1e-3 keeps it stable.  A band of 2 % also held the paper's healthy arm at k̂ = 1
+        where its estimate reads 0.986-1.0 and tripled its steady error (2.3e-4 against
+        7.7e-5 rad): 0.005 lies between the two measured effects.
     b_slew : the law's b̂ follows the filter's b except while k is held for too little
         confidence (then k and b trade off and the filter's b drifts with its k); it then
         holds and rejoins at most at this rate, N·m/s, > 0 (200: 0.2 N·m per period at 1
@@ -187,7 +189,7 @@ class DSMCParams(ControllerParams):
     alarm_hold: float = 0.3
     k_confident: float = 0.05
     k_slew: float = 100.0
-    k_deadband: float = 0.02
+    k_deadband: float = 0.005
     b_slew: float = 200.0
     noise_correlation: float = 0.0
     q_noise: float = gain(0.0, ">=0", tune=False)
