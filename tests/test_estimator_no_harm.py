@@ -106,8 +106,8 @@ def test_a_loss_that_ends_returns_to_healthy(arm):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 19's target, missed: the transient after the end is 1.18x the "
-                                       "fault's (0.0166 against 0.0141 rad): at the end the held k̂ = 0.5 doubles "
+@pytest.mark.xfail(strict=True, reason="issue 19's target, missed: the transient after the end is 1.22x the "
+                                       "fault's (0.0165 against 0.0135 rad): at the end the held k̂ = 0.5 doubles "
                                        "the command for the ~20 ms the residual needs to see it, an error torque "
                                        "of +u against the onset's -u/2")
 def test_a_loss_that_ends_has_no_larger_transient_than_the_fault(arm):
