@@ -110,7 +110,8 @@ gives the measured delays.
        - **bias**: κ ≥ ``k_partial`` and |b̃| ≥ ``torque_min`` (a constant offset while
          the gain is intact);
    * if not excited (e.g. the command held at one limit), with |φ̄| ≥ ``free_command``:
-     **free swing** when the delivered torque |ȳ| < ``torque_min``; **stuck** when ȳ
+     **free swing** when the delivered torque |ȳ| < ``torque_min`` + min(``k_free`` |φ̄|, H)
+     (the belief term H widens it, at most to what a gain k_free delivers); **stuck** when ȳ
      has the opposite sign of φ̄ and |ȳ| ≥ ``torque_min`` + H (no gain k ≥ 0 delivers a
      torque against the command, and a bias would have to exceed |φ̄| + |ȳ|: the
      constant ȳ is the smaller explanation; H keeps out the observer's overshoot after
@@ -134,7 +135,26 @@ gives the measured delays.
    command neither count nor reset (a joint commanded no torque, e.g. one made passive
    by the accommodation, cannot be certified healthy).  The baseline then re-learns.
 
-Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decided yet).
+8. **Confirmation, probe, give-back** (issue 19): a lost class (free swing, stuck,
+   locked) is acted on only once a second, disjoint window of ``confirm_window`` gives
+   a lost class too (:meth:`Diagnoser.actionable`; a milder class there replaces it);
+   until then a free swing is a *suspect* (:meth:`Diagnoser.suspects`).  A confirmed
+   lost joint is commanded the probe A sin(2π t / ``probe_period``) (:meth:`Diagnoser.probe`)
+   and is given back (class partial loss, rule 7 clears it) when a review window reads
+   κ >= ``k_back`` on it.
+
+9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
+   the controller): a jump of the observer's innovation that no torque can cause is the
+   sensor; the reading is replaced by the prediction, classified (bias: compensated;
+   frozen: dead reckoning; noise: de-weighted), and the scenario's actuator diagnosis is
+   suspended meanwhile (codes 7–11).
+
+Rule 3's baseline also fits the friction the model may lack (ĉ F[tanh(v/v_c)] + d̂ F[v]),
+and rule 6's lock needs the reference to move (``v_ref``).  docs/diagnosis.md, "Doing
+no harm", gives the measurements behind each.
+
+Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decided yet;
+7–11 the sensor check's).
 """
 
 from __future__ import annotations
@@ -153,6 +173,16 @@ __all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser",
 CODES = {0: "healthy", 1: "partial_loss", 2: "free_swing", 3: "locked", 4: "stuck", 5: "bias", 6: "detected"}
 CODE_OF = {name: code for code, name in CODES.items()}
 HEALTHY, PARTIAL, FREE, LOCKED, STUCK, BIAS, DETECTED = range(7)
+#: The classes that make a joint passive (free swing, stuck) or locked in the model.
+LOST = (FREE, LOCKED, STUCK)
+#: Sensor-fault codes (:class:`SensorCheck`): an offset in the encoder's reading, a frozen
+#: reading, a burst of noise, a faulty (biased or frozen) measured velocity, and a reading
+#: under suspicion whose type is not decided yet.
+ENC_BIAS, ENC_FROZEN, ENC_NOISE, VEL_FAULT, SENSOR_SUSPECT = 7, 8, 9, 10, 11
+SENSOR_CODES = (ENC_BIAS, ENC_FROZEN, ENC_NOISE, VEL_FAULT, SENSOR_SUSPECT)
+CODES.update({ENC_BIAS: "encoder_bias", ENC_FROZEN: "encoder_frozen", ENC_NOISE: "encoder_noise",
+              VEL_FAULT: "velocity_fault", SENSOR_SUSPECT: "sensor_suspect"})
+CODE_OF.update({name: code for code, name in CODES.items()})
 
 
 @dataclass(frozen=True)
@@ -215,6 +245,46 @@ class DiagnosisParams:
         term; counting every change of k̂, k₁ = 0.6 took 22 ms).
     k_swing : |k̂ − k̄| from which the belief counts (0.3: 3× the 10 % model error, 4× the
         0.07 a small bias moves k̂; the false alarm's k̂ swung by 1.3).
+    confirm_window : a class that makes a joint passive or locked (free swing, stuck,
+        locked) is acted on only once a second, disjoint window of this length, s, gives
+        a class of the same kind (0.1: the first window starts 20 ms after the alarm,
+        while the controller's k̂ and its observer are still answering the fault; a
+        partial loss k = 0.3 read there as stuck, κ = 0.11, reads κ ≈ 0.3 100 ms later).
+    k_back : a passive or locked joint is given back when a review window (its probe as
+        the excitation) reads κ >= k_back with se(κ) <= k_back / 3 (0.3 = 2 k_free:
+        clearly more than the classes that made it passive, which read κ < k_free; the
+        looser se bound because a passive link swinging at 10 rad/s leaves 2.5 N·m in the
+        fit's residual, se 0.063).
+    probe_torque, probe_fraction, probe_period : a joint made passive or locked is
+        commanded a sinusoid of amplitude A = min(probe_torque, probe_fraction · u_max)
+        (N·m; 5 N·m, 25 % of the joint's limit) and period probe_period (s; 0.2), so that
+        rule 7 can tell whether its actuator delivers torque again (a dead, stuck or
+        locked actuator delivers none of it: no effect; a working one moves its link by
+        about A / (J ω²) ≈ 0.01 rad on the paper's arm).
+    observer_bandwidth : ω_o of the controller's kinematic observer, rad/s (150: the
+        DSMC's; the simulator passes the controller's own), for the sensor check's bound.
+    sensor_tau : time constant of the sensor check's learnt innovation statistics, s (1.0).
+    suspect_time : after an impossible jump the reading is replaced by the prediction
+        for this long, s, while its class is decided (0.02: 20 periods, four time
+        constants of a drive's 200 rad/s velocity filter, whose output the jump spoils);
+        also how long a noise burst must last, and its calm before it ends.
+    frozen_time : a reading bitwise constant for this long, s, while implausible (a
+        noisy sensor, or a measured velocity says the joint moves) and the prediction
+        has moved away, is frozen (0.03: P(30 equal readings) < 1e-9 for white noise
+        of std >= Δ/4).
+    sensor_hold : after a sensor fault ends, no new actuator alarm in the scenario for
+        this long, s (0.3: the estimator's and the baseline's memory of the spoilt
+        readings, 2-3 time constants of the residual's 1/K_O and the observer).
+    sensor_speed : the sensor check's jump test is valid below this joint speed, rad/s
+        (10: above it, in a runaway, the one-period prediction's own error reaches the
+        bound; the paper's reference peaks at π rad/s).
+    coulomb_tolerance, viscous_tolerance, friction_velocity : the joint friction the model
+        may lack, c (N·m) and d (N·m·s/rad): r ≈ −F[c tanh(q̇/v_c) + d q̇], v_c =
+        friction_velocity (rad/s).  The baseline fits ĉ ∈ [−c, 0] and d̂ ∈ [−d, 0] with
+        ε̂ and β̂; before it is known the envelope widens by c |tanh(v/v_c)| + d |v|.
+        (2.0, 1.0: the benchmark's unknown friction; 0.05 rad/s: smoother than the
+        plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
+        made 17 alarms in 10 s on a fault-free arm without the friction terms.)
     """
 
     observer_gain: float = 150.0
@@ -245,6 +315,20 @@ class DiagnosisParams:
     clear_time: float = 0.5
     belief_tau: float = 0.03
     k_swing: float = 0.3
+    confirm_window: float = 0.1
+    k_back: float = 0.3
+    probe_torque: float = 5.0
+    probe_fraction: float = 0.25
+    probe_period: float = 0.2
+    observer_bandwidth: float = 150.0
+    sensor_tau: float = 1.0
+    suspect_time: float = 0.02
+    frozen_time: float = 0.03
+    sensor_hold: float = 0.3
+    sensor_speed: float = 10.0
+    coulomb_tolerance: float = 2.0
+    viscous_tolerance: float = 1.0
+    friction_velocity: float = 0.05
 
     def __post_init__(self):
         for f in fields(self):
@@ -292,7 +376,7 @@ class DiagnosisState(NamedTuple):
     r_bar: np.ndarray         # running mean of r, N·m
     sigma2: np.ndarray        # σ̂², N·m²
     g: np.ndarray             # CUSUM statistic, σ̂ · periods
-    base: np.ndarray          # (B, n, 5) baseline sums (forgetting): Σw, Σwφ, Σwr, Σwφ², Σwφr
+    base: np.ndarray          # (B, n, 20) baseline normal equations (forgetting): Σw x xᵀ, Σw x r, x = (φ, 1, f_c, f_v)
     learned: np.ndarray       # healthy periods the baseline has learned from
     alarm: np.ndarray         # bool: alarm raised and not cleared
     detected_at: np.ndarray   # time of the alarm, s (nan: none)
@@ -300,7 +384,7 @@ class DiagnosisState(NamedTuple):
     code: np.ndarray          # int classification code (CODES)
     since: np.ndarray         # periods since the alarm
     anchor: np.ndarray        # (B, n, 2) φ and y at the window's start (its filters' start)
-    sums: np.ndarray          # (B, n, 8) window sums: N, Σc², Σφ̂c, Σφ̂², Σcŷ, Σφ̂ŷ, Σŷ², Σv²
+    sums: np.ndarray          # (B, n, 9) window sums: N, Σc², Σφ̂c, Σφ̂², Σcŷ, Σφ̂ŷ, Σŷ², Σv², Σv_ref²
     quiet: np.ndarray         # excited quiet periods counted towards clearing
     fit: np.ndarray           # (B, n, 2) last window fit (k̃/k₀, b̃), nan before one
     w_hist: np.ndarray        # (max L + 1, B, n) the controller's belief (k̂ − 1) u_c, newest last, N·m
@@ -308,6 +392,12 @@ class DiagnosisState(NamedTuple):
     w_lp: np.ndarray          # its slow part (time constant belief_tau), N·m
     w_hold: np.ndarray        # decaying peak of |w − w_lp| while k̂ swings, N·m
     k_slow: np.ndarray        # k̂'s slow part (time constant belief_tau)
+    fric: np.ndarray          # (B, n, 2) the friction regressors F[tanh(v/v_c)], F[v]
+    confirmed: np.ndarray     # bool: a lost class (free swing, stuck, locked) confirmed by a second window
+    check_q: ChannelState     # the sensor check of the encoders (SensorCheck)
+    check_v: ChannelState     # ... and of measured velocities
+    sensor: np.ndarray        # (B, n) int sensor-fault code (0: none; SENSOR_CODES)
+    sensor_hold: np.ndarray   # (B, 1) periods left without new actuator alarms after one
 
 
 class Diagnoser:
@@ -315,7 +405,8 @@ class Diagnoser:
 
     CODES = CODES
 
-    def __init__(self, params: DiagnosisParams, n: int, B: int, period: float, u_max: np.ndarray | None = None):
+    def __init__(self, params: DiagnosisParams, n: int, B: int, period: float, u_max: np.ndarray | None = None,
+                 sensors: dict | None = None):
         if not isinstance(params, DiagnosisParams):
             raise ParameterError(f"params must be a DiagnosisParams, got {type(params).__name__}")
         for name, v in (("n", n), ("B", B)):
@@ -346,21 +437,50 @@ class Diagnoser:
         self.settle_n = int(round(params.settle / T))
         self.clear_n = max(1, int(round(params.clear_time / T)))
         self.review_n = max(self.min_n, int(round(params.review_window / T)))
+        self.confirm_n = max(self.min_n, int(round(params.confirm_window / T)))
+        lim = np.full((self.B, self.n), np.inf) if self.u_max is None else self.u_max
+        #: amplitude of the probe a passive or locked joint is commanded, N·m (B, n)
+        self.probe_amplitude = np.minimum(params.probe_torque, params.probe_fraction * lim)
         self.lam_b = float(np.exp(-T / params.baseline_tau))
         self.base_n = int(round(params.baseline_time / T))
         self.n_corr = 1.0 / (1.0 - self.a)
         self.b_belief = float(np.exp(-T / params.belief_tau))
+        self.sensor_hold_n = int(round(params.sensor_hold / T))
+        # the sensor check (SensorCheck): a_max (B, n) rad/s², the encoders' count Δ and white
+        # noise (B, n), whether the velocity is measured (B,) and its noise (B, n)
+        sn = dict(sensors or {})
+        full = lambda x, d: np.broadcast_to(np.asarray(sn.get(x, d), dtype=float), (self.B, self.n)).copy()  # noqa: E731
+        self.check = SensorCheck(T, full("a_max", np.inf), params.observer_bandwidth, full("q_step", 0.0),
+                                 full("q_white", 0.0), np.broadcast_to(np.asarray(sn.get("v_measured", True)),
+                                                                       (self.B,)).copy(),
+                                 full("v_white", 0.0), params)
 
     def initial_state(self) -> DiagnosisState:
         B, n, p = self.B, self.n, self.params
+        cq, cv = self.check.initial(B, n)
         z = np.zeros((B, n))
         nan = np.full((B, n), np.nan)
         return DiagnosisState(0, np.zeros((self.hist_len, B, n)), z, z, np.full((B, n), p.sigma_min ** 2), z,
-                              np.zeros((B, n, 5)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
-                              np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 8)), z,
-                              np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z, np.ones((B, n)))
+                              np.zeros((B, n, 20)), z, np.zeros((B, n), dtype=bool), nan, nan.copy(),
+                              np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 9)), z,
+                              np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z, np.ones((B, n)),
+                              np.zeros((B, n, 2)), np.zeros((B, n), dtype=bool), cq, cv,
+                              np.zeros((B, n), dtype=np.int64), np.zeros((B, 1)))
 
-    def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict) -> tuple[DiagnosisState, np.ndarray]:
+    def check_sensors(self, state: DiagnosisState, t: float, q_meas, v_meas):
+        """The sensor check (:class:`SensorCheck`), once per period *before* the
+        controller: returns (state, the positions and velocities the controller should
+        use (B, n)): the readings, with a detected offset removed, or the controller's own
+        prediction where a reading is not to be trusted (the accommodation of a sensor
+        fault).  The predictions are those of the controller's last diagnostics (stored
+        by :meth:`step`)."""
+        q = self._arr("q_meas", q_meas)
+        v = self._arr("v_meas", v_meas)
+        cq, cv, q_use, v_use, code = self.check.step(state.check_q, state.check_v, state.k, q, v)
+        return state._replace(check_q=cq, check_v=cv, sensor=code), q_use, v_use
+
+    def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict,
+             v_ref=None) -> tuple[DiagnosisState, np.ndarray]:
         """One control period at time t (s): the new state and the code (B, n) of every
         joint (:data:`CODES`; module doc, rules 1–7).
 
@@ -369,6 +489,8 @@ class Diagnoser:
         diag : the controller's diagnostics; ``"residual"`` ((B, n), N·m) is required,
             ``"k_var"`` (the variance of its k̂) and ``"k_hat"`` (its k̂, for the belief
             term, rule 1b) are used when present.
+        v_ref : (B, n) the reference velocity, rad/s, or None: a lock is a joint that does
+            not move *although it is asked to* (rule 6).
         """
         p = self.params
         u = self._arr("u_cmd", u_cmd)
@@ -411,14 +533,22 @@ class Diagnoser:
         sigma2 = np.where(upd, (1.0 - w) * sigma2 + w * dev * dev, sigma2)
         sigma2 = np.maximum(sigma2, p.sigma_min ** 2)
         sigma = np.sqrt(sigma2)
-        # 3. baseline of the healthy joint: r ≈ ε̂ φ + β̂ (the model error, learned)
-        eps, beta, known = self._baseline(state.base, state.learned)
-        pred = np.where(known, eps * phi + beta, 0.0)
+        # 3. baseline of the healthy joint: r ≈ ε̂ φ + β̂ + ĉ f_c + d̂ f_v (the model error and
+        # the friction the model lacks, learned), f_c = F[tanh(v/v_c)], f_v = F[v]
+        fric = self.a * state.fric + (1.0 - self.a) * np.stack([np.tanh(v / p.friction_velocity), v], axis=-1)
+        eps, beta, cf, known = self._baseline(state.base, state.learned)
         # isolation guard: while another joint of the scenario is alarmed (its fault moves
-        # the whole arm), this joint is tested with the wide, unlearned tolerance
+        # the whole arm), this joint is tested with the wide, unlearned tolerance, friction
+        # included: the friction fitted at the healthy arm's speeds is not extrapolated to
+        # the speeds another joint's fault causes (measured: joint1 locked at 3 s, joint2's
+        # fitted friction raised a false "bias" alarm at 3.48 s; none with the envelope)
         others = (state.alarm.sum(axis=1, keepdims=True) - state.alarm) > 0
-        tol = np.where(known & ~others, p.fit_tolerance, p.mass_tolerance)
-        envelope = tol * np.abs(phi) + p.torque_tolerance
+        wide = ~known | others
+        friction = np.where(~wide, cf[..., 0] * fric[..., 0] + cf[..., 1] * fric[..., 1], 0.0)
+        pred = np.where(known, eps * phi + beta, 0.0) + friction
+        tol = np.where(wide, p.mass_tolerance, p.fit_tolerance)
+        envelope = tol * np.abs(phi) + p.torque_tolerance + np.where(
+            wide, p.coulomb_tolerance * np.abs(fric[..., 0]) + p.viscous_tolerance * np.abs(fric[..., 1]), 0.0)
         e = r - pred
         # 4. detection (5. isolation: one test per joint)
         zk = (np.abs(e) - envelope - w_hold) / sigma
@@ -426,10 +556,17 @@ class Diagnoser:
         if t < p.warmup:
             g = np.zeros_like(g)
         learn = ~state.alarm & (t >= p.warmup)
-        obs_b = np.stack([np.ones_like(r), phi, r, phi * phi, phi * r], axis=-1)
+        x = np.stack([phi, np.ones_like(phi), fric[..., 0], fric[..., 1]], axis=-1)
+        obs_b = np.concatenate([(x[..., :, None] * x[..., None, :]).reshape(x.shape[:-1] + (16,)), x * r[..., None]],
+                               axis=-1)
         base = np.where(learn[..., None], self.lam_b * state.base + obs_b, state.base)
         learned = np.where(learn, state.learned + 1.0, state.learned)
         k0 = np.where(known, 1.0 + eps, 1.0)
+        # a sensor fault in the scenario: no new alarm until sensor_hold after it (below)
+        sensor = state.sensor
+        hold = np.where((sensor > 0).any(axis=1, keepdims=True), float(self.sensor_hold_n),
+                        np.maximum(state.sensor_hold - 1.0, 0.0))
+        g = np.where(hold > 0, 0.0, g)
         new_alarm = ~state.alarm & (g >= p.cusum_threshold)
         alarm = state.alarm | new_alarm
         detected_at = np.where(new_alarm, t, state.detected_at)
@@ -444,16 +581,23 @@ class Diagnoser:
             sums = np.where(start[..., None], 0.0, sums)
             anchor = np.where(start[..., None], np.stack([phi, y], axis=-1), anchor)
             am = self.a ** sums[..., 0]
+            # (the delivered torque as the residual sees it: the friction fitted while healthy
+            # is not subtracted, since it would be extrapolated to the speeds of a fault)
             ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
-            obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v], axis=-1)
+            vr2 = np.full_like(v, np.inf) if v_ref is None else np.asarray(v_ref, dtype=float) ** 2
+            obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v, vr2], axis=-1)
             sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
-            code, classified_at, fit, review = self._classify(sums, code, alarm, classified_at, fit=fit, k0=k0,
-                                                              k_var=k_var, t=t, w_hold=w_hold)
-            if review.any():           # a classified joint's window restarts after each review
-                sums = np.where(review[..., None], 0.0, sums)
-                anchor = np.where(review[..., None], np.stack([phi, y], axis=-1), anchor)
-            # 7. return to healthy: excited quiet periods count, a failed quiet test resets
-            excited = np.abs(phi) >= p.command_min
+            code, classified_at, fit, confirmed, restart = self._classify(
+                sums, code, alarm, classified_at, fit=fit, k0=k0, k_var=k_var, t=t, w_hold=w_hold,
+                confirmed=state.confirmed)
+            if restart.any():          # a window restarts after each review, decision or confirmation
+                sums = np.where(restart[..., None], 0.0, sums)
+                anchor = np.where(restart[..., None], np.stack([phi, y], axis=-1), anchor)
+            # 7. return to healthy: excited quiet periods count, a failed quiet test resets;
+            # a probed joint (passive or locked) counts from 0.6 of its probe's amplitude
+            probed = confirmed & np.isin(code, LOST)
+            excited = np.abs(phi) >= np.where(probed, np.minimum(p.command_min, 0.6 * self.probe_amplitude),
+                                              p.command_min)
             quiet_ok = np.abs(e) < envelope
             quiet = np.where(alarm & excited, np.where(quiet_ok, quiet + 1.0, 0.0), quiet)
             cleared = alarm & (quiet >= self.clear_n)
@@ -468,34 +612,99 @@ class Diagnoser:
                 sums = np.where(cleared[..., None], 0.0, sums)
                 base = np.where(cleared[..., None], 0.0, base)       # the baseline re-learns
                 learned = np.where(cleared, 0.0, learned)
+                confirmed = confirmed & ~cleared
             quiet = np.where(alarm, quiet, 0.0)
+        else:
+            confirmed = state.confirmed
+        # a sensor fault in a scenario: the residuals are no evidence of an actuator fault
+        # (the faulty reading enters every joint's momentum through M(q) and β), so no new
+        # alarm is raised there until ``sensor_hold`` after it ends, and the faulty joint's
+        # own alarm is dropped
+        if sensor.any():
+            bad = sensor > 0
+            alarm, g, confirmed = alarm & ~bad, np.where(bad, 0.0, g), confirmed & ~bad
+            code = np.where(bad, HEALTHY, code)
+            detected_at = np.where(bad, np.nan, detected_at)
+            classified_at = np.where(bad, np.nan, classified_at)
+            quiet, sums = np.where(bad, 0.0, quiet), np.where(bad[..., None], 0.0, sums)
+        cq, cv = state.check_q, state.check_v
+        if "q_pred" in diag:
+            cq = cq._replace(pred=self._arr("diag['q_pred']", diag["q_pred"]).copy())
+        if "v_pred" in diag:
+            cv = cv._replace(pred=self._arr("diag['v_pred']", diag["v_pred"]).copy())
         new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
                              classified_at,
-                             code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold, k_slow)
-        return new, code.copy()
+                             code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold, k_slow, fric, confirmed,
+                             cq, cv, sensor, hold)
+        return new, np.where(sensor > 0, sensor, code)
+
+    def actionable(self, state: DiagnosisState) -> np.ndarray:
+        """The codes an accommodation may act on (B, n): a lost class (free swing, stuck,
+        locked) only once confirmed (``confirm_window``), ``detected`` until then; a
+        sensor-fault code where the sensor check reports one (the controller then holds
+        its estimator: its residuals are no evidence)."""
+        code = np.where(np.isin(state.code, LOST) & ~state.confirmed, DETECTED, state.code)
+        return np.where(state.sensor > 0, state.sensor, code)
+
+    def suspects(self, state: DiagnosisState) -> np.ndarray:
+        """(B, n) bool: the joints classified free-swinging whose class is not confirmed
+        yet: an accommodation may already treat them, in the other joints' law, as the
+        hypothesis says (delivering no torque).  Measured, paper-realistic, joint2 free
+        at 10 s: joint1's peak 0.115 rad without this, the confirmation costing 0.1 s of
+        the wrong coupling torque.  Tried and rejected: the others' law using the torque
+        the residual says the joint delivers, from the alarm on (a locked joint1 left
+        joint2 at 1.5 rad) or from the first class on (joint1's peak 0.32 rad): while the
+        observer answers a fault, that estimate reads +90 N·m against a −100 N·m command."""
+        return state.alarm & (state.code == FREE) & ~state.confirmed & (state.sensor == 0)
+
+    def probe(self, state: DiagnosisState, t: float) -> np.ndarray:
+        """The probe command (B, n), N·m, for the joints whose confirmed lost class makes
+        them passive or locked: A sin(2π t / ``probe_period``) (t = k T, s); 0 elsewhere.
+        A sinusoid, not a square wave: its largest step per period, 2π A T / period
+        (0.16 N·m at 1 ms), keeps the reconfiguration bumpless."""
+        p = self.params
+        wave = np.sin(2.0 * np.pi * t / p.probe_period)
+        return np.where(np.isin(state.code, LOST) & state.confirmed, wave * self.probe_amplitude, 0.0)
 
     def _baseline(self, base, learned):
-        """ε̂, β̂ of r ≈ ε̂ φ + β̂ from the baseline sums, and where they are known."""
+        """ε̂, β̂, (ĉ, d̂) of r ≈ ε̂ φ + β̂ + ĉ f_c + d̂ f_v from the baseline's normal
+        equations (a ridge of 1e-9 of their trace keeps a still joint's friction columns
+        solvable), each clipped to its tolerance, and where they are known."""
         p = self.params
-        W = np.where(base[..., 0] > 0, base[..., 0], 1.0)
-        m_phi, m_r = base[..., 1] / W, base[..., 2] / W
-        var = base[..., 3] / W - m_phi * m_phi
+        A = base[..., :16].reshape(base.shape[:-1] + (4, 4))
+        bv = base[..., 16:]
+        W = np.where(A[..., 1, 1] > 0, A[..., 1, 1], 1.0)
+        m_phi = A[..., 0, 1] / W
+        var = A[..., 0, 0] / W - m_phi * m_phi
         known = (learned >= self.base_n) & (var >= p.command_min ** 2)
-        eps = np.where(known, (base[..., 4] / W - m_phi * m_r) / np.where(known, var, 1.0), 0.0)
-        eps = np.clip(eps, -p.mass_tolerance, p.mass_tolerance)
-        beta = np.clip(m_r - eps * m_phi, -p.torque_tolerance, p.torque_tolerance)
-        return eps, np.where(known, beta, 0.0), known
+        if not known.any():
+            z = np.zeros(learned.shape)
+            return z, z, np.zeros(learned.shape + (2,)), known
+        ridge = 1e-9 * np.trace(A, axis1=-2, axis2=-1)[..., None, None] * np.eye(4) + 1e-12 * np.eye(4)
+        theta = np.linalg.solve(A + ridge, bv[..., None])[..., 0]
+        # the friction coefficients within their bounds (friction opposes motion: <= 0),
+        # then ε̂, β̂ re-fitted with them fixed (so that a clipped friction term does not
+        # leave the others fitted to a combination that no longer holds)
+        cf = np.stack([np.clip(theta[..., 2], -p.coulomb_tolerance, 0.0),
+                       np.clip(theta[..., 3], -p.viscous_tolerance, 0.0)], axis=-1)
+        rhs = bv[..., :2] - np.einsum("...ij,...j->...i", A[..., :2, 2:], cf)
+        ab = np.linalg.solve(A[..., :2, :2] + ridge[..., :2, :2], rhs[..., None])[..., 0]
+        eps = np.where(known, np.clip(ab[..., 0], -p.mass_tolerance, p.mass_tolerance), 0.0)
+        beta = np.where(known, np.clip(ab[..., 1], -p.torque_tolerance, p.torque_tolerance), 0.0)
+        return eps, beta, np.where(known[..., None], cf, 0.0), known
 
-    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t, w_hold):
-        """Rule 6 on the window sums: for alarmed joints not classified yet, and the review
-        of classified ones (returns the joints reviewed, whose window restarts)."""
+    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t, w_hold, confirmed):
+        """Rule 6 on the window sums: for alarmed joints not classified yet, the
+        confirmation of a lost class, and the review of classified ones.  Returns (code,
+        classified_at, fit, confirmed, the joints whose window restarts)."""
         p = self.params
         N = sums[..., 0]
         first = alarm & (code == DETECTED) & (N >= self.min_n)
-        review = alarm & (code != DETECTED) & (N >= self.review_n)
-        pending = first | review
+        confirm = alarm & np.isin(code, LOST) & ~confirmed & (N >= self.confirm_n)
+        review = alarm & (code != DETECTED) & ~confirm & (confirmed | ~np.isin(code, LOST)) & (N >= self.review_n)
+        pending = first | review | confirm
         if not pending.any():
-            return code, classified_at, fit, review
+            return code, classified_at, fit, confirmed, review
         Ns = np.maximum(N, 1.0)
         Scc, Spc, Spp, Scy, Spy = (sums[..., i] for i in range(1, 6))
         Scc_ = np.where(Scc > 0, Scc, 1.0)
@@ -511,6 +720,7 @@ class Diagnoser:
         # the slope's standard error, the residual noise being correlated over n_corr periods
         rss = np.maximum(sums[..., 6] - k_fit * Spy - b_fit * Scy, 0.0)
         se_k = np.sqrt(rss / np.maximum(Ns - 2.0, 1.0) * self.n_corr / (Ns * np.where(excited, var_phi, 1.0)))
+        excited_sd = excited
         excited = excited & (se_k <= p.k_se)
         # without excitation only the delivered torque m_y and the command m_phi are known
         m_y, m_phi = Scy / Scc_, Spc / Scc_
@@ -525,20 +735,39 @@ class Diagnoser:
         new = np.where(excited & ~lost & (k_rel < p.k_partial) & settled, PARTIAL, new)
         new = np.where(excited & (k_rel >= p.k_partial) & big_b, BIAS, new)
         commanded = ~excited & (np.abs(m_phi) >= p.free_command)
-        new = np.where(commanded & (np.abs(m_y) < p.torque_min), FREE, new)
+        # (while the controller's k̂ swings, the residual reads its belief F[(k̂ − 1) u] before
+        # the truth: a free swing's ȳ reads 5-8 N·m for 60 ms against a −100 N·m command; so
+        # the bound widens by the belief term H, at most to what a gain k_free delivers)
+        slack = np.minimum(p.k_free * np.abs(m_phi), w_hold)
+        new = np.where(commanded & (np.abs(m_y) < p.torque_min + slack), FREE, new)
         # a delivered torque opposite to a held command: no gain k >= 0 delivers it, and a
         # bias would have to exceed |φ̄| + |ȳ|; the constant ȳ is the smaller explanation.
         # Beyond the belief term: the observer's correction overshoots after the command
         # jumps (a free swing's ȳ reads −10 N·m for 30 ms after a 20 → 100 N·m jump)
         new = np.where(commanded & (np.abs(m_y) >= p.torque_min + w_hold) & (m_y * m_phi < 0.0), STUCK, new)
-        new = np.where(rms_v < p.v_lock, LOCKED, new)
+        # a lock: the joint does not move although it is asked to (the reference moves by
+        # more than 5 v_lock RMS over the window; a still reference decides nothing)
+        rms_ref = np.sqrt(np.maximum(sums[..., 8] / Ns, 0.0))
+        new = np.where((rms_v < p.v_lock) & (rms_ref >= 5.0 * p.v_lock), LOCKED, new)
         decided = first & (new != DETECTED)
         # a review only escalates: a partial loss or a bias that has become a free swing,
         # a stuck actuator or a lock (a drift of k to 0); never back to a milder class
-        worse = review & np.isin(code, (PARTIAL, BIAS)) & np.isin(new, (FREE, STUCK, LOCKED))
-        code = np.where(decided | worse, new, code)
+        worse = review & np.isin(code, (PARTIAL, BIAS)) & np.isin(new, LOST)
+        # a lost class is acted on once a second, disjoint window agrees; a window that
+        # reads a milder class (a partial loss, a bias) replaces it; an undecided one waits
+        conf_ok = confirm & np.isin(new, LOST)
+        conf_no = confirm & np.isin(new, (PARTIAL, BIAS))
+        # a passive or locked joint whose probe is delivered again (κ >= k_back, excited,
+        # moving) is given back: a partial loss (or a bias) for the estimator, cleared by
+        # rule 7 once quiet
+        back = review & confirmed & np.isin(code, LOST) & ~np.isin(new, LOST) & excited_sd \
+            & (se_k <= p.k_back / 3.0) & (k_rel >= p.k_back)
+        code = np.where(decided | worse | conf_no, new, code)
+        code = np.where(back, np.where((k_rel >= p.k_partial) & big_b, BIAS, PARTIAL), code)
         classified_at = np.where(decided, t, classified_at)
-        return code, classified_at, fit, review
+        confirmed = np.where(conf_ok, True, np.where(decided | worse | conf_no | back, False, confirmed))
+        restart = review | (decided & np.isin(new, LOST)) | worse | conf_ok | conf_no | (confirm & (N >= self.review_n))
+        return code, classified_at, fit, confirmed, restart
 
     def _arr(self, name, x) -> np.ndarray:
         a = np.asarray(x, dtype=float)
@@ -598,7 +827,7 @@ def events(t, codes, joint_names=None) -> list[dict]:
             while end < T and col[end] != HEALTHY:
                 end += 1
             seg = col[start:end]
-            decided = np.flatnonzero(seg != DETECTED)
+            decided = np.flatnonzero((seg != DETECTED) & (seg != SENSOR_SUSPECT))
             kc = start + int(decided[0]) if decided.size else start
             changes = [k for k in range(kc + 1, end) if col[k] != col[k - 1]] if decided.size else []
             ev = {"t": float(t[kc]), "joint": i,
@@ -652,3 +881,221 @@ def attribute(evs: list[dict], fault_list, joint_names=None) -> dict:
                    "delay": e["detected_at"] - onset}
     false = [e["detected_at"] for k, e in enumerate(evs) if k not in used]
     return {"faults": rows, "false_alarms": len(false), "false_alarm_times": false}
+
+
+# ---------------------------------------------------------------------------- sensor faults
+#: Modes of a channel of the sensor check.
+_NORMAL, _SUSPECT, _FROZEN, _NOISY = range(4)
+
+
+class ChannelState(NamedTuple):
+    """The sensor check's memory for one channel (positions or measured velocities), (B, n)."""
+
+    mode: np.ndarray          # int: 0 normal, 1 suspect (reading replaced), 2 frozen, 3 noisy
+    offset: np.ndarray        # the estimated offset of the reading (subtracted), rad or rad/s
+    nu_prev: np.ndarray       # the innovation ν of the last period (offset removed)
+    dnu_prev: np.ndarray      # its last one-period increment
+    var_nu: np.ndarray        # slow variance of ν while normal
+    var_d2: np.ndarray        # slow variance of its second difference d²ν while normal
+    fast_d2: np.ndarray       # fast mean of (d²ν)² (noise bursts)
+    n_run: np.ndarray         # periods in the current suspect window / noisy or calm run
+    s1: np.ndarray            # suspect window: Σν, Σν²
+    s2: np.ndarray
+    impulse: np.ndarray       # bool: during the suspect window another joint showed a jump too
+    last_raw: np.ndarray      # the raw reading of the last period
+    const_n: np.ndarray       # periods the raw reading has been bitwise constant
+    pred: np.ndarray          # the controller's prediction of this period's reading (nan: none)
+    code: np.ndarray          # int: 0 none, else the sensor-fault code
+
+
+def _channel_start(B, n, floor2) -> ChannelState:
+    z = np.zeros((B, n))
+    return ChannelState(np.zeros((B, n), dtype=np.int64), z, z, z, floor2.copy(), 6.0 * floor2, 6.0 * floor2, z, z,
+                        z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z, np.full((B, n), np.nan),
+                        np.zeros((B, n), dtype=np.int64))
+
+
+def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast, suspect_n, frozen_n,
+                  codes) -> tuple[ChannelState, np.ndarray, np.ndarray]:
+    """One period of the sensor check on one channel (:class:`SensorCheck`).
+
+    raw : the reading (B, n); c.pred : the controller's prediction of it.  Returns (state,
+    the reading to use, where the reading was replaced by the prediction).  ``codes`` =
+    (bias, frozen, noise) codes of this channel.
+    """
+    bias_code, frozen_code, noise_code = codes
+    have = np.isfinite(c.pred) & np.isfinite(raw) & (k > 1)
+    pred = np.where(have, c.pred, raw)
+    nu = np.where(have, raw - c.offset - pred, 0.0)
+    dnu = nu - c.nu_prev
+    d2 = dnu - c.dnu_prev
+    sd_nu, sd_d2 = np.sqrt(c.var_nu), np.sqrt(c.var_d2)
+    bound = d2_phys + 6.0 * sd_d2                    # what any torque (and the noise) can do to d²ν
+    over = have & (np.abs(d2) > bound)
+    # a jump on another joint of the scenario in the same period: a lock's impulse moves the
+    # coupled joints too, a sensor's fault only its own reading
+    elsewhere = (over.sum(axis=1, keepdims=True) - over) > 0
+    const = raw == c.last_raw
+    const_n = np.where(const, c.const_n + 1.0, 0.0)
+    mode, offset, count, s1, s2, code, impulse = c.mode, c.offset, c.n_run, c.s1, c.s2, c.code, c.impulse
+    normal = (mode == _NORMAL) & have
+    jumped = normal & over
+    far = np.abs(nu) > bound + 6.0 * sd_nu            # the prediction has moved away from the reading
+    stuck_raw = normal & ~jumped & (const_n >= frozen_n) & implausible & far
+    fast_d2 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d2 + w_fast * d2 * d2, c.fast_d2)
+    hot = fast_d2 > np.maximum(9.0 * c.var_d2, d2_phys * d2_phys)
+    run = np.where(normal & hot & ~jumped, count + 1.0, np.where(normal, 0.0, count))
+    burst = normal & ~jumped & (run >= suspect_n)
+    count = np.where(jumped | stuck_raw | burst, 0.0, run)
+    mode = np.where(stuck_raw, _FROZEN, np.where(jumped, _SUSPECT, np.where(burst, _NOISY, mode)))
+    # a suspect reading is already a sensor fault (of a type decided at the window's end)
+    code = np.where(stuck_raw, frozen_code, np.where(burst, noise_code, np.where(jumped & (code == 0),
+                                                                                 SENSOR_SUSPECT, code)))
+    s1, s2 = np.where(jumped, 0.0, s1), np.where(jumped, 0.0, s2)
+    impulse = np.where(jumped, elsewhere, impulse)
+    # suspect: the reading is not used; its innovation is collected over the window
+    sus = mode == _SUSPECT
+    s1, s2 = np.where(sus, s1 + nu, s1), np.where(sus, s2 + nu * nu, s2)
+    count = np.where(sus, count + 1.0, count)
+    resync = np.zeros_like(sus)
+    end = sus & (count >= suspect_n)
+    if end.any():
+        m = s1 / np.maximum(count, 1.0)
+        sd = np.sqrt(np.maximum(s2 / np.maximum(count, 1.0) - m * m, 0.0))
+        frozen = end & (const_n >= count) & (implausible | ~impulse)
+        biased = end & ~frozen & (sd <= np.maximum(3.0 * sd_nu, bound)) & (np.abs(m) > np.maximum(bound, 6.0 * sd_nu))
+        noisy = end & ~frozen & ~biased & (sd > 3.0 * sd_nu) & ~impulse
+        offset = np.where(biased, offset + m, offset)
+        nu = np.where(biased, nu - m, nu)
+        mode = np.where(frozen, _FROZEN, np.where(noisy, _NOISY, np.where(end, _NORMAL, mode)))
+        # the window's class; a glitch, or an offset back to ~0 (the bias ended), clears it
+        code = np.where(frozen, frozen_code, np.where(noisy, noise_code, np.where(end, 0, code)))
+        code = np.where(biased & (np.abs(offset) > bound), bias_code, code)
+        count = np.where(end, 0.0, count)
+        fast_d2 = np.where(end, c.var_d2, fast_d2)
+        resync = end & ~frozen
+    # frozen: until the reading moves again, which is then trusted again (offset 0)
+    moved = (mode == _FROZEN) & ~const & have
+    mode = np.where(moved, _NORMAL, mode)
+    code = np.where(moved, 0, code)
+    offset = np.where(moved, 0.0, offset)
+    nu = np.where(moved, raw - pred, nu)
+    resync = resync | moved
+    # noisy: the reading weighs var_d2 / fast_d2 (the Kalman gain for the larger noise);
+    # normal again after suspect_n calm periods
+    noi = mode == _NOISY
+    calm = noi & (fast_d2 < 4.0 * c.var_d2)
+    count = np.where(noi, np.where(calm, count + 1.0, 0.0), count)
+    back = noi & (count >= suspect_n)
+    mode = np.where(back, _NORMAL, mode)
+    code = np.where(back, 0, code)
+    count = np.where(back, 0.0, count)
+    # the reading's weight: the observer's gains scale about as the noise's std^-1/2, so
+    # (var_d2 / fast_d2)^(1/4), never below 0.1 (a 10× lower bandwidth, not dead reckoning)
+    w = np.clip((c.var_d2 / np.maximum(fast_d2, 1e-300)) ** 0.25, 0.1, 1.0)
+    replaced = have & ((mode == _SUSPECT) | (mode == _FROZEN))
+    used = np.where(replaced, pred, np.where(have & (mode == _NOISY), pred + w * nu, raw - offset))
+    # normal statistics learn while normal and inside the bound (a plain mean at first)
+    learn = (mode == _NORMAL) & have & ~over & ~resync
+    ws = np.maximum(w_slow, 1.0 / (k + 1.0))
+    var_nu = np.maximum(np.where(learn, (1.0 - ws) * c.var_nu + ws * nu * nu, c.var_nu), floor2)
+    var_d2 = np.maximum(np.where(learn, (1.0 - ws) * c.var_d2 + ws * d2 * d2, c.var_d2), 6.0 * floor2)
+    keep = replaced | resync
+    new = ChannelState(mode, offset, np.where(replaced, 0.0, nu), np.where(keep, 0.0, dnu), var_nu, var_d2, fast_d2,
+                       count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw), const_n, c.pred, code)
+    return new, used, replaced
+
+
+class SensorCheck:
+    """Sensor faults told from actuator faults by analytical redundancy (issue 19 §1).
+
+    The controller's kinematic observer predicts, every period, the next measurement
+    from the acceleration it commanded (``q_pred``, ``v_pred`` in the DSMC's
+    diagnostics); the momentum residual says which torque was delivered.  An actuator
+    fault changes the delivered torque by at most Δτ (the torque range, 2 u_max), so it
+    changes the acceleration by at most a_max = max_q Σ_j |M⁻¹(q)_ij| 2 u_max,j, and the
+    observer's position innovation ν = q_m − q_pred by at most
+
+        |ν_k − ν_{k−1}| <= a_max T (T/2 + 1/ω_o)          (ω_o the observer's bandwidth)
+
+    in one period (its velocity error is at most a_max/ω_o, its own acceleration a_max).
+    A jump beyond that bound plus 6 σ of the innovation's normal increments cannot come
+    from a torque: it is the sensor.  Per joint and channel (the encoder; the velocity
+    sensor when velocity is measured):
+
+    * **suspect**: from the jump on, the reading is replaced by the prediction for
+      ``suspect_time``; then, from the window's innovations (mean m, std s):
+      **bias** if s <= max(3 σ_ν, G/2) and |m| > G/2 (G the jump bound): the offset m is
+      subtracted from then on (a second jump, the bias ending, moves it back; near 0 the
+      code clears); **frozen** if the raw reading did not change over the window and a
+      constant reading is implausible (the sensor's white noise >= Δ/4, Δ its count, or a
+      measured velocity says the joint moves); **noise** if s > 3 σ_ν; else a glitch;
+    * **frozen** (also without a jump: the raw reading constant for ``frozen_time``
+      while implausible and the innovation beyond G): the prediction is used (dead
+      reckoning) until the reading changes, which is then trusted again;
+    * **noise** (also without a jump: the fast variance of ν above 9 σ_ν² for
+      ``suspect_time``): the reading is used with the weight σ_ν² / fast variance (the
+      Kalman gain for the larger noise), back to normal after ``suspect_time`` below 4 σ_ν².
+
+    With a differentiated velocity (a drive's), the velocity is made from the faulty
+    reading: while the position is replaced, so is the velocity.  A noise-free
+    quantised encoder that freezes, without a velocity sensor, reads what a locked joint
+    reads (a constant): not called frozen (the residual may call it locked).  σ_ν² and
+    the increments' variance are learnt while normal (time constant 1 s, floors from the
+    datasheet noise).  The actuator diagnosis of a joint with a sensor fault is
+    suspended (its residual is not evidence), and no actuator accommodation follows.
+    """
+
+    def __init__(self, T, a_max, bandwidth, q_step, q_white, v_measured, v_white, params):
+        self.T = T
+        p = params
+        # |d²ν| of the position innovation under any change of torque: a_max T² (the
+        # acceleration's own change within a period; the observer's correction terms are
+        # smooth: measured, free swing, lock, stuck, bias, partial losses and the
+        # paper's disturbance give max |d²ν| <= 1.9e-4 rad = 4 σ of a 17-bit encoder's
+        # noise, against a_max T² = 1.1e-3 on the paper arm's joint2); of a measured
+        # velocity's innovation: a_max T
+        self.d2_q = a_max * T * T
+        self.d2_v = a_max * T
+        self.v_valid = p.sensor_speed
+        q_noise2 = q_white ** 2 + q_step ** 2 / 12.0
+        self.floor_q = np.maximum(q_noise2, 1e-18)
+        self.floor_v = np.maximum(v_white ** 2, 1e-18)
+        self.v_measured = np.broadcast_to(np.asarray(v_measured, dtype=bool)[:, None], q_step.shape)
+        # a constant raw reading is plausible for a standing joint when the count dominates the noise
+        self.q_still = q_white < 0.25 * q_step
+        self.w_slow = T / p.sensor_tau
+        self.w_fast = T / p.suspect_time
+        self.suspect_n = max(2, int(round(p.suspect_time / T)))
+        self.frozen_n = max(2, int(round(p.frozen_time / T)))
+
+    def initial(self, B, n):
+        return _channel_start(B, n, self.floor_q), _channel_start(B, n, self.floor_v)
+
+    def step(self, cq: ChannelState, cv: ChannelState, k, q_m, v_m):
+        """(new channel states, q to use, q̇ to use, sensor code (B, n))."""
+        moving = self.v_measured & np.isfinite(cv.pred) & (np.abs(v_m) > 6.0 * np.sqrt(cv.var_nu))
+        # beyond sensor_speed the one-period prediction's own error (centripetal terms that
+        # change within the period) exceeds the bound: the jump test is not valid there
+        # (the controller's predicted speed: a measured one is what a sensor fault spoils)
+        fast = (np.isfinite(cv.pred) & (np.abs(cv.pred) > self.v_valid)).any(axis=1, keepdims=True)
+        cq, q_use, q_replaced = _channel_step(cq, q_m, k, d2_phys=np.where(fast, np.inf, self.d2_q),
+                                              floor2=self.floor_q, implausible=~self.q_still | moving,
+                                              w_slow=self.w_slow,
+                                              w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
+                                              codes=(ENC_BIAS, ENC_FROZEN, ENC_NOISE))
+        v_pred = np.where(np.isfinite(cv.pred), cv.pred, v_m)
+        if self.v_measured.any():
+            cv2, v_use, _ = _channel_step(cv, v_m, k, d2_phys=np.where(fast, np.inf, self.d2_v),
+                                          floor2=self.floor_v,
+                                          implausible=np.ones_like(self.q_still), w_slow=self.w_slow,
+                                          w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
+                                          codes=(VEL_FAULT, VEL_FAULT, VEL_FAULT))
+            cv = ChannelState(*(np.where(self.v_measured, a, b) for a, b in zip(cv2, cv, strict=True)))
+            v_use = np.where(self.v_measured, v_use, v_m)
+        else:
+            v_use = v_m
+        # a drive's differentiated velocity is made from the faulty reading
+        v_use = np.where(~self.v_measured & q_replaced, v_pred, v_use)
+        code = np.where(cq.code > 0, cq.code, cv.code)
+        return cq, cv, q_use, v_use, code

@@ -22,7 +22,7 @@ from . import native
 from .actuators import ActuatorBank
 from .arm_loading import default_threads
 from .cases import Case, CaseOutcome, SimOptions
-from .controllers.base import CompiledController, ControllerParams, SlotDiagnostics, controller_rows
+from .controllers.base import CompiledController, ControllerParams, SlotDiagnostics, controller_rows, joint_constant
 from .disturbances import disturbance_args, stack_disturbances
 from .dynamics import arm_kernel
 from .faults import FaultBank
@@ -134,7 +134,9 @@ class Run:
             return None
         self.diagnosis_note = None
         assert isinstance(first, DiagnosisParams)               # checked by prepare_cases
-        d = Diagnoser(first, self.n, self.B, self.T)
+        # the limits size the probe of a joint made passive or locked (Diagnoser.probe)
+        u_max = joint_constant(getattr(self.controller.params, "u_max", np.inf), self.B, self.n)
+        d = Diagnoser(first, self.n, self.B, self.T, u_max)
         return [d, d.initial_state(), [[] for _ in range(self.B)]]
 
     def _args(self, k0: int, k1: int) -> LoopArgs:
@@ -253,31 +255,55 @@ class Run:
         return step
 
     def _python_diagnosis(self) -> Callable | None:
+        """The diagnosis stage after the controller's command, once per period.
+
+        The recorded ``fdi_code`` is the diagnosis's classification; the controller is
+        given only what it may act on (:meth:`~dsmc_pin.diagnosis.Diagnoser.actionable`:
+        a lost class once a second window confirmed it, never a sensor-fault class as a
+        lost joint).  A joint it made passive or locked is commanded the diagnosis's
+        bounded probe next period (written into the DSMC state's ``probe`` before the
+        controller runs), and a joint given back restarts its estimator (the
+        controller's ``give_back``)."""
         if self.diagnosis is None:
             return None
+        from .diagnosis import LOST
+
         ctrl = self.controller
         accommodate = np.array([c.accommodate for c in self.cases])[:, None]
         keys = [k for k in ("residual", "k_hat", "k_var", "d_hat") if k in self.diag_names]
         idx = [self.diag_names.index(k) for k in keys]
         compiled = isinstance(ctrl, CompiledController)
         can = compiled or hasattr(ctrl, "accommodate")
+        St = self.ctrl_args.S if compiled and hasattr(self, "ctrl_args") else None
+        probe_row = getattr(St, "probe", None)
+        give_back = getattr(ctrl, "give_back", None) if St is not None else None
+        T = self.T
 
         def diagnose(k, t):
             d, d_state, log = self.diagnosis
             diag = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
-            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag)
+            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag, v_ref=self.bus[S.VD])
             self.diagnosis[1] = d_state
             changed = (new != self.fdi).any(axis=1)
             if changed.any():
                 for b in np.flatnonzero(changed):
                     log[b].append((t, new[b].copy()))
                 self.fdi[:] = new
-            if can and (changed.any() or new.any()):
-                acc = np.where(accommodate, new, 0)
-                if compiled:
-                    self.codes[:] = acc
-                else:
-                    self.state = ctrl.accommodate(self.state, acc)
+            if not can:
+                return
+            acc = np.where(accommodate, d.actionable(d_state), 0)
+            if compiled:
+                was_lost = np.isin(self.codes, LOST)
+                self.codes[:] = acc
+                if probe_row is not None:
+                    # the probe of the next period (time t + T), for the joints acted on
+                    probe_row[:] = np.where(np.isin(acc, LOST), d.probe(d_state, t + T), 0.0)
+                if give_back is not None:
+                    back = was_lost & ~np.isin(acc, LOST)
+                    if back.any():
+                        give_back(self.ctrl_args.P, St, back)
+            elif changed.any() or acc.any():
+                self.state = ctrl.accommodate(self.state, acc)
         return diagnose
 
     # ------------------------------------------------------------------ results

@@ -567,5 +567,5 @@ def test_inconsistent_thresholds_and_shapes():
     with pytest.raises(ParameterError, match="residual"):
         d.step(s, 0.0, np.zeros((1, 2)), np.zeros((1, 2)), {"k_hat": np.ones((1, 2))})
     with pytest.raises(ParameterError, match="unknown codes"):
-        events(np.arange(3.0), np.full((3, 1), 9))
-    assert set(CODES) == set(range(7))
+        events(np.arange(3.0), np.full((3, 1), 99))
+    assert set(CODES) == set(range(12))          # 7-11: the sensor check's codes

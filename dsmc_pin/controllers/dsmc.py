@@ -255,7 +255,10 @@ class DSMCState(NamedTuple):
     the estimator runs (armed); and the diagnostics s, σ̂, k̂ (the law's gain) and whether
     it is held (0 estimated, 1 held for low excitation, 2 held, not confident).  ``H`` (L + 1, 2, B, n)
     holds the last L + 1 accelerations a_r + z commanded and commands after saturation,
-    newest last.  ``W``, ``N``, ``M`` and ``idx`` are the kernel's scratch.
+    newest last.  ``W``, ``N``, ``M`` and ``idx`` are the kernel's scratch.  ``probe`` is
+    what a joint the diagnosis made passive or locked is commanded (0 unless the engine
+    writes the diagnosis's bounded probe there before the period,
+    :meth:`dsmc_pin.diagnosis.Diagnoser.probe`).
     """
 
     started: np.ndarray       # (B,) bool
@@ -267,6 +270,7 @@ class DSMCState(NamedTuple):
     Mw: np.ndarray            # (B, n, n) scratch: its passive block
     Ms: np.ndarray            # (B, n, n) scratch of the solve
     idx: np.ndarray           # (B, 2, n) int64 scratch: passive and active joints
+    probe: np.ndarray         # (B, n) the command of a passive or locked joint, N·m (the diagnosis's probe)
 
 
 def _settings(p: DSMCParams, T: float) -> np.ndarray:
@@ -339,7 +343,7 @@ class AdaptiveDSMC(CompiledController):
         H = np.zeros((Lmax + 1, 2, B, n))
         St = DSMCState(np.zeros(B, dtype=np.bool_), X, H, np.zeros((9, B, n)), np.zeros((10, B, n)),
                        np.zeros((B, n, n)), np.zeros((B, n, n)), np.zeros((B, n, n)),
-                       np.zeros((B, 2, n), dtype=np.int64))
+                       np.zeros((B, 2, n), dtype=np.int64), np.zeros((B, n)))
         P = DSMCConstants(np.ascontiguousarray(G), _settings(p, T), bool(observe), bool(p.adapt), _DIAG_SLOTS)
         return Bound(P, St, np.zeros((len(_DIAG), B, n)))
 
@@ -364,6 +368,29 @@ class AdaptiveDSMC(CompiledController):
 
     PASSIVE_CODES = PASSIVE_CODES
     LOCKED_CODES = LOCKED_CODES
+
+    def give_back(self, P: DSMCConstants, St: DSMCState, joints: np.ndarray) -> None:
+        """Joints (B, n) bool that were passive or locked and are active again (the
+        diagnosis gave them back): their estimator restarts from the model's value, as
+        at t = 0 (k = k̂ = 1, b = ḃ = 0, k uncertain by ``p_k_jump``, CUSUM 0, the
+        re-learning window ``alarm_hold`` open, so that the law uses k̂ = 1 until the
+        filter is confident again), since what it learnt while the joint was lost is of
+        a dead actuator; and their sliding surface restarts where the joint is (e(0) =
+        e, ė(0) = ė, I = 0, z(0) = 0: no wound-up integral).  Written into St.X between
+        periods (the Python-driven loop with a diagnosis)."""
+        joints = np.asarray(joints, dtype=bool)
+        if not joints.any():
+            return
+        p, X, W = self.params, St.X, St.W
+        T = float(P.S[0])
+        for slot, value in ((_K, 1.0), (_KHAT, 1.0), (_B, 0.0), (_BD, 0.0), (_P00, p.p_k_jump), (_P01, 0.0),
+                            (_P02, 0.0), (_P11, 4.0), (_P12, 0.0), (_P22, 4.0), (_CUS, 0.0),
+                            (_HOLD, float(np.round(p.alarm_hold / T))), (_HELD, 1.0), (_I, 0.0), (_SIG, 0.0)):
+            X[slot] = np.where(joints, value, X[slot])
+        # e and ė of the period just run: W keeps e; ė from the diagnostic s = ė + Λ e
+        lam_e = P.G[2]
+        X[_E0] = np.where(joints, W[_EE], X[_E0])
+        X[_ED0] = np.where(joints, X[_S] - lam_e * W[_EE], X[_ED0])
 
 
 @kernel
@@ -638,7 +665,8 @@ def _accommodated_row(b, c, St, codes, dyn, out):
         q̈_P = M_PP⁻¹ (τ_P − h_P − M_PA a_A),    τ_A = M_AA a_A + M_AP q̈_P + h_A,
 
     with a_A the desired accelerations of the active joints and h = RNEA(q, q̇_L=0, 0).
-    At least one joint must stay active; otherwise nothing is changed."""
+    The lost joints are commanded St.probe (0 unless the diagnosis probes them).  At
+    least one joint must stay active; otherwise nothing is changed."""
     X, W, N = St.X, St.W, St.N
     n = X.shape[2]
     lost, passive_any = _lost(codes, b, n)
@@ -658,7 +686,7 @@ def _accommodated_row(b, c, St, codes, dyn, out):
     for i in range(n):
         cd = codes[b, i]
         if cd == 2 or cd == 4 or cd == 3:
-            out[i] = 0.0
+            out[i] = St.probe[b, i]        # 0, or the diagnosis's bounded probe
     return True
 
 

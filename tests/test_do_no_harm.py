@@ -1,0 +1,83 @@
+"""Issue 19, "every layer of fault tolerance does no harm", in the closed loop: the paper
+arm, the paper-realistic sensors and limits, the paper's reference and disturbance, the
+diagnosis and accommodation on.  Each case failed before the diagnosis's part of the
+issue (the numbers measured then are in the docstrings)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dsmc_pin import JointFriction
+from dsmc_pin.actuators import Actuators
+from dsmc_pin.arm import Arm
+from dsmc_pin.controllers import make_controller
+from dsmc_pin.diagnosis import CODE_OF, DiagnosisParams
+from dsmc_pin.disturbances import paper_disturbance
+from dsmc_pin.faults import BiasFault, LossOfEffectiveness
+from dsmc_pin.references import paper_reference
+from dsmc_pin.sensors import Sensors
+from dsmc_pin.simulation import simulate
+
+LOST = [CODE_OF[c] for c in ("free_swing", "stuck", "locked")]
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return Arm.paper()
+
+
+def run(arm, faults=(), duration=6.0, plant=None, seed=1):
+    return simulate(plant or arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], faults=list(faults),
+                    disturbance=paper_disturbance(), duration=duration, diagnosis=DiagnosisParams(),
+                    sensors=Sensors(counts_per_rev=2 ** 17, q_std=1e-5, latency=1, velocity="differentiated",
+                                    seed=seed),
+                    actuators=Actuators(limit="urdf"))
+
+
+def err(r):
+    return np.abs(r.q - r.q_ref)
+
+
+@pytest.mark.slow
+def test_unknown_friction_raises_no_alarm(arm):
+    """Coulomb 1 N·m and viscous 0.5 N·m·s/rad on the plant, not in the controller's
+    model, fault free: no alarm, both joints tracking (before: alarms from 0.6 s on and a
+    healthy joint made passive)."""
+    plant = arm.with_friction(JointFriction([0.5, 0.5], [1.0, 1.0]))
+    r = run(arm, plant=plant)
+    assert r.metrics["diagnosis_events"] == [], r.metrics["diagnosis_events"]
+    assert not np.isin(r.sliding["fdi_code"], LOST).any()
+    assert err(r)[r.t >= 2.0].max() <= 0.01, err(r)[r.t >= 2.0].max(axis=0)
+
+
+@pytest.mark.slow
+def test_a_bias_leaves_the_other_joint_alone(arm):
+    """+5 N·m on joint1 at 4 s: joint2 (healthy) is never alarmed nor made passive, k̂
+    stays inside its bounds, both joints track at the end."""
+    r = run(arm, [BiasFault(0, 4.0, bias=5.0)], duration=7.0)
+    codes = r.sliding["fdi_code"]
+    assert not np.isin(codes, LOST).any() and not (codes[:, 1] > 0).any()
+    k = r.estimates["k_hat"][r.t >= 2.0]
+    assert (k > 0.05).all() and (k < 1.5).all(), (k.min(axis=0), k.max(axis=0))
+    assert err(r)[r.t >= 6.0].max() <= 2e-3, err(r)[r.t >= 6.0].max(axis=0)
+
+
+@pytest.mark.slow
+def test_a_free_swing_that_ends_is_given_back(arm):
+    """k = 0 on joint2 from 2 s to 4 s: classified lost during the fault (made passive,
+    commanded only the bounded probe), given back within a review window after the end,
+    and both joints track again (before: passive for good, joint2 many rad off)."""
+    p = DiagnosisParams()
+    r = run(arm, [LossOfEffectiveness(1, 2.0, factor=0.0, end=4.0)])
+    codes = r.sliding["fdi_code"][:, 1]
+    assert np.isin(codes[(r.t > 2.3) & (r.t < 4.0)], LOST).all()
+    # passive: the command is the probe, |u| <= min(5 N·m, 25 % of the limit), not 0
+    lost = np.flatnonzero(np.isin(codes, LOST) & (r.t < 4.0))
+    acting = lost[lost > lost[0] + int(round((p.confirm_window + 0.01) / 1e-3))]
+    u = r.tau_cmd[acting, 1]
+    assert 0.0 < np.abs(u).max() <= p.probe_torque + 1e-9, np.abs(u).max()
+    back = r.t[np.flatnonzero(~np.isin(codes, LOST) & (r.t > 4.0))[0]]
+    assert 4.0 < back <= 4.0 + p.review_window + 0.1, back
+    assert err(r)[r.t >= 5.5].max() <= 0.01, err(r)[r.t >= 5.5].max(axis=0)
+    assert r.metrics["lost_joints"] == []
