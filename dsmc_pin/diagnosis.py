@@ -143,11 +143,13 @@ gives the measured delays.
    and is given back (class partial loss, rule 7 clears it) when a review window reads
    κ >= ``k_back`` on it.
 
-9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
-   the controller): a jump of the observer's innovation that no torque can cause is the
-   sensor; the reading is replaced by the prediction, classified (bias: compensated;
-   frozen: dead reckoning; noise: de-weighted), and the scenario's actuator diagnosis is
-   suspended meanwhile (codes 7–11).
+9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, meant to
+   run before the controller): a jump of the observer's innovation that no torque can
+   cause is the sensor; the reading is replaced by the prediction, classified (bias:
+   compensated; frozen: dead reckoning; noise: de-weighted), and the scenario's actuator
+   diagnosis is suspended meanwhile (codes 7–11).  Not called by the engine yet: it
+   needs the controller's one-period predictions (diagnostics ``q_pred``, ``v_pred``),
+   which the DSMC kernel does not report; without them the check never fires.
 
 Rule 3's baseline also fits the friction the model may lack (ĉ F[tanh(v/v_c)] + d̂ F[v]),
 and rule 6's lock needs the reference to move (``v_ref``).  docs/diagnosis.md, "Doing
@@ -281,10 +283,13 @@ class DiagnosisParams:
     coulomb_tolerance, viscous_tolerance, friction_velocity : the joint friction the model
         may lack, c (N·m) and d (N·m·s/rad): r ≈ −F[c tanh(q̇/v_c) + d q̇], v_c =
         friction_velocity (rad/s).  The baseline fits ĉ ∈ [−c, 0] and d̂ ∈ [−d, 0] with
-        ε̂ and β̂; before it is known the envelope widens by c |tanh(v/v_c)| + d |v|.
+        ε̂ and β̂; before it is known, and while another joint of the scenario is
+        alarmed (the fitted friction is not extrapolated to the speeds a fault causes),
+        the envelope widens by c |tanh(v/v_c)| + d |v| instead.
         (2.0, 1.0: the benchmark's unknown friction; 0.05 rad/s: smoother than the
         plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
-        made 17 alarms in 10 s on a fault-free arm without the friction terms.)
+        and viscous 0.5 N·m·s/rad on a fault-free paper arm, paper-realistic sensors,
+        made 4 alarms in 6 s without the friction terms, none with them.)
     """
 
     observer_gain: float = 150.0
