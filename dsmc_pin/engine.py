@@ -136,7 +136,7 @@ class Run:
         assert isinstance(first, DiagnosisParams)               # checked by prepare_cases
         # the limits size the probe of a joint made passive or locked (Diagnoser.probe)
         u_max = joint_constant(getattr(self.controller.params, "u_max", np.inf), self.B, self.n)
-        d = Diagnoser(first, self.n, self.B, self.T, u_max)
+        d = Diagnoser(first, self.n, self.B, self.T, u_max, _sensor_facts(self.cases, self.n, u_max))
         return [d, d.initial_state(), [[] for _ in range(self.B)]]
 
     def _args(self, k0: int, k1: int) -> LoopArgs:
@@ -226,6 +226,13 @@ class Run:
         rest = rest_rows_kernel(integrator, transmit)
         step = self._python_step()
         diagnose = self._python_diagnosis()
+        check = self._python_sensor_check()
+        if check is not None:
+            controller_step = step
+
+            def step(k, t, bus):
+                check(k, t, bus)
+                controller_step(k, t, bus)
         return lambda k0, k1, L, pool: run_python_periods(k0, k1, L, step, rest, diagnose, self.D)
 
     def _python_step(self) -> Callable:
@@ -279,9 +286,13 @@ class Run:
         give_back = getattr(ctrl, "give_back", None) if St is not None else None
         T = self.T
 
+        predictions = getattr(ctrl, "predictions", None) if St is not None else None
+
         def diagnose(k, t):
             d, d_state, log = self.diagnosis
-            diag = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
+            diag: dict[str, np.ndarray] = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
+            if predictions is not None:
+                diag["q_pred"], diag["v_pred"] = predictions(self.ctrl_args.P, St)
             d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag, v_ref=self.bus[S.VD])
             self.diagnosis[1] = d_state
             changed = (new != self.fdi).any(axis=1)
@@ -306,6 +317,26 @@ class Run:
                 self.state = ctrl.accommodate(self.state, acc)
         return diagnose
 
+    def _python_sensor_check(self) -> Callable | None:
+        """The diagnosis's sensor check, before the controller (Diagnoser.check_sensors):
+        a reading no torque can explain is replaced on the bus by the controller's own
+        prediction, a detected encoder offset removed.  It needs the controller's
+        predictions (a compiled DSMC's ``predictions``); none at period 0.  The bus's
+        q_m, q̇_m rows (and so the recorded ``q_meas``, ``v_meas``) are then what the
+        controller used."""
+        if self.diagnosis is None or not isinstance(self.controller, CompiledController) \
+                or not hasattr(self.controller, "predictions") or not hasattr(self, "ctrl_args"):
+            return None
+
+        def check(k, t, bus):
+            if k == 0:
+                return
+            d, d_state, _ = self.diagnosis
+            d_state, q_use, v_use = d.check_sensors(d_state, t, bus[S.QM], bus[S.VM])
+            self.diagnosis[1] = d_state
+            bus[S.QM], bus[S.VM] = q_use, v_use
+        return check
+
     # ------------------------------------------------------------------ results
     def outcomes(self) -> list[CaseOutcome]:
         W, T = self.watch, self.T
@@ -322,6 +353,45 @@ class Run:
         return outcomes(self.plant, self.cases, self.opts, self.metrics, self.recorder, self.faults, div_time,
                         div_reason, self.wall, log, self.diagnosis_note, accommodated,
                         self.controller.estimate_keys, held)
+
+
+def _sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:
+    """What the diagnosis's sensor check is told (:class:`~dsmc_pin.diagnosis.SensorCheck`):
+    per scenario and joint the encoder's count Δ (rad, 0: none) and white noise (rad),
+    whether the velocity is measured and its noise (rad/s), and a_max (rad/s²), the
+    largest acceleration a change of the delivered torques of at most two joints at once
+    can cause: max over q of the sum of the two largest |M⁻¹(q)_ij| 2 u_max,j, over the
+    initial configuration and ``samples`` configurations drawn (seed 0) within the joint
+    limits (or ±π) of the controller's model (inf without torque limits: no jump is then
+    impossible)."""
+    arm = cases[0].controller.arm
+    B = len(cases)
+    lo, hi = np.asarray(arm.lower_limits, dtype=float), np.asarray(arm.upper_limits, dtype=float)
+    ok = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    lo, hi = np.where(ok, np.maximum(lo, -np.pi), -np.pi), np.where(ok, np.minimum(hi, np.pi), np.pi)
+    qs = np.random.default_rng(0).uniform(lo, hi, (samples, n))
+    a_max = np.zeros((B, n))
+    for b, c in enumerate(cases):
+        lim = 2.0 * u_max[b]
+        if not np.all(np.isfinite(lim)):
+            a_max[b] = np.inf
+            continue
+        for q in np.concatenate([np.asarray(c.q0, dtype=float)[None], qs]):
+            terms = np.sort(np.abs(np.linalg.inv(arm.mass_matrix(q))) * lim[None, :], axis=1)
+            a_max[b] = np.maximum(a_max[b], terms[:, -2:].sum(axis=1))      # two faults at once at most
+    step = np.zeros((B, n))
+    q_white, v_white = np.zeros((B, n)), np.zeros((B, n))
+    v_measured = np.ones(B, dtype=bool)
+    for b, c in enumerate(cases):
+        s = c.sensors
+        if s is None:
+            continue
+        if s.counts_per_rev is not None:
+            step[b] = 2.0 * np.pi / np.broadcast_to(np.asarray(s.counts_per_rev, dtype=float), (n,))
+        q_white[b] = np.broadcast_to(np.asarray(s.q_std, dtype=float), (n,))
+        v_white[b] = np.broadcast_to(np.asarray(s.v_std, dtype=float), (n,))
+        v_measured[b] = s.velocity == "measured"
+    return {"a_max": a_max, "q_step": step, "q_white": q_white, "v_measured": v_measured, "v_white": v_white}
 
 
 def _initial_state(plant, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import make_controller
 from dsmc_pin.diagnosis import CODE_OF, DiagnosisParams
 from dsmc_pin.disturbances import paper_disturbance
-from dsmc_pin.faults import BiasFault, LossOfEffectiveness
+from dsmc_pin.faults import BiasFault, EncoderBias, LossOfEffectiveness
 from dsmc_pin.references import paper_reference
 from dsmc_pin.sensors import Sensors
 from dsmc_pin.simulation import simulate
@@ -81,3 +81,21 @@ def test_a_free_swing_that_ends_is_given_back(arm):
     assert 4.0 < back <= 4.0 + p.review_window + 0.1, back
     assert err(r)[r.t >= 5.5].max() <= 0.01, err(r)[r.t >= 5.5].max(axis=0)
     assert r.metrics["lost_joints"] == []
+
+
+SENSOR = [CODE_OF[c] for c in ("encoder_bias", "encoder_frozen", "encoder_noise", "sensor_suspect")]
+
+
+@pytest.mark.slow
+def test_an_encoder_bias_step_is_a_sensor_fault_and_is_compensated(arm):
+    """+0.05 rad on joint2's encoder from 3 s: classified a sensor fault at once, never an
+    actuator accommodation, and the *true* joint keeps tracking (without the sensor
+    check the controller tracks the biased reading, 0.05 rad off, and the diagnosis
+    reads actuator faults)."""
+    r = run(arm, [EncoderBias(1, 3.0, offset=0.05)])
+    codes = r.sliding["fdi_code"]
+    k3 = int(np.searchsorted(r.t, 3.0))
+    assert codes[k3 + 2, 1] in SENSOR and codes[-1, 1] == CODE_OF["encoder_bias"], np.unique(codes[:, 1])
+    assert not np.isin(codes, LOST).any() and not (codes[:, 0] > 0).any(), np.unique(codes[:, 0])
+    assert r.metrics["lost_joints"] == []
+    assert err(r)[r.t >= 3.0].max() <= 5e-3, err(r)[r.t >= 3.0].max(axis=0)

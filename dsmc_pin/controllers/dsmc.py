@@ -369,6 +369,19 @@ class AdaptiveDSMC(CompiledController):
     PASSIVE_CODES = PASSIVE_CODES
     LOCKED_CODES = LOCKED_CODES
 
+    def predictions(self, P: DSMCConstants, St: DSMCState) -> tuple[np.ndarray, np.ndarray]:
+        """The kinematic observer's prediction (B, n) of the next period's measurement,
+        after a period: q̂ + T q̂̇ + ½T² a and q̂̇ + T a, a the acceleration commanded for
+        the measurement's time (H's entry Lmax − L), as :func:`_observe_row` will predict
+        it.  What the diagnosis's sensor check compares the next reading with (its
+        innovation is the observer's own)."""
+        T = float(P.S[0])
+        Lmax = St.H.shape[0] - 1
+        first = Lmax - P.G[_LAT, :, 0].astype(np.int64)
+        a = St.H[first, 0, np.arange(St.H.shape[2])]
+        X = St.X
+        return X[_QH] + T * X[_VH] + (0.5 * T * T) * a, X[_VH] + T * a
+
     def give_back(self, P: DSMCConstants, St: DSMCState, joints: np.ndarray) -> None:
         """Joints (B, n) bool that were passive or locked and are active again (the
         diagnosis gave them back): their estimator restarts from the model's value, as
