@@ -143,13 +143,13 @@ gives the measured delays.
    and is given back (class partial loss, rule 7 clears it) when a review window reads
    κ >= ``k_back`` on it.
 
-9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, meant to
-   run before the controller): a jump of the observer's innovation that no torque can
-   cause is the sensor; the reading is replaced by the prediction, classified (bias:
-   compensated; frozen: dead reckoning; noise: de-weighted), and the scenario's actuator
-   diagnosis is suspended meanwhile (codes 7–11).  Not called by the engine yet: it
-   needs the controller's one-period predictions (diagnostics ``q_pred``, ``v_pred``),
-   which the DSMC kernel does not report; without them the check never fires.
+9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
+   the controller): a jump of the observer's innovation that no torque can cause is the
+   sensor; the reading is replaced by the prediction, classified (bias: compensated;
+   frozen: dead reckoning; noise: de-weighted), and the scenario's actuator diagnosis is
+   suspended meanwhile (codes 7–11).  It needs the controller's one-period predictions
+   (``q_pred``, ``v_pred`` in the ``diag`` given to :meth:`Diagnoser.step`; the engine
+   takes them from the DSMC's state); without them the check never fires.
 
 Rule 3's baseline also fits the friction the model may lack (ĉ F[tanh(v/v_c)] + d̂ F[v]),
 and rule 6's lock needs the reference to move (``v_ref``).  docs/diagnosis.md, "Doing
