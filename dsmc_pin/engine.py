@@ -22,7 +22,7 @@ from . import native
 from .actuators import ActuatorBank
 from .arm_loading import default_threads
 from .cases import Case, CaseOutcome, SimOptions
-from .controllers.base import CompiledController, ControllerParams, SlotDiagnostics, controller_rows
+from .controllers.base import CompiledController, ControllerParams, SlotDiagnostics, controller_rows, joint_constant
 from .disturbances import disturbance_args, stack_disturbances
 from .dynamics import arm_kernel
 from .faults import FaultBank
@@ -134,7 +134,9 @@ class Run:
             return None
         self.diagnosis_note = None
         assert isinstance(first, DiagnosisParams)               # checked by prepare_cases
-        d = Diagnoser(first, self.n, self.B, self.T)
+        # the limits size the probe of a joint made passive or locked (Diagnoser.probe)
+        u_max = joint_constant(getattr(self.controller.params, "u_max", np.inf), self.B, self.n)
+        d = Diagnoser(first, self.n, self.B, self.T, u_max, _sensor_facts(self.cases, self.n, u_max))
         return [d, d.initial_state(), [[] for _ in range(self.B)]]
 
     def _args(self, k0: int, k1: int) -> LoopArgs:
@@ -224,6 +226,13 @@ class Run:
         rest = rest_rows_kernel(integrator, transmit)
         step = self._python_step()
         diagnose = self._python_diagnosis()
+        check = self._python_sensor_check()
+        if check is not None:
+            controller_step = step
+
+            def step(k, t, bus):
+                check(k, t, bus)
+                controller_step(k, t, bus)
         return lambda k0, k1, L, pool: run_python_periods(k0, k1, L, step, rest, diagnose, self.D)
 
     def _python_step(self) -> Callable:
@@ -253,32 +262,80 @@ class Run:
         return step
 
     def _python_diagnosis(self) -> Callable | None:
+        """The diagnosis stage after the controller's command, once per period.
+
+        The recorded ``fdi_code`` is the diagnosis's classification; the controller is
+        given only what it may act on (:meth:`~dsmc_pin.diagnosis.Diagnoser.actionable`:
+        a lost class once a second window confirmed it, never a sensor-fault class as a
+        lost joint).  A joint it made passive or locked is commanded the diagnosis's
+        bounded probe next period (written into the DSMC state's ``probe`` before the
+        controller runs), and a joint given back restarts its estimator (the
+        controller's ``give_back``)."""
         if self.diagnosis is None:
             return None
+        from .diagnosis import LOST
+
         ctrl = self.controller
         accommodate = np.array([c.accommodate for c in self.cases])[:, None]
         keys = [k for k in ("residual", "k_hat", "k_var", "d_hat") if k in self.diag_names]
         idx = [self.diag_names.index(k) for k in keys]
         compiled = isinstance(ctrl, CompiledController)
         can = compiled or hasattr(ctrl, "accommodate")
+        St = self.ctrl_args.S if compiled and hasattr(self, "ctrl_args") else None
+        probe_row = getattr(St, "probe", None)
+        give_back = getattr(ctrl, "give_back", None) if St is not None else None
+        T = self.T
+
+        predictions = getattr(ctrl, "predictions", None) if St is not None else None
 
         def diagnose(k, t):
             d, d_state, log = self.diagnosis
-            diag = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
-            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag)
+            diag: dict[str, np.ndarray] = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
+            if predictions is not None:
+                diag["q_pred"], diag["v_pred"] = predictions(self.ctrl_args.P, St)
+            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag, v_ref=self.bus[S.VD])
             self.diagnosis[1] = d_state
             changed = (new != self.fdi).any(axis=1)
             if changed.any():
                 for b in np.flatnonzero(changed):
                     log[b].append((t, new[b].copy()))
                 self.fdi[:] = new
-            if can and (changed.any() or new.any()):
-                acc = np.where(accommodate, new, 0)
-                if compiled:
-                    self.codes[:] = acc
-                else:
-                    self.state = ctrl.accommodate(self.state, acc)
+            if not can:
+                return
+            acc = np.where(accommodate, d.actionable(d_state), 0)
+            if compiled:
+                was_lost = np.isin(self.codes, LOST)
+                self.codes[:] = acc
+                if probe_row is not None:
+                    # the probe of the next period (time t + T), for the joints acted on
+                    probe_row[:] = np.where(np.isin(acc, LOST), d.probe(d_state, t + T), 0.0)
+                if give_back is not None:
+                    back = was_lost & ~np.isin(acc, LOST)
+                    if back.any():
+                        give_back(self.ctrl_args.P, St, back)
+            elif changed.any() or acc.any():
+                self.state = ctrl.accommodate(self.state, acc)
         return diagnose
+
+    def _python_sensor_check(self) -> Callable | None:
+        """The diagnosis's sensor check, before the controller (Diagnoser.check_sensors):
+        a reading no torque can explain is replaced on the bus by the controller's own
+        prediction, a detected encoder offset removed.  It needs the controller's
+        predictions (a compiled DSMC's ``predictions``); none at period 0.  The bus's
+        q_m, q̇_m rows (and so the recorded ``q_meas``, ``v_meas``) are then what the
+        controller used."""
+        if self.diagnosis is None or not isinstance(self.controller, CompiledController) \
+                or not hasattr(self.controller, "predictions") or not hasattr(self, "ctrl_args"):
+            return None
+
+        def check(k, t, bus):
+            if k == 0:
+                return
+            d, d_state, _ = self.diagnosis
+            d_state, q_use, v_use = d.check_sensors(d_state, t, bus[S.QM], bus[S.VM])
+            self.diagnosis[1] = d_state
+            bus[S.QM], bus[S.VM] = q_use, v_use
+        return check
 
     # ------------------------------------------------------------------ results
     def outcomes(self) -> list[CaseOutcome]:
@@ -296,6 +353,45 @@ class Run:
         return outcomes(self.plant, self.cases, self.opts, self.metrics, self.recorder, self.faults, div_time,
                         div_reason, self.wall, log, self.diagnosis_note, accommodated,
                         self.controller.estimate_keys, held)
+
+
+def _sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:
+    """What the diagnosis's sensor check is told (:class:`~dsmc_pin.diagnosis.SensorCheck`):
+    per scenario and joint the encoder's count Δ (rad, 0: none) and white noise (rad),
+    whether the velocity is measured and its noise (rad/s), and a_max (rad/s²), the
+    largest acceleration a change of the delivered torques of at most two joints at once
+    can cause: max over q of the sum of the two largest |M⁻¹(q)_ij| 2 u_max,j, over the
+    initial configuration and ``samples`` configurations drawn (seed 0) within the joint
+    limits (or ±π) of the controller's model (inf without torque limits: no jump is then
+    impossible)."""
+    arm = cases[0].controller.arm
+    B = len(cases)
+    lo, hi = np.asarray(arm.lower_limits, dtype=float), np.asarray(arm.upper_limits, dtype=float)
+    ok = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    lo, hi = np.where(ok, np.maximum(lo, -np.pi), -np.pi), np.where(ok, np.minimum(hi, np.pi), np.pi)
+    qs = np.random.default_rng(0).uniform(lo, hi, (samples, n))
+    a_max = np.zeros((B, n))
+    for b, c in enumerate(cases):
+        lim = 2.0 * u_max[b]
+        if not np.all(np.isfinite(lim)):
+            a_max[b] = np.inf
+            continue
+        for q in np.concatenate([np.asarray(c.q0, dtype=float)[None], qs]):
+            terms = np.sort(np.abs(np.linalg.inv(arm.mass_matrix(q))) * lim[None, :], axis=1)
+            a_max[b] = np.maximum(a_max[b], terms[:, -2:].sum(axis=1))      # two faults at once at most
+    step = np.zeros((B, n))
+    q_white, v_white = np.zeros((B, n)), np.zeros((B, n))
+    v_measured = np.ones(B, dtype=bool)
+    for b, c in enumerate(cases):
+        s = c.sensors
+        if s is None:
+            continue
+        if s.counts_per_rev is not None:
+            step[b] = 2.0 * np.pi / np.broadcast_to(np.asarray(s.counts_per_rev, dtype=float), (n,))
+        q_white[b] = np.broadcast_to(np.asarray(s.q_std, dtype=float), (n,))
+        v_white[b] = np.broadcast_to(np.asarray(s.v_std, dtype=float), (n,))
+        v_measured[b] = s.velocity == "measured"
+    return {"a_max": a_max, "q_step": step, "q_white": q_white, "v_measured": v_measured, "v_white": v_white}
 
 
 def _initial_state(plant, q0: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
