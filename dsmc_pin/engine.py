@@ -11,6 +11,7 @@ Between blocks the engine reports progress; a Ctrl-C lands there too.
 
 from __future__ import annotations
 
+import inspect
 import time as _time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -287,6 +288,7 @@ class Run:
         T = self.T
 
         predictions = getattr(ctrl, "predictions", None) if St is not None else None
+        takes_probe = can and not compiled and "probe" in inspect.signature(ctrl.accommodate).parameters
 
         def diagnose(k, t):
             d, d_state, log = self.diagnosis
@@ -314,7 +316,11 @@ class Run:
                     if back.any():
                         give_back(self.ctrl_args.P, St, back)
             elif changed.any() or acc.any():
-                self.state = ctrl.accommodate(self.state, acc)
+                if takes_probe:       # a Python controller that commands the probe to lost joints
+                    self.state = ctrl.accommodate(self.state, acc,
+                                                  probe=np.where(np.isin(acc, LOST), d.probe(d_state, t + T), 0.0))
+                else:
+                    self.state = ctrl.accommodate(self.state, acc)
         return diagnose
 
     def _python_sensor_check(self) -> Callable | None:

@@ -402,8 +402,11 @@ class Controller(ABC):
         return None
 
     def accommodate(self, state, codes: np.ndarray):
-        """The state reconfigured on a diagnosis (codes (B, n), :data:`dsmc_pin.diagnosis.CODES`);
-        the default keeps it (see :attr:`accommodates`)."""
+        """The state reconfigured on a diagnosis (codes (B, n), :data:`dsmc_pin.diagnosis.CODES`:
+        the classes confirmed for acting on, ``Diagnoser.actionable``); the default keeps
+        it (see :attr:`accommodates`).  An override that takes a keyword ``probe`` is
+        given the diagnosis's bounded probe (B, n), N·m, to command to the joints it made
+        passive or locked, so that the diagnosis can see whether they deliver again."""
         return state
 
     def _constants(self, T: float, B: int, build):

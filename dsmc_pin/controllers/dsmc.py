@@ -404,7 +404,7 @@ class AdaptiveDSMC(CompiledController):
         diagnosis gave them back): their estimator restarts from the model's value, as
         at t = 0 (k = k̂ = 1, b = ḃ = 0, k uncertain by ``p_k_jump``, CUSUM 0, the
         re-learning window ``alarm_hold`` open, so that the law uses k̂ = 1 until the
-        filter is confident again), since what it learnt while the joint was lost is of
+        filter is confident again; the law's b̂ restarts at 0), since what it learnt while the joint was lost is of
         a dead actuator; and their sliding surface restarts where the joint is (e(0) =
         e, ė(0) = ė, I = 0, z(0) = 0: no wound-up integral).  Written into St.X between
         periods (the Python-driven loop with a diagnosis)."""
@@ -415,7 +415,8 @@ class AdaptiveDSMC(CompiledController):
         T = float(P.S[0])
         for slot, value in ((_K, 1.0), (_KHAT, 1.0), (_B, 0.0), (_BD, 0.0), (_P00, p.p_k_jump), (_P01, 0.0),
                             (_P02, 0.0), (_P11, 4.0), (_P12, 0.0), (_P22, 4.0), (_CUS, 0.0),
-                            (_HOLD, float(np.round(p.alarm_hold / T))), (_HELD, 1.0), (_I, 0.0), (_SIG, 0.0)):
+                            (_HOLD, float(np.round(p.alarm_hold / T))), (_HELD, 1.0), (_BLAW, 0.0), (_I, 0.0),
+                            (_SIG, 0.0)):
             X[slot] = np.where(joints, value, X[slot])
         # e and ė of the period just run: W keeps e; ė from the diagnostic s = ė + Λ e
         lam_e = P.G[2]

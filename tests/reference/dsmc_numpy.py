@@ -75,6 +75,7 @@ class DSMCState(NamedTuple):
     k_law: np.ndarray         # the gain the law uses (follows x[0] while confident, slew-limited)
     held: np.ndarray          # 0: k̂ estimated; 1: held, low excitation (or not armed); 2: held, not confident
     b_law: np.ndarray         # the b̂ the law uses (follows x[1] except while held for confidence, slew-limited)
+    probe: np.ndarray | None = None   # (B, n) the diagnosis's probe, commanded to passive and locked joints
 
 
 class ReferenceDSMC(Controller):
@@ -262,7 +263,7 @@ class ReferenceDSMC(Controller):
     PASSIVE_CODES = (2, 4)      # free swing, stuck actuator
     LOCKED_CODES = (3,)         # locked joint
 
-    def accommodate(self, state: DSMCState, codes: np.ndarray) -> DSMCState:
+    def accommodate(self, state: DSMCState, codes: np.ndarray, probe: np.ndarray | None = None) -> DSMCState:
         """Reconfigure on a diagnosis (codes (B, n), see :mod:`dsmc_pin.diagnosis`).
 
         A free-swinging or stuck joint becomes *passive*: its command is 0 and the other
@@ -271,15 +272,15 @@ class ReferenceDSMC(Controller):
         keep tracking on the reduced dynamics.  Partial losses and biases need no
         reconfiguration (the estimator handles them).  At least one joint must stay
         active per scenario; otherwise nothing is changed (there is nothing to control).
+        A lost joint is commanded ``probe`` (the diagnosis's bounded probe; 0 if None).
         """
         passive = np.isin(codes, self.PASSIVE_CODES)
         locked = np.isin(codes, self.LOCKED_CODES)
         lost = passive | locked
         keep = lost.all(axis=1, keepdims=True)         # no joint left: do not reconfigure
         passive, locked = passive & ~keep, locked & ~keep
-        if np.array_equal(passive, state.passive) and np.array_equal(locked, state.locked):
-            return state
-        return state._replace(passive=passive, locked=locked)
+        return state._replace(passive=passive, locked=locked,
+                              probe=None if probe is None else np.where(passive | locked, probe, 0.0))
 
     # The accommodated law, in numpy (the package's is the kernel dsmc._accommodated_row):
     # the accommodation's physics is checked in tests/test_accommodation.py.
@@ -313,7 +314,7 @@ class ReferenceDSMC(Controller):
                 tA = M[np.ix_(A, A)] @ aA + M[np.ix_(A, P)] @ aP + h[r_i, A]
                 tau[b, A] = (tA - b_hat[b, A]) / k_hat[b, A]
                 acc[b, P] = aP
-        tau = np.where(state.passive | state.locked, 0.0, tau)
+        tau = np.where(state.passive | state.locked, 0.0 if state.probe is None else state.probe, tau)
         return tau, acc
 
     @staticmethod
