@@ -94,12 +94,17 @@ def _classified_sensor(m: dict) -> bool:
 
 
 def table(samples: dict) -> tuple[str, dict]:
-    full = {s: c for s, c in samples.items() if {A_DIAG, A_PLAIN, BASE} <= set(c)}
-    n = len(full)
-    out: dict = {"samples": n}
-    abandoned = sum(_true(c[A_DIAG].get("healthy_abandoned")) for c in full.values())
-    free = [c for c in full.values() if _fault_free(c[A_DIAG])]
-    alarms = sum(bool(c[A_DIAG]["metrics"].get("diagnosis_events")) for c in free)
+    """The targets table (markdown) and its numbers.  Samples run by dsmc and ctc-pid are
+    counted; the rows about the diagnosis count those run by dsmc+diag too (a campaign
+    without that variant, campaigns/generalisation.toml as committed, leaves them at 0/0)."""
+    full = {s: c for s, c in samples.items() if {A_PLAIN, BASE} <= set(c)}
+    diag = {s: c for s, c in full.items() if A_DIAG in c}
+    n, nd = len(full), len(diag)
+    out: dict = {"samples": n, "samples_with_diagnosis": nd}
+    abandoned = sum(_true(c[A_DIAG].get("healthy_abandoned")) for c in diag.values())
+    free = [c for c in full.values() if _fault_free(c[BASE])]
+    free_d = [c for c in diag.values() if _fault_free(c[BASE])]
+    alarms = sum(bool(c[A_DIAG]["metrics"].get("diagnosis_events")) for c in free_d)
     pairs = {(A_DIAG, BASE): 0, (A_DIAG, A_PLAIN): 0, (A_PLAIN, BASE): 0}
     div = {k: 0 for k in pairs}
     per_arm: dict = {}
@@ -107,7 +112,10 @@ def table(samples: dict) -> tuple[str, dict]:
         arm = c[BASE].get("arm", "?")
         pa = per_arm.setdefault(arm, {"n": 0, **{k: 0 for k in pairs}})
         pa["n"] += 1
+        pa["nd"] = pa.get("nd", 0) + (A_DIAG in c)
         for a, b in pairs:
+            if a not in c:
+                continue
             ok = _no_harm(c[a], c[b])
             pairs[(a, b)] += ok
             pa[(a, b)] += ok
@@ -125,22 +133,22 @@ def table(samples: dict) -> tuple[str, dict]:
             k_dev = max(k_dev, dev)
             k_ok += dev <= 0.1
             k_bound += min(lo) <= K_BOUNDS[0] or max(hi) >= K_BOUNDS[1]
-    sensor = [c for c in full.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
+    sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(c[A_DIAG]["metrics"].get("lost_joints")) for c in sensor)
-    out.update(abandoned=abandoned, fault_free=len(free), alarms=alarms,
+    out.update(abandoned=abandoned, fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
                diverged_where_base_did_not={f"{a} vs {b}": div[(a, b)] for a, b in pairs},
                steady_ok=steady_ok, k_ok=k_ok, k_at_bound=k_bound, k_max_deviation=k_dev,
                sensor=len(sensor), sensor_classified=sensor_cls, sensor_accommodated=sensor_acc)
     rows = [
         ("healthy joints abandoned by dsmc+diag", "0", str(abandoned)),
-        ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free))),
+        ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free_d))),
         ("do no harm: dsmc+diag vs ctc-pid (final-second worst error ≤ max(1.5×, 0.01 rad))", "≥ 99 %",
-         _share(pairs[(A_DIAG, BASE)], n) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),
+         _share(pairs[(A_DIAG, BASE)], nd) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),
         ("diagnosis does no harm: dsmc+diag vs dsmc, same rule", "≥ 99 %",
-         _share(pairs[(A_DIAG, A_PLAIN)], n) + f"; diverged where dsmc did not: {div[(A_DIAG, A_PLAIN)]}"),
-        ("(for reference) dsmc vs ctc-pid, same rule", "", _share(pairs[(A_PLAIN, BASE)], n)
+         _share(pairs[(A_DIAG, A_PLAIN)], nd) + f"; diverged where dsmc did not: {div[(A_DIAG, A_PLAIN)]}"),
+        ("the estimator does no harm: dsmc vs ctc-pid, same rule", "(≥ 99 %)", _share(pairs[(A_PLAIN, BASE)], n)
          + f"; diverged where ctc-pid did not: {div[(A_PLAIN, BASE)]}"),
         ("healthy arm: dsmc's steady error ≤ 2× ctc-pid's", "all", _share(steady_ok, len(free))),
         ("healthy arm: dsmc's k̂ within 10 % of 1 after 2 s", "all",
@@ -153,7 +161,8 @@ def table(samples: dict) -> tuple[str, dict]:
     md += ["", "Do no harm per arm (share of the arm's samples):", "",
            "| arm | samples | dsmc+diag vs ctc-pid | dsmc+diag vs dsmc | dsmc vs ctc-pid |", "|---|---|---|---|---|"]
     for arm, pa in sorted(per_arm.items()):
-        md.append(f"| {arm} | {pa['n']} | " + " | ".join(_share(pa[k], pa["n"]) for k in pairs) + " |")
+        md.append(f"| {arm} | {pa['n']} | " + " | ".join(_share(pa[k], pa["nd"] if k[0] == A_DIAG else pa["n"])
+                                                        for k in pairs) + " |")
     return "\n".join(md), out
 
 
@@ -168,8 +177,9 @@ def main(argv=None) -> int:
             print(f"generalisation: {out / name} not found: give a finished campaign folder", file=sys.stderr)
             return 2
     text, numbers = table(load(out))
-    head = (f"Campaign `{out.name}`: {numbers['samples']} paired samples × 3 controllers "
-            f"({numbers['fault_free']} fault-free); the strict verdict of dsmc_pin/verdict.py.\n\n")
+    head = (f"Campaign `{out.name}`: {numbers['samples']} paired samples run by dsmc and ctc-pid "
+            f"({numbers['fault_free']} fault-free), {numbers['samples_with_diagnosis']} of them by dsmc+diag too "
+            f"({numbers['fault_free_with_diagnosis']} fault-free); the strict verdict of dsmc_pin/verdict.py.\n\n")
     print(head + text)
     atomic_write_text(out / "generalisation.md", head + text + "\n")
     atomic_write_text(out / "generalisation.json", json.dumps(numbers, indent=1) + "\n")

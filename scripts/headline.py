@@ -102,7 +102,7 @@ def figure(overall, by_fault, controllers: list[str], path: Path) -> Path:
     ax, bx = fig.subplots(1, 2, width_ratios=[1, 2.2])
     for _, r in overall.iterrows():
         y = 100 * r["success_rate"]
-        err = [[y - 100 * r["ci95_low"]], [100 * r["ci95_high"] - y]]
+        err = [[max(y - 100 * r["ci95_low"], 0.0)], [max(100 * r["ci95_high"] - y, 0.0)]]
         ax.errorbar(r["torque_tv_median"], y, yerr=err, fmt="o", capsize=3, label=r["controller"])
         ax.annotate(r["controller"], (r["torque_tv_median"], y), textcoords="offset points", xytext=(4, 4),
                     fontsize=8)
@@ -119,7 +119,9 @@ def figure(overall, by_fault, controllers: list[str], path: Path) -> Path:
         ys = [100 * sub.loc[f, "success_rate"] if f in sub.index else np.nan for f in faults]
         lo = [100 * sub.loc[f, "ci95_low"] if f in sub.index else np.nan for f in faults]
         hi = [100 * sub.loc[f, "ci95_high"] if f in sub.index else np.nan for f in faults]
-        yerr = [[y - a for y, a in zip(ys, lo, strict=True)], [b - y for y, b in zip(ys, hi, strict=True)]]
+        # clipped at 0: the Wilson bound equals the rate at 0 % and 100 %, up to rounding
+        yerr = [[max(y - a, 0.0) for y, a in zip(ys, lo, strict=True)],
+                [max(b - y, 0.0) for y, b in zip(ys, hi, strict=True)]]
         bx.bar(x + (i - (len(controllers) - 1) / 2) * width, ys, width, yerr=yerr, capsize=1.5, label=c,
                error_kw={"elinewidth": 0.7})
     bx.set_xticks(x, [f.replace(" (loss, k = 0)", "\n(k = 0)") for f in faults], fontsize=8)
