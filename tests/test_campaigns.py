@@ -132,6 +132,20 @@ def test_grid_axes_multiply_and_keep_base_faults():
     assert len({q.group for q in planned}) == 1   # gains and noise batch together
 
 
+def test_a_variant_sets_the_faults_the_varied_fault_is_appended_to():
+    """A [vary] variant may set ``faults`` (e.g. a second fault at once): the [fault]
+    table's fault is appended to the variant's list, and "none" keeps only the variant's."""
+    second = [{"type": "loss", "joint": 0, "onset": 1.5, "factor": 0.5}]
+    camp = Campaign({"scenario": "paper-fault-free", "duration": 2.0, "dt": 0.002, "faults": []},
+                    fault={"type": ["none", "bias"], "joint": 1, "onset": 1.0, "bias": 2.0},
+                    vary={"second": {"variants": {"single": {"faults": []}, "double": {"faults": second}}}})
+    by = {(p.params["fault.type"], p.params["second"]): p for p in camp.scenarios()}
+    assert by[("bias", "single")].spec["faults"] == [{"type": "bias", "joint": 1, "onset": 1.0, "bias": 2.0}]
+    assert by[("bias", "double")].spec["faults"] == second + [{"type": "bias", "joint": 1, "onset": 1.0, "bias": 2.0}]
+    assert by[("bias", "double")].fault_index == 1
+    assert by[("none", "double")].spec["faults"] == second and by[("none", "single")].spec["faults"] == []
+
+
 def test_random_sampling_is_seeded_and_within_ranges():
     def make(seed, samples):
         return Campaign({"scenario": "paper-fault-free", "duration": 1.0, "dt": 0.002}, mode="random",
