@@ -1,4 +1,4 @@
-"""A fault campaign on a local Dask cluster: 4 scenarios of 1 s, then their table.
+"""A fault campaign on a local Dask cluster: 4 scenarios of 2 s, then their table.
 
 The campaign varies a loss of effectiveness (k = 0.3 or 0.6 from 0.5 s) over both joints
 of the paper's arm, 2 × 2 = 4 scenarios.  ``run_campaign(..., client=client)`` sends its
@@ -30,12 +30,13 @@ from dsmc_pin.campaigns import Campaign, read_table, run_campaign
 
 def make_campaign() -> Campaign:
     """The base scenario (the paper's arm, reference and disturbance, no fault) shortened
-    to 1 s at dt = 2 ms, and the varied fault: 2 joints × 2 factors."""
+    to 2 s at dt = 2 ms, and the varied fault at 0.5 s: 2 joints × 2 factors (the strict
+    verdict judges the final second, [1, 2) s, after the fault's transient)."""
     # Started on the reference, q(0) = q_d(0) = (1, 0) rad and q̇(0) = q̇_d(0) = (0, π) rad/s,
     # so that the fault, not the paper's start-up error of 0.5 rad, makes the peak error.
-    return Campaign({"scenario": "paper-fault-free", "duration": 1.0, "dt": 0.002,
+    return Campaign({"scenario": "paper-fault-free", "duration": 2.0, "dt": 0.002,
                      "q0": [1.0, 0.0], "v0": [0.0, 3.141592653589793],
-                     "metrics": {"steady_from": 0.3}},       # a 1 s run: steady window from 0.3 s
+                     "metrics": {"steady_from": 0.3}},       # a short run: steady window from 0.3 s
                     fault={"type": "loss", "joint": [0, 1], "onset": 0.5, "factor": [0.3, 0.6]},
                     seed=1, name="dask-example")
 
