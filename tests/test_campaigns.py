@@ -448,7 +448,9 @@ def smoke_no_plots(tmp_path):
     return path
 
 
-def _wait_for_lines(path: Path, proc, at_least: int, timeout: float = 60.0) -> int:
+def _wait_for_lines(path: Path, proc, at_least: int, timeout: float = 600.0) -> int:
+    """Wait until ``path`` has ``at_least`` lines (a wait bound, not a speed claim: a child
+    on a fresh install compiles its kernels first, over a minute on CI's 2 cores)."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         n = path.read_bytes().count(b"\n") if path.exists() else 0
