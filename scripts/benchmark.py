@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import dataclasses
 import json
 import math
 import os
@@ -184,7 +185,8 @@ def section_single(duration: float, reps: int) -> dict:
     for name in BUILT_IN:
         plant, case, opts = builtin_scenario("paper-fault", controller={"name": name}, duration=duration).build()
         built[name] = (plant, case, opts)
-        simulate_batch(plant, [case], SimOptions(duration=0.05))              # compiled or loaded
+        # compiled or loaded (the faults left out: their onsets lie past the short run)
+        simulate_batch(plant, [dataclasses.replace(case, faults=[])], SimOptions(duration=0.05))
         runs[name] = (lambda p=plant, c=case, o=opts: simulate_batch(p, [c], o))
     if mj is not None:
         mj(paper_urdf_path(), 0.05)
