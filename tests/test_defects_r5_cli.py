@@ -518,7 +518,9 @@ def test_the_docs_install_what_the_readme_installs():
     readme = (ROOT / "README.md").read_text()
     index = (ROOT / "docs" / "index.md").read_text()
     assert '.[test,docs]' in readme and '".[test,docs]"' in index and '".[test]"' not in index
-    assert "about 7 minutes on a 2-core machine" in readme
+    # the full suite's time is quoted, the same in both (CI's fresh-clone run: 24 min)
+    quoted = {re.search(r"about (\d+) minutes on a 2-core machine", t).group(1) for t in (readme, index)}
+    assert len(quoted) == 1, quoted
 
 
 # ----------------------------------------------------------------------------- item 29
