@@ -115,20 +115,26 @@ def test_a_loss_that_ends_has_no_larger_transient_than_the_fault(arm):
     assert after <= during, (after, during)
 
 
-def _light_arm(path):
-    """A hand-written 3-joint arm, links of 0.3 kg (axes z, y, y; 0.2 m apart)."""
-    parts = ['<robot name="light3">', '<link name="base"/>']
+def _serial_urdf(path, name, axes, mass, inertia, com, spacing, effort, gravity=None):
+    """A serial arm of identical links (mass kg, diagonal inertia kg·m², COM ``com`` m out
+    along x), joints ``spacing`` m apart about ``axes``, written to ``path`` and loaded."""
+    parts = [f'<robot name="{name}">', '<link name="base"/>']
     prev = "base"
-    for i, axis in enumerate(("0 0 1", "0 1 0", "0 1 0")):
-        parts.append(f'''<link name="l{i}"><inertial><origin xyz="0.1 0 0"/><mass value="0.3"/>
-<inertia ixx="1e-3" iyy="1e-3" izz="1e-3" ixy="0" ixz="0" iyz="0"/></inertial></link>
+    for i, axis in enumerate(axes):
+        parts.append(f'''<link name="l{i}"><inertial><origin xyz="{com} 0 0"/><mass value="{mass}"/>
+<inertia ixx="{inertia}" iyy="{inertia}" izz="{inertia}" ixy="0" ixz="0" iyz="0"/></inertial></link>
 <joint name="j{i}" type="revolute"><parent link="{prev}"/><child link="l{i}"/>
-<origin xyz="{0.2 if i else 0} 0 0"/><axis xyz="{axis}"/>
-<limit effort="20" velocity="10" lower="-3.14" upper="3.14"/></joint>''')
+<origin xyz="{spacing if i else 0} 0 0"/><axis xyz="{axis}"/>
+<limit effort="{effort}" velocity="10" lower="-3.14" upper="3.14"/></joint>''')
         prev = f"l{i}"
     parts.append("</robot>")
     path.write_text("\n".join(parts), encoding="utf-8")
-    return Arm.from_urdf(path)
+    return Arm.from_urdf(path, gravity=gravity)
+
+
+def _light_arm(path):
+    """A hand-written 3-joint arm, links of 0.3 kg (axes z, y, y; 0.2 m apart)."""
+    return _serial_urdf(path, "light3", ("0 0 1", "0 1 0", "0 1 0"), 0.3, 1e-3, 0.1, 0.2, 20)
 
 
 @pytest.mark.slow
@@ -159,18 +165,7 @@ def test_a_light_arm_says_when_its_gain_is_held(tmp_path):
 
 def _planar_chain(path, n):
     """n links of 2 kg (inertia 0.01 kg·m², COM 0.05 m out), joints 0.1 m apart, all about z."""
-    parts = [f'<robot name="chain{n}">', '<link name="base"/>']
-    prev = "base"
-    for i in range(n):
-        parts.append(f'''<link name="l{i}"><inertial><origin xyz="0.05 0 0"/><mass value="2.0"/>
-<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
-<joint name="j{i}" type="revolute"><parent link="{prev}"/><child link="l{i}"/>
-<origin xyz="{0.1 if i else 0} 0 0"/><axis xyz="0 0 1"/>
-<limit effort="100" velocity="10" lower="-3.14" upper="3.14"/></joint>''')
-        prev = f"l{i}"
-    parts.append("</robot>")
-    path.write_text("\n".join(parts), encoding="utf-8")
-    return Arm.from_urdf(path, gravity=[0.0, 0.0, 0.0])
+    return _serial_urdf(path, f"chain{n}", ("0 0 1",) * n, 2.0, 0.01, 0.05, 0.1, 100, gravity=[0.0, 0.0, 0.0])
 
 
 @pytest.mark.slow
