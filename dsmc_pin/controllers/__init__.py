@@ -10,9 +10,11 @@ name            what
 =============== =================================================================
 dsmc            corrected adaptive dynamic sliding mode (the default)
 dsmc-noadapt    the same with adaptation off
+ctc-pid+obs     ablation: dsmc without the estimator nor the sliding-mode term
+ctc-pid+est     ablation: dsmc without the sliding-mode term (ctc-pid's loop + estimator)
 paper-printed   the paper's law as printed (it does not track)
 ctc-pd          computed torque PD, poles (−8, −8)
-ctc-pid         computed torque PID, poles (−8, −8, −60)
+ctc-pid         computed torque PID, poles (−8, −8, −30)
 tde             time-delay estimation control (Hsia and Youcef-Toumi)
 adrc            computed torque with an extended-state observer, poles (−8, −8, −60, −60)
 smc-sign        classical sliding mode, sign switching
@@ -34,6 +36,7 @@ register_controller(AdaptiveDSMC)
 NonAdaptiveDSMC = register_preset("dsmc-noadapt", AdaptiveDSMC, adapt=False,
                                   doc="AdaptiveDSMC with adaptation off (K̂ = I, b̂ = 0)")
 
+from .ablations import PIDWithEstimator, PIDWithObserver  # isort: skip
 from .adrc import ADRCParams, ModelADRC
 from .base import Controller, ControllerParams, StepOutput, gain, gravity_batch, sat
 from .baselines import ClassicalSMC, ComputedTorquePD, CTCParams, SaturatedSMC, SMCParams
@@ -58,6 +61,8 @@ __all__ = [
                        "ModelADRC",
                        "NonAdaptiveDSMC",
                        "PIDParams",
+                       "PIDWithEstimator",
+                       "PIDWithObserver",
                        "PaperPrintedDSMC",
                        "Preset",
                        "PrintedParams",
