@@ -84,6 +84,25 @@ def test_dsmc_kernel_equals_the_reference_with_latency_and_a_batch():
         _compare(alone.result, k.result, tol=1e-12)
 
 
+@pytest.mark.parametrize("velocity", ["differentiated", "measured"])
+def test_dsmc_kernel_equals_the_reference_when_the_observer_restarts(velocity):
+    """A frozen encoder that resumes 0.5 s later: its reading jumps, the kinematic observer
+    restarts at it and the estimator skips the period (DSMCParams.observer_reset); with a
+    differentiated velocity the restart's second period takes the readings' difference.
+    The kernel and the numpy reference agree, and the restart did run: with the gate out of
+    reach (observer_reset = 1e3 rad) the run differs."""
+    sensors = {"counts_per_rev": 2 ** 17, "q_std": 1e-5, "velocity": velocity, "latency": 2,
+               **({"v_std": 1e-3} if velocity == "measured" else {})}
+    plant, case, opts = builtin_scenario("paper-realistic", duration=1.5, sensors=sensors, faults=[
+        {"type": "frozen_encoder", "joint": 1, "onset": 0.5, "end": 1.0}]).build()
+    ctrl = case.controller
+    a, b = _run(plant, case, opts), _run(plant, case, opts, ReferenceDSMC(ctrl.arm, ctrl.params))
+    _compare(a.result, b.result)
+    ungated = type(ctrl)(ctrl.arm, dataclasses.replace(ctrl.params, observer_reset=1e3))
+    c = _run(plant, case, opts, ungated)
+    assert np.abs(c.result.tau_cmd - a.result.tau_cmd).max() > 1.0
+
+
 def _textbook_rk4(arm, q, v, us, dt):
     f = lambda q, v, u: pin.aba(arm.model, arm.data, q, v, u, pin.Convention.WORLD)  # noqa: E731
     a1 = f(q, v, us[0])

@@ -155,6 +155,15 @@ class DSMCParams(ControllerParams):
         (a steady-state Kalman filter whose acceleration noise σ_a is chosen for it:
         σ_a = ω_o² σ_q from positions alone, ω_o σ_v with a measured velocity).  The
         default, 5 × ρ1, keeps its lag out of the loop's bandwidth.
+    observer_reset : rad, > 0: a position innovation of the kinematic observer beyond this
+        (or, with a measured velocity, a velocity innovation beyond observer_reset ×
+        observer_bandwidth) is no motion the model could have missed: the reading jumped
+        (a frozen encoder that resumes, an encoder step).  The observer then restarts at
+        the measurement (q̂ = q; q̂̇ = the measured q̇, else its prediction) instead of
+        turning the jump into a velocity, and the momentum residual skips that period
+        (its p would step).  0.01 rad is 7 counts of a 12-bit encoder and 10 rad/s of
+        velocity error over 1 ms: no fault or model error of the benchmark's reaches it
+        except a reading's jump (docs/corrections.md, issue 19).
     latency : the sensors' latency in control periods (integer >= 0) that the
         controller compensates: the observer estimates the state at the measurement's
         time and predicts it forward with the accelerations it commanded since, and the
@@ -195,6 +204,7 @@ class DSMCParams(ControllerParams):
     q_noise: float = gain(0.0, ">=0", tune=False)
     v_noise: float = gain(0.0, ">=0", finite=False, tune=False)
     observer_bandwidth: float = 150.0
+    observer_reset: float = 0.01
     latency: float = gain(0, ">=0", tune=False)
 
     def __post_init__(self):
@@ -208,7 +218,7 @@ class DSMCParams(ControllerParams):
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0",
                   "cusum_drift": ">=0", "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0",
                   "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0", "k_confident": ">0", "k_slew": ">0",
-                  "noise_correlation": ">=0", "k_deadband": ">=0", "b_slew": ">0"}
+                  "noise_correlation": ">=0", "k_deadband": ">=0", "b_slew": ">0", "observer_reset": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -228,8 +238,8 @@ class DSMCParams(ControllerParams):
 # Slots of the state array X (S, B, n) of AdaptiveDSMC (one array, rows written in place).
 _E0, _ED0, _I, _Z, _SIG, _QH, _VH, _P, _BETA, _R, _PHI = range(11)
 _K, _B, _BD, _P00, _P01, _P02, _P11, _P12, _P22, _CUS, _HOLD, _RVAR = range(11, 23)
-_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT, _HELD, _BLAW = range(23, 31)
-_NX = 31
+_PMEAN, _PVAR, _ARMED, _S, _SIGMA, _KHAT, _HELD, _BLAW, _RESET = range(23, 32)
+_NX = 32
 #: Diagnostics of AdaptiveDSMC, in the order of its D rows, and the slot of X each copies.
 _DIAG = {"s": _S, "sigma": _SIGMA, "z": _Z, "k_hat": _KHAT, "d_hat": _BLAW, "k_var": _P00, "residual": _R,
          "k_est": _K, "k_held": _HELD, "d_est": _B}
@@ -243,6 +253,9 @@ _NRP, _NRM, _NLAW, _NLAWH, _NX_, _NM1, _NM0, _NZERO, _NY, _NRHS = range(10)
 # Rows of G (14, B, n) past the gains: the kinematic observer's gain (00, 01, 10, 11),
 # whether a joint is observed (1/0), the latency in periods.
 _KO, _OBS, _LAT = 8, 12, 13
+#: Bound of the undelivered torque |u_c − τ| in the observer's saturation correction, in
+#: units of the actuator's limit (module doc: beyond it the prediction fed itself).
+_UNDELIVERED = 2.0
 #: ε of the momentum's central difference along the commanded motion, s.
 _EPS = 1e-5
 #: Diagnosis codes (dsmc_pin.diagnosis.CODES) that make a joint passive or locked.
@@ -254,7 +267,7 @@ class DSMCConstants(NamedTuple):
     """Per-run constants of :class:`AdaptiveDSMC`, computed once in :meth:`AdaptiveDSMC.bind`."""
 
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
-    S: np.ndarray             # (25,) scalar settings of the kernels (see _settings)
+    S: np.ndarray             # (27,) scalar settings of the kernels (see _settings)
     observe: bool             # False: no scenario has an observer
     adapt: bool               # estimate K and b
     diag_slots: np.ndarray    # (9,) the slots of X the diagnostics copy
@@ -298,7 +311,8 @@ def _settings(p: DSMCParams, T: float) -> np.ndarray:
                      T / p.excitation_time, p.arm_error, p.u_gate ** 2, p.k_rate ** 2 * T, p.b_jerk ** 2 * T,
                      p.k_rate_alarm ** 2 * T, float(np.round(p.alarm_hold / T)), p.sigma_r ** 2, p.cusum_drift,
                      p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS, n_c, p.k_confident ** 2,
-                     p.k_slew * T, p.k_deadband, p.b_slew * T])
+                     p.k_slew * T, p.k_deadband, p.b_slew * T, p.observer_reset,
+                     p.observer_reset * p.observer_bandwidth])
 
 
 @register_controller
@@ -436,22 +450,38 @@ def _observe_row(b, started, observe, X, H, bus, G, S_, W):  # noqa: C901
     measured q, q̇; joints with ideal sensors are fed back as measured); the state is
     then carried forward over the latency with the accelerations commanded since.
     """
-    T, z_max, eps = S_[0], S_[1], S_[19]
+    T, z_max, eps, q_reset, v_reset = S_[0], S_[1], S_[19], S_[25], S_[26]
     Lmax = H.shape[0] - 1
     n = bus.shape[2]
     first = Lmax - int(G[_LAT, b, 0])
     for i in range(n):
         q, v = bus[SIG.QM, b, i], bus[SIG.VM, b, i]
+        reset = 0.0
         if started and observe and G[_OBS, b, i] > 0.0:
             a_del = H[first, 0, b, i]
             qp = X[_QH, b, i] + T * X[_VH, b, i] + (0.5 * T * T) * a_del
             vp = X[_VH, b, i] + T * a_del
             iq = q - qp
             iv = v - vp if np.isfinite(v) else 0.0
-            qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
-            vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
+            measured_v = G[_KO + 3, b, i] > 0.0
+            if abs(iq) > q_reset or (measured_v and abs(iv) > v_reset):
+                # the reading jumped: restart at it, no velocity made of the jump; without a
+                # measured velocity, the second period of a restart takes the readings'
+                # difference (the reading before was kept as q̂)
+                if measured_v:
+                    vh = v
+                elif X[_RESET, b, i] > 0.0:
+                    vh = (q - X[_QH, b, i]) / T
+                else:
+                    vh = vp
+                qh = q
+                reset = 1.0
+            else:
+                qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
+                vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
         else:
             qh, vh = q, v
+        X[_RESET, b, i] = reset
         X[_QH, b, i], X[_VH, b, i] = qh, vh
         qn, vn = qh, vh
         for k in range(1, Lmax + 1):
@@ -509,7 +539,11 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
     a_row = _APRED if mode & 4 else _ACMD      # what the observer predicts with
     first = Lmax - int(G[_LAT, b, 0])
     armed = False
+    reset_row = False
     if mode & 1:
+        for i in range(n):
+            if X[_RESET, b, i] > 0.0:
+                reset_row = True
         armed = X[_ARMED, b, 0] > 0.0
         if not armed:
             armed = True
@@ -522,48 +556,53 @@ def _estimate_row(b, mode, X, H, W, N, law_row, G, S_, tau):  # noqa: C901
             rp, rm = N[_NRP, b, i], N[_NRM, b, i]
             pk = 0.5 * (rp + rm)
             beta = (rp - rm) / (2.0 * eps) - N[_NLAWH, b, i]
-            rho = (pk - X[_P, b, i]) / T - u_del - 0.5 * (beta + X[_BETA, b, i])
-            r = a * X[_R, b, i] + (1.0 - a) * rho
-            phi = a * X[_PHI, b, i] + (1.0 - a) * u_del
-            phi_mean = X[_PMEAN, b, i] + w_ex * (phi - X[_PMEAN, b, i])
-            phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
-            X[_P, b, i], X[_BETA, b, i], X[_R, b, i], X[_PHI, b, i] = pk, beta, r, phi
-            X[_PMEAN, b, i], X[_PVAR, b, i], X[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
-            excited = phi_var > gate2
-            if armed:
-                _kalman(X, b, i, phi, r + phi, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
-                        threshold, w_r, pk_jump, pb_jump, k_min, k_max, n_c)
-            # The gain the law uses follows the filter's estimate only while that is excited
-            # and confident, at most at the rate k_slew of ln k̂; else it holds (1 = the
-            # model's value until a first confident estimate), except after an alarm (the
-            # residual stopped fitting: the gain changed, e.g. a fault began or ended):
-            # then, until confident again, it follows the estimate where that moves it
-            # towards the model's value 1, the plain law's, never away from it (a held
-            # k̂ = 0.5 after a fault ended doubled the command; a return to 1 on a second
-            # alarm during a fault doubled its error).
-            if not armed or not excited:
-                held = 1.0
-            elif X[_P00, b, i] > conf2:
-                held = 2.0
+            if reset_row:
+                # the observer restarted at a reading that jumped: re-anchor the momentum
+                # (p would step) and learn nothing this period; the law's k̂, b̂ hold
+                X[_P, b, i], X[_BETA, b, i] = pk, beta
             else:
-                held = 0.0
-            k_law = X[_KHAT, b, i]
-            if held == 0.0:
-                k_t = min(max(X[_K, b, i], k_min), k_max)
-                if abs(k_t - 1.0) < deadband:
-                    k_t = 1.0
-            elif X[_HOLD, b, i] > 0.0 and (X[_K, b, i] - k_law) * (1.0 - k_law) > 0.0:
-                k_t = min(X[_K, b, i], 1.0) if k_law < 1.0 else max(X[_K, b, i], 1.0)   # towards 1, not past
-            else:
-                k_t = k_law
-            X[_KHAT, b, i] = min(max(k_t, k_law * np.exp(-slew)), k_law * np.exp(slew))
-            X[_HELD, b, i] = held
-            # The law's b̂ is the filter's except while k is not confident (k and b then
-            # trade off: a b̂ that drifts with a wrong k_est is not the torque the joint
-            # lacks); it then holds, and rejoins the filter's at most b_slew T per period.
-            if held != 2.0:
-                db = X[_B, b, i] - X[_BLAW, b, i]
-                X[_BLAW, b, i] += min(max(db, -b_slew), b_slew)
+                rho = (pk - X[_P, b, i]) / T - u_del - 0.5 * (beta + X[_BETA, b, i])
+                r = a * X[_R, b, i] + (1.0 - a) * rho
+                phi = a * X[_PHI, b, i] + (1.0 - a) * u_del
+                phi_mean = X[_PMEAN, b, i] + w_ex * (phi - X[_PMEAN, b, i])
+                phi_var = (1.0 - w_ex) * X[_PVAR, b, i] + w_ex * (phi - phi_mean) ** 2
+                X[_P, b, i], X[_BETA, b, i], X[_R, b, i], X[_PHI, b, i] = pk, beta, r, phi
+                X[_PMEAN, b, i], X[_PVAR, b, i], X[_ARMED, b, i] = phi_mean, phi_var, 1.0 if armed else 0.0
+                excited = phi_var > gate2
+                if armed:
+                    _kalman(X, b, i, phi, r + phi, excited, T, q_k, q_bd, q_alarm, hold_n, r_var0, drift,
+                            threshold, w_r, pk_jump, pb_jump, k_min, k_max, n_c)
+                # The gain the law uses follows the filter's estimate only while that is excited
+                # and confident, at most at the rate k_slew of ln k̂; else it holds (1 = the
+                # model's value until a first confident estimate), except after an alarm (the
+                # residual stopped fitting: the gain changed, e.g. a fault began or ended):
+                # then, until confident again, it follows the estimate where that moves it
+                # towards the model's value 1, the plain law's, never away from it (a held
+                # k̂ = 0.5 after a fault ended doubled the command; a return to 1 on a second
+                # alarm during a fault doubled its error).
+                if not armed or not excited:
+                    held = 1.0
+                elif X[_P00, b, i] > conf2:
+                    held = 2.0
+                else:
+                    held = 0.0
+                k_law = X[_KHAT, b, i]
+                if held == 0.0:
+                    k_t = min(max(X[_K, b, i], k_min), k_max)
+                    if abs(k_t - 1.0) < deadband:
+                        k_t = 1.0
+                elif X[_HOLD, b, i] > 0.0 and (X[_K, b, i] - k_law) * (1.0 - k_law) > 0.0:
+                    k_t = min(X[_K, b, i], 1.0) if k_law < 1.0 else max(X[_K, b, i], 1.0)   # towards 1, not past
+                else:
+                    k_t = k_law
+                X[_KHAT, b, i] = min(max(k_t, k_law * np.exp(-slew)), k_law * np.exp(slew))
+                X[_HELD, b, i] = held
+                # The law's b̂ is the filter's except while k is not confident (k and b then
+                # trade off: a b̂ that drifts with a wrong k_est is not the torque the joint
+                # lacks); it then holds, and rejoins the filter's at most b_slew T per period.
+                if held != 2.0:
+                    db = X[_B, b, i] - X[_BLAW, b, i]
+                    X[_BLAW, b, i] += min(max(db, -b_slew), b_slew)
         k_hat = X[_KHAT, b, i] if adapt else 1.0
         X[_KHAT, b, i] = k_hat
         if mode & 6:
@@ -766,7 +805,9 @@ def dsmc_step(b, c, t, P, St, D, bus, codes, dyn):
     if saturated and P.observe:
         x, m1 = N[_NX_, b], N[_NM1, b]
         for i in range(n):
-            x[i] = X[_KHAT, b, i] * (H[Lmax, 1, b, i] - tau[i])
+            # the undelivered torque, bounded by the actuator's own range (module doc)
+            u_lim = _UNDELIVERED * P.G[7, b, i]
+            x[i] = X[_KHAT, b, i] * min(max(H[Lmax, 1, b, i] - tau[i], -u_lim), u_lim)
         minv(dyn, c, W[_QN, b], x, m1)
         for i in range(n):
             H[Lmax, 0, b, i] += m1[i] if P.G[_OBS, b, i] > 0.0 else 0.0

@@ -76,6 +76,7 @@ class DSMCState(NamedTuple):
     held: np.ndarray          # 0: k̂ estimated; 1: held, low excitation (or not armed); 2: held, not confident
     b_law: np.ndarray         # the b̂ the law uses (follows x[1] except while held for confidence, slew-limited)
     probe: np.ndarray | None = None   # (B, n) the diagnosis's probe, commanded to passive and locked joints
+    jumped: np.ndarray | None = None  # (B, n) bool: the observer restarted at a jumped reading last period
 
 
 class ReferenceDSMC(Controller):
@@ -153,11 +154,23 @@ class ReferenceDSMC(Controller):
             qp = state.q_hat + T * state.v_hat + (0.5 * T * T) * a_del
             vp = state.v_hat + T * a_del
             iq, iv = q - qp, np.where(np.isfinite(v), v - vp, 0.0)
+            # A reading that jumped beyond any motion the model could have missed restarts
+            # the observer at it (the velocity: measured, else the prediction).
+            measured_v = c.Ko[..., 1, 1] > 0.0
+            jump = c.observed & ((np.abs(iq) > prm.observer_reset)
+                                 | (measured_v & (np.abs(iv) > prm.observer_reset * prm.observer_bandwidth)))
             # Joints with ideal sensors are fed back exactly as measured (alone or batched).
-            q_hat = np.where(c.observed, qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv, q)
-            v_hat = np.where(c.observed, vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv, v)
+            q_hat = np.where(c.observed, np.where(jump, q, qp + c.Ko[..., 0, 0] * iq + c.Ko[..., 0, 1] * iv), q)
+            # (the second period of a restart without a measured velocity: the readings' difference)
+            jumped = state.jumped if state.jumped is not None else np.zeros_like(q, dtype=bool)
+            v_restart = np.where(measured_v, v, np.where(jumped, (q - state.q_hat) / T, vp))
+            v_hat = np.where(c.observed, np.where(jump, v_restart,
+                                                  vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv), v)
+            reset_row = jump.any(axis=1, keepdims=True)
         else:
             q_hat, v_hat = q, v
+            jump = np.zeros_like(q, dtype=bool)
+            reset_row = np.zeros((q.shape[0], 1), dtype=bool)
         # ... and forward over the latency with the accelerations commanded since.
         q_now, v_now = q_hat, v_hat
         for i in range(1, Lmax + 1):
@@ -228,6 +241,17 @@ class ReferenceDSMC(Controller):
                 # holds), rejoining at most b_slew T per period
                 db = np.clip(x[1] - b_law, -prm.b_slew * c.T, prm.b_slew * c.T)
                 b_law = np.where(held != 2.0, b_law + db, b_law)
+                if reset_row.any():
+                    # the observer restarted at a jumped reading: the momentum is re-anchored
+                    # and nothing is learnt this period (the law's k̂ and b̂ hold)
+                    old = (state.r, state.phi, state.phi_mean, state.phi_var, state.armed, state.cusum,
+                           state.hold, state.r_var, state.k_law, state.held, state.b_law)
+                    (r, phi, phi_mean, phi_var, armed, cusum, hold, r_var, k_law, held, b_law) = (
+                        np.where(reset_row, o, nw) for o, nw in zip(old, (r, phi, phi_mean, phi_var, armed, cusum,
+                                                                          hold, r_var, k_law, held, b_law),
+                                                                    strict=True))
+                    x = tuple(np.where(reset_row, o, nw) for o, nw in zip(state.x, x, strict=True))
+                    P = tuple(np.where(reset_row, o, nw) for o, nw in zip(state.P, P, strict=True))
             else:
                 pk, beta = state.p_prev, state.beta_prev
         else:
@@ -249,11 +273,14 @@ class ReferenceDSMC(Controller):
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
         a_pred = a_r + z if a_acc is None else a_acc
         if c.observe and np.any(u_c != tau):
-            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
+            # the undelivered torque bounded by twice the actuator's limit (the package's rule)
+            missing = np.clip(u_c - tau, -2.0 * c.u_max, 2.0 * c.u_max)
+            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * missing), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
-                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked, k_law, held, b_law)
+                        cusum, hold, r_var, armed, phi_mean, phi_var, state.passive, state.locked, k_law, held,
+                        b_law, jumped=jump)
         return StepOutput(tau, new, {"s": s, "sigma": sigma_hat, "z": z, "k_hat": k_hat, "d_hat": b_hat,
                                      "k_var": P[0], "residual": r, "k_est": x[0], "k_held": held,
                                      "d_est": x[1]})
