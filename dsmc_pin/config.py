@@ -103,6 +103,9 @@ class ArmTable(_Table):
     mass_error_seed: Annotated[int, Meta(ge=0, description="seed of the `mass_error` draws")] = 0
     friction: Annotated[FrictionTable | None, Meta(
         description="joint friction (keys `friction.*` below)")] = None
+    friction_scale: Annotated[PerJoint | None, Meta(
+        description="factor on both friction coefficients, one number or one per joint (>= 0): sizes one "
+                    "friction level to an arm's light joints, e.g. in a campaign that draws the level")] = None
     base: Annotated[Literal["fixed", "free-floating"], Meta(
         description="`free-floating`: the arm on a floating spacecraft (Pinocchio free-flyer root; gravity "
                     "then defaults to zero)")] = "fixed"

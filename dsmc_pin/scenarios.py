@@ -214,8 +214,17 @@ def _arm_source(a: ArmTable, base_dir: Path | None) -> ArmSource:
     friction = None
     if a.friction is not None and a.friction != FrictionTable():   # an empty table: no friction
         fr = a.friction
-        friction = (tuple(np.atleast_1d(fr.viscous).astype(float).tolist()),
-                    tuple(np.atleast_1d(fr.coulomb).astype(float).tolist()), float(fr.coulomb_velocity))
+        visc, coul = np.atleast_1d(fr.viscous).astype(float), np.atleast_1d(fr.coulomb).astype(float)
+        if a.friction_scale is not None:
+            scale = np.atleast_1d(a.friction_scale).astype(float)
+            if not (np.all(np.isfinite(scale)) and np.all(scale >= 0)):
+                raise ScenarioError(f"arm.friction_scale must be finite and >= 0, got {scale.tolist()}")
+            try:
+                visc, coul = visc * scale, coul * scale
+            except ValueError:
+                raise ScenarioError(f"arm.friction_scale has {scale.size} entries, the friction "
+                                    f"{max(visc.size, coul.size)}: give one number or one per joint") from None
+        friction = (tuple(visc.tolist()), tuple(coul.tolist()), float(fr.coulomb_velocity))
     ms = a.mass_scale
     return ArmSource(kind=a.kind, name=name, package_dirs=tuple(pkg),
                      locked_joints=tuple((locked if isinstance(locked, dict) else {k: None for k in locked}).items())

@@ -298,3 +298,21 @@ def test_mass_error_draws_independent_per_link_factors_from_its_seed():
     np.testing.assert_array_equal(mass_errors(5, 0.1, 7)[:3], mass_errors(3, 0.1, 7))
     with pytest.raises(DsmcError, match="mass_error"):
         Scenario({"controller_arm": {"mass_error": 1.5}}).build()
+
+
+def test_friction_scale_sizes_the_friction_per_joint():
+    """``[arm] friction_scale`` multiplies both coefficients joint by joint (the
+    generalisation benchmark sizes its friction levels to light wrists with it); a bad
+    scale is refused with its value."""
+    from dsmc_pin.errors import ScenarioError
+    from dsmc_pin.scenarios import build_arm
+
+    arm = build_arm({"kind": "paper", "friction": {"viscous": 1.0, "coulomb": 2.0}, "friction_scale": [1.0, 0.25]})
+    np.testing.assert_allclose(arm.friction.viscous, [1.0, 0.25])
+    np.testing.assert_allclose(arm.friction.coulomb, [2.0, 0.5])
+    plain = build_arm({"kind": "paper", "friction": {"viscous": 1.0, "coulomb": 2.0}})
+    np.testing.assert_allclose(plain.friction.coulomb, [2.0, 2.0])
+    with pytest.raises(ScenarioError, match=r"friction_scale must be finite and >= 0, got \[1.0, -1.0\]"):
+        build_arm({"kind": "paper", "friction": {"viscous": 1.0}, "friction_scale": [1.0, -1.0]})
+    with pytest.raises(ScenarioError, match="friction_scale has 3 entries"):
+        build_arm({"kind": "paper", "friction": {"viscous": [1.0, 1.0]}, "friction_scale": [1.0, 1.0, 1.0]})

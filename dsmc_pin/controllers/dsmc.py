@@ -66,6 +66,10 @@ Two rules keep the estimator from doing harm (issue 19; docs/corrections.md):
   (excited but not confident: noise or a k/b confusion too large for the data);
   ``k_est`` is the filter's own estimate.
 
+The kinematic observer restarts at a reading that jumps beyond ``observer_reset`` (a
+frozen encoder that resumes), and its velocity is kept within ±``velocity_cap``; both
+rules and their measured cases are in docs/corrections.md ("The kinematic observer").
+
 k̂ is the actuator gain *relative to the controller's model*: a plant whose masses are
 all 10 % heavier than the model reads k̂ ≈ 1/1.1 (documented, not hidden).
 """
@@ -159,11 +163,19 @@ class DSMCParams(ControllerParams):
         (or, with a measured velocity, a velocity innovation beyond observer_reset ×
         observer_bandwidth) is no motion the model could have missed: the reading jumped
         (a frozen encoder that resumes, an encoder step).  The observer then restarts at
-        the measurement (q̂ = q; q̂̇ = the measured q̇, else its prediction) instead of
-        turning the jump into a velocity, and the momentum residual skips that period
-        (its p would step).  0.01 rad is 7 counts of a 12-bit encoder and 10 rad/s of
-        velocity error over 1 ms: no fault or model error of the benchmark's reaches it
-        except a reading's jump (docs/corrections.md, issue 19).
+        the measurement (q̂ = q; q̂̇ = the measured q̇, else its prediction and on the
+        second period the readings' difference) instead of turning the jump into a
+        velocity, and the momentum residual skips that period (its p would step).  0.05
+        rad is what 4000 rad/s² of unmodelled acceleration moves a joint in one 5 ms
+        period (0.01 rad was reached by the unmodelled friction of a light wrist at 5 ms);
+        a resumed frozen encoder jumps by what the joint moved meanwhile (docs/corrections.md).
+    velocity_cap : rad/s, > 0: the observer's velocity (and its prediction over the
+        latency) is kept within ±velocity_cap.  Where the estimate is wrong and the
+        command saturates, the prediction with the acceleration the saturated command gives
+        in the model, M⁻¹(k̂ u_c − h(q̂, q̂̇) + b̂), feeds itself through h ∝ q̂̇² (on a Panda
+        whose shoulder swung free, at 5 ms and 3 periods of latency, the command went from
+        1e3 to 1e290 N·m in 40 ms); 1000 rad/s is beyond any joint's, so only a run already
+        lost meets it, and it then stays finite (docs/corrections.md).
     latency : the sensors' latency in control periods (integer >= 0) that the
         controller compensates: the observer estimates the state at the measurement's
         time and predicts it forward with the accelerations it commanded since, and the
@@ -204,7 +216,8 @@ class DSMCParams(ControllerParams):
     q_noise: float = gain(0.0, ">=0", tune=False)
     v_noise: float = gain(0.0, ">=0", finite=False, tune=False)
     observer_bandwidth: float = 150.0
-    observer_reset: float = 0.01
+    observer_reset: float = 0.05
+    velocity_cap: float = 1000.0
     latency: float = gain(0, ">=0", tune=False)
 
     def __post_init__(self):
@@ -218,7 +231,8 @@ class DSMCParams(ControllerParams):
                   "b_jerk": ">0", "u_gate": ">=0", "p_k0": ">0", "p_k_jump": ">0", "p_b_jump": ">=0",
                   "cusum_drift": ">=0", "cusum_threshold": ">0", "k_rate_alarm": ">0", "alarm_hold": ">=0",
                   "r_tau": ">0", "arm_error": ">0", "excitation_time": ">0", "k_confident": ">0", "k_slew": ">0",
-                  "noise_correlation": ">=0", "k_deadband": ">=0", "b_slew": ">0", "observer_reset": ">0"}
+                  "noise_correlation": ">=0", "k_deadband": ">=0", "b_slew": ">0", "observer_reset": ">0",
+                  "velocity_cap": ">0"}
         for name, rule in checks.items():
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and np.isfinite(v)
@@ -253,9 +267,6 @@ _NRP, _NRM, _NLAW, _NLAWH, _NX_, _NM1, _NM0, _NZERO, _NY, _NRHS = range(10)
 # Rows of G (14, B, n) past the gains: the kinematic observer's gain (00, 01, 10, 11),
 # whether a joint is observed (1/0), the latency in periods.
 _KO, _OBS, _LAT = 8, 12, 13
-#: Bound of the undelivered torque |u_c − τ| in the observer's saturation correction, in
-#: units of the actuator's limit (module doc: beyond it the prediction fed itself).
-_UNDELIVERED = 2.0
 #: ε of the momentum's central difference along the commanded motion, s.
 _EPS = 1e-5
 #: Diagnosis codes (dsmc_pin.diagnosis.CODES) that make a joint passive or locked.
@@ -267,7 +278,7 @@ class DSMCConstants(NamedTuple):
     """Per-run constants of :class:`AdaptiveDSMC`, computed once in :meth:`AdaptiveDSMC.bind`."""
 
     G: np.ndarray             # (14, B, n) gains Λ+λ, λΛ, Λ, ρ1, ρ2, δ, ρ1λΛ, u_max; observer (see _KO)
-    S: np.ndarray             # (27,) scalar settings of the kernels (see _settings)
+    S: np.ndarray             # (28,) scalar settings of the kernels (see _settings)
     observe: bool             # False: no scenario has an observer
     adapt: bool               # estimate K and b
     diag_slots: np.ndarray    # (9,) the slots of X the diagnostics copy
@@ -312,7 +323,7 @@ def _settings(p: DSMCParams, T: float) -> np.ndarray:
                      p.k_rate_alarm ** 2 * T, float(np.round(p.alarm_hold / T)), p.sigma_r ** 2, p.cusum_drift,
                      p.cusum_threshold, T / p.r_tau, p.p_k_jump, p.p_b_jump, _EPS, n_c, p.k_confident ** 2,
                      p.k_slew * T, p.k_deadband, p.b_slew * T, p.observer_reset,
-                     p.observer_reset * p.observer_bandwidth])
+                     p.observer_reset * p.observer_bandwidth, p.velocity_cap])
 
 
 @register_controller
@@ -450,7 +461,7 @@ def _observe_row(b, started, observe, X, H, bus, G, S_, W):  # noqa: C901
     measured q, q̇; joints with ideal sensors are fed back as measured); the state is
     then carried forward over the latency with the accelerations commanded since.
     """
-    T, z_max, eps, q_reset, v_reset = S_[0], S_[1], S_[19], S_[25], S_[26]
+    T, z_max, eps, q_reset, v_reset, v_cap = S_[0], S_[1], S_[19], S_[25], S_[26], S_[27]
     Lmax = H.shape[0] - 1
     n = bus.shape[2]
     first = Lmax - int(G[_LAT, b, 0])
@@ -479,6 +490,7 @@ def _observe_row(b, started, observe, X, H, bus, G, S_, W):  # noqa: C901
             else:
                 qh = qp + G[_KO, b, i] * iq + G[_KO + 1, b, i] * iv
                 vh = vp + G[_KO + 2, b, i] * iq + G[_KO + 3, b, i] * iv
+            vh = min(max(vh, -v_cap), v_cap)
         else:
             qh, vh = q, v
         X[_RESET, b, i] = reset
@@ -487,6 +499,7 @@ def _observe_row(b, started, observe, X, H, bus, G, S_, W):  # noqa: C901
         for k in range(1, Lmax + 1):
             if k > first:
                 qn, vn = qn + T * vn + (0.5 * T * T) * H[k, 0, b, i], vn + T * H[k, 0, b, i]
+                vn = min(max(vn, -v_cap), v_cap)
         e, ed = qn - bus[SIG.QD, b, i], vn - bus[SIG.VD, b, i]
         if started:
             e0, ed0 = X[_E0, b, i], X[_ED0, b, i]
@@ -805,9 +818,7 @@ def dsmc_step(b, c, t, P, St, D, bus, codes, dyn):
     if saturated and P.observe:
         x, m1 = N[_NX_, b], N[_NM1, b]
         for i in range(n):
-            # the undelivered torque, bounded by the actuator's own range (module doc)
-            u_lim = _UNDELIVERED * P.G[7, b, i]
-            x[i] = X[_KHAT, b, i] * min(max(H[Lmax, 1, b, i] - tau[i], -u_lim), u_lim)
+            x[i] = X[_KHAT, b, i] * (H[Lmax, 1, b, i] - tau[i])
         minv(dyn, c, W[_QN, b], x, m1)
         for i in range(n):
             H[Lmax, 0, b, i] += m1[i] if P.G[_OBS, b, i] > 0.0 else 0.0

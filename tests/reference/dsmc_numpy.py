@@ -167,6 +167,7 @@ class ReferenceDSMC(Controller):
             v_hat = np.where(c.observed, np.where(jump, v_restart,
                                                   vp + c.Ko[..., 1, 0] * iq + c.Ko[..., 1, 1] * iv), v)
             reset_row = jump.any(axis=1, keepdims=True)
+            v_hat = np.clip(v_hat, -prm.velocity_cap, prm.velocity_cap)     # the observer's velocity cap
         else:
             q_hat, v_hat = q, v
             jump = np.zeros_like(q, dtype=bool)
@@ -176,7 +177,7 @@ class ReferenceDSMC(Controller):
         for i in range(1, Lmax + 1):
             late = i > first                                   # this step is within the row's latency
             q_now = np.where(late, q_now + T * v_now + (0.5 * T * T) * a_hist[i], q_now)
-            v_now = np.where(late, v_now + T * a_hist[i], v_now)
+            v_now = np.where(late, np.clip(v_now + T * a_hist[i], -prm.velocity_cap, prm.velocity_cap), v_now)
         e, ed = q_now - qd, v_now - vd
         if not state.started:
             e0, ed0 = e, ed
@@ -273,9 +274,7 @@ class ReferenceDSMC(Controller):
         # model: a_r + z + M⁻¹ k̂ (u_c − τ) (= a_r + z while nothing saturates).
         a_pred = a_r + z if a_acc is None else a_acc
         if c.observe and np.any(u_c != tau):
-            # the undelivered torque bounded by twice the actuator's limit (the package's rule)
-            missing = np.clip(u_c - tau, -2.0 * c.u_max, 2.0 * c.u_max)
-            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * missing), 0.0)
+            a_pred = a_pred + np.where(c.observed, self.arm.minv_batch(q_now, k_hat * (u_c - tau)), 0.0)
         a_hist = np.concatenate([a_hist[1:], a_pred[None]])
         u_hist = np.concatenate([u_hist[1:], u_c[None]])
         new = DSMCState(c, True, e0, ed0, I, z, Sigma_pd, q_hat, v_hat, a_hist, u_hist, pk, beta, r, phi, x, P,
