@@ -93,6 +93,35 @@ def _classified_sensor(m: dict) -> bool:
     return False
 
 
+def _median(xs: list) -> float:
+    xs = sorted(x for x in xs if not math.isnan(x))
+    if not xs:
+        return math.nan
+    m = len(xs) // 2
+    return xs[m] if len(xs) % 2 else 0.5 * (xs[m - 1] + xs[m])
+
+
+def _friction_label(x) -> str:
+    try:
+        d = json.loads(x) if isinstance(x, str) else dict(x or {})
+    except (TypeError, ValueError):
+        return str(x)
+    return f"{float(d.get('viscous', 0.0)):g} / {float(d.get('coulomb', 0.0)):g}"
+
+
+def _healthy(c: dict) -> tuple[bool, float, bool]:
+    """A fault-free sample's (dsmc's steady error within 2x ctc-pid's, its k̂'s largest
+    deviation from 1 over the steady window (nan: not recorded), its k̂ at a bound)."""
+    mp, mb = c[A_PLAIN]["metrics"], c[BASE]["metrics"]
+    sp, sb = mp.get("steady_max_error"), mb.get("steady_max_error")
+    s_ok = bool(sp and sb and max(sp) <= 2.0 * max(sb))
+    lo, hi = mp.get("k_hat_steady_min"), mp.get("k_hat_steady_max")
+    if not (lo and hi):
+        return s_ok, math.nan, False
+    dev = max(max(abs(x - 1.0) for x in lo), max(abs(x - 1.0) for x in hi))
+    return s_ok, dev, min(lo) <= K_BOUNDS[0] or max(hi) >= K_BOUNDS[1]
+
+
 def table(samples: dict) -> tuple[str, dict]:
     """The targets table (markdown) and its numbers.  Samples run by dsmc and ctc-pid are
     counted; the rows about the diagnosis count those run by dsmc+diag too (a campaign
@@ -120,19 +149,25 @@ def table(samples: dict) -> tuple[str, dict]:
             pairs[(a, b)] += ok
             pa[(a, b)] += ok
             div[(a, b)] += c[a]["outcome"] == "diverged" and c[b]["outcome"] != "diverged"
+    per_fault: dict = {}
+    for c in full.values():
+        a, b = c[A_PLAIN], c[BASE]
+        ok, nn, dv = per_fault.get(a.get("fault.type", "?"), (0, 0, 0))
+        per_fault[a.get("fault.type", "?")] = (ok + _no_harm(a, b), nn + 1,
+                                               dv + (a["outcome"] == "diverged" and b["outcome"] != "diverged"))
+    per_friction: dict = {}
     steady_ok = k_ok = k_bound = 0
     k_dev = 0.0
     for c in free:
-        mp, mb = c[A_PLAIN]["metrics"], c[BASE]["metrics"]
-        sp, sb = mp.get("steady_max_error"), mb.get("steady_max_error")
-        if sp and sb:
-            steady_ok += max(sp) <= 2.0 * max(sb)
-        lo, hi = mp.get("k_hat_steady_min"), mp.get("k_hat_steady_max")
-        if lo and hi:
-            dev = max(max(abs(x - 1.0) for x in lo), max(abs(x - 1.0) for x in hi))
+        s_ok, dev, bound = _healthy(c)
+        fr = _friction_label(c[BASE].get("arm.friction"))
+        nn, so, ko, kb = per_friction.get(fr, (0, 0, 0, 0))
+        per_friction[fr] = (nn + 1, so + s_ok, ko + (dev <= 0.1), kb + bound)
+        steady_ok += s_ok
+        k_ok += dev <= 0.1
+        k_bound += bound
+        if not math.isnan(dev):
             k_dev = max(k_dev, dev)
-            k_ok += dev <= 0.1
-            k_bound += min(lo) <= K_BOUNDS[0] or max(hi) >= K_BOUNDS[1]
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(c[A_DIAG]["metrics"].get("lost_joints")) for c in sensor)
@@ -158,6 +193,29 @@ def table(samples: dict) -> tuple[str, dict]:
         ("sensor faults with an actuator accommodation (dsmc+diag)", "never", str(sensor_acc)),
     ]
     md = ["| what | target | measured |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    md += ["", "Do no harm of dsmc against ctc-pid per fault type (the varied fault; 'double' samples add a "
+           "50 % loss on the first joint):", "", "| fault | samples | no harm | diverged where ctc-pid did not |",
+           "|---|---|---|---|"]
+    for ft, (ok, nn, dv) in sorted(per_fault.items()):
+        md.append(f"| {ft} | {nn} | {_share(ok, nn)} | {dv} |")
+    md += ["", "Healthy arm (fault-free samples) by the plant's friction level (viscous / Coulomb before "
+           "`friction_scale`):", "", "| friction | samples | dsmc's steady error ≤ 2× ctc-pid's | k̂ within 10 % of 1 "
+           "| k̂ at a bound |", "|---|---|---|---|---|"]
+    for fr, (nn, so, ko, kb) in sorted(per_friction.items()):
+        md.append(f"| {fr} | {nn} | {_share(so, nn)} | {_share(ko, nn)} | {kb} |")
+    md += ["", "Strict success (dsmc_pin/verdict.py) and the median final-second worst error, faulted and "
+           "fault-free samples:", "",
+           "| controller | faulted success | fault-free success | faulted median error (rad) "
+           "| fault-free median error (rad) |", "|---|---|---|---|---|"]
+    for ctrl in (A_DIAG, A_PLAIN, BASE):
+        rows_c = [(c[ctrl], _fault_free(c[BASE])) for c in full.values() if ctrl in c]
+        if not rows_c:
+            continue
+        fa = [r for r, ff in rows_c if not ff]
+        fr_ = [r for r, ff in rows_c if ff]
+        med = lambda rs: _median([_num(r.get("worst_final_error")) for r in rs])  # noqa: E731
+        md.append(f"| {ctrl} | {_share(sum(_true(r.get('success')) for r in fa), len(fa))} | "
+                  f"{_share(sum(_true(r.get('success')) for r in fr_), len(fr_))} | {med(fa):.3g} | {med(fr_):.3g} |")
     md += ["", "Do no harm per arm (share of the arm's samples):", "",
            "| arm | samples | dsmc+diag vs ctc-pid | dsmc+diag vs dsmc | dsmc vs ctc-pid |", "|---|---|---|---|---|"]
     for arm, pa in sorted(per_arm.items()):
