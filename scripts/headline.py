@@ -19,19 +19,42 @@ Printed, and written to ``DIR/headline.md`` as README-ready markdown:
 and ``DIR/headline.png``: success (with its interval) against the median torque TV per
 controller, and success per fault type with its interval.
 
+``--samples A:B`` keeps the samples A to B - 1 only (sample indices, the pair ids):
+the held-out samples of a tuning (``dsmc-pin tune ... --holdout-seeds A:B``).
+``--default DIR2`` adds the tuned-vs-default comparison: DIR is then the run with the
+tuned gains (``campaigns/headline-tuned.toml``) and DIR2 the run with the default gains
+(``campaigns/headline.toml``), on the same samples (checked: the same seed and draws per
+sample); per controller, on the (selected) faulted samples: success with the default
+and with the tuned gains and their Wilson intervals, the paired wins and losses of the
+tuned gains against the default ones with McNemar's p, the fault-free pass rates, the
+median torque TVs; and the gains, read from the preset files the tuned run names
+(their SHA-256 checked against the run's identity).
+
     dsmc-pin campaign campaigns/headline.toml --out results/headline
     python scripts/headline.py results/headline
+    dsmc-pin campaign campaigns/headline-tuned.toml --out results/headline-tuned
+    python scripts/headline.py results/headline-tuned --samples 150:600 --default results/headline
 """
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
 from dsmc_pin.atomic import atomic_write, atomic_write_text
-from dsmc_pin.campaigns.summary import FAULT_FREE, paired_table, success_table, verdict_frame
+from dsmc_pin.campaigns.summary import (
+    FAULT_FREE,
+    mcnemar_exact,
+    paired_table,
+    success_table,
+    verdict_frame,
+    wilson_interval,
+)
 
 #: Fault labels in the order the tables list them.
 FAULT_ORDER = (FAULT_FREE, "free swing (loss, k = 0)", "partial loss", "locked joint", "stuck actuator", "bias",
@@ -73,13 +96,27 @@ _HEAD = ["n", "success", "95 % CI (Wilson)", "diverged", "healthy joint abandone
          "worst final error median / p95 (rad)", "torque TV median (N·m/s)"]
 
 
-def load_frame(out: Path):
+def parse_samples(text: str) -> range:
+    """``"A:B"`` as the sample indices A, ..., B - 1 (A < B)."""
+    m = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", text or "")
+    if not m or int(m[1]) >= int(m[2]):
+        raise ValueError(f"--samples expects START:STOP, sample indices with START < STOP (e.g. 150:600), "
+                         f"got {text!r}")
+    return range(int(m[1]), int(m[2]))
+
+
+def load_frame(out: Path, samples: range | None = None):
     """The campaign folder's table as a :func:`~dsmc_pin.campaigns.summary.verdict_frame`,
-    with the headline's fault labels, and the campaign identity (``campaign.json``)."""
+    with the headline's fault labels, and the campaign identity (``campaign.json``);
+    only the samples in ``samples`` when given (the table too)."""
     import pandas as pd
 
     identity = json.loads((out / "campaign.json").read_text(encoding="utf-8"))["identity"]
     table = pd.read_parquet(out / "results.parquet")
+    if samples is not None:
+        table = table[table["sample"].isin(list(samples))].reset_index(drop=True)
+        if table.empty:
+            raise ValueError(f"{out}: no run of samples {samples.start}:{samples.stop}")
     rows = table.astype(object).where(table.notna(), None).to_dict("records")
     keys = list(identity.get("pair") or (["controller"] if "controller" in table.columns else []))
     default = str((identity.get("base") or {}).get("controller", {}).get("name", "dsmc"))
@@ -133,18 +170,20 @@ def figure(overall, by_fault, controllers: list[str], path: Path) -> Path:
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
 
 
-def headline(out: Path) -> str:
-    """The markdown text of the headline of the campaign folder ``out`` (and its figure)."""
-    frame, identity, table = load_frame(out)
+def headline(out: Path, samples: range | None = None) -> str:
+    """The markdown text of the headline of the campaign folder ``out`` (and its figure),
+    on ``samples`` only when given."""
+    frame, identity, table = load_frame(out, samples)
     controllers = list(dict.fromkeys(frame["controller"]))
     faulted = frame[frame["fault"] != FAULT_FREE]
     overall = success_table(faulted, ["controller"])
     free = success_table(frame[frame["fault"] == FAULT_FREE], ["controller"])
     by_fault = _ordered(success_table(frame, ["fault", "controller"]), "fault", list(FAULT_ORDER))
     paired = paired_table(faulted) if len(controllers) > 1 else None
-    samples = frame["sample"].nunique()
+    n_samples = frame["sample"].nunique()
     wall = table["wall_time_s"].sum() if "wall_time_s" in table.columns else math.nan
-    parts = [f"Campaign `{identity.get('name')}`: {samples} samples × {len(controllers)} controllers = "
+    chosen = "" if samples is None else f" (samples {samples.start}:{samples.stop} only)"
+    parts = [f"Campaign `{identity.get('name')}`{chosen}: {n_samples} samples × {len(controllers)} controllers = "
              f"{len(frame)} runs ({len(frame[frame['fault'] == FAULT_FREE]) // max(1, len(controllers))} fault-free "
              f"samples); success = the strict rule of `dsmc_pin/verdict.py`. Sum of the runs' wall times: "
              f"{wall:.0f} s.", "",
@@ -167,19 +206,181 @@ def headline(out: Path) -> str:
     return "\n".join(parts)
 
 
+# ---------------------------------------------------------------------------- tuned vs default
+#: Where a tuned run's preset references are looked for (the campaign files live in campaigns/).
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def draws(table, identity: dict):
+    """Per sample (the index, sorted): what was drawn for it, as text: its seed, the
+    fault's fields and the [vary] keys that are not paired."""
+    pair = set(identity.get("pair") or [])
+    vary = [k for k in (identity.get("vary") or {}) if k not in pair and k in table.columns]
+    cols = ["seed"] + [c for c in table.columns if c.startswith("fault.")] + vary
+    per = table[["sample"] + cols].drop_duplicates("sample").set_index("sample").sort_index()
+    return per.map(repr)
+
+
+def comparison(tuned, default):
+    """Per controller of the tuned run (``tuned`` and ``default`` are :func:`load_frame`
+    results on the same samples): on the faulted samples, n, successes and Wilson
+    interval with the default and with the tuned gains, the paired wins (only tuned
+    succeeded) and losses (only default) with McNemar's exact p, the median torque
+    TVs; on the fault-free samples, each one's pass count.  A ValueError when the two
+    runs do not hold the same samples (seed and draws) or a controller is missing."""
+    import pandas as pd
+
+    (tf, ti, tt), (df, di, dt) = tuned, default
+    a, b = draws(tt, ti), draws(dt, di)
+    if list(a.index) != list(b.index) or list(a.columns) != list(b.columns) or not a.equals(b):
+        raise ValueError("the tuned and the default runs do not hold the same samples (their seeds or draws "
+                         "differ): compare runs of campaigns with the same seed and axes")
+    missing = sorted(set(tf["controller"]) - set(df["controller"]))
+    if missing:
+        raise ValueError(f"the default run has no controller {', '.join(missing)}")
+    rows = []
+    for c in dict.fromkeys(tf["controller"]):
+        row: dict = {"controller": c}
+        success = {}
+        for tag, fr in (("default", df), ("tuned", tf)):
+            mine = fr[fr["controller"] == c]
+            faulted, free = mine[mine["fault"] != FAULT_FREE], mine[mine["fault"] == FAULT_FREE]
+            k, n = int(faulted["success"].sum()), len(faulted)
+            lo, hi = wilson_interval(k, n)
+            tv = faulted["torque_tv"].dropna()
+            row.update({f"{tag}_n": n, f"{tag}_successes": k, f"{tag}_rate": k / n if n else math.nan,
+                        f"{tag}_ci95_low": lo, f"{tag}_ci95_high": hi, f"{tag}_free_n": len(free),
+                        f"{tag}_free_successes": int(free["success"].sum()),
+                        f"{tag}_tv_median": float(tv.median()) if len(tv) else math.nan})
+            success[tag] = faulted.set_index("sample")["success"].astype(bool)
+        both = pd.concat([success["tuned"].rename("t"), success["default"].rename("d")], axis=1).dropna()
+        t, d = both["t"].astype(bool), both["d"].astype(bool)
+        wins, losses = int((t & ~d).sum()), int((~t & d).sum())
+        row.update({"paired_n": len(both), "wins": wins, "losses": losses, "mcnemar_p": mcnemar_exact(wins, losses)})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def preset_gains(identity: dict, search: tuple[Path, ...] | None = None) -> dict[str, dict]:
+    """Per variant of the paired axis that names a preset: {"controller", "ref", "gains",
+    "tuning"} read from the preset file, found (relative to one of ``search`` or
+    absolute; default: campaigns/ and the working folder) by the SHA-256 the run's
+    identity recorded; "gains" None when no file with that digest is found."""
+    from dsmc_pin.config import read_preset
+
+    search = (ROOT / "campaigns", Path.cwd()) if search is None else search
+
+    digests = identity.get("presets") or {}
+    out = {}
+    for key in identity.get("pair") or []:
+        variants = ((identity.get("vary") or {}).get(key) or {}).get("variants") or {}
+        for label, changes in variants.items():
+            ctrl = changes.get("controller") if isinstance(changes, dict) else None
+            ref = ctrl.get("preset") if isinstance(ctrl, dict) else None
+            if not isinstance(ref, str):
+                continue
+            entry = {"controller": ctrl.get("name"), "ref": ref, "gains": None, "tuning": {}}
+            for base in ([Path()] if Path(ref).is_absolute() else list(search)):
+                path = base / ref
+                if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == digests.get(ref):
+                    preset = read_preset(path)
+                    entry.update(controller=preset.controller, gains=dict(preset.gains),
+                                 tuning=dict(getattr(preset, "tuning", None) or {}))
+                    break
+            out[label] = entry
+    return out
+
+
+def _ci(lo: float, hi: float) -> str:
+    return f"{_pct(lo)} – {_pct(hi)}"
+
+
+def comparison_text(table, gains: dict[str, dict], samples: range | None) -> str:
+    """The tuned-vs-default tables in markdown (:func:`comparison`, :func:`preset_gains`)."""
+
+    where = "all samples" if samples is None else f"samples {samples.start}:{samples.stop}"
+    rows = []
+    for _, r in table.iterrows():
+        rows.append([r["controller"],
+                     f"{r['default_successes']}/{r['default_n']} ({_pct(r['default_rate'])})",
+                     _ci(r["default_ci95_low"], r["default_ci95_high"]),
+                     f"{r['tuned_successes']}/{r['tuned_n']} ({_pct(r['tuned_rate'])})",
+                     _ci(r["tuned_ci95_low"], r["tuned_ci95_high"]),
+                     f"{r['wins']} / {r['losses']}", f"{r['mcnemar_p']:.3g}",
+                     f"{r['default_free_successes']}/{r['default_free_n']}",
+                     f"{r['tuned_free_successes']}/{r['tuned_free_n']}",
+                     f"{_g(r['default_tv_median'])} / {_g(r['tuned_tv_median'])}"])
+    parts = [f"**Tuned vs default gains** ({where}; faulted samples unless marked fault-free; tuned-only / "
+             "default-only: the paired samples only one of the two passed):", "",
+             _md(["controller", "success, default gains", "95 % CI", "success, tuned gains", "95 % CI",
+                  "tuned-only / default-only",
+                  "McNemar p", "fault-free, default", "fault-free, tuned", "torque TV median default / tuned (N·m/s)"],
+                 rows), ""]
+    return "\n".join(parts + gains_text(list(table["controller"]), gains))
+
+
+def _gain_cell(gains: dict, defaults: dict, searched: dict) -> str:
+    """``k = v (default; in lo–hi)``, one per gain."""
+    out = []
+    for k, v in gains.items():
+        notes = ([f"{defaults[k]:.4g}"] if defaults.get(k) is not None else []) + \
+            ([f"in {searched[k][0]:.3g}–{searched[k][1]:.3g}"] if k in searched else [])
+        out.append(f"{k} = {v:.4g}" + (f" ({'; '.join(notes)})" if notes else ""))
+    return ", ".join(out)
+
+
+def gains_text(controllers: list[str], gains: dict[str, dict]) -> list[str]:
+    """The markdown lines of the tuned gains' table (:func:`preset_gains`), ``controllers`` first."""
+    from dsmc_pin.campaigns.tune import search_space
+
+    rows = []
+    for label in list(dict.fromkeys([c for c in controllers if c in gains] + list(gains))):
+        e = gains[label]
+        if e["gains"] is None:
+            rows.append([label, f"`{e['ref']}` not found with the digest the run recorded", "–", "–"])
+            continue
+        try:
+            defaults = {g.name: g.default for g in search_space(e["controller"])}
+        except Exception:  # noqa: BLE001 - an unregistered controller: its gains without defaults
+            defaults = {}
+        t = e["tuning"]
+        trained = f"{t.get('train_successes')}/{t.get('train_n')} on samples {t.get('train_samples')}" if t else "–"
+        study = (f"{t.get('sampler')}, {t.get('trials')} trials, seed {t.get('seed')}, best trial "
+                 f"{t.get('best_trial')}" if t else "–")
+        rows.append([label, _gain_cell(e["gains"], defaults, t.get("searched") or {}), trained, study])
+    if not rows:
+        return []
+    return ["**The tuned gains** (the presets the tuned run names; in brackets the default and the searched range; "
+            "training successes: all the training samples, fault-free ones included):", "",
+            _md(["controller", "tuned gains (default; searched range)", "training successes", "study"], rows), ""]
+
+
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python scripts/headline.py CAMPAIGN_OUT_DIR", file=sys.stderr)
+    parser = argparse.ArgumentParser(prog="python scripts/headline.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("out", metavar="CAMPAIGN_OUT_DIR", help="a finished campaign folder")
+    parser.add_argument("--samples", metavar="A:B", help="only the samples A to B - 1 (e.g. the held-out 150:600)")
+    parser.add_argument("--default", metavar="DIR", help="the default-gains run to compare CAMPAIGN_OUT_DIR (the "
+                                                         "tuned run) with, on the same samples")
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    dirs = [Path(args.out)] + ([Path(args.default)] if args.default else [])
+    for d in dirs:
+        for name in ("campaign.json", "results.parquet"):
+            if not (d / name).is_file():
+                print(f"headline: {d / name} not found: give a finished campaign folder", file=sys.stderr)
+                return 2
+    try:
+        samples = parse_samples(args.samples) if args.samples is not None else None
+        text = headline(dirs[0], samples)
+        if args.default:
+            tuned = load_frame(dirs[0], samples)
+            table = comparison(tuned, load_frame(dirs[1], samples))
+            text += "\n" + comparison_text(table, preset_gains(tuned[1]), samples)
+    except ValueError as exc:
+        print(f"headline: {exc}", file=sys.stderr)
         return 2
-    out = Path(argv[0])
-    for name in ("campaign.json", "results.parquet"):
-        if not (out / name).is_file():
-            print(f"headline: {out / name} not found: give a finished campaign folder", file=sys.stderr)
-            return 2
-    text = headline(out)
     print(text)
-    atomic_write_text(out / "headline.md", text)
+    name = "headline.md" if samples is None else f"headline-{samples.start}-{samples.stop}.md"
+    atomic_write_text(dirs[0] / name, text)
     return 0
 
 
