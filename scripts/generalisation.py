@@ -177,7 +177,7 @@ def table(samples: dict) -> tuple[str, dict]:
                steady_ok=steady_ok, k_ok=k_ok, k_at_bound=k_bound, k_max_deviation=k_dev,
                sensor=len(sensor), sensor_classified=sensor_cls, sensor_accommodated=sensor_acc)
     rows = [
-        ("healthy joints abandoned by dsmc+diag", "0", str(abandoned)),
+        ("healthy joints abandoned by dsmc+diag", "0", str(abandoned) if nd else "–"),
         ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free_d))),
         ("do no harm: dsmc+diag vs ctc-pid (final-second worst error ≤ max(1.5×, 0.01 rad))", "≥ 99 %",
          _share(pairs[(A_DIAG, BASE)], nd) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),
@@ -190,7 +190,7 @@ def table(samples: dict) -> tuple[str, dict]:
          _share(k_ok, len(free)) + f"; largest deviation {k_dev:.3g}"),
         ("healthy arm: dsmc's k̂ at a bound (0.05 or 1.5)", "never", str(k_bound)),
         ("sensor faults classified as sensor faults (dsmc+diag)", "≥ 90 %", _share(sensor_cls, len(sensor))),
-        ("sensor faults with an actuator accommodation (dsmc+diag)", "never", str(sensor_acc)),
+        ("sensor faults with an actuator accommodation (dsmc+diag)", "never", str(sensor_acc) if nd else "–"),
     ]
     md = ["| what | target | measured |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
     md += ["", "Do no harm of dsmc against ctc-pid per fault type (the varied fault; 'double' samples add a "

@@ -69,3 +69,10 @@ def test_the_breakdowns_are_printed():
     assert "| none | 2 | 2/2 = 100.0 % | 0 |" in md
     assert "| 0 / 0 | 2 | 1/2 = 50.0 % | 1/2 = 50.0 % | 1 |" in md
     assert "| dsmc | 0/5 = 0.0 % | 1/2 = 50.0 % |" in md
+
+
+def test_rows_of_the_diagnosis_say_nothing_without_its_runs():
+    md, out = gen.table(_samples())
+    assert out["samples_with_diagnosis"] == 0
+    assert "| healthy joints abandoned by dsmc+diag | 0 | – |" in md
+    assert "| sensor faults with an actuator accommodation (dsmc+diag) | never | – |" in md
