@@ -33,7 +33,7 @@ median torque TVs; and the gains, read from the preset files the tuned run names
     dsmc-pin campaign campaigns/headline.toml --out results/headline
     python scripts/headline.py results/headline
     dsmc-pin campaign campaigns/headline-tuned.toml --out results/headline-tuned
-    python scripts/headline.py results/headline-tuned --samples 150:600 --default results/headline
+    python scripts/headline.py results/headline-tuned --samples 150:650 --default results/headline
 """
 
 from __future__ import annotations
@@ -358,7 +358,7 @@ def gains_text(controllers: list[str], gains: dict[str, dict]) -> list[str]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python scripts/headline.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("out", metavar="CAMPAIGN_OUT_DIR", help="a finished campaign folder")
-    parser.add_argument("--samples", metavar="A:B", help="only the samples A to B - 1 (e.g. the held-out 150:600)")
+    parser.add_argument("--samples", metavar="A:B", help="only the samples A to B - 1 (e.g. the held-out 150:650)")
     parser.add_argument("--default", metavar="DIR", help="the default-gains run to compare CAMPAIGN_OUT_DIR (the "
                                                          "tuned run) with, on the same samples")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
