@@ -144,6 +144,8 @@ def figure(overall, by_fault, controllers: list[str], path: Path) -> Path:
         ax.annotate(r["controller"], (r["torque_tv_median"], y), textcoords="offset points", xytext=(4, 4),
                     fontsize=8)
     ax.set_xscale("log")
+    from matplotlib.ticker import NullFormatter
+    ax.xaxis.set_minor_formatter(NullFormatter())     # the minor decades' labels overlapped
     ax.set_xlabel("torque total variation, median (N·m/s)")
     ax.set_ylabel("success, all faults (%), 95 % Wilson interval")
     ax.set_ylim(-2, 102)
