@@ -252,7 +252,7 @@ def section_process(reps: int, out_dir: Path) -> dict:
 def section_compile() -> dict:
     header("(c) the first run after install: a child with an empty numba cache, then the same with it")
     code = ("import time; t0 = time.perf_counter(); from dsmc_pin.scenarios import builtin_scenario; "
-            "sc = builtin_scenario('paper-realistic', duration=0.1); t1 = time.perf_counter(); sc.run(); "
+            "sc = builtin_scenario('paper-realistic', duration=0.1, faults=[]); t1 = time.perf_counter(); sc.run(); "
             "print(t1 - t0, time.perf_counter() - t1)")
     out = {}
     with tempfile.TemporaryDirectory() as cache:
@@ -412,7 +412,7 @@ def section_campaign(samples: int, duration: float, floor_rate: float | None, wo
             print(f"  diagnosis {diag}: FAILED\n{(proc.stderr or dry.stderr)[-2000:]}")
             continue
         rows = [json.loads(ln) for ln in (dest / "results.jsonl").read_text().splitlines() if ln.strip()]
-        sim = sum(float((r.get("metrics") or {}).get("wall_time_s") or 0.0) for r in rows)
+        sim = sum(float(r.get("wall_time_s") or 0.0) for r in rows)   # each run's share of its batch
         steps = samples * int(round(duration * 1000))
         implied = steps / floor_rate if floor_rate else math.nan
         out[diag] = wall / implied if floor_rate else math.nan
