@@ -33,7 +33,15 @@ import sys
 from pathlib import Path
 
 from dsmc_pin.atomic import atomic_write_text
-from dsmc_pin.campaigns.summary import FAULT_FREE, paired_table, success_table, verdict_frame
+from dsmc_pin.campaigns.summary import (
+    FAULT_FREE,
+    paired_table,
+    success_table,
+    verdict_frame,
+)
+from dsmc_pin.campaigns.summary import markdown_number as _g
+from dsmc_pin.campaigns.summary import markdown_percent as _pct
+from dsmc_pin.campaigns.summary import markdown_table as _md
 
 #: The controllers of the ablation, in the order of the layers.
 CONTROLLERS = ("ctc-pid", "ctc-pid+obs", "ctc-pid+est", "dsmc", "dsmc-noadapt")
@@ -77,19 +85,6 @@ def load(out: Path):
     frame = verdict_frame(rows, list(identity.get("pair") or ["controller"]))
     frame["fault"] = [fault_label(r) for r in rows]
     return frame, identity, table
-
-
-def _pct(x: float) -> str:
-    return "–" if x != x else f"{100 * x:.0f} %"
-
-
-def _g(x: float) -> str:
-    return "–" if x is None or x != x else f"{x:.3g}"
-
-
-def _md(head: list[str], rows: list[list[str]]) -> str:
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-                     + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _ordered(frame, names) -> list[str]:

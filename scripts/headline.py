@@ -55,6 +55,9 @@ from dsmc_pin.campaigns.summary import (
     verdict_frame,
     wilson_interval,
 )
+from dsmc_pin.campaigns.summary import markdown_number as _g
+from dsmc_pin.campaigns.summary import markdown_percent as _pct
+from dsmc_pin.campaigns.summary import markdown_table as _md
 
 #: Fault labels in the order the tables list them.
 FAULT_ORDER = (FAULT_FREE, "free swing (loss, k = 0)", "partial loss", "locked joint", "stuck actuator", "bias",
@@ -69,19 +72,6 @@ def fault_label(row: dict) -> str:
         factor = row.get("fault.factor")
         return "free swing (loss, k = 0)" if factor is not None and float(factor) == 0.0 else "partial loss"
     return {"locked": "locked joint", "stuck": "stuck actuator"}.get(str(kind), str(kind))
-
-
-def _pct(x: float) -> str:
-    return "–" if x != x else f"{100 * x:.0f} %"
-
-
-def _g(x: float) -> str:
-    return "–" if x is None or x != x else f"{x:.3g}"
-
-
-def _md(head: list[str], rows: list[list[str]]) -> str:
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-                     + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _stats_rows(table, keys: list[str]) -> list[list[str]]:

@@ -5,12 +5,15 @@
 * :func:`synthetic_result`: a :class:`~dsmc_pin.results.SimulationResult` whose q(t) and
   fault schedule are known in closed form (for the replay tests);
 * :data:`UR5_POSE`: a UR5 configuration away from singularities (rad);
-* :func:`default_sigint`: a ``preexec_fn`` that gives a child process Ctrl-C at its default.
+* :func:`default_sigint`: a ``preexec_fn`` that gives a child process Ctrl-C at its default;
+* :func:`load_script`: a script of ``scripts/`` imported as a module (they are not a package).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import signal
+from pathlib import Path
 
 import numpy as np
 
@@ -61,3 +64,12 @@ def default_sigint() -> None:
     CI script, nohup) inherits SIGINT ignored, and so would a campaign it starts, which
     then could not be interrupted the way a terminal interrupts it."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def load_script(name: str):
+    """``scripts/<name>.py`` imported as a module (its ``main`` not run)."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_script", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -4,20 +4,9 @@ did not diverge, the healthy-arm rows and the per-fault and per-friction breakdo
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from helpers import load_script
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("generalisation_script", ROOT / "scripts" / "generalisation.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-gen = _script()
+gen = load_script("generalisation")
 FRICTION = '{"coulomb":0.0,"viscous":0.0}'
 
 

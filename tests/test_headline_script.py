@@ -3,24 +3,14 @@ on small hand-made tables (no simulation)."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from helpers import load_script
 
 pd = pytest.importorskip("pandas")
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("headline_script", ROOT / "scripts" / "headline.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-headline = _script()
+headline = load_script("headline")
 IDENTITY = {"pair": ["controller"], "vary": {"controller": {}, "controller_arm.mass_scale": {}}}
 
 

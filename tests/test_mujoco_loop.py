@@ -7,13 +7,12 @@ MuJoCo is a benchmark extra: the module is skipped without it.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from helpers import load_script
 
 from dsmc_pin import Arm
 from dsmc_pin.controllers.pid import PIDParams
@@ -22,21 +21,13 @@ from dsmc_pin.urdf import paper_urdf_path
 
 mujoco = pytest.importorskip("mujoco")
 
-ROOT = Path(__file__).resolve().parents[1]
 DURATION, DT = 2.0, 1e-3
 ONSETS = (0.5 * DURATION, 0.75 * DURATION)    # joint2 x 0.5, joint1 x 0.6 (short-run rule)
 K_MIN = 0.5                                   # the weakest actuator after the faults
 OMEGA, PHASE, DIST = math.pi, np.array([math.pi / 2, 0.0]), 0.5
 
 
-def _load_loop():
-    spec = importlib.util.spec_from_file_location("mujoco_loop", ROOT / "scripts" / "mujoco_loop.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-loop = _load_loop()
+loop = load_script("mujoco_loop")
 
 
 @pytest.fixture(scope="module")

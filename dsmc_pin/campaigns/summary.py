@@ -47,8 +47,9 @@ from ..atomic import atomic_write, atomic_write_text
 from .spec import rebase_paths
 from .store import table_records
 
-__all__ = ["Summary", "mcnemar_exact", "paired_table", "statistics", "success_table", "summarize",
-           "value_labels", "verdict_frame", "wilson_interval", "worst_cases", "write_scenario_file"]
+__all__ = ["Summary", "markdown_number", "markdown_percent", "markdown_table", "mcnemar_exact", "paired_table",
+           "statistics", "success_table", "summarize", "value_labels", "verdict_frame", "wilson_interval",
+           "worst_cases", "write_scenario_file"]
 
 #: The normal quantile of a two-sided 95 % interval.
 Z95 = 1.959963984540054
@@ -275,6 +276,22 @@ def statistics(frame) -> dict:
 
 def _pct(x: float) -> str:
     return "-" if x != x else f"{100 * x:.0f}%"
+
+
+def markdown_percent(x: float) -> str:
+    """A rate as a README percentage ("31 %"), "–" for nan (the scripts' tables)."""
+    return "–" if x != x else f"{100 * x:.0f} %"
+
+
+def markdown_number(x) -> str:
+    """A figure to 3 significant digits, "–" for None or nan (the scripts' tables)."""
+    return "–" if x is None or x != x else f"{x:.3g}"
+
+
+def markdown_table(head: list[str], rows: list[list[str]]) -> str:
+    """A markdown table of string cells (the scripts' README-ready output)."""
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+                     + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def _stats_lines(table) -> list[list[str]]:
