@@ -53,6 +53,12 @@ def _true(x) -> bool:
     return str(x).strip().lower() in ("true", "1", "1.0")
 
 
+def _count(x) -> int:
+    """A table cell holding a count (missing, empty or NaN: 0)."""
+    v = _num(x)
+    return 0 if math.isnan(v) else int(v)
+
+
 def load(out: Path) -> dict:
     """{sample: {controller label: run}} with each run's table row and metrics."""
     rows = read_table(out / "results.csv")
@@ -130,7 +136,10 @@ def table(samples: dict) -> tuple[str, dict]:
     diag = {s: c for s, c in full.items() if A_DIAG in c}
     n, nd = len(full), len(diag)
     out: dict = {"samples": n, "samples_with_diagnosis": nd}
-    abandoned = sum(_true(c[A_DIAG].get("healthy_abandoned")) for c in diag.values())
+    # the verdict's healthy_abandoned is a count of joints: the runs with one or more, and
+    # the joints (counting it as a boolean read a run with two abandoned joints as none)
+    lost = [_count(c[A_DIAG].get("healthy_abandoned")) for c in diag.values()]
+    abandoned, abandoned_joints = sum(x > 0 for x in lost), sum(lost)
     free = [c for c in full.values() if _fault_free(c[BASE])]
     free_d = [c for c in diag.values() if _fault_free(c[BASE])]
     alarms = sum(bool(c[A_DIAG]["metrics"].get("diagnosis_events")) for c in free_d)
@@ -171,13 +180,15 @@ def table(samples: dict) -> tuple[str, dict]:
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(c[A_DIAG]["metrics"].get("lost_joints")) for c in sensor)
-    out.update(abandoned=abandoned, fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
+    out.update(abandoned=abandoned, abandoned_joints=abandoned_joints,
+               fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
                diverged_where_base_did_not={f"{a} vs {b}": div[(a, b)] for a, b in pairs},
                steady_ok=steady_ok, k_ok=k_ok, k_at_bound=k_bound, k_max_deviation=k_dev,
                sensor=len(sensor), sensor_classified=sensor_cls, sensor_accommodated=sensor_acc)
     rows = [
-        ("healthy joints abandoned by dsmc+diag", "0", str(abandoned) if nd else "–"),
+        ("healthy joints abandoned by dsmc+diag (runs; joints)", "0",
+         f"{abandoned} runs; {abandoned_joints} joints" if nd else "–"),
         ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free_d))),
         ("do no harm: dsmc+diag vs ctc-pid (final-second worst error ≤ max(1.5×, 0.01 rad))", "≥ 99 %",
          _share(pairs[(A_DIAG, BASE)], nd) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),

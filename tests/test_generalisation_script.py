@@ -63,5 +63,16 @@ def test_the_breakdowns_are_printed():
 def test_rows_of_the_diagnosis_say_nothing_without_its_runs():
     md, out = gen.table(_samples())
     assert out["samples_with_diagnosis"] == 0
-    assert "| healthy joints abandoned by dsmc+diag | 0 | – |" in md
+    assert "| healthy joints abandoned by dsmc+diag (runs; joints) | 0 | – |" in md
     assert "| sensor faults with an actuator accommodation (dsmc+diag) | never | – |" in md
+
+
+def test_abandoned_joints_are_counted_as_runs_and_as_joints():
+    """The verdict's healthy_abandoned is a count of joints (a table cell "2" is two)."""
+    samples = _samples()
+    for s, lost in ((0, "2"), (1, "1"), (2, "0"), (3, "")):
+        samples[s]["dsmc+diag"] = dict(_run(0.03), healthy_abandoned=lost)
+    md, out = gen.table(samples)
+    assert out["samples_with_diagnosis"] == 4
+    assert out["abandoned"] == 2 and out["abandoned_joints"] == 3
+    assert "| healthy joints abandoned by dsmc+diag (runs; joints) | 0 | 2 runs; 3 joints |" in md
