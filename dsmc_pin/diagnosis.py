@@ -161,12 +161,16 @@ Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decide
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from .errors import DimensionError, ParameterError
+
+#: erf elementwise (math.erf on arrays; the diagnosis needs it at set-up only)
+erf_array = np.vectorize(math.erf, otypes=[float])
 
 __all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events", "attribute", "run_offline"]
 
@@ -252,11 +256,13 @@ class DiagnosisParams:
         a class of the same kind (0.1: the first window starts 20 ms after the alarm,
         while the controller's k̂ and its observer are still answering the fault; a
         partial loss k = 0.3 read there as stuck, κ = 0.11, reads κ ≈ 0.3 100 ms later).
-    k_back : a passive or locked joint is given back when a review window (its probe as
-        the excitation) reads κ >= k_back with se(κ) <= k_back / 3 (0.3 = 2 k_free:
-        clearly more than the classes that made it passive, which read κ < k_free; the
-        looser se bound because a passive link swinging at 10 rad/s leaves 2.5 N·m in the
-        fit's residual, se 0.063).
+    k_back : a passive or locked joint stays so only while each review window (its probe
+        as the excitation) reads κ + 2 se(κ) < k_back; any other window gives it back
+        (do no harm: passive only while sure).  0.15 = k_free, the classes' own bound:
+        through the probe, κ of a passive joint reads low (a Panda joint at k = 0.3, made
+        passive, read κ = 0.10-0.18 in nine windows, se 0.02, the link falling under the
+        model's 15 % mass error), so a bound above k_free kept it passive to the end;
+        a free-swinging link at 10 rad/s leaves se 0.063 (κ + 2 se = 0.13).
     probe_torque, probe_fraction, probe_period : a joint made passive or locked is
         commanded a sinusoid of amplitude A = min(probe_torque, probe_fraction · u_max)
         (N·m; 5 N·m, 25 % of the joint's limit) and period probe_period (s; 0.2), so that
@@ -321,7 +327,7 @@ class DiagnosisParams:
     belief_tau: float = 0.03
     k_swing: float = 0.3
     confirm_window: float = 0.1
-    k_back: float = 0.3
+    k_back: float = 0.15
     probe_torque: float = 5.0
     probe_fraction: float = 0.25
     probe_period: float = 0.2
@@ -592,9 +598,12 @@ class Diagnoser:
             vr2 = np.full_like(v, np.inf) if v_ref is None else np.asarray(v_ref, dtype=float) ** 2
             obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v, vr2], axis=-1)
             sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
+            # the encoder reading changed during the current window (a reading bitwise
+            # constant over it may be a frozen encoder: rule 8's gate)
+            alive = state.check_q.const_n < sums[..., 0]
             code, classified_at, fit, confirmed, restart = self._classify(
                 sums, code, alarm, classified_at, fit=fit, k0=k0, k_var=k_var, t=t, w_hold=w_hold,
-                confirmed=state.confirmed)
+                confirmed=state.confirmed, alive=alive)
             if restart.any():          # a window restarts after each review, decision or confirmation
                 sums = np.where(restart[..., None], 0.0, sums)
                 anchor = np.where(restart[..., None], np.stack([phi, y], axis=-1), anchor)
@@ -626,7 +635,10 @@ class Diagnoser:
         # alarm is raised there until ``sensor_hold`` after it ends, and the faulty joint's
         # own alarm is dropped
         if sensor.any():
-            bad = sensor > 0
+            # the faulty joint's alarm, and those raised on the scenario's other joints
+            # within sensor_hold before (the faulty reading raised them through M(q), β)
+            bad = (sensor > 0) | ((sensor > 0).any(axis=1, keepdims=True) & alarm
+                                  & (t - np.where(np.isnan(detected_at), -np.inf, detected_at) <= p.sensor_hold))
             alarm, g, confirmed = alarm & ~bad, np.where(bad, 0.0, g), confirmed & ~bad
             code = np.where(bad, HEALTHY, code)
             detected_at = np.where(bad, np.nan, detected_at)
@@ -698,7 +710,7 @@ class Diagnoser:
         beta = np.where(known, np.clip(ab[..., 1], -p.torque_tolerance, p.torque_tolerance), 0.0)
         return eps, beta, np.where(known[..., None], cf, 0.0), known
 
-    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t, w_hold, confirmed):
+    def _classify(self, sums, code, alarm, classified_at, *, fit, k0, k_var, t, w_hold, confirmed, alive):
         """Rule 6 on the window sums: for alarmed joints not classified yet, the
         confirmation of a lost class, and the review of classified ones.  Returns (code,
         classified_at, fit, confirmed, the joints whose window restarts)."""
@@ -718,7 +730,10 @@ class Diagnoser:
         var_phi = np.maximum(det / Scc_, 0.0) / Ns
         rms_v = np.sqrt(np.maximum(sums[..., 7] / Ns, 0.0))
         sd_phi = np.sqrt(var_phi)
-        excited = sd_phi >= p.excitation
+        # a probed joint's window is excited by its probe (sd A/√2) when A is below the
+        # general threshold's √2
+        probed = confirmed & np.isin(code, LOST)
+        excited = sd_phi >= np.where(probed, np.minimum(p.excitation, 0.5 * self.probe_amplitude), p.excitation)
         det_ = np.where(excited, det, 1.0)
         k_fit = np.where(excited, (Spy * Scc - Spc * Scy) / det_, np.nan)
         b_fit = np.where(excited, (Spp * Scy - Spc * Spy) / det_, np.nan)
@@ -760,13 +775,24 @@ class Diagnoser:
         worse = review & np.isin(code, (PARTIAL, BIAS)) & np.isin(new, LOST)
         # a lost class is acted on once a second, disjoint window agrees; a window that
         # reads a milder class (a partial loss, a bias) replaces it; an undecided one waits
-        conf_ok = confirm & np.isin(new, LOST)
+        # (only while the joint's encoder shows life: a reading constant over the window
+        # is what a frozen encoder reads, so the evidence is no evidence of a lost actuator)
+        conf_ok = confirm & np.isin(new, LOST) & alive
         conf_no = confirm & np.isin(new, (PARTIAL, BIAS))
-        # a passive or locked joint whose probe is delivered again (κ >= k_back, excited,
-        # moving) is given back: a partial loss (or a bias) for the estimator, cleared by
-        # rule 7 once quiet
-        back = review & confirmed & np.isin(code, LOST) & ~np.isin(new, LOST) & excited_sd \
-            & (se_k <= p.k_back / 3.0) & (k_rel >= p.k_back)
+        # a passive or locked joint stays so only while its review window, the probe as
+        # the excitation, says with confidence that no torque is delivered (κ + 2 se(κ) <
+        # k_back, κ's upper bound below the class's own k_free); otherwise (the probe
+        # delivered, a fit too noisy to tell, a probe too small to excite) it is given
+        # back: a partial loss (or a bias) for the estimator, cleared by rule 7 once
+        # quiet, re-detected if the fault is still there
+        # (a lock's evidence is its stillness, not κ: through a lock the probe's fit is
+        # no fit, κ reading −10 to 1.3 with b̃ to −1000 N·m on Results 3's joint1; it
+        # stays locked while the review window says it does not move)
+        # (without the probe's excitation, e.g. no accommodation and a command held at a
+        # limit, the unexcited rules' class is the evidence: it stays while they repeat it)
+        sure = (excited_sd & (k_rel + 2.0 * se_k < p.k_back)) | ((code == LOCKED) & (new == LOCKED)) \
+            | (~excited_sd & (new == code))
+        back = review & confirmed & np.isin(code, LOST) & ~sure
         code = np.where(decided | worse | conf_no, new, code)
         code = np.where(back, np.where((k_rel >= p.k_partial) & big_b, BIAS, PARTIAL), code)
         classified_at = np.where(decided, t, classified_at)
@@ -921,7 +947,7 @@ def _channel_start(B, n, floor2) -> ChannelState:
 
 
 def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast, suspect_n, frozen_n,
-                  codes) -> tuple[ChannelState, np.ndarray, np.ndarray]:
+                  codes, frozen_stat_n=np.inf) -> tuple[ChannelState, np.ndarray, np.ndarray]:
     """One period of the sensor check on one channel (:class:`SensorCheck`).
 
     raw : the reading (B, n); c.pred : the controller's prediction of it.  Returns (state,
@@ -946,7 +972,9 @@ def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_sl
     normal = (mode == _NORMAL) & have
     jumped = normal & over
     far = np.abs(nu) > bound + 6.0 * sd_nu            # the prediction has moved away from the reading
-    stuck_raw = normal & ~jumped & (const_n >= frozen_n) & implausible & far
+    # frozen: constant for frozen_n periods while implausible with the prediction away,
+    # or constant for frozen_stat_n periods, which a live sensor's noise makes improbable
+    stuck_raw = normal & ~jumped & (((const_n >= frozen_n) & implausible & far) | (const_n >= frozen_stat_n))
     fast_d2 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d2 + w_fast * d2 * d2, c.fast_d2)
     hot = fast_d2 > np.maximum(9.0 * c.var_d2, d2_phys * d2_phys)
     run = np.where(normal & hot & ~jumped, count + 1.0, np.where(normal, 0.0, count))
@@ -1073,6 +1101,15 @@ class SensorCheck:
         self.w_fast = T / p.suspect_time
         self.suspect_n = max(2, int(round(p.suspect_time / T)))
         self.frozen_n = max(2, int(round(p.frozen_time / T)))
+        # the periods of bitwise-constant readings that a live encoder's white noise σ
+        # makes improbable (< 1e-9) even for a joint standing still at the middle of a
+        # count Δ, where a reading stays with probability erf(Δ / (2√2 σ)) per period:
+        # 7 at σ = Δ (1 ms: 7 ms), 290 at σ = Δ/4, none without noise
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stay = np.where(q_white > 0, erf_array(q_step / (2.0 * np.sqrt(2.0) * np.where(q_white > 0, q_white, 1.0))),
+                            1.0)
+            n_stat = np.where(stay < 1.0 - 1e-12, np.log(1e-9) / np.log(np.maximum(stay, 1e-300)), np.inf)
+        self.frozen_stat_n = np.maximum(np.ceil(n_stat), self.frozen_n)
 
     def initial(self, B, n):
         return _channel_start(B, n, self.floor_q), _channel_start(B, n, self.floor_v)
@@ -1088,7 +1125,8 @@ class SensorCheck:
                                               floor2=self.floor_q, implausible=~self.q_still | moving,
                                               w_slow=self.w_slow,
                                               w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
-                                              codes=(ENC_BIAS, ENC_FROZEN, ENC_NOISE))
+                                              codes=(ENC_BIAS, ENC_FROZEN, ENC_NOISE),
+                                              frozen_stat_n=self.frozen_stat_n)
         v_pred = np.where(np.isfinite(cv.pred), cv.pred, v_m)
         if self.v_measured.any():
             cv2, v_use, _ = _channel_step(cv, v_m, k, d2_phys=np.where(fast, np.inf, self.d2_v),

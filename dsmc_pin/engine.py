@@ -89,6 +89,8 @@ class Run:
         self.bus = np.zeros((S.NSIG, B, n))
         self.codes = np.zeros((B, n), dtype=np.int64)
         self.fdi = np.zeros((B, n), dtype=np.int64)
+        #: the codes the accommodation acted on (what the controller was given), (B, n)
+        self.acted = np.zeros((B, n), dtype=np.int64)
         self.continuous = np.asarray(getattr(plant, "continuous", np.zeros(n, dtype=bool)), dtype=np.bool_)
         self.watch = WatchArgs(float(opts.q_max), float(opts.v_max), ~self.continuous, np.ones(B, dtype=np.bool_),
                                np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64))
@@ -305,6 +307,7 @@ class Run:
             if not can:
                 return
             acc = np.where(accommodate, d.actionable(d_state), 0)
+            self.acted[:] = acc
             if compiled:
                 was_lost = np.isin(self.codes, LOST)
                 self.codes[:] = acc
@@ -358,7 +361,7 @@ class Run:
         held = self.D[self.diag_names.index("k_held")] if "k_held" in self.diag_names else None
         return outcomes(self.plant, self.cases, self.opts, self.metrics, self.recorder, self.faults, div_time,
                         div_reason, self.wall, log, self.diagnosis_note, accommodated,
-                        self.controller.estimate_keys, held)
+                        self.controller.estimate_keys, held, self.acted)
 
 
 def _sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:

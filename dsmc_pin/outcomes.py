@@ -26,11 +26,13 @@ K_HELD = {0: "estimated", 1: "held: low excitation", 2: "held: not confident"}
 def outcomes(plant, cases: Sequence[Case], opts: SimOptions, metrics: MetricsAccumulator, rec: Recorder,
              bank: FaultBank, div_time: np.ndarray, div_reason: list[str | None], wall: float,
              code_log: list | None, diagnosis_note: str | None, accommodated: Sequence[bool],
-             estimate_keys: Sequence[str], k_held: np.ndarray | None = None) -> list[CaseOutcome]:
+             estimate_keys: Sequence[str], k_held: np.ndarray | None = None,
+             acted: np.ndarray | None = None) -> list[CaseOutcome]:
     """Per scenario: metrics (with the diagnosis's when ``code_log`` is given, or the note
     of why it did not run), divergence, outcome, and the recorded result of recorded ones.
     ``k_held`` (B, n): the controller's last ``k_held`` diagnostic, if it reports one
-    (written as ``k_hat_held``, :data:`K_HELD`)."""
+    (written as ``k_hat_held``, :data:`K_HELD`).  ``acted`` (B, n): the codes the
+    accommodation acted on at the end (the controller's; ``passive_joints``)."""
     B, n = len(cases), plant.n
     Tc, dt, N = opts.control_dt, opts.dt, opts.periods
     assert Tc is not None                                   # set by SimOptions.__post_init__
@@ -44,7 +46,8 @@ def outcomes(plant, cases: Sequence[Case], opts: SimOptions, metrics: MetricsAcc
         mt.update(diverged=diverged, diverged_time=None if not diverged else float(div_time[b]),
                   diverged_reason=div_reason[b], wall_time_s=wall / B, steps=int(round(run_time / dt)))
         if code_log is not None:
-            diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names)
+            diagnosis_metrics(mt, code_log[b], c.faults, run_time, n, plant.joint_names,
+                              None if acted is None or not accommodated[b] else acted[b])
         elif diagnosis_note is not None:
             mt["diagnosis"] = diagnosis_note
         mt.update(decide_outcome(mt, plant.joint_names, code_log is not None and accommodated[b],
@@ -57,11 +60,15 @@ def outcomes(plant, cases: Sequence[Case], opts: SimOptions, metrics: MetricsAcc
     return out
 
 
-def diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names) -> None:
+def diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_names, acted=None) -> None:
     """Per fault ``detected_at``, ``isolated_joint`` (+ ``_name``), ``classified_as``,
-    ``detection_delay``; per run ``false_alarms``, ``diagnosis_events`` and the
-    ``lost_joints`` (classified free swing, stuck or locked at the end)."""
-    from .diagnosis import CODES, attribute, events
+    ``detection_delay``; per run ``false_alarms``, ``diagnosis_events``, the
+    ``lost_joints`` (classified free swing, stuck or locked at the end) and the
+    ``passive_joints``: those the accommodation made passive or locked at the end (``acted``,
+    the codes the controller was given; none without an accommodation).  A class the
+    diagnosis has not confirmed is not acted on (:meth:`~dsmc_pin.diagnosis.Diagnoser.actionable`),
+    so ``passive_joints`` is the subset of ``lost_joints`` the controller abandoned."""
+    from .diagnosis import CODES, LOST, attribute, events
 
     times = [0.0] + [t for t, _ in log] + [run_time]
     rows = [np.zeros(n, dtype=np.int64)] + [c for _, c in log] + [log[-1][1] if log else np.zeros(n, np.int64)]
@@ -77,6 +84,7 @@ def diagnosis_metrics(mt: dict, log, faults, run_time: float, n: int, joint_name
     final = rows[-1]
     mt["lost_joints"] = [str(joint_names[j]) for j in range(n)
                          if CODES[int(final[j])] in ("free_swing", "stuck", "locked")]
+    mt["passive_joints"] = [] if acted is None else [str(joint_names[j]) for j in range(n) if int(acted[j]) in LOST]
 
 
 def decide_outcome(mt: dict, joint_names, accommodated: bool, threshold: float) -> dict:
@@ -90,7 +98,10 @@ def decide_outcome(mt: dict, joint_names, accommodated: bool, threshold: float) 
     lost = mt.get("lost_joints") or []
     if not lost:
         return {"outcome": "ok"}
-    if not accommodated:
+    # reconfigured on: the joints made passive or locked (all classified ones for a
+    # result without passive_joints)
+    lost = mt.get("passive_joints", lost) if accommodated else []
+    if not lost:
         return {"outcome": "lost", "degraded_bounded": False}
     fin = mt.get("final_max_error")
     keep = [j for j, name in enumerate(joint_names) if str(name) not in lost]

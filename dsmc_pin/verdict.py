@@ -3,8 +3,10 @@
 A run **succeeds** when all three hold:
 
 1. it did not diverge;
-2. it abandoned no healthy joint: every joint the diagnosis left passive or locked at
-   the end (metrics ``lost_joints``, present only when the diagnosis ran) is a joint
+2. it abandoned no healthy joint: every joint the accommodation left passive or locked
+   at the end (metrics ``passive_joints``, present only when the diagnosis ran; a class
+   the diagnosis did not confirm, or an accommodation that is off, leaves none; results
+   without that key: ``lost_joints``, the joints classified lost) is a joint
    that the rule below excludes; any other is a *healthy joint abandoned*, a failure;
 3. over the run's final window (metrics ``final_max_error``: the last
    ``MetricsConfig.final_window`` = 1 s, starting at metrics ``final_from``) every
@@ -126,7 +128,10 @@ def judge(metrics: Mapping[str, Any], faults: Sequence[Any], joint_names: Sequen
     start = metrics.get("final_from")
     window_start = float(start) if start is not None else max(0.0, float(duration) - float(final_window))
     excluded = excluded_joints(faults, window_start, float(duration))
-    lost = [str(j) for j in metrics.get("lost_joints") or []]
+    # the joints the accommodation left passive or locked (older results without
+    # passive_joints: the joints classified lost at the end)
+    lost = [str(j) for j in (metrics["passive_joints"] if "passive_joints" in metrics
+                             else metrics.get("lost_joints")) or []]
     abandoned = tuple(j for j in lost if j not in {names[i] for i in excluded})
     tv = metrics.get("torque_total_variation")
     tv_values = [_finite(x) for x in tv] if isinstance(tv, list) else []

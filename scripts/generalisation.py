@@ -53,6 +53,12 @@ def _true(x) -> bool:
     return str(x).strip().lower() in ("true", "1", "1.0")
 
 
+def _passive(m: dict) -> list:
+    """The joints the accommodation left passive or locked (results before that metric:
+    the joints classified lost at the end)."""
+    return m["passive_joints"] if "passive_joints" in m else (m.get("lost_joints") or [])
+
+
 def _count(x) -> int:
     """A table cell holding a count (missing, empty or NaN: 0)."""
     v = _num(x)
@@ -179,7 +185,7 @@ def table(samples: dict) -> tuple[str, dict]:
             k_dev = max(k_dev, dev)
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
-    sensor_acc = sum(bool(c[A_DIAG]["metrics"].get("lost_joints")) for c in sensor)
+    sensor_acc = sum(bool(_passive(c[A_DIAG]["metrics"])) for c in sensor)
     out.update(abandoned=abandoned, abandoned_joints=abandoned_joints,
                fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
