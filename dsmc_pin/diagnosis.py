@@ -1104,7 +1104,7 @@ class SensorCheck:
         # the periods of bitwise-constant readings that a live encoder's white noise σ
         # makes improbable (< 1e-9) even for a joint standing still at the middle of a
         # count Δ, where a reading stays with probability erf(Δ / (2√2 σ)) per period:
-        # 7 at σ = Δ (1 ms: 7 ms), 290 at σ = Δ/4, none without noise
+        # 22 at σ = Δ, 55 at Δ/2, 446 at Δ/4, none without noise; never fewer than frozen_n
         with np.errstate(divide="ignore", invalid="ignore"):
             stay = np.where(q_white > 0, erf_array(q_step / (2.0 * np.sqrt(2.0) * np.where(q_white > 0, q_white, 1.0))),
                             1.0)

@@ -99,3 +99,39 @@ def test_an_encoder_bias_step_is_a_sensor_fault_and_is_compensated(arm):
     assert not np.isin(codes, LOST).any() and not (codes[:, 0] > 0).any(), np.unique(codes[:, 0])
     assert r.metrics["lost_joints"] == []
     assert err(r)[r.t >= 3.0].max() <= 5e-3, err(r)[r.t >= 3.0].max(axis=0)
+
+
+def run_plain(arm, faults=(), duration=6.0):
+    """The same run without the diagnosis (what the do-no-harm rule compares with)."""
+    return simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0], faults=list(faults),
+                    disturbance=paper_disturbance(), duration=duration,
+                    sensors=Sensors(counts_per_rev=2 ** 17, q_std=1e-5, latency=1, velocity="differentiated",
+                                    seed=1),
+                    actuators=Actuators(limit="urdf"))
+
+
+def _no_harm(a, b):
+    """The benchmark's rule: every joint's final-second error within max(1.5×, 0.01 rad)."""
+    ea, eb = (np.abs(r.q - r.q_ref)[r.t >= r.t[-1] - 1.0].max() for r in (a, b))
+    return ea <= max(1.5 * eb, 0.01), (ea, eb)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("joint", [0, 1])
+def test_a_frozen_encoder_is_never_an_actuator_accommodation(arm, joint):
+    """Joint's encoder frozen from 3 s to 4.5 s (differentiated velocity: the velocity reads
+    0 too).  A frozen reading is what a locked joint reads, so the residuals alarm at once
+    (joint1: 'locked' 59 ms after the onset); the joint is never made passive or locked
+    (its encoder shows no life: the class is not confirmed) and the sensor check calls it
+    frozen once the constant run is improbable for the encoder's noise (σ = 0.21 Δ: 1.19 s).
+    No harm against the same DSMC without the diagnosis.  Before: sample 45 of the
+    generalisation benchmark, a frozen encoder classified locked and the joint abandoned
+    (32 rad off at the end)."""
+    from dsmc_pin.faults import FrozenEncoder
+
+    r = run(arm, [FrozenEncoder(joint, 3.0, end=4.5)])
+    assert r.metrics["passive_joints"] == [], r.metrics["passive_joints"]
+    ok, errs = _no_harm(r, run_plain(arm, [FrozenEncoder(joint, 3.0, end=4.5)]))
+    assert ok, errs
+    classes = {e["final_class"] for e in r.metrics["diagnosis_events"] if e["joint"] == joint}
+    assert "encoder_frozen" in classes, r.metrics["diagnosis_events"]

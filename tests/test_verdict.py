@@ -95,6 +95,17 @@ def test_a_healthy_joint_abandoned_is_a_failure_however_small_the_errors():
     assert v.success and v.healthy_abandoned == ()
 
 
+def test_abandoned_means_left_passive_by_the_accommodation_not_only_classified():
+    """A class the diagnosis did not confirm (or an accommodation that is off) leaves the
+    joint commanded: ``passive_joints`` (what the controller was given) decides, and
+    ``lost_joints`` only for results that predate it."""
+    classified_only = dict(_m([0.001, 0.001], lost=["joint1"]), passive_joints=[])
+    assert _judge(classified_only).success and _judge(classified_only).healthy_abandoned == ()
+    made_passive = dict(_m([0.001, 0.001], lost=["joint1"]), passive_joints=["joint1"])
+    assert not _judge(made_passive).success and _judge(made_passive).healthy_abandoned == ("joint1",)
+    assert not _judge(_m([0.001, 0.001], lost=["joint1"])).success      # no passive_joints: the classes
+
+
 def test_diverged_missing_window_and_nothing_to_judge_fail():
     assert _judge(_m([0.001, 0.001], diverged=True)).reason == "diverged"
     v = _judge(_m(None))
