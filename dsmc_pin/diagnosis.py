@@ -135,13 +135,19 @@ gives the measured delays.
    command neither count nor reset (a joint commanded no torque, e.g. one made passive
    by the accommodation, cannot be certified healthy).  The baseline then re-learns.
 
-8. **Confirmation, probe, give-back** (issue 19): a lost class (free swing, stuck,
-   locked) is acted on only once a second, disjoint window of ``confirm_window`` gives
-   a lost class too (:meth:`Diagnoser.actionable`; a milder class there replaces it);
-   until then a free swing is a *suspect* (:meth:`Diagnoser.suspects`).  A confirmed
-   lost joint is commanded the probe A sin(2π t / ``probe_period``) (:meth:`Diagnoser.probe`)
-   and is given back (class partial loss, rule 7 clears it) when a review window reads
-   κ >= ``k_back`` on it.
+8. **Confirmation, probe, give-back** (issue 19: passive only while sure): a lost class
+   (free swing, stuck, locked) is acted on only once a second, disjoint window of
+   ``confirm_window`` gives a lost class too *and the joint's encoder reading changed
+   during that window* (:meth:`Diagnoser.actionable`; a milder class there replaces it;
+   a reading bitwise constant over the window is what a frozen encoder reads, so the
+   residuals are no evidence of a lost actuator); until then a free swing is a *suspect*
+   (:meth:`Diagnoser.suspects`).  A confirmed lost joint is commanded the probe
+   A sin(2π t / ``probe_period``) (:meth:`Diagnoser.probe`), and each review window
+   keeps it lost only if it is sure: κ + 2 se(κ) < ``k_back`` with the probe exciting
+   the window, or, for a lock, the joint still not moving, or, unexcited, the unexcited
+   rules repeating the class.  Any other window (the probe delivered, a fit too noisy,
+   a probe too small to excite) gives it back (class partial loss, rule 7 clears it; a
+   lasting fault is re-detected).
 
 9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
    the controller): a jump of the observer's innovation that no torque can cause is the
@@ -149,7 +155,20 @@ gives the measured delays.
    frozen: dead reckoning; noise: de-weighted), and the scenario's actuator diagnosis is
    suspended meanwhile (codes 7–11).  It needs the controller's one-period predictions
    (``q_pred``, ``v_pred`` in the ``diag`` given to :meth:`Diagnoser.step`; the engine
-   takes them from the DSMC's state); without them the check never fires.
+   takes them from the DSMC's state); without them the check never fires.  A reading
+   bitwise constant for longer than the encoder's white noise makes plausible (P < 1e-9
+   for a joint standing at the middle of a count) is frozen whatever the prediction; a
+   burst of noise is also told by its whiteness (consecutive increments of the
+   innovation anti-correlated, where a torque's effect is smooth).  A sensor fault drops
+   the alarms raised on the scenario's other joints within ``sensor_hold`` before it.
+
+10. **Watchdog** (issue 19: verify every reconfiguration): while lost classes are acted
+    on in a scenario, a joint still controlled whose tracking error stays beyond
+    max(``watch_factor`` × its peak before, that peak + ``watch_floor``) for
+    ``watch_time``, or a new alarm on such a joint, reverts the reconfiguration (every
+    lost joint given back as a partial loss) and vetoes acting on lost classes there for
+    ``watch_veto`` (:meth:`Diagnoser.step`'s ``e_track``, the engine's reference minus
+    reading).
 
 Rule 3's baseline also fits the friction the model may lack (ĉ F[tanh(v/v_c)] + d̂ F[v]),
 and rule 6's lock needs the reference to move (``v_ref``).  docs/diagnosis.md, "Doing
@@ -193,7 +212,7 @@ CODE_OF.update({name: code for code, name in CODES.items()})
 
 @dataclass(frozen=True)
 class DiagnosisParams:
-    """Thresholds of :class:`Diagnoser` (module doc, rules 1–7).  Scalars, the same for
+    """Thresholds of :class:`Diagnoser` (module doc, rules 1–10).  Scalars, the same for
     every joint; every one must be finite and > 0 (``latency``: an integer >= 0), else
     :class:`~dsmc_pin.errors.ParameterError` naming the key.  The defaults were set on
     the paper arm with the default DSMC (docs/diagnosis.md); why each:
@@ -296,6 +315,14 @@ class DiagnosisParams:
         plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
         and viscous 0.5 N·m·s/rad on a fault-free paper arm, paper-realistic sensors,
         made 4 alarms in 6 s without the friction terms, none with them.)
+    watch_factor, watch_floor, watch_time, watch_tau, watch_veto : the watchdog of a
+        reconfiguration (rule 10): while lost classes are acted on, a joint still
+        controlled beyond max(watch_factor × its error's peak before, that peak +
+        watch_floor rad) for watch_time s reverts the scenario's reconfiguration, and no
+        lost class is acted on there for watch_veto s.  The peak decays with time constant
+        watch_tau s while nothing is acted on.  (5, 0.1, 0.5, 1.0, 3.0: Results 3's
+        reconfigurations peak at 3.4× (free swing, joint1 0.111 rad after 0.033) and 5.6×
+        (lock, joint2 0.303 after 0.054) but for less than 0.5 s.)
     """
 
     observer_gain: float = 150.0
@@ -340,6 +367,11 @@ class DiagnosisParams:
     coulomb_tolerance: float = 2.0
     viscous_tolerance: float = 1.0
     friction_velocity: float = 0.05
+    watch_factor: float = 5.0
+    watch_floor: float = 0.1
+    watch_time: float = 0.5
+    watch_tau: float = 1.0
+    watch_veto: float = 3.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -409,6 +441,9 @@ class DiagnosisState(NamedTuple):
     check_v: ChannelState     # ... and of measured velocities
     sensor: np.ndarray        # (B, n) int sensor-fault code (0: none; SENSOR_CODES)
     sensor_hold: np.ndarray   # (B, 1) periods left without new actuator alarms after one
+    e_peak: np.ndarray        # decaying peak of the tracking error |e| while nothing is acted on (rule 10), rad
+    e_over: np.ndarray        # periods the tracking error has been beyond the watchdog's bound
+    veto: np.ndarray          # (B, 1) periods left in which no lost class is acted on (after a revert)
 
 
 class Diagnoser:
@@ -457,6 +492,9 @@ class Diagnoser:
         self.n_corr = 1.0 / (1.0 - self.a)
         self.b_belief = float(np.exp(-T / params.belief_tau))
         self.sensor_hold_n = int(round(params.sensor_hold / T))
+        self.b_watch = float(np.exp(-T / params.watch_tau))
+        self.watch_n = max(1, int(round(params.watch_time / T)))
+        self.veto_n = max(1, int(round(params.watch_veto / T)))
         # the sensor check (SensorCheck): a_max (B, n) rad/s², the encoders' count Δ and white
         # noise (B, n), whether the velocity is measured (B,) and its noise (B, n)
         sn = dict(sensors or {})
@@ -476,7 +514,8 @@ class Diagnoser:
                               np.zeros((B, n), dtype=np.int64), z, np.zeros((B, n, 2)), np.zeros((B, n, 9)), z,
                               np.full((B, n, 2), np.nan), np.zeros((self.hist_len, B, n)), z, z, z, np.ones((B, n)),
                               np.zeros((B, n, 2)), np.zeros((B, n), dtype=bool), cq, cv,
-                              np.zeros((B, n), dtype=np.int64), np.zeros((B, 1)))
+                              np.zeros((B, n), dtype=np.int64), np.zeros((B, 1)), np.zeros((B, n)), np.zeros((B, n)),
+                              np.zeros((B, 1)))
 
     def check_sensors(self, state: DiagnosisState, t: float, q_meas, v_meas):
         """The sensor check (:class:`SensorCheck`), once per period *before* the
@@ -491,7 +530,7 @@ class Diagnoser:
         return state._replace(check_q=cq, check_v=cv, sensor=code), q_use, v_use
 
     def step(self, state: DiagnosisState, t: float, u_cmd, v_meas, diag: dict,
-             v_ref=None) -> tuple[DiagnosisState, np.ndarray]:
+             v_ref=None, e_track=None) -> tuple[DiagnosisState, np.ndarray]:
         """One control period at time t (s): the new state and the code (B, n) of every
         joint (:data:`CODES`; module doc, rules 1–7).
 
@@ -502,6 +541,8 @@ class Diagnoser:
             term, rule 1b) are used when present.
         v_ref : (B, n) the reference velocity, rad/s, or None: a lock is a joint that does
             not move *although it is asked to* (rule 6).
+        e_track : (B, n) the tracking error the controller sees (reference − reading), rad,
+            or None: the watchdog of rule 10 (none without it).
         """
         p = self.params
         u = self._arr("u_cmd", u_cmd)
@@ -592,9 +633,11 @@ class Diagnoser:
             sums = np.where(start[..., None], 0.0, sums)
             anchor = np.where(start[..., None], np.stack([phi, y], axis=-1), anchor)
             am = self.a ** sums[..., 0]
-            # (the delivered torque as the residual sees it: the friction fitted while healthy
-            # is not subtracted, since it would be extrapolated to the speeds of a fault)
             ph, yh, c = phi - am * anchor[..., 0], y - am * anchor[..., 1], 1.0 - am
+            # (the delivered torque as the residual sees it: the friction fitted while healthy
+            # is not subtracted, since it would be extrapolated to the speeds of a fault;
+            # tried, on the 300 samples of campaigns/generalisation-diag.toml: 2 more runs
+            # left a healthy joint passive, and one more sample was harmed)
             vr2 = np.full_like(v, np.inf) if v_ref is None else np.asarray(v_ref, dtype=float) ** 2
             obs = np.stack([np.ones_like(y), c * c, ph * c, ph * ph, c * yh, ph * yh, yh * yh, v * v, vr2], axis=-1)
             sums = np.where((alarm & (since >= self.settle_n))[..., None], sums + obs, sums)
@@ -644,6 +687,34 @@ class Diagnoser:
             detected_at = np.where(bad, np.nan, detected_at)
             classified_at = np.where(bad, np.nan, classified_at)
             quiet, sums = np.where(bad, 0.0, quiet), np.where(bad[..., None], 0.0, sums)
+        # 10. the watchdog of the reconfiguration: while lost classes are acted on in a
+        # scenario, a joint still controlled whose tracking error stays beyond
+        # max(watch_factor × its peak before, that peak + watch_floor) for watch_time says
+        # the reconfiguration made things worse: every lost joint of the scenario is given
+        # back (a partial loss for the estimator) and no lost class is acted on there for
+        # watch_veto (measured before it: a Panda shoulder with an intermittent loss, made
+        # passive, and all seven joints 3-340 rad off within 3 s; the DSMC without the
+        # diagnosis 0.97 rad)
+        e_peak, e_over, veto = state.e_peak, state.e_over, np.maximum(state.veto - 1.0, 0.0)
+        acting = confirmed & np.isin(code, LOST)
+        if e_track is not None:
+            ea = np.abs(np.where(np.isfinite(e_track), e_track, 0.0))
+            scn = acting.any(axis=1, keepdims=True)
+            e_peak = np.where(scn, e_peak, np.maximum(ea, self.b_watch * e_peak))
+            over = scn & ~acting & (ea > np.maximum(p.watch_factor * e_peak, e_peak + p.watch_floor))
+            e_over = np.where(over, e_over + 1.0, 0.0)
+            # ... or, at once, a new alarm on a joint still controlled: a right
+            # reconfiguration leaves the other joints' residuals quiet (measured: the Panda
+            # case above alarmed four other joints within 65-170 ms of acting)
+            cascade = (new_alarm & ~acting).any(axis=1, keepdims=True)
+            revert = ((e_over >= self.watch_n).any(axis=1, keepdims=True) | cascade) & acting
+            if revert.any():
+                code = np.where(revert, PARTIAL, code)
+                confirmed = confirmed & ~revert
+                veto = np.where(revert.any(axis=1, keepdims=True), float(self.veto_n), veto)
+                e_over = np.where(revert.any(axis=1, keepdims=True), 0.0, e_over)
+        # (while vetoed, a lost class is not confirmed: actionable() reads it as detected)
+        confirmed = confirmed & ~(veto > 0)
         cq, cv = state.check_q, state.check_v
         if "q_pred" in diag:
             cq = cq._replace(pred=self._arr("diag['q_pred']", diag["q_pred"]).copy())
@@ -652,7 +723,7 @@ class Diagnoser:
         new = DiagnosisState(state.k + 1, u_hist, phi, r_bar, sigma2, g, base, learned, alarm, detected_at,
                              classified_at,
                              code, since, anchor, sums, quiet, fit, w_hist, wb, w_lp, w_hold, k_slow, fric, confirmed,
-                             cq, cv, sensor, hold)
+                             cq, cv, sensor, hold, e_peak, e_over, veto)
         return new, np.where(sensor > 0, sensor, code)
 
     def actionable(self, state: DiagnosisState) -> np.ndarray:
@@ -929,6 +1000,8 @@ class ChannelState(NamedTuple):
     var_nu: np.ndarray        # slow variance of ν while normal
     var_d2: np.ndarray        # slow variance of its second difference d²ν while normal
     fast_d2: np.ndarray       # fast mean of (d²ν)² (noise bursts)
+    fast_d1: np.ndarray       # fast mean of (dν)² ...
+    fast_dd: np.ndarray       # ... and of dν_k dν_{k−1} (their ratio: −1/2 for white noise, → 1 for a smooth ν)
     n_run: np.ndarray         # periods in the current suspect window / noisy or calm run
     s1: np.ndarray            # suspect window: Σν, Σν²
     s2: np.ndarray
@@ -941,13 +1014,13 @@ class ChannelState(NamedTuple):
 
 def _channel_start(B, n, floor2) -> ChannelState:
     z = np.zeros((B, n))
-    return ChannelState(np.zeros((B, n), dtype=np.int64), z, z, z, floor2.copy(), 6.0 * floor2, 6.0 * floor2, z, z,
-                        z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z, np.full((B, n), np.nan),
-                        np.zeros((B, n), dtype=np.int64))
+    return ChannelState(np.zeros((B, n), dtype=np.int64), z, z, z, floor2.copy(), 6.0 * floor2, 6.0 * floor2,
+                        2.0 * floor2, z, z, z, z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z,
+                        np.full((B, n), np.nan), np.zeros((B, n), dtype=np.int64))
 
 
 def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast, suspect_n, frozen_n,
-                  codes, frozen_stat_n=np.inf) -> tuple[ChannelState, np.ndarray, np.ndarray]:
+                  codes, frozen_stat_n=np.inf, whiteness=False) -> tuple[ChannelState, np.ndarray, np.ndarray]:
     """One period of the sensor check on one channel (:class:`SensorCheck`).
 
     raw : the reading (B, n); c.pred : the controller's prediction of it.  Returns (state,
@@ -976,7 +1049,19 @@ def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_sl
     # or constant for frozen_stat_n periods, which a live sensor's noise makes improbable
     stuck_raw = normal & ~jumped & (((const_n >= frozen_n) & implausible & far) | (const_n >= frozen_stat_n))
     fast_d2 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d2 + w_fast * d2 * d2, c.fast_d2)
-    hot = fast_d2 > np.maximum(9.0 * c.var_d2, d2_phys * d2_phys)
+    fast_d1 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d1 + w_fast * dnu * dnu, c.fast_d1)
+    fast_dd = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_dd + w_fast * dnu * c.dnu_prev, c.fast_dd)
+    # a burst of noise: the innovation's second differences far above their normal level,
+    # either beyond what any torque can do to them (d2_phys), or *white*: consecutive
+    # increments anti-correlated (ρ₁ = −1/2 for white noise) where the innovation of a
+    # torque, integrated twice, is smooth (ρ₁ → 1); at a 5 ms period d2_phys = a_max T²
+    # hid bursts of 3e-3 rad (measured: 1 of 11 noise bursts of the benchmark classified)
+    # (not beyond sensor_speed, where d2_phys is infinite: the one-period prediction's own
+    # error is not smooth there; measured, a passive Panda link's spin read as white)
+    # (the encoder's channel only: a measured velocity's innovation is white already,
+    # and the test read a fault-free Z1 wrist's velocity as noisy)
+    white = whiteness & (fast_dd < -0.25 * fast_d1) & np.isfinite(d2_phys)
+    hot = (fast_d2 > 9.0 * c.var_d2) & ((fast_d2 > d2_phys * d2_phys) | white)
     run = np.where(normal & hot & ~jumped, count + 1.0, np.where(normal, 0.0, count))
     burst = normal & ~jumped & (run >= suspect_n)
     count = np.where(jumped | stuck_raw | burst, 0.0, run)
@@ -1035,7 +1120,8 @@ def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_sl
     var_d2 = np.maximum(np.where(learn, (1.0 - ws) * c.var_d2 + ws * d2 * d2, c.var_d2), 6.0 * floor2)
     keep = replaced | resync
     new = ChannelState(mode, offset, np.where(replaced, 0.0, nu), np.where(keep, 0.0, dnu), var_nu, var_d2, fast_d2,
-                       count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw), const_n, c.pred, code)
+                       fast_d1, fast_dd, count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw), const_n,
+                       c.pred, code)
     return new, used, replaced
 
 
@@ -1064,11 +1150,18 @@ class SensorCheck:
       constant reading is implausible (the sensor's white noise >= Δ/4, Δ its count, or a
       measured velocity says the joint moves); **noise** if s > 3 σ_ν; else a glitch;
     * **frozen** (also without a jump: the raw reading constant for ``frozen_time``
-      while implausible and the innovation beyond G): the prediction is used (dead
-      reckoning) until the reading changes, which is then trusted again;
-    * **noise** (also without a jump: the fast variance of ν above 9 σ_ν² for
-      ``suspect_time``): the reading is used with the weight σ_ν² / fast variance (the
-      Kalman gain for the larger noise), back to normal after ``suspect_time`` below 4 σ_ν².
+      while implausible and the innovation beyond G, or constant for n periods whatever
+      the innovation, n = log(1e-9) / log(erf(Δ / (2√2 σ))) with σ the encoder's white
+      noise: a live encoder standing at the middle of a count keeps one reading for n
+      periods with probability < 1e-9; 55 at σ = Δ/2, 446 at Δ/4, never without noise):
+      the prediction is used (dead reckoning) until the reading changes, which is then
+      trusted again;
+    * **noise** (also without a jump: the fast variance of d²ν above 9 times its normal
+      level for ``suspect_time``, and either beyond what a torque can do to it or, on the
+      encoder's channel, white, consecutive increments of ν anti-correlated, ρ₁ < −1/4,
+      where a torque's effect on ν is smooth): the reading is used with the weight
+      σ_ν² / fast variance (the Kalman gain for the larger noise), back to normal after
+      ``suspect_time`` below 4 σ_ν².
 
     With a differentiated velocity (a drive's), the velocity is made from the faulty
     reading: while the position is replaced, so is the velocity.  A noise-free
@@ -1126,7 +1219,7 @@ class SensorCheck:
                                               w_slow=self.w_slow,
                                               w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
                                               codes=(ENC_BIAS, ENC_FROZEN, ENC_NOISE),
-                                              frozen_stat_n=self.frozen_stat_n)
+                                              frozen_stat_n=self.frozen_stat_n, whiteness=True)
         v_pred = np.where(np.isfinite(cv.pred), cv.pred, v_m)
         if self.v_measured.any():
             cv2, v_use, _ = _channel_step(cv, v_m, k, d2_phys=np.where(fast, np.inf, self.d2_v),

@@ -297,7 +297,8 @@ class Run:
             diag: dict[str, np.ndarray] = {key: self.D[i] for key, i in zip(keys, idx, strict=True)}
             if predictions is not None:
                 diag["q_pred"], diag["v_pred"] = predictions(self.ctrl_args.P, St)
-            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag, v_ref=self.bus[S.VD])
+            d_state, new = d.step(d_state, t, self.bus[S.USAT], self.bus[S.VM], diag, v_ref=self.bus[S.VD],
+                                  e_track=self.bus[S.QD] - self.bus[S.QM])
             self.diagnosis[1] = d_state
             changed = (new != self.fdi).any(axis=1)
             if changed.any():

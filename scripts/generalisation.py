@@ -59,6 +59,12 @@ def _passive(m: dict) -> list:
     return m["passive_joints"] if "passive_joints" in m else (m.get("lost_joints") or [])
 
 
+def _unexcused(run: dict) -> set:
+    """Joints classified lost at the end that the run's faults do not excuse."""
+    excl = {j.strip() for j in str(run.get("excluded_joints") or "").split(",") if j.strip() and j.strip() != "nan"}
+    return set(run["metrics"].get("lost_joints") or []) - excl
+
+
 def _count(x) -> int:
     """A table cell holding a count (missing, empty or NaN: 0)."""
     v = _num(x)
@@ -146,6 +152,9 @@ def table(samples: dict) -> tuple[str, dict]:
     # the joints (counting it as a boolean read a run with two abandoned joints as none)
     lost = [_count(c[A_DIAG].get("healthy_abandoned")) for c in diag.values()]
     abandoned, abandoned_joints = sum(x > 0 for x in lost), sum(lost)
+    # the diagnosis's own classes at the end (lost_joints), acted on or not: the joints
+    # classified free swing, stuck or locked that the scenario's faults do not excuse
+    classified = sum(bool(_unexcused(c[A_DIAG])) for c in diag.values())
     free = [c for c in full.values() if _fault_free(c[BASE])]
     free_d = [c for c in diag.values() if _fault_free(c[BASE])]
     alarms = sum(bool(c[A_DIAG]["metrics"].get("diagnosis_events")) for c in free_d)
@@ -186,7 +195,7 @@ def table(samples: dict) -> tuple[str, dict]:
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(_passive(c[A_DIAG]["metrics"])) for c in sensor)
-    out.update(abandoned=abandoned, abandoned_joints=abandoned_joints,
+    out.update(abandoned=abandoned, abandoned_joints=abandoned_joints, classified_lost=classified,
                fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
                diverged_where_base_did_not={f"{a} vs {b}": div[(a, b)] for a, b in pairs},
@@ -195,6 +204,8 @@ def table(samples: dict) -> tuple[str, dict]:
     rows = [
         ("healthy joints abandoned by dsmc+diag (runs; joints)", "0",
          f"{abandoned} runs; {abandoned_joints} joints" if nd else "–"),
+        ("runs ending with a healthy joint classified lost, acted on or not (dsmc+diag)", "(0)",
+         str(classified) if nd else "–"),
         ("fault-free runs with any alarm (dsmc+diag)", "≤ 1 %", _share(alarms, len(free_d))),
         ("do no harm: dsmc+diag vs ctc-pid (final-second worst error ≤ max(1.5×, 0.01 rad))", "≥ 99 %",
          _share(pairs[(A_DIAG, BASE)], nd) + f"; diverged where ctc-pid did not: {div[(A_DIAG, BASE)]}"),

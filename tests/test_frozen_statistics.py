@@ -1,7 +1,9 @@
-"""The sensor check's statistical frozen-encoder rule (issue 19 §1): a reading bitwise
-constant for longer than a live encoder's white noise makes plausible (P < 1e-9, even for
-a joint standing at the middle of a count) is frozen, whether or not the controller's
-prediction has moved away from it; a live noisy reading of a standing joint never is."""
+"""The sensor check's statistical rules (issue 19 §1).  A reading bitwise constant for
+longer than a live encoder's white noise makes plausible (P < 1e-9, even for a joint
+standing at the middle of a count) is frozen, whether or not the controller's prediction
+has moved away from it; a live noisy reading of a standing joint never is.  A burst of
+encoder noise below what a torque could do to the innovation is told by its whiteness;
+a torque-like (smooth) innovation of the same size is not noise."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from dsmc_pin.diagnosis import ENC_FROZEN, DiagnosisParams, SensorCheck
+from dsmc_pin.diagnosis import ENC_FROZEN, ENC_NOISE, DiagnosisParams, SensorCheck
 
 T, STEP = 1e-3, 1e-3          # control period (s), encoder count Δ (rad)
 
@@ -70,3 +72,43 @@ def test_a_noise_free_encoder_never_calls_a_constant_reading_frozen():
     c = _check(0.0)
     assert np.isinf(c.frozen_stat_n[0, 0])
     assert not (_feed(c, np.full(5000, 3.0 * STEP)) == ENC_FROZEN).any()
+
+
+def _feed_innovation(c, nu):
+    """The check over a standing joint whose reading differs from the prediction by ν."""
+    cq, cv = c.initial(1, 1)
+    codes = []
+    for k, x in enumerate(nu):
+        cq = cq._replace(pred=np.zeros((1, 1)))
+        cv = cv._replace(pred=np.zeros((1, 1)))
+        cq, cv, _, _, code = c.step(cq, cv, k, np.full((1, 1), x), np.zeros((1, 1)))
+        codes.append(int(code[0, 0]))
+    return np.array(codes)
+
+
+def _slow(sigma):
+    """5 ms period, a_max = 1000 rad/s²: what a torque can do to d²ν is a_max T² = 0.025 rad."""
+    return SensorCheck(5e-3, np.full((1, 1), 1e3), 150.0, np.zeros((1, 1)), np.full((1, 1), sigma),
+                       np.array([False]), np.zeros((1, 1)), DiagnosisParams())
+
+
+def test_a_noise_burst_below_the_torque_bound_is_told_by_its_whiteness():
+    """σ = 1e-5 rad, then a burst of 1e-3 rad from period 400: its d²ν (about 2.4e-3) is far
+    below a_max T², yet it is classified noise within 20 periods."""
+    rng = np.random.default_rng(2)
+    nu = 1e-5 * rng.standard_normal(600)
+    nu[400:] += 1e-3 * rng.standard_normal(200)
+    codes = _feed_innovation(_slow(1e-5), nu)
+    assert not (codes[:400] > 0).any()
+    first = int(np.flatnonzero(codes == ENC_NOISE)[0])
+    assert 400 <= first <= 420, first
+
+
+def test_a_smooth_innovation_of_the_same_size_is_not_noise():
+    """A torque's effect: ν = ½ a t² with a = 0.5 a_max from period 400 (d²ν = 0.0125 rad,
+    above the burst's): no sensor code, the actuator diagnosis keeps it."""
+    rng = np.random.default_rng(3)
+    nu = 1e-5 * rng.standard_normal(600)
+    k = np.arange(200)
+    nu[400:] += 0.5 * 500.0 * (k * 5e-3) ** 2
+    assert not (_feed_innovation(_slow(1e-5), nu) > 0).any()

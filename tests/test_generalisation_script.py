@@ -72,7 +72,12 @@ def test_abandoned_joints_are_counted_as_runs_and_as_joints():
     samples = _samples()
     for s, lost in ((0, "2"), (1, "1"), (2, "0"), (3, "")):
         samples[s]["dsmc+diag"] = dict(_run(0.03), healthy_abandoned=lost)
+    # classified lost at the end: counted unless the run's faults excuse the joint
+    samples[0]["dsmc+diag"]["metrics"] = dict(samples[0]["dsmc+diag"]["metrics"], lost_joints=["joint1"])
+    samples[1]["dsmc+diag"]["metrics"] = dict(samples[1]["dsmc+diag"]["metrics"], lost_joints=["joint2"])
+    samples[1]["dsmc+diag"]["excluded_joints"] = "joint2"
     md, out = gen.table(samples)
     assert out["samples_with_diagnosis"] == 4
     assert out["abandoned"] == 2 and out["abandoned_joints"] == 3
+    assert out["classified_lost"] == 1
     assert "| healthy joints abandoned by dsmc+diag (runs; joints) | 0 | 2 runs; 3 joints |" in md
