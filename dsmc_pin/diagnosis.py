@@ -165,7 +165,7 @@ gives the measured delays.
 10. **Watchdog** (issue 19: verify every reconfiguration): while lost classes are acted
     on in a scenario, a joint still controlled whose tracking error stays beyond
     max(``watch_factor`` × its peak before, that peak + ``watch_floor``) for
-    ``watch_time``, or a new alarm on such a joint, reverts the reconfiguration (every
+    ``watch_time`` reverts the reconfiguration (every
     lost joint given back as a partial loss) and vetoes acting on lost classes there for
     ``watch_veto`` (:meth:`Diagnoser.step`'s ``e_track``, the engine's reference minus
     reading).
@@ -692,9 +692,9 @@ class Diagnoser:
         # max(watch_factor × its peak before, that peak + watch_floor) for watch_time says
         # the reconfiguration made things worse: every lost joint of the scenario is given
         # back (a partial loss for the estimator) and no lost class is acted on there for
-        # watch_veto (measured before it: a Panda shoulder with an intermittent loss, made
+        # watch_veto (the case behind it: a Panda shoulder with an intermittent loss, made
         # passive, and all seven joints 3-340 rad off within 3 s; the DSMC without the
-        # diagnosis 0.97 rad)
+        # diagnosis 0.97 rad; the watchdog's revert comes too late to save that one)
         e_peak, e_over, veto = state.e_peak, state.e_over, np.maximum(state.veto - 1.0, 0.0)
         acting = confirmed & np.isin(code, LOST)
         if e_track is not None:
@@ -703,11 +703,9 @@ class Diagnoser:
             e_peak = np.where(scn, e_peak, np.maximum(ea, self.b_watch * e_peak))
             over = scn & ~acting & (ea > np.maximum(p.watch_factor * e_peak, e_peak + p.watch_floor))
             e_over = np.where(over, e_over + 1.0, 0.0)
-            # ... or, at once, a new alarm on a joint still controlled: a right
-            # reconfiguration leaves the other joints' residuals quiet (measured: the Panda
-            # case above alarmed four other joints within 65-170 ms of acting)
-            cascade = (new_alarm & ~acting).any(axis=1, keepdims=True)
-            revert = ((e_over >= self.watch_n).any(axis=1, keepdims=True) | cascade) & acting
+            # (a new alarm on another joint is not a reason: tried, it reverted a true lock
+            # whose coupled joint alarmed 24 ms after acting, and the lock's sample failed)
+            revert = (e_over >= self.watch_n).any(axis=1, keepdims=True) & acting
             if revert.any():
                 code = np.where(revert, PARTIAL, code)
                 confirmed = confirmed & ~revert
@@ -1002,6 +1000,7 @@ class ChannelState(NamedTuple):
     fast_d2: np.ndarray       # fast mean of (d²ν)² (noise bursts)
     fast_d1: np.ndarray       # fast mean of (dν)² ...
     fast_dd: np.ndarray       # ... and of dν_k dν_{k−1} (their ratio: −1/2 for white noise, → 1 for a smooth ν)
+    calm_n: np.ndarray        # periods since a jump on any joint of the scenario
     n_run: np.ndarray         # periods in the current suspect window / noisy or calm run
     s1: np.ndarray            # suspect window: Σν, Σν²
     s2: np.ndarray
@@ -1015,7 +1014,7 @@ class ChannelState(NamedTuple):
 def _channel_start(B, n, floor2) -> ChannelState:
     z = np.zeros((B, n))
     return ChannelState(np.zeros((B, n), dtype=np.int64), z, z, z, floor2.copy(), 6.0 * floor2, 6.0 * floor2,
-                        2.0 * floor2, z, z, z, z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z,
+                        2.0 * floor2, z, z.copy(), z, z, z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z,
                         np.full((B, n), np.nan), np.zeros((B, n), dtype=np.int64))
 
 
@@ -1060,7 +1059,10 @@ def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_sl
     # error is not smooth there; measured, a passive Panda link's spin read as white)
     # (the encoder's channel only: a measured velocity's innovation is white already,
     # and the test read a fault-free Z1 wrist's velocity as noisy)
-    white = whiteness & (fast_dd < -0.25 * fast_d1) & np.isfinite(d2_phys)
+    # (and not within 10 suspect windows of a jump on any joint of the scenario: a lock's
+    # impulse and the observer's answer to it read as white on the locked joint)
+    calm_n = np.where(over.any(axis=1, keepdims=True), 0.0, c.calm_n + 1.0)
+    white = whiteness & (fast_dd < -0.25 * fast_d1) & np.isfinite(d2_phys) & (calm_n > 10.0 * suspect_n)
     hot = (fast_d2 > 9.0 * c.var_d2) & ((fast_d2 > d2_phys * d2_phys) | white)
     run = np.where(normal & hot & ~jumped, count + 1.0, np.where(normal, 0.0, count))
     burst = normal & ~jumped & (run >= suspect_n)
@@ -1120,8 +1122,8 @@ def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_sl
     var_d2 = np.maximum(np.where(learn, (1.0 - ws) * c.var_d2 + ws * d2 * d2, c.var_d2), 6.0 * floor2)
     keep = replaced | resync
     new = ChannelState(mode, offset, np.where(replaced, 0.0, nu), np.where(keep, 0.0, dnu), var_nu, var_d2, fast_d2,
-                       fast_d1, fast_dd, count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw), const_n,
-                       c.pred, code)
+                       fast_d1, fast_dd, calm_n, count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw),
+                       const_n, c.pred, code)
     return new, used, replaced
 
 
@@ -1159,7 +1161,8 @@ class SensorCheck:
     * **noise** (also without a jump: the fast variance of d²ν above 9 times its normal
       level for ``suspect_time``, and either beyond what a torque can do to it or, on the
       encoder's channel, white, consecutive increments of ν anti-correlated, ρ₁ < −1/4,
-      where a torque's effect on ν is smooth): the reading is used with the weight
+      where a torque's effect on ν is smooth, and no jump on any joint of the scenario
+      in the last 10 suspect windows, which a lock's impulse would otherwise mimic): the reading is used with the weight
       σ_ν² / fast variance (the Kalman gain for the larger noise), back to normal after
       ``suspect_time`` below 4 σ_ν².
 

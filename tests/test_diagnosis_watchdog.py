@@ -1,8 +1,8 @@
 """Rule 10 of the diagnosis (issue 19, "verify every reconfiguration"): while a lost class
 is acted on, the joints still controlled are watched; a tracking error that stays beyond
-the bound, or a new alarm on one of them, reverts the scenario's reconfiguration (the
-lost joint is given back as a partial loss) and vetoes acting on lost classes for a
-while.  On the Diagnoser's state directly: a scenario with joint2 confirmed free-swinging."""
+the bound reverts the scenario's reconfiguration (the lost joint is given back as a
+partial loss) and vetoes acting on lost classes for a while.  On the Diagnoser's state
+directly: a scenario with joint2 confirmed free-swinging."""
 
 from __future__ import annotations
 
@@ -47,12 +47,15 @@ def test_an_error_beyond_the_bound_for_watch_time_reverts_and_vetoes():
     assert s2.veto[0, 0] > 0.9 * p.watch_veto / T
 
 
-def test_a_new_alarm_on_a_controlled_joint_reverts_at_once():
+def test_a_new_alarm_on_a_controlled_joint_alone_does_not_revert():
+    """A coupled joint's alarm right after a reconfiguration is no reason to revert (a true
+    lock's coupled joint alarmed 24 ms after acting in the ablation's sample 99; reverting
+    there failed the sample): only the tracking error's persistence counts."""
     p = DiagnosisParams()
     d, s = _acting(p)
     s = s._replace(g=np.array([[p.cusum_threshold - 0.1, 0.0]]))      # joint1's test about to cross
     s = _run(d, s, 1, 0.0, residual0=50.0)
-    assert s.alarm[0, 0] and s.code[0, 1] == PARTIAL and s.veto[0, 0] > 0
+    assert s.alarm[0, 0] and d.actionable(s)[0, 1] == FREE and s.veto[0, 0] == 0
 
 
 def test_without_a_tracking_error_there_is_no_watchdog():
