@@ -189,7 +189,7 @@ import numpy as np
 from .errors import DimensionError, ParameterError
 
 #: erf elementwise (math.erf on arrays; the diagnosis needs it at set-up only)
-erf_array = np.vectorize(math.erf, otypes=[float])
+_erf = np.vectorize(math.erf, otypes=[float])
 
 __all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events", "attribute", "run_offline"]
 
@@ -698,6 +698,7 @@ class Diagnoser:
         e_peak, e_over, veto = state.e_peak, state.e_over, np.maximum(state.veto - 1.0, 0.0)
         acting = confirmed & np.isin(code, LOST)
         if e_track is not None:
+            e_track = self._arr("e_track", e_track)
             ea = np.abs(np.where(np.isfinite(e_track), e_track, 0.0))
             scn = acting.any(axis=1, keepdims=True)
             e_peak = np.where(scn, e_peak, np.maximum(ea, self.b_watch * e_peak))
@@ -1162,9 +1163,9 @@ class SensorCheck:
       level for ``suspect_time``, and either beyond what a torque can do to it or, on the
       encoder's channel, white, consecutive increments of ν anti-correlated, ρ₁ < −1/4,
       where a torque's effect on ν is smooth, and no jump on any joint of the scenario
-      in the last 10 suspect windows, which a lock's impulse would otherwise mimic): the reading is used with the weight
-      σ_ν² / fast variance (the Kalman gain for the larger noise), back to normal after
-      ``suspect_time`` below 4 σ_ν².
+      in the last 10 suspect windows, which a lock's impulse would otherwise mimic):
+      the reading is used with the weight σ_ν² / fast variance (the Kalman gain for the
+      larger noise), back to normal after ``suspect_time`` below 4 σ_ν².
 
     With a differentiated velocity (a drive's), the velocity is made from the faulty
     reading: while the position is replaced, so is the velocity.  A noise-free
@@ -1202,7 +1203,7 @@ class SensorCheck:
         # count Δ, where a reading stays with probability erf(Δ / (2√2 σ)) per period:
         # 22 at σ = Δ, 55 at Δ/2, 446 at Δ/4, none without noise; never fewer than frozen_n
         with np.errstate(divide="ignore", invalid="ignore"):
-            stay = np.where(q_white > 0, erf_array(q_step / (2.0 * np.sqrt(2.0) * np.where(q_white > 0, q_white, 1.0))),
+            stay = np.where(q_white > 0, _erf(q_step / (2.0 * np.sqrt(2.0) * np.where(q_white > 0, q_white, 1.0))),
                             1.0)
             n_stat = np.where(stay < 1.0 - 1e-12, np.log(1e-9) / np.log(np.maximum(stay, 1e-300)), np.inf)
         self.frozen_stat_n = np.maximum(np.ceil(n_stat), self.frozen_n)

@@ -12,6 +12,7 @@ from .cases import Case, CaseOutcome, SimOptions
 from .faults import FaultBank
 from .metrics import MetricsAccumulator
 from .recording import Recorder
+from .verdict import left_passive
 
 __all__ = ["outcomes", "diagnosis_metrics", "decide_outcome", "K_HELD"]
 
@@ -98,9 +99,7 @@ def decide_outcome(mt: dict, joint_names, accommodated: bool, threshold: float) 
     lost = mt.get("lost_joints") or []
     if not lost:
         return {"outcome": "ok"}
-    # reconfigured on: the joints made passive or locked (all classified ones for a
-    # result without passive_joints)
-    lost = mt.get("passive_joints", lost) if accommodated else []
+    lost = left_passive(mt) if accommodated else []           # the joints reconfigured on
     if not lost:
         return {"outcome": "lost", "degraded_bounded": False}
     fin = mt.get("final_max_error")

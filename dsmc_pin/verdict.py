@@ -51,7 +51,8 @@ from typing import Any, NamedTuple
 
 from .metrics import MetricsConfig
 
-__all__ = ["Verdict", "judge", "judge_scenario", "judge_row", "excluded_joints", "VERDICT_COLUMNS", "VERDICT_DTYPES"]
+__all__ = ["Verdict", "judge", "judge_scenario", "judge_row", "excluded_joints", "left_passive", "VERDICT_COLUMNS",
+           "VERDICT_DTYPES"]
 
 _DEFAULT = MetricsConfig()
 #: The verdict's columns in a campaign table (``success`` first).
@@ -112,6 +113,13 @@ def _finite(x: Any) -> float | None:
     return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) else None
 
 
+def left_passive(metrics: Mapping[str, Any]) -> list[str]:
+    """The joints a run's accommodation left passive or locked at the end (metrics
+    ``passive_joints``; results without it: ``lost_joints``, the joints classified lost)."""
+    names = metrics["passive_joints"] if "passive_joints" in metrics else metrics.get("lost_joints")
+    return [str(j) for j in names or []]
+
+
 def judge(metrics: Mapping[str, Any], faults: Sequence[Any], joint_names: Sequence[str], *, duration: float,
           threshold: float = _DEFAULT.threshold, final_window: float = _DEFAULT.final_window) -> Verdict:
     """The strict verdict of one run (see the module doc).
@@ -128,10 +136,7 @@ def judge(metrics: Mapping[str, Any], faults: Sequence[Any], joint_names: Sequen
     start = metrics.get("final_from")
     window_start = float(start) if start is not None else max(0.0, float(duration) - float(final_window))
     excluded = excluded_joints(faults, window_start, float(duration))
-    # the joints the accommodation left passive or locked (older results without
-    # passive_joints: the joints classified lost at the end)
-    lost = [str(j) for j in (metrics["passive_joints"] if "passive_joints" in metrics
-                             else metrics.get("lost_joints")) or []]
+    lost = left_passive(metrics)
     abandoned = tuple(j for j in lost if j not in {names[i] for i in excluded})
     tv = metrics.get("torque_total_variation")
     tv_values = [_finite(x) for x in tv] if isinstance(tv, list) else []

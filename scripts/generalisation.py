@@ -34,6 +34,7 @@ from pathlib import Path
 
 from dsmc_pin.atomic import atomic_write_text
 from dsmc_pin.campaigns.store import read_results, read_table
+from dsmc_pin.verdict import left_passive
 
 A_DIAG, A_PLAIN, BASE = "dsmc+diag", "dsmc", "ctc-pid"
 SENSOR_FAULTS = ("encoder_bias", "frozen_encoder", "encoder_noise", "velocity_sensor")
@@ -51,12 +52,6 @@ def _num(x) -> float:
 
 def _true(x) -> bool:
     return str(x).strip().lower() in ("true", "1", "1.0")
-
-
-def _passive(m: dict) -> list:
-    """The joints the accommodation left passive or locked (results before that metric:
-    the joints classified lost at the end)."""
-    return m["passive_joints"] if "passive_joints" in m else (m.get("lost_joints") or [])
 
 
 def _unexcused(run: dict) -> set:
@@ -194,7 +189,7 @@ def table(samples: dict) -> tuple[str, dict]:
             k_dev = max(k_dev, dev)
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
-    sensor_acc = sum(bool(_passive(c[A_DIAG]["metrics"])) for c in sensor)
+    sensor_acc = sum(bool(left_passive(c[A_DIAG]["metrics"])) for c in sensor)
     out.update(abandoned=abandoned, abandoned_joints=abandoned_joints, classified_lost=classified,
                fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
