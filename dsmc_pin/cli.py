@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import gc
 import importlib
 import json
 import os
@@ -30,6 +31,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from . import blas
 from .errors import DsmcError, ModelFileError, OutputError
 from .paths import default_out
 
@@ -114,7 +116,7 @@ def output_lock(out: Path):
 
     A second run on the same folder is refused with :class:`OutputError` instead of
     mixing its files with the first one's.  The lock is released when the block ends
-    or the process exits (the kernel drops it with the descriptor); the empty
+    or the process exits (the operating system drops it with the descriptor); the empty
     ``.lock`` file stays (removing it would let two runs lock different inodes).
     """
     import fcntl
@@ -276,6 +278,7 @@ def cmd_simulate(args) -> int:
         ctrl = sc.spec.get("controller", {}).get("name", "dsmc")
         print(f"simulating {sc.name!r} with {ctrl!r} for {opts.duration:g} s (dt = {opts.dt:g} s) ...", flush=True)
         bar, progress = _progress_bar(sc, not args.no_progress)
+        blas.preload()                        # numba's BLAS probe without scipy.linalg (dsmc_pin.blas)
         try:
             outcome = sc.run_outcome(progress=progress)
         finally:
@@ -668,7 +671,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command in ``argv`` (default: the command line) and return its exit code.
+
+    From the command line (``argv`` None: the ``dsmc-pin`` script) the objects that exist
+    are frozen out of the cyclic garbage collector (:func:`gc.freeze`) when the command
+    starts and when it ends, so that the collections while numba loads the compiled loop
+    and the interpreter's at exit no longer walk every module's objects (at exit, a
+    large share of a short run's whole process).  Nothing the command computes or
+    writes depends on it.  A call with ``argv`` (tests,
+    scripts) leaves the collector alone.  (dsmc_pin.jit's cache stamp hashes every module
+    whose text names its decorator; this one does not, so editing it recompiles nothing.)
+    """
+    command_line = argv is None
+    if command_line:
+        gc.freeze()
+    try:
+        return _run(build_parser().parse_args(argv))
+    finally:
+        if command_line:
+            gc.freeze()
+
+
+def _run(args) -> int:
     try:
         return args.func(args)
     except DsmcError as exc:

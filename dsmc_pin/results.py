@@ -26,6 +26,20 @@ __all__ = ["SimulationResult", "load_result", "json_safe", "metrics_json", "writ
 
 _ARRAYS = ("t", "q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")
 FORMAT_VERSION = 1
+#: The zlib level of a result file's members: 1, the fastest deflate (numpy's default is
+#: 6).  Float histories hardly compress: level 6 takes about twice as long for a file only
+#: slightly smaller, and compressing is most of what ``dsmc-pin simulate`` spends writing.
+NPZ_LEVEL = 1
+
+
+def _write_npz(fh, arrays: dict[str, np.ndarray]) -> None:
+    """The file :func:`numpy.savez_compressed` writes (a zip64 archive of deflated
+    ``<key>.npy`` members, no pickles) at zlib level :data:`NPZ_LEVEL`."""
+    with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL,
+                         allowZip64=True) as zf:
+        for key, a in arrays.items():
+            with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
 
 
 @dataclass
@@ -124,7 +138,7 @@ class SimulationResult:
             arrays[f"sig_{k}"] = a
         meta = dict(self.meta, format_version=FORMAT_VERSION)
         arrays["meta"] = np.array(json.dumps(json_safe(meta), allow_nan=False))
-        return atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
+        return atomic_write(path, lambda fh: _write_npz(fh, arrays))
 
     def to_pandas(self) -> Any:
         """The time histories as a :class:`pandas.DataFrame` indexed by ``t`` (s).

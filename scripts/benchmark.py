@@ -13,8 +13,8 @@ child process), so that a slower or busier machine moves both sides:
     computed-torque PID, scripts/mujoco_loop.py; the ``bench`` extra), best of three;
     targets: dsmc <= 0.45x the bare loop, every other built-in controller <= 0.5x;
 (b) whole processes, interleaved, best of three: ``dsmc-pin simulate paper-fault
-    --no-plots`` (warm cache) against ``python scripts/mujoco_loop.py`` (the same 40 s
-    run); target <= 0.8x;
+    --no-plots`` (warm caches: numba's and the package's bytecode) against ``python
+    scripts/mujoco_loop.py`` (the same 40 s run); target <= 0.8x;
 (c) the first run after install: a child with an empty numba cache (NUMBA_CACHE_DIR),
     its time and whether it said it was compiling;
 (d) batches of B = 1024 on 2 threads, dsmc (RK4 and Euler) and ctc-pid, each in a fresh
@@ -216,6 +216,16 @@ def section_process(reps: int, out_dir: Path) -> dict:
     if _mujoco_loop() is None:
         del cmds["python scripts/mujoco_loop.py"]
     best = dict.fromkeys(cmds, math.inf)
+    # warm the two caches a user's second run finds: Python's bytecode of the package (pip
+    # writes it at install, an editable install at the first import; where
+    # PYTHONDONTWRITEBYTECODE is set no run writes it, and every process compiles the
+    # package's sources again, both commands here) and numba's (the first run)
+    import compileall
+
+    compileall.compile_dir(str(ROOT / "dsmc_pin"), quiet=1)
+    if os.environ.get("PYTHONDONTWRITEBYTECODE"):
+        print("  PYTHONDONTWRITEBYTECODE is set here: dsmc_pin's bytecode was compiled first (compileall), "
+              "as an install does")
     subprocess.run(cmds["dsmc-pin simulate paper-fault --no-plots"], capture_output=True, env=_env())   # warm
     for _ in range(reps):
         for k, cmd in cmds.items():

@@ -203,10 +203,11 @@ def test_read_only_output_folder_exits_2(tmp_path, capsys):
 
 
 def test_full_disk_exits_2_and_leaves_no_temporary_file(tmp_path, capsys, monkeypatch):
-    def full(*args, **kwargs):
+    def full(fh, arrays):
+        fh.write(b"PK\x03\x04 half a member")
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(results.np, "savez_compressed", full)
+    monkeypatch.setattr(results, "_write_npz", full)
     out = tmp_path / "full"
     rc, _, err = _main(capsys, "simulate", "paper-fault-free", "--duration", "0.1", "--out", out, "--no-plots")
     assert rc == 2 and "No space left on device" in err and "Traceback" not in err
@@ -238,6 +239,32 @@ def test_zlib_corrupt_npz_is_a_result_file_error(tmp_path):
     path.write_bytes(bytes(bad))
     with pytest.raises(ResultFileError, match="truncated or corrupt"):
         load_result(path)
+
+
+def test_a_result_file_holds_what_numpy_savez_compressed_writes(tmp_path, monkeypatch):
+    """The result's own zip writer (a faster zlib level) gives numpy's file: the same
+    members in the same order, each deflated, with the same .npy bytes (size and CRC of
+    the uncompressed member) as np.savez_compressed of the same arrays."""
+    import zipfile
+
+    given = {}
+    write = results._write_npz
+
+    def capture(fh, arrays):
+        given.update(arrays)
+        write(fh, arrays)
+
+    monkeypatch.setattr(results, "_write_npz", capture)
+    r = _small_result()
+    ours = r.save(tmp_path / "ours.npz")
+    np.savez_compressed(tmp_path / "numpy.npz", **given)
+    with zipfile.ZipFile(ours) as a, zipfile.ZipFile(tmp_path / "numpy.npz") as b:
+        got, want = a.infolist(), b.infolist()
+        assert [i.filename for i in got] == [i.filename for i in want] == [f"{k}.npy" for k in given]
+        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in got)
+        assert [(i.file_size, i.CRC) for i in got] == [(i.file_size, i.CRC) for i in want]
+    back = load_result(ours)
+    assert np.array_equal(back.q, r.q) and np.array_equal(back.tau_cmd, r.tau_cmd)
 
 
 def test_replay_of_metrics_json_says_what_to_give(tmp_path, capsys):
