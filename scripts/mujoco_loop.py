@@ -12,7 +12,8 @@ bias forces C(q, q̇)q̇ + G(q) from ``qfrc_bias``:
 with the gains of the engine's ``ctc-pid`` (K_d = 46 s⁻¹, K_p = 544 s⁻², K_i = 1920 s⁻³:
 poles (−8, −8, −30) rad/s) and its bumpless start (dsmc_pin/controllers/pid.py): ξ(0)
 is chosen so that the fast pole's part z = −(K_d − b) ė − (K_p − c) e − K_i ξ is 0 at
-t = 0 (s² + b s + c = (s + 8)² the slow factor), once, before the first step.  The
+t = 0 (s² + b s + c = (s + 8)² the slow factor, computed here from the gains by
+:func:`slow_factor`, pid.py's rule), once, before the first step.  The
 engine's ``ctc-pid`` also bounds |z| <= i_max = 200 rad/s² (anti-windup); on this
 scenario |z| stays below 76 rad/s² for the whole 40 s (measured), so the plain law is
 the same law here and the loop leaves the clamp out, as a user would.  The two runs can
@@ -27,7 +28,13 @@ the applied forces; the engine evaluates u_d at the RK4 stage times: the only
 difference between the two runs).
 
 mujoco is a benchmark and test extra, not a dependency of dsmc-pin: it is imported
-inside the functions.
+inside the functions.  The script imports nothing of dsmc-pin (neither the package nor
+numba): it is the yardstick of the whole-process comparison of issue 21 (benchmark (b)),
+so it pays for the standard library, numpy and mujoco only, as a MuJoCo user's script
+would.  The gains are the defaults of ``dsmc_pin.controllers.pid.PIDParams`` and the URDF
+is the bundled one (``dsmc_pin.urdf.paper_urdf_path()``), copied here as constants and a
+path: tests/test_mujoco_loop_plain.py checks that they agree and that no dsmc_pin or numba
+module is imported.
 
     python scripts/mujoco_loop.py            # one 40 s run: wall time and final error
 """
@@ -47,6 +54,26 @@ __all__ = ["mujoco_ctc_pid_loop", "mujoco_model"]
 
 #: The paper's gravity (Section 4), m/s², the vector of ``dsmc_pin.Arm.paper()``.
 PAPER_GRAVITY = (0.0, 0.0, -9.8)
+
+#: The bundled paper URDF: the repository's ``urdf/``, installed as the data package
+#: ``dsmc_pin.urdf_data`` (the file ``dsmc_pin.urdf.paper_urdf_path()`` returns).
+PAPER_URDF = ROOT / "urdf" / "two_link.urdf"
+
+#: The engine's ctc-pid gains, the defaults of ``dsmc_pin.controllers.pid.PIDParams``:
+#: K_p (1/s²), K_d (1/s), K_i (1/s³).
+KP, KD, KI = 544.0, 46.0, 1920.0
+
+
+def slow_factor(kp: float, kd: float, ki: float) -> tuple[float, float]:
+    """(b, c) with s³ + kd s² + kp s + ki = (s − p_f)(s² + b s + c), p_f the real root of
+    largest magnitude (``dsmc_pin.controllers.pid.slow_factor``'s rule, for scalars);
+    ki = 0 gives (kd, kp)."""
+    if ki == 0:
+        return float(kd), float(kp)
+    roots = np.roots([1.0, float(kd), float(kp), float(ki)])
+    real = roots[np.abs(roots.imag) <= 1e-9 * np.abs(roots).max()].real
+    pf = real[np.argmax(np.abs(real))]
+    return float(kd + pf), float(-ki / pf)
 
 
 def mujoco_model(urdf_path: str | os.PathLike, dt: float = 1e-3, gravity=PAPER_GRAVITY):
@@ -78,13 +105,10 @@ def mujoco_ctc_pid_loop(urdf_path: str | os.PathLike, duration: float = 40.0, dt
     Returns ``(log_q, log_u)``, each (N, 2), N = round(duration / dt): the joint angles
     (rad) and the commanded torque u (N·m) at t_k = k·dt, before step k.
     """
-    from dsmc_pin.controllers.pid import PIDParams, slow_factor
-
     mujoco, model = mujoco_model(urdf_path, dt)
     data = mujoco.MjData(model)
-    p = PIDParams()
-    kp, kd, ki = (float(np.atleast_1d(x)[0]) for x in (p.kp, p.kd, p.ki))
-    b, c = (float(x) for x in slow_factor(kp, kd, ki))            # (s + 8)²: b = 16, c = 64
+    kp, kd, ki = KP, KD, KI
+    b, c = slow_factor(kp, kd, ki)            # (s + 8)²: b = 16, c = 64
     N = int(round(duration / dt))
     on2, on1 = (25.0, 30.0) if duration >= 30.0 else (0.5 * duration, 0.75 * duration)
     W, PH, DA = np.pi, np.array([np.pi / 2, 0.0]), float(disturbance)
@@ -118,10 +142,7 @@ def mujoco_ctc_pid_loop(urdf_path: str | os.PathLike, duration: float = 40.0, dt
 
 
 def main() -> int:
-    sys.path.insert(0, str(ROOT))
-    from dsmc_pin.urdf import paper_urdf_path
-
-    path = paper_urdf_path()
+    path = PAPER_URDF
     mujoco_ctc_pid_loop(path, 0.05)
     w = time.perf_counter()
     log_q, _ = mujoco_ctc_pid_loop(path)
