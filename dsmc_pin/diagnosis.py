@@ -170,6 +170,12 @@ gives the measured delays.
     ``watch_veto`` (:meth:`Diagnoser.step`'s ``e_track``, the engine's reference minus
     reading).
 
+11. **Isolation holds** (issue 19: passive only while sure): the isolation of rule 5
+    separates at most ``max_alarmed`` faulty joints at once.  When more joints of a
+    scenario are alarmed, at least one alarm is the coupling's, not a fault's: the
+    evidence does not isolate, so the reconfiguration is reverted as by rule 10 and no
+    lost class is acted on there while they stand (and ``watch_veto`` after).
+
 Rule 3's baseline also fits the friction the model may lack (ĉ F[tanh(v/v_c)] + d̂ F[v]),
 and rule 6's lock needs the reference to move (``v_ref``).  docs/diagnosis.md, "Doing
 no harm", gives the measurements behind each.
@@ -212,8 +218,9 @@ CODE_OF.update({name: code for code, name in CODES.items()})
 
 @dataclass(frozen=True)
 class DiagnosisParams:
-    """Thresholds of :class:`Diagnoser` (module doc, rules 1–10).  Scalars, the same for
-    every joint; every one must be finite and > 0 (``latency``: an integer >= 0), else
+    """Thresholds of :class:`Diagnoser` (module doc, rules 1–11).  Scalars, the same for
+    every joint; every one must be finite and > 0 (``latency``: an integer >= 0;
+    ``max_alarmed``: an integer >= 1), else
     :class:`~dsmc_pin.errors.ParameterError` naming the key.  The defaults were set on
     the paper arm with the default DSMC (docs/diagnosis.md); why each:
 
@@ -323,6 +330,12 @@ class DiagnosisParams:
         watch_tau s while nothing is acted on.  (5, 0.1, 0.5, 1.0, 3.0: Results 3's
         reconfigurations peak at 3.4× (free swing, joint1 0.111 rad after 0.033) and 5.6×
         (lock, joint2 0.303 after 0.054) but for less than 0.5 s.)
+    max_alarmed : the most alarmed joints of one scenario whose lost classes are acted on
+        (rule 11; 2: a fault and one more, as in the benchmark's double faults).  Measured
+        on the 300 samples of campaigns/generalisation-diag.toml before the rule: the 22
+        runs with 3 or more alarmed joints had 8 of the 22 samples the diagnosis harmed
+        against the plain DSMC and none of the 18 it won; with the rule, 17 harmed.
+        It never fires on a two-joint arm.
     """
 
     observer_gain: float = 150.0
@@ -372,6 +385,7 @@ class DiagnosisParams:
     watch_time: float = 0.5
     watch_tau: float = 1.0
     watch_veto: float = 3.0
+    max_alarmed: int = 2
 
     def __post_init__(self):
         for f in fields(self):
@@ -384,6 +398,11 @@ class DiagnosisParams:
                                          f">= 0 (or one per scenario), got {v!r}")
                 if isinstance(v, (list, np.ndarray)):
                     object.__setattr__(self, "latency", tuple(int(x) for x in vals))
+                continue
+            if f.name == "max_alarmed":
+                if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
+                    raise ParameterError(f"DiagnosisParams.max_alarmed must be a whole number of joints >= 1, "
+                                         f"got {v!r}")
                 continue
             ok = not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating)) \
                 and bool(np.isfinite(v)) and v > 0
@@ -443,7 +462,7 @@ class DiagnosisState(NamedTuple):
     sensor_hold: np.ndarray   # (B, 1) periods left without new actuator alarms after one
     e_peak: np.ndarray        # decaying peak of the tracking error |e| while nothing is acted on (rule 10), rad
     e_over: np.ndarray        # periods the tracking error has been beyond the watchdog's bound
-    veto: np.ndarray          # (B, 1) periods left in which no lost class is acted on (after a revert)
+    veto: np.ndarray          # (B, 1) periods left in which no lost class is acted on (rules 10, 11)
 
 
 class Diagnoser:
@@ -712,6 +731,12 @@ class Diagnoser:
                 confirmed = confirmed & ~revert
                 veto = np.where(revert.any(axis=1, keepdims=True), float(self.veto_n), veto)
                 e_over = np.where(revert.any(axis=1, keepdims=True), 0.0, e_over)
+        # 11. isolation: more alarmed joints than the isolation separates revert and veto
+        spread = alarm.sum(axis=1, keepdims=True) > p.max_alarmed
+        if spread.any():
+            undo = spread & confirmed & np.isin(code, LOST)
+            code = np.where(undo, PARTIAL, code)
+            veto = np.where(spread, float(self.veto_n), veto)
         # (while vetoed, a lost class is not confirmed: actionable() reads it as detected)
         confirmed = confirmed & ~(veto > 0)
         cq, cv = state.check_q, state.check_v

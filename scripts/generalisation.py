@@ -190,6 +190,9 @@ def table(samples: dict) -> tuple[str, dict]:
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
     sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(left_passive(c[A_DIAG]["metrics"])) for c in sensor)
+    by_type = {t: [_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor if c[A_DIAG].get("fault.type") == t]
+               for t in SENSOR_FAULTS}
+    per_type = ", ".join(f"{t} {sum(v)}/{len(v)}" for t, v in by_type.items() if v)
     out.update(abandoned=abandoned, abandoned_joints=abandoned_joints, classified_lost=classified,
                fault_free=len(free), fault_free_with_diagnosis=len(free_d), alarms=alarms,
                no_harm={f"{a} vs {b}": pairs[(a, b)] for a, b in pairs},
@@ -212,7 +215,8 @@ def table(samples: dict) -> tuple[str, dict]:
         ("healthy arm: dsmc's k̂ within 10 % of 1 after 2 s", "all",
          _share(k_ok, len(free)) + f"; largest deviation {k_dev:.3g}"),
         ("healthy arm: dsmc's k̂ at a bound (0.05 or 1.5)", "never", str(k_bound)),
-        ("sensor faults classified as sensor faults (dsmc+diag)", "≥ 90 %", _share(sensor_cls, len(sensor))),
+        ("sensor faults classified as sensor faults (dsmc+diag)", "≥ 90 %",
+         _share(sensor_cls, len(sensor)) + (f" ({per_type})" if per_type else "")),
         ("sensor faults with an actuator accommodation (dsmc+diag)", "never", str(sensor_acc) if nd else "–"),
     ]
     md = ["| what | target | measured |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
