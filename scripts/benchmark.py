@@ -325,13 +325,14 @@ def child_batch(B: int, threads: int, duration: float, controller: str, integrat
                    integrator=integrator), threads=threads)
     n = CALLS.get((controller, integrator), (4, 0, 1))
     steps = max(20, min(500, int(2e6 // (B * 7))))
-    best_run, best_floor = math.inf, math.inf
+    best_run, best_cpu, best_floor = math.inf, math.inf, math.inf
     for _ in range(2):
-        _, w, _ = timed(simulate_batch, plant, cases, opts, threads=threads)
-        best_run = min(best_run, w)
+        _, w, c = timed(simulate_batch, plant, cases, opts, threads=threads)
+        if w < best_run:
+            best_run, best_cpu = w, c
         best_floor = min(best_floor, _floor(plant, B, threads, steps, *n))
     return {"B": B, "threads": threads, "controller": controller, "integrator": integrator, "diagnosis": diagnosis,
-            "wall": best_run, "steps": opts.periods, "floor_step": best_floor, "calls": n}
+            "wall": best_run, "cpu": best_cpu, "steps": opts.periods, "floor_step": best_floor, "calls": n}
 
 
 def _child(args: list[str]) -> dict:
@@ -362,10 +363,15 @@ def section_diagnosis(B: int, duration: float) -> float:
     header(f"(e) the diagnosis stage: B = {B}, 2 threads, {duration:g} s, dsmc, with and without it")
     on = _child([str(B), "2", str(duration), "dsmc", "rk4", "1"])
     off = _child([str(B), "2", str(duration), "dsmc", "rk4", "0"])
-    per = (on["wall"] - off["wall"]) / (B * on["steps"]) * 1e6 * 2          # CPU µs: two threads
-    print(f"  {off['wall']:.2f} s without, {on['wall']:.2f} s with: {per:.2f} µs of CPU per scenario-period "
-          f"(target <= {TARGET_DIAGNOSIS_US}: {verdict(per <= TARGET_DIAGNOSIS_US)})")
-    return per
+    # the stage's cost per scenario-period: the wall time it adds (what a batch's user
+    # waits; the diagnosis is numpy on the Python thread, so the other core mostly idles
+    # meanwhile) and the process CPU time it adds (measured, not assumed from the threads)
+    per = (on["wall"] - off["wall"]) / (B * on["steps"]) * 1e6
+    cpu = (on["cpu"] - off["cpu"]) / (B * on["steps"]) * 1e6
+    print(f"  {off['wall']:.2f} s without, {on['wall']:.2f} s with (CPU {off['cpu']:.2f} s and {on['cpu']:.2f} s): "
+          f"{per:.2f} µs of wall time and {cpu:.2f} µs of CPU per scenario-period "
+          f"(target <= {TARGET_DIAGNOSIS_US}, on the larger: {verdict(max(per, cpu) <= TARGET_DIAGNOSIS_US)})")
+    return max(per, cpu)
 
 
 # ------------------------------------------------------------------ (f) a realistic campaign
