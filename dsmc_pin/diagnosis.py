@@ -147,7 +147,10 @@ gives the measured delays.
    the window, or, for a lock, the joint still not moving, or, unexcited, the unexcited
    rules repeating the class.  Any other window (the probe delivered, a fit too noisy,
    a probe too small to excite) gives it back (class partial loss, rule 7 clears it; a
-   lasting fault is re-detected).
+   lasting fault is re-detected).  A free-swinging or stuck joint whose window, one
+   probe period long already, says with confidence that the probe is delivered
+   (κ − 2 se(κ) ≥ ``k_back``) is given back then, without waiting for the window's end
+   (a fault that ends).
 
 9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
    the controller): a jump of the observer's innovation that no torque can cause is the
@@ -503,6 +506,8 @@ class Diagnoser:
         self.clear_n = max(1, int(round(params.clear_time / T)))
         self.review_n = max(self.min_n, int(round(params.review_window / T)))
         self.confirm_n = max(self.min_n, int(round(params.confirm_window / T)))
+        # a passive joint's review may end early, after one whole probe period (rule 8)
+        self.early_n = min(self.review_n, max(self.min_n, int(round(params.probe_period / T))))
         lim = np.full((self.B, self.n), np.inf) if self.u_max is None else self.u_max
         #: amplitude of the probe a passive or locked joint is commanded, N·m (B, n)
         self.probe_amplitude = np.minimum(params.probe_torque, params.probe_fraction * lim)
@@ -814,7 +819,11 @@ class Diagnoser:
         first = alarm & (code == DETECTED) & (N >= self.min_n)
         confirm = alarm & np.isin(code, LOST) & ~confirmed & (N >= self.confirm_n)
         review = alarm & (code != DETECTED) & ~confirm & (confirmed | ~np.isin(code, LOST)) & (N >= self.review_n)
-        pending = first | review | confirm
+        # a probed passive joint (free swing, stuck) whose window, one probe period long
+        # already, says with confidence that the probe is delivered (κ − 2 se(κ) ≥ k_back)
+        # is given back then, not at the review window's end (a fault that ends)
+        early = alarm & confirmed & np.isin(code, (FREE, STUCK)) & ~review & (N >= self.early_n)
+        pending = first | review | confirm | early
         if not pending.any():
             return code, classified_at, fit, confirmed, review
         Ns = np.maximum(N, 1.0)
@@ -887,12 +896,14 @@ class Diagnoser:
         # limit, the unexcited rules' class is the evidence: it stays while they repeat it)
         sure = (excited_sd & (k_rel + 2.0 * se_k < p.k_back)) | ((code == LOCKED) & (new == LOCKED)) \
             | (~excited_sd & (new == code))
-        back = review & confirmed & np.isin(code, LOST) & ~sure
+        back = (review & confirmed & np.isin(code, LOST) & ~sure) \
+            | (early & excited_sd & (k_rel - 2.0 * se_k >= p.k_back))
         code = np.where(decided | worse | conf_no, new, code)
         code = np.where(back, np.where((k_rel >= p.k_partial) & big_b, BIAS, PARTIAL), code)
         classified_at = np.where(decided, t, classified_at)
         confirmed = np.where(conf_ok, True, np.where(decided | worse | conf_no | back, False, confirmed))
-        restart = review | (decided & np.isin(new, LOST)) | worse | conf_ok | conf_no | (confirm & (N >= self.review_n))
+        restart = review | back | (decided & np.isin(new, LOST)) | worse | conf_ok | conf_no \
+            | (confirm & (N >= self.review_n))
         return code, classified_at, fit, confirmed, restart
 
     def _arr(self, name, x) -> np.ndarray:

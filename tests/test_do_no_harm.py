@@ -83,6 +83,26 @@ def test_a_free_swing_that_ends_is_given_back(arm):
     assert r.metrics["lost_joints"] == []
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("end", [4.0, 4.31])
+def test_a_free_swing_that_ends_is_given_back_within_a_probe_period(arm, end):
+    """A fault that ends, at any phase of the review window: the passive joint is given
+    back once one probe period says its probe is delivered (κ − 2 se(κ) ≥ k_back), not
+    at the window's end, and the other joint's error after the end stays below its peak
+    during the fault.  Before (the give-back only at a review's end), ending at 4.31 s:
+    given back 0.351 s after the end, joint1 0.604 rad off after it (0.111 during the
+    fault)."""
+    p = DiagnosisParams()
+    r = run(arm, [LossOfEffectiveness(1, 2.0, factor=0.0, end=end)], duration=7.0)
+    codes = r.sliding["fdi_code"][:, 1]
+    back = r.t[np.flatnonzero(~np.isin(codes, LOST) & (r.t > end))[0]]
+    assert back - end <= p.probe_period + 0.05, back - end
+    e1 = err(r)[:, 0]
+    assert e1[r.t > end].max() <= e1[(r.t > 2.0) & (r.t < end)].max(), (e1[r.t > end].max(),
+                                                                         e1[(r.t > 2.0) & (r.t < end)].max())
+    assert err(r)[r.t >= 6.0].max() <= 0.01, err(r)[r.t >= 6.0].max(axis=0)
+
+
 SENSOR = [CODE_OF[c] for c in ("encoder_bias", "encoder_frozen", "encoder_noise", "sensor_suspect")]
 
 
