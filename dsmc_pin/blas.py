@@ -10,7 +10,10 @@ the C functions.  :func:`preload` loads that one extension module, from
 SciPy's own folder and under its own name, before numba asks for it; numba then finds
 it in ``sys.modules``.  Nothing else changes: the same shared library, the same BLAS
 routines.  ``scipy.linalg`` still imports as usual if anything asks for it later (its
-``cython_blas`` is then this module).  The package's compiled code calls no BLAS; SciPy
+``cython_blas`` is then this module), but ``scipy.linalg.cython_blas`` is then not
+bound as an attribute of ``scipy.linalg`` (Python binds a submodule onto its package
+only when it loads it), so only the CLI's own process calls this (``dsmc_pin.cli.main``
+from the command line), never an API user's.  The package's compiled code calls no BLAS; SciPy
 is not a dependency of dsmc-pin (yourdfpy brings it): without it, nothing is done here
 and numba says BLAS is absent, as before.
 """

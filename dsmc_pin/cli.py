@@ -278,7 +278,6 @@ def cmd_simulate(args) -> int:
         ctrl = sc.spec.get("controller", {}).get("name", "dsmc")
         print(f"simulating {sc.name!r} with {ctrl!r} for {opts.duration:g} s (dt = {opts.dt:g} s) ...", flush=True)
         bar, progress = _progress_bar(sc, not args.no_progress)
-        blas.preload()                        # numba's BLAS probe without scipy.linalg (dsmc_pin.blas)
         try:
             outcome = sc.run_outcome(progress=progress)
         finally:
@@ -678,13 +677,18 @@ def main(argv=None) -> int:
     starts and when it ends, so that the collections while numba loads the compiled loop
     and the interpreter's at exit no longer walk every module's objects (at exit, a
     large share of a short run's whole process).  Nothing the command computes or
-    writes depends on it.  A call with ``argv`` (tests,
-    scripts) leaves the collector alone.  (dsmc_pin.jit's cache stamp hashes every module
+    writes depends on it.  Frozen objects are not collected at exit either, so every
+    output is closed explicitly (atomic writes).  numba's BLAS probe is answered without
+    importing ``scipy.linalg`` (:func:`dsmc_pin.blas.preload`), which leaves
+    ``scipy.linalg.cython_blas`` unbound as an attribute in that process.  A call with
+    ``argv`` (tests, scripts, notebooks) does neither: it leaves the collector and SciPy
+    alone.  (dsmc_pin.jit's cache stamp hashes every module
     whose text names its decorator; this one does not, so editing it recompiles nothing.)
     """
     command_line = argv is None
     if command_line:
         gc.freeze()
+        blas.preload()
     try:
         return _run(build_parser().parse_args(argv))
     finally:

@@ -297,7 +297,9 @@ class DiagnosisParams:
         (N·m; 5 N·m, 25 % of the joint's limit) and period probe_period (s; 0.2), so that
         rule 7 can tell whether its actuator delivers torque again (a dead, stuck or
         locked actuator delivers none of it: no effect; a working one moves its link by
-        about A / (J ω²) ≈ 0.01 rad on the paper's arm).
+        about A / (J ω²) ≈ 0.01 rad on the paper's arm).  A free-swinging or stuck joint
+        whose window, one probe_period long already, reads κ − 2 se(κ) >= k_back is given
+        back then, not at the review window's end (off when probe_period >= review_window).
     observer_bandwidth : ω_o of the controller's kinematic observer, rad/s (150: the
         DSMC's; the simulator passes the controller's own), for the sensor check's bound.
     sensor_tau : time constant of the sensor check's learnt innovation statistics, s (1.0).
@@ -338,7 +340,7 @@ class DiagnosisParams:
         on the 300 samples of campaigns/generalisation-diag.toml before the rule: the 22
         runs with 3 or more alarmed joints had 8 of the 22 samples the diagnosis harmed
         against the plain DSMC and none of the 18 it won; with the rule, 17 harmed.
-        It never fires on a two-joint arm.
+        It never fires on a two-joint arm (max_alarmed >= 2).
     """
 
     observer_gain: float = 150.0
@@ -451,7 +453,7 @@ class DiagnosisState(NamedTuple):
     anchor: np.ndarray        # (B, n, 2) φ and y at the window's start (its filters' start)
     sums: np.ndarray          # (B, n, 9) window sums: N, Σc², Σφ̂c, Σφ̂², Σcŷ, Σφ̂ŷ, Σŷ², Σv², Σv_ref²
     quiet: np.ndarray         # excited quiet periods counted towards clearing
-    fit: np.ndarray           # (B, n, 2) last window fit (k̃/k₀, b̃), nan before one
+    fit: np.ndarray           # (B, n, 2) latest window fit (k̃/k₀, b̃): decision, review or early look
     w_hist: np.ndarray        # (max L + 1, B, n) the controller's belief (k̂ − 1) u_c, newest last, N·m
     w: np.ndarray             # F[(k̂ − 1) u_c], N·m
     w_lp: np.ndarray          # its slow part (time constant belief_tau), N·m

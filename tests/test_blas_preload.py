@@ -49,11 +49,31 @@ def test_numba_finds_blas_and_computes_with_it_without_scipy_linalg():
 
 
 def test_a_simulate_command_never_imports_scipy_linalg(tmp_path):
+    """From the command line (``main()`` with no argv, as the ``dsmc-pin`` script)."""
+    out = _child(f"""
+        import sys
+        from dsmc_pin import cli
+        sys.argv = ["dsmc-pin", "simulate", "paper-fault", "--duration", "0.1", "--no-plots", "--out",
+                    {str(tmp_path / "o")!r}]
+        rc = cli.main()
+        assert rc == 0
+        print(sorted(m for m in ("scipy.linalg", "numpy.f2py", {"scipy.linalg.cython_blas"!r}) if m in sys.modules))
+    """)
+    assert out.strip().splitlines()[-1] == "['scipy.linalg.cython_blas']"
+
+
+def test_a_call_with_argv_leaves_scipy_alone(tmp_path):
+    """``main([...])`` (a test, a script, a notebook) does not preload: SciPy is imported
+    the usual way if numba asks for it, and ``scipy.linalg.cython_blas`` is bound as an
+    attribute (the preload leaves it unbound)."""
     out = _child(f"""
         import sys
         from dsmc_pin import cli
         rc = cli.main(["simulate", "paper-fault", "--duration", "0.1", "--no-plots", "--out", {str(tmp_path / "o")!r}])
         assert rc == 0
-        print(sorted(m for m in ("scipy.linalg", "numpy.f2py", {"scipy.linalg.cython_blas"!r}) if m in sys.modules))
+        import scipy.linalg
+        import scipy.linalg.cython_blas
+        assert scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]
+        print("ok")
     """)
-    assert out.strip().splitlines()[-1] == "['scipy.linalg.cython_blas']"
+    assert out.strip().splitlines()[-1] == "ok"
