@@ -41,9 +41,11 @@ def test_gains_and_slow_factor_are_the_engines():
 
 
 def test_urdf_is_the_bundled_one():
-    """The script's URDF path (found from its own location) is paper_urdf_path()'s file."""
+    """The script's URDF (found from its own location, the repository's ``urdf/``) is the
+    package's paper_urdf_path(), byte for byte: the same file in an editable install, the
+    installed package's copy of it otherwise (``pip install .``, as .ci/run does)."""
     assert loop.PAPER_URDF.is_file()
-    assert os.path.samefile(loop.PAPER_URDF, paper_urdf_path())
+    assert loop.PAPER_URDF.read_bytes() == paper_urdf_path().read_bytes()
 
 
 def test_script_imports_neither_dsmc_pin_nor_numba(tmp_path):
