@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .atomic import atomic_write, atomic_write_text
-from .errors import ResultFileError
+from .errors import OutputError, ResultFileError
 
 __all__ = ["SimulationResult", "load_result", "json_safe", "metrics_json", "write_metrics_json"]
 
@@ -138,6 +138,10 @@ class SimulationResult:
             arrays[f"sig_{k}"] = a
         meta = dict(self.meta, format_version=FORMAT_VERSION)
         arrays["meta"] = np.array(json.dumps(json_safe(meta), allow_nan=False))
+        for k, a in arrays.items():
+            if np.asanyarray(a).dtype.hasobject:
+                raise OutputError(f"cannot write {path}: the array {k!r} holds Python objects (dtype object); a "
+                                  "result file holds numbers, booleans and strings only (no pickles)")
         return atomic_write(path, lambda fh: _write_npz(fh, arrays))
 
     def to_pandas(self) -> Any:

@@ -598,3 +598,16 @@ def test_a_subcommand_is_registered_by_a_module_add_parser(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, mod.__name__, mod)
     monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", (*cli.SUBCOMMAND_MODULES, mod.__name__))
     assert cli.main(["fake-command"]) == 7
+
+
+def test_a_result_holding_python_objects_is_an_output_error_and_writes_nothing(tmp_path):
+    """A user controller's estimate of dtype object cannot go into a pickle-free .npz:
+    OutputError names the array, and neither the file nor a temporary one is left."""
+    from dsmc_pin.errors import OutputError
+    from dsmc_pin.scenarios import builtin_scenario
+
+    res = builtin_scenario("paper-fault-free", duration=0.05, dt=0.002).run()
+    res.estimates["mine"] = np.array([{"k": 1}] * len(res.t), dtype=object)
+    with pytest.raises(OutputError, match="'est_mine'.*dtype object"):
+        res.save(tmp_path / "r.npz")
+    assert list(tmp_path.iterdir()) == []
