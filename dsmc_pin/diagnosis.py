@@ -732,18 +732,14 @@ class Diagnoser:
             e_over = np.where(over, e_over + 1.0, 0.0)
             # (a new alarm on another joint is not a reason: tried, it reverted a true lock
             # whose coupled joint alarmed 24 ms after acting, and the lock's sample failed)
-            revert = (e_over >= self.watch_n).any(axis=1, keepdims=True) & acting
-            if revert.any():
-                code = np.where(revert, PARTIAL, code)
-                confirmed = confirmed & ~revert
-                veto = np.where(revert.any(axis=1, keepdims=True), float(self.veto_n), veto)
-                e_over = np.where(revert.any(axis=1, keepdims=True), 0.0, e_over)
+            worse = (e_over >= self.watch_n).any(axis=1, keepdims=True) & acting.any(axis=1, keepdims=True)
+            if worse.any():
+                code, confirmed, veto = self._revert(worse, code, confirmed, veto)
+                e_over = np.where(worse, 0.0, e_over)
         # 11. isolation: more alarmed joints than the isolation separates revert and veto
         spread = alarm.sum(axis=1, keepdims=True) > p.max_alarmed
         if spread.any():
-            undo = spread & confirmed & np.isin(code, LOST)
-            code = np.where(undo, PARTIAL, code)
-            veto = np.where(spread, float(self.veto_n), veto)
+            code, confirmed, veto = self._revert(spread, code, confirmed, veto)
         # (while vetoed, a lost class is not confirmed: actionable() reads it as detected)
         confirmed = confirmed & ~(veto > 0)
         cq, cv = state.check_q, state.check_v
@@ -784,6 +780,14 @@ class Diagnoser:
         p = self.params
         wave = np.sin(2.0 * np.pi * t / p.probe_period)
         return np.where(np.isin(state.code, LOST) & state.confirmed, wave * self.probe_amplitude, 0.0)
+
+    def _revert(self, scenarios, code, confirmed, veto):
+        """Rules 10 and 11: in the scenarios selected ((B, 1) bool), every lost class acted
+        on is given back (a partial loss for the estimator, unconfirmed) and no lost class
+        is acted on for ``watch_veto``.  Returns (code, confirmed, veto)."""
+        undo = scenarios & confirmed & np.isin(code, LOST)
+        return (np.where(undo, PARTIAL, code), confirmed & ~undo,
+                np.where(scenarios, float(self.veto_n), veto))
 
     def _baseline(self, base, learned):
         """ε̂, β̂, (ĉ, d̂) of r ≈ ε̂ φ + β̂ + ĉ f_c + d̂ f_v from the baseline's normal
