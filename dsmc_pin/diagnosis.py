@@ -219,6 +219,37 @@ CODES.update({ENC_BIAS: "encoder_bias", ENC_FROZEN: "encoder_frozen", ENC_NOISE:
 CODE_OF.update({name: code for code, name in CODES.items()})
 
 
+def _positive(name, v):
+    """A finite number > 0 (the default rule of a :class:`DiagnosisParams` field)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) \
+            or not bool(np.isfinite(v)) or v <= 0:
+        raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
+    return v
+
+
+def _whole(v, minimum: int) -> bool:
+    return bool(not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, np.integer)) and v >= minimum)
+
+
+def _latency(name, v):
+    """Whole control periods >= 0, one for all scenarios or one per scenario (a tuple)."""
+    vals = list(v) if isinstance(v, (tuple, list, np.ndarray)) else [v]
+    if not vals or not all(_whole(x, 0) for x in vals):
+        raise ParameterError(f"{name} must be a whole number of control periods >= 0 (or one per scenario), "
+                             f"got {v!r}")
+    return tuple(int(x) for x in vals) if isinstance(v, (list, np.ndarray)) else v
+
+
+def _joints(name, v):
+    if not _whole(v, 1):
+        raise ParameterError(f"{name} must be a whole number of joints >= 1, got {v!r}")
+    return v
+
+
+#: the fields of DiagnosisParams that are not a finite number > 0, and their rule
+_PARAM_CHECKS = {"latency": _latency, "max_alarmed": _joints}
+
+
 @dataclass(frozen=True)
 class DiagnosisParams:
     """Thresholds of :class:`Diagnoser` (module doc, rules 1–11).  Scalars, the same for
@@ -394,25 +425,8 @@ class DiagnosisParams:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "latency":
-                vals = list(v) if isinstance(v, (tuple, list, np.ndarray)) else [v]
-                if not vals or any(isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < 0
-                                   for x in vals):
-                    raise ParameterError(f"DiagnosisParams.latency must be a whole number of control periods "
-                                         f">= 0 (or one per scenario), got {v!r}")
-                if isinstance(v, (list, np.ndarray)):
-                    object.__setattr__(self, "latency", tuple(int(x) for x in vals))
-                continue
-            if f.name == "max_alarmed":
-                if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
-                    raise ParameterError(f"DiagnosisParams.max_alarmed must be a whole number of joints >= 1, "
-                                         f"got {v!r}")
-                continue
-            ok = not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating)) \
-                and bool(np.isfinite(v)) and v > 0
-            if not ok:
-                raise ParameterError(f"DiagnosisParams.{f.name} must be a finite number > 0, got {v!r}")
+            check = _PARAM_CHECKS.get(f.name, _positive)
+            object.__setattr__(self, f.name, check(f"DiagnosisParams.{f.name}", getattr(self, f.name)))
         if self.k_free >= self.k_partial:
             raise ParameterError(f"DiagnosisParams.k_free ({self.k_free!r}) must be below k_partial "
                                  f"({self.k_partial!r})")
