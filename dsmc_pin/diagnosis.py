@@ -353,11 +353,16 @@ class DiagnosisParams:
         friction_velocity (rad/s).  The baseline fits ĉ ∈ [−c, 0] and d̂ ∈ [−d, 0] with
         ε̂ and β̂; before it is known, and while another joint of the scenario is
         alarmed (the fitted friction is not extrapolated to the speeds a fault causes),
-        the envelope widens by c |tanh(v/v_c)| + d |v| instead.
+        the envelope widens by c + d |v| instead.  Near a reversal the Coulomb term's
+        sign is not known (the plant's transition may be sharper than tanh(v/v_c), or
+        the joint sticks): with the friction fitted, the envelope widens by
+        |ĉ| (1 − |F[tanh(v/v_c)]|), |ĉ| at v = 0 and nothing at speed.
         (2.0, 1.0: the benchmark's unknown friction; 0.05 rad/s: smoother than the
         plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
         and viscous 0.5 N·m·s/rad on a fault-free paper arm, paper-realistic sensors,
-        made 4 alarms in 6 s without the friction terms, none with them.)
+        made 4 alarms in 6 s without the friction terms, none with them; the reversal
+        term: fault-free runs of campaigns/generalisation-diag.toml with an alarm 3/37
+        before, 1/37 with it, a Panda joint sticking 40 ms at a reversal among them.)
     watch_factor, watch_floor, watch_time, watch_tau, watch_veto : the watchdog of a
         reconfiguration (rule 10): while lost classes are acted on, a joint still
         controlled beyond max(watch_factor × its error's peak before, that peak +
@@ -639,8 +644,13 @@ class Diagnoser:
         friction = np.where(~wide, cf[..., 0] * fric[..., 0] + cf[..., 1] * fric[..., 1], 0.0)
         pred = np.where(known, eps * phi + beta, 0.0) + friction
         tol = np.where(wide, p.mass_tolerance, p.fit_tolerance)
+        # (Coulomb friction near a reversal: its sign is not known, the plant's transition
+        # may be sharper than tanh(v/v_c) or the joint may stick, anywhere within ±c: with
+        # the friction fitted the envelope widens by |ĉ| (1 − |F[tanh(v/v_c)]|), |ĉ| at
+        # v = 0, none at speed; without it by c whatever the speed)
         envelope = tol * np.abs(phi) + p.torque_tolerance + np.where(
-            wide, p.coulomb_tolerance * np.abs(fric[..., 0]) + p.viscous_tolerance * np.abs(fric[..., 1]), 0.0)
+            wide, p.coulomb_tolerance + p.viscous_tolerance * np.abs(fric[..., 1]),
+            np.abs(cf[..., 0]) * (1.0 - np.abs(fric[..., 0])))
         e = r - pred
         # 4. detection (5. isolation: one test per joint)
         zk = (np.abs(e) - envelope - w_hold) / sigma

@@ -155,3 +155,36 @@ def test_a_frozen_encoder_is_never_an_actuator_accommodation(arm, joint):
     assert ok, errs
     classes = {e["final_class"] for e in r.metrics["diagnosis_events"] if e["joint"] == joint}
     assert "encoder_frozen" in classes, r.metrics["diagnosis_events"]
+
+
+@pytest.mark.slow
+def test_coulomb_friction_at_a_reversal_raises_no_alarm():
+    """Sample 126 of campaigns/generalisation-diag.toml, fault free: a Panda with Coulomb
+    2 N·m and viscous 1 N·m·s/rad the model lacks (scaled per joint), the benchmark's
+    sensors.  At 3.4 s panda_joint3's velocity reverses and the joint sticks for 40 ms
+    while its command ramps from 3.8 to 8.6 N·m: before the envelope's stiction term an
+    alarm at 3.468 s (rule 4's envelope took the fitted friction's smooth tanh(v/v_c)
+    transition for the truth)."""
+    from dsmc_pin.scenarios import Scenario
+
+    q0 = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+    spec = {
+        "name": "panda-stiction", "duration": 4.5, "dt": 0.001, "control_dt": 0.001, "seed": 575343981, "q0": q0,
+        "faults": [],
+        "arm": {"kind": "example-robot-data", "name": "panda",
+                "locked_joints": ["panda_finger_joint1", "panda_finger_joint2"],
+                "friction_scale": [0.7, 1.0, 1.0, 1.0, 0.057, 0.071, 0.0088],
+                "friction": {"viscous": 1.0, "coulomb": 2.0}},
+        "controller": {"name": "dsmc"},
+        "reference": {"type": "sinusoid", "amplitude": 0.3, "frequency": [1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.2],
+                      "phase": 0.0, "offset": q0},
+        "disturbance": {"type": "sinusoid", "amplitude": [0.5, 0.5, 0.5, 0.5, 0.043, 0.054, 0.0067],
+                        "frequency": float(np.pi), "phase": 0.0},
+        "sensors": {"counts_per_rev": 65536, "q_std": 1.1372967221685897e-05, "velocity": "measured",
+                    "velocity_bandwidth": 200.0, "latency": 1, "v_std": 0.004841290775517929},
+        "actuators": {"limit": "urdf"},
+        "controller_arm": {"mass_error": 0.15, "mass_error_seed": 1, "friction": {}},
+        "diagnosis": {"enabled": True, "accommodate": True},
+    }
+    r = Scenario(spec).run()
+    assert r.metrics["diagnosis_events"] == [], r.metrics["diagnosis_events"]
