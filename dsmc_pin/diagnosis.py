@@ -219,6 +219,22 @@ CODES.update({ENC_BIAS: "encoder_bias", ENC_FROZEN: "encoder_frozen", ENC_NOISE:
 CODE_OF.update({name: code for code, name in CODES.items()})
 
 
+def _table(classes) -> np.ndarray:
+    t = np.zeros(max(CODES) + 1, dtype=bool)
+    t[list(classes)] = True
+    return t
+
+
+_LOST_T, _PASSIVE_T, _MILD_T = _table(LOST), _table((FREE, STUCK)), _table((PARTIAL, BIAS))
+
+
+def is_lost(code) -> np.ndarray:
+    """``code ∈ LOST`` elementwise, for an array of :data:`CODES` values (a table lookup:
+    ``np.isin`` costs about 25 µs a call on a (B, n) array, and the stage makes a dozen a
+    period)."""
+    return _LOST_T[np.asarray(code, dtype=np.intp)]
+
+
 def _positive(name, v):
     """A finite number > 0 (the default rule of a :class:`DiagnosisParams` field)."""
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) \
@@ -702,7 +718,7 @@ class Diagnoser:
                 anchor = np.where(restart[..., None], np.stack([phi, y], axis=-1), anchor)
             # 7. return to healthy: excited quiet periods count, a failed quiet test resets;
             # a probed joint (passive or locked) counts from 0.6 of its probe's amplitude
-            probed = confirmed & np.isin(code, LOST)
+            probed = confirmed & is_lost(code)
             excited = np.abs(phi) >= np.where(probed, np.minimum(p.command_min, 0.6 * self.probe_amplitude),
                                               p.command_min)
             quiet_ok = np.abs(e) < envelope
@@ -746,7 +762,7 @@ class Diagnoser:
         # passive, and all seven joints 3-340 rad off within 3 s; the DSMC without the
         # diagnosis 0.97 rad; the watchdog's revert comes too late to save that one)
         e_peak, e_over, veto = state.e_peak, state.e_over, np.maximum(state.veto - 1.0, 0.0)
-        acting = confirmed & np.isin(code, LOST)
+        acting = confirmed & is_lost(code)
         if e_track is not None:
             e_track = self._arr("e_track", e_track)
             ea = np.abs(np.where(np.isfinite(e_track), e_track, 0.0))
@@ -782,7 +798,7 @@ class Diagnoser:
         locked) only once confirmed (``confirm_window``), ``detected`` until then; a
         sensor-fault code where the sensor check reports one (the controller then holds
         its estimator: its residuals are no evidence)."""
-        code = np.where(np.isin(state.code, LOST) & ~state.confirmed, DETECTED, state.code)
+        code = np.where(is_lost(state.code) & ~state.confirmed, DETECTED, state.code)
         return np.where(state.sensor > 0, state.sensor, code)
 
     def suspects(self, state: DiagnosisState) -> np.ndarray:
@@ -803,13 +819,13 @@ class Diagnoser:
         (0.16 N·m at 1 ms), keeps the reconfiguration bumpless."""
         p = self.params
         wave = np.sin(2.0 * np.pi * t / p.probe_period)
-        return np.where(np.isin(state.code, LOST) & state.confirmed, wave * self.probe_amplitude, 0.0)
+        return np.where(is_lost(state.code) & state.confirmed, wave * self.probe_amplitude, 0.0)
 
     def _revert(self, scenarios, code, confirmed, veto):
         """Rules 10 and 11: in the scenarios selected ((B, 1) bool), every lost class acted
         on is given back (a partial loss for the estimator, unconfirmed) and no lost class
         is acted on for ``watch_veto``.  Returns (code, confirmed, veto)."""
-        undo = scenarios & confirmed & np.isin(code, LOST)
+        undo = scenarios & confirmed & is_lost(code)
         return (np.where(undo, PARTIAL, code), confirmed & ~undo,
                 np.where(scenarios, float(self.veto_n), veto))
 
@@ -847,12 +863,12 @@ class Diagnoser:
         p = self.params
         N = sums[..., 0]
         first = alarm & (code == DETECTED) & (N >= self.min_n)
-        confirm = alarm & np.isin(code, LOST) & ~confirmed & (N >= self.confirm_n)
-        review = alarm & (code != DETECTED) & ~confirm & (confirmed | ~np.isin(code, LOST)) & (N >= self.review_n)
+        confirm = alarm & is_lost(code) & ~confirmed & (N >= self.confirm_n)
+        review = alarm & (code != DETECTED) & ~confirm & (confirmed | ~is_lost(code)) & (N >= self.review_n)
         # a probed passive joint (free swing, stuck) whose window, one probe period long
         # already, says with confidence that the probe is delivered (κ − 2 se(κ) ≥ k_back)
         # is given back then, not at the review window's end (a fault that ends)
-        early = alarm & confirmed & np.isin(code, (FREE, STUCK)) & ~review & (N >= self.early_n)
+        early = alarm & confirmed & _PASSIVE_T[code] & ~review & (N >= self.early_n)
         pending = first | review | confirm | early
         if not pending.any():
             return code, classified_at, fit, confirmed, review
@@ -866,7 +882,7 @@ class Diagnoser:
         sd_phi = np.sqrt(var_phi)
         # a probed joint's window is excited by its probe (sd A/√2) when A is below the
         # general threshold's √2
-        probed = confirmed & np.isin(code, LOST)
+        probed = confirmed & is_lost(code)
         excited = sd_phi >= np.where(probed, np.minimum(p.excitation, 0.5 * self.probe_amplitude), p.excitation)
         det_ = np.where(excited, det, 1.0)
         k_fit = np.where(excited, (Spy * Scc - Spc * Scy) / det_, np.nan)
@@ -906,13 +922,13 @@ class Diagnoser:
         decided = first & (new != DETECTED)
         # a review only escalates: a partial loss or a bias that has become a free swing,
         # a stuck actuator or a lock (a drift of k to 0); never back to a milder class
-        worse = review & np.isin(code, (PARTIAL, BIAS)) & np.isin(new, LOST)
+        worse = review & _MILD_T[code] & is_lost(new)
         # a lost class is acted on once a second, disjoint window agrees; a window that
         # reads a milder class (a partial loss, a bias) replaces it; an undecided one waits
         # (only while the joint's encoder shows life: a reading constant over the window
         # is what a frozen encoder reads, so the evidence is no evidence of a lost actuator)
-        conf_ok = confirm & np.isin(new, LOST) & alive
-        conf_no = confirm & np.isin(new, (PARTIAL, BIAS))
+        conf_ok = confirm & is_lost(new) & alive
+        conf_no = confirm & _MILD_T[new]
         # a passive or locked joint stays so only while its review window, the probe as
         # the excitation, says with confidence that no torque is delivered (κ + 2 se(κ) <
         # k_back, κ's upper bound below the class's own k_free); otherwise (the probe
@@ -926,13 +942,13 @@ class Diagnoser:
         # limit, the unexcited rules' class is the evidence: it stays while they repeat it)
         sure = (excited_sd & (k_rel + 2.0 * se_k < p.k_back)) | ((code == LOCKED) & (new == LOCKED)) \
             | (~excited_sd & (new == code))
-        back = (review & confirmed & np.isin(code, LOST) & ~sure) \
+        back = (review & confirmed & is_lost(code) & ~sure) \
             | (early & excited_sd & (k_rel - 2.0 * se_k >= p.k_back))
         code = np.where(decided | worse | conf_no, new, code)
         code = np.where(back, np.where((k_rel >= p.k_partial) & big_b, BIAS, PARTIAL), code)
         classified_at = np.where(decided, t, classified_at)
         confirmed = np.where(conf_ok, True, np.where(decided | worse | conf_no | back, False, confirmed))
-        restart = review | back | (decided & np.isin(new, LOST)) | worse | conf_ok | conf_no \
+        restart = review | back | (decided & is_lost(new)) | worse | conf_ok | conf_no \
             | (confirm & (N >= self.review_n))
         return code, classified_at, fit, confirmed, restart
 

@@ -276,7 +276,7 @@ class Run:
         controller's ``give_back``)."""
         if self.diagnosis is None:
             return None
-        from .diagnosis import LOST
+        from .diagnosis import is_lost
 
         ctrl = self.controller
         accommodate = np.array([c.accommodate for c in self.cases])[:, None]
@@ -310,19 +310,19 @@ class Run:
             acc = np.where(accommodate, d.actionable(d_state), 0)
             self.acted[:] = acc
             if compiled:
-                was_lost = np.isin(self.codes, LOST)
+                was_lost = is_lost(self.codes)
                 self.codes[:] = acc
                 if probe_row is not None:
                     # the probe of the next period (time t + T), for the joints acted on
-                    probe_row[:] = np.where(np.isin(acc, LOST), d.probe(d_state, t + T), 0.0)
+                    probe_row[:] = np.where(is_lost(acc), d.probe(d_state, t + T), 0.0)
                 if give_back is not None:
-                    back = was_lost & ~np.isin(acc, LOST)
+                    back = was_lost & ~is_lost(acc)
                     if back.any():
                         give_back(self.ctrl_args.P, St, back)
             elif changed.any() or acc.any():
                 if takes_probe:       # a Python controller that commands the probe to lost joints
                     self.state = ctrl.accommodate(self.state, acc,
-                                                  probe=np.where(np.isin(acc, LOST), d.probe(d_state, t + T), 0.0))
+                                                  probe=np.where(is_lost(acc), d.probe(d_state, t + T), 0.0))
                 else:
                     self.state = ctrl.accommodate(self.state, acc)
         return diagnose
