@@ -66,6 +66,9 @@ gives the measured delays.
 
        e_k = r_k − (ε̂ φ_k + β̂)            (0 while the baseline is not known)
        z_k = (|e_k| − α_k |φ_k| − r₀ − H_k) / σ̂_k               (dimensionless)
+
+   (e_k and the envelope with the friction terms of rule 3 and their stiction term:
+   :class:`DiagnosisParams`, ``coulomb_tolerance``)
        g_k = max(0, g_{k−1} + z_k − ν)                           (σ̂ · periods)
        alarm when g_k ≥ h  (g = 0 before ``warmup``)
 
@@ -130,10 +133,11 @@ gives the measured delays.
    otherwise it is kept until the joint returns to healthy.
 
 7. **Return to healthy** (hysteresis): the alarm clears after ``clear_time`` seconds of
-   *excited* quiet periods, |φ| ≥ ``command_min`` and |e| < α_k|φ| + r₀ (the envelope
-   without the CUSUM margin); a failed quiet test resets the count; periods without a
-   command neither count nor reset (a joint commanded no torque, e.g. one made passive
-   by the accommodation, cannot be certified healthy).  The baseline then re-learns.
+   *excited* quiet periods, |φ| ≥ ``command_min`` and |e| < α_k|φ| + r₀ (the envelope,
+   its friction terms included, without the CUSUM margin and the stiction term); a
+   failed quiet test resets the count; periods without a command neither count nor reset
+   (a joint commanded no torque, e.g. one made passive by the accommodation, cannot be
+   certified healthy).  The baseline then re-learns.
 
 8. **Confirmation, probe, give-back** (issue 19: passive only while sure): a lost class
    (free swing, stuck, locked) is acted on only once a second, disjoint window of
@@ -369,10 +373,12 @@ class DiagnosisParams:
         friction_velocity (rad/s).  The baseline fits ĉ ∈ [−c, 0] and d̂ ∈ [−d, 0] with
         ε̂ and β̂; before it is known, and while another joint of the scenario is
         alarmed (the fitted friction is not extrapolated to the speeds a fault causes),
-        the envelope widens by c + d |v| instead.  Near a reversal the Coulomb term's
-        sign is not known (the plant's transition may be sharper than tanh(v/v_c), or
-        the joint sticks): with the friction fitted, the envelope widens by
-        |ĉ| (1 − |F[tanh(v/v_c)]|), |ĉ| at v = 0 and nothing at speed.
+        the envelope widens by c |F[tanh(v/v_c)]| + d |F[v]| instead.  Near a reversal
+        the plant's Coulomb transition may be sharper than tanh(v/v_c), or the joint
+        sticks: the *detection* envelope (rule 4, not rule 7's quiet test) widens by
+        |ĉ| (1 − |F[tanh(v/v_c)]|) with the friction fitted, c (1 − |F[tanh(v/v_c)]|)
+        without: |ĉ| or c at v = 0, nothing at speed.  So a lock at rest under a command
+        below about c + r₀ is not told from stiction where the fit is not used.
         (2.0, 1.0: the benchmark's unknown friction; 0.05 rad/s: smoother than the
         plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
         and viscous 0.5 N·m·s/rad on a fault-free paper arm, paper-realistic sensors,
@@ -660,16 +666,19 @@ class Diagnoser:
         friction = np.where(~wide, cf[..., 0] * fric[..., 0] + cf[..., 1] * fric[..., 1], 0.0)
         pred = np.where(known, eps * phi + beta, 0.0) + friction
         tol = np.where(wide, p.mass_tolerance, p.fit_tolerance)
-        # (Coulomb friction near a reversal: its sign is not known, the plant's transition
-        # may be sharper than tanh(v/v_c) or the joint may stick, anywhere within ±c: with
-        # the friction fitted the envelope widens by |ĉ| (1 − |F[tanh(v/v_c)]|), |ĉ| at
-        # v = 0, none at speed; without it by c whatever the speed)
         envelope = tol * np.abs(phi) + p.torque_tolerance + np.where(
-            wide, p.coulomb_tolerance + p.viscous_tolerance * np.abs(fric[..., 1]),
-            np.abs(cf[..., 0]) * (1.0 - np.abs(fric[..., 0])))
+            wide, p.coulomb_tolerance * np.abs(fric[..., 0]) + p.viscous_tolerance * np.abs(fric[..., 1]), 0.0)
+        # the stiction term, for detection only: near a reversal the plant's Coulomb
+        # transition may be sharper than tanh(v/v_c) (or the joint sticks), so the
+        # detection envelope widens by |ĉ| (1 − |F[tanh(v/v_c)]|), what a sharper
+        # transition of the same sign adds (|ĉ| at v = 0, nothing at speed; a joint
+        # sticking against the filtered sign can exceed it); c, the tolerance, where the
+        # fit is not used.  Not in rule 7's quiet test: a probed lock at rest on a light
+        # joint (probe A = 3 N·m) would read quiet inside it and be cleared
+        stiction = np.where(wide, p.coulomb_tolerance, np.abs(cf[..., 0])) * np.maximum(1.0 - np.abs(fric[..., 0]), 0.0)
         e = r - pred
         # 4. detection (5. isolation: one test per joint)
-        zk = (np.abs(e) - envelope - w_hold) / sigma
+        zk = (np.abs(e) - envelope - stiction - w_hold) / sigma
         g = np.maximum(0.0, state.g + zk - p.cusum_drift)
         if t < p.warmup:
             g = np.zeros_like(g)
