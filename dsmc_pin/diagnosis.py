@@ -66,11 +66,11 @@ gives the measured delays.
 
        e_k = r_k − (ε̂ φ_k + β̂)            (0 while the baseline is not known)
        z_k = (|e_k| − α_k |φ_k| − r₀ − H_k) / σ̂_k               (dimensionless)
-
-   (e_k and the envelope with the friction terms of rule 3 and their stiction term:
-   :class:`DiagnosisParams`, ``coulomb_tolerance``)
        g_k = max(0, g_{k−1} + z_k − ν)                           (σ̂ · periods)
        alarm when g_k ≥ h  (g = 0 before ``warmup``)
+
+   (e_k and the envelope also hold the friction terms of rule 3, and the envelope their
+   stiction term: :class:`DiagnosisParams`, ``coulomb_tolerance``.)
 
    α_k = α (``mass_tolerance``) while the baseline is not known, so that a ±α relative
    error of the model's masses (r ≈ ±α F[u]) is inside the envelope from the first
@@ -521,7 +521,7 @@ class Diagnoser:
         if not isinstance(params, DiagnosisParams):
             raise ParameterError(f"params must be a DiagnosisParams, got {type(params).__name__}")
         for name, v in (("n", n), ("B", B)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            if not _whole(v, 1):
                 raise ParameterError(f"Diagnoser {name} must be a whole number >= 1, got {v!r}")
         T = float(period)
         if not (np.isfinite(T) and T > 0):
