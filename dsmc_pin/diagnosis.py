@@ -156,7 +156,7 @@ gives the measured delays.
    (κ − 2 se(κ) ≥ ``k_back``) is given back then, without waiting for the window's end
    (a fault that ends).
 
-9. **Sensor faults** (:class:`SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
+9. **Sensor faults** (:class:`~dsmc_pin.sensor_check.SensorCheck`, :meth:`Diagnoser.check_sensors`, run before
    the controller): a jump of the observer's innovation that no torque can cause is the
    sensor; the reading is replaced by the prediction, classified (bias: compensated;
    frozen: dead reckoning; noise: de-weighted), and the scenario's actuator diagnosis is
@@ -193,16 +193,13 @@ Codes per joint: :data:`CODES` (6 = ``detected``: alarm raised, class not decide
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from .errors import DimensionError, ParameterError
-
-#: erf elementwise (math.erf on arrays; the diagnosis needs it at set-up only)
-_erf = np.vectorize(math.erf, otypes=[float])
+from .sensor_check import SENSOR_NAMES, SENSOR_SUSPECT, ChannelState, SensorCheck
 
 __all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events", "attribute", "run_offline"]
 
@@ -213,13 +210,8 @@ CODE_OF = {name: code for code, name in CODES.items()}
 HEALTHY, PARTIAL, FREE, LOCKED, STUCK, BIAS, DETECTED = range(7)
 #: The classes that make a joint passive (free swing, stuck) or locked in the model.
 LOST = (FREE, LOCKED, STUCK)
-#: Sensor-fault codes (:class:`SensorCheck`): an offset in the encoder's reading, a frozen
-#: reading, a burst of noise, a faulty (biased or frozen) measured velocity, and a reading
-#: under suspicion whose type is not decided yet.
-ENC_BIAS, ENC_FROZEN, ENC_NOISE, VEL_FAULT, SENSOR_SUSPECT = 7, 8, 9, 10, 11
-SENSOR_CODES = (ENC_BIAS, ENC_FROZEN, ENC_NOISE, VEL_FAULT, SENSOR_SUSPECT)
-CODES.update({ENC_BIAS: "encoder_bias", ENC_FROZEN: "encoder_frozen", ENC_NOISE: "encoder_noise",
-              VEL_FAULT: "velocity_fault", SENSOR_SUSPECT: "sensor_suspect"})
+#: Sensor-fault codes 7–11 (:mod:`dsmc_pin.sensor_check`).
+CODES.update(SENSOR_NAMES)
 CODE_OF.update({name: code for code, name in CODES.items()})
 
 
@@ -504,7 +496,7 @@ class DiagnosisState(NamedTuple):
     confirmed: np.ndarray     # bool: a lost class (free swing, stuck, locked) confirmed by a second window
     check_q: ChannelState     # the sensor check of the encoders (SensorCheck)
     check_v: ChannelState     # ... and of measured velocities
-    sensor: np.ndarray        # (B, n) int sensor-fault code (0: none; SENSOR_CODES)
+    sensor: np.ndarray        # (B, n) int sensor-fault code (0: none; sensor_check.SENSOR_CODES)
     sensor_hold: np.ndarray   # (B, 1) periods left without new actuator alarms after one
     e_peak: np.ndarray        # decaying peak of the tracking error |e| while nothing is acted on (rule 10), rad
     e_over: np.ndarray        # periods the tracking error has been beyond the watchdog's bound
@@ -1073,260 +1065,3 @@ def attribute(evs: list[dict], fault_list, joint_names=None) -> dict:
                    "delay": e["detected_at"] - onset}
     false = [e["detected_at"] for k, e in enumerate(evs) if k not in used]
     return {"faults": rows, "false_alarms": len(false), "false_alarm_times": false}
-
-
-# ---------------------------------------------------------------------------- sensor faults
-#: Modes of a channel of the sensor check.
-_NORMAL, _SUSPECT, _FROZEN, _NOISY = range(4)
-
-
-class ChannelState(NamedTuple):
-    """The sensor check's memory for one channel (positions or measured velocities), (B, n)."""
-
-    mode: np.ndarray          # int: 0 normal, 1 suspect (reading replaced), 2 frozen, 3 noisy
-    offset: np.ndarray        # the estimated offset of the reading (subtracted), rad or rad/s
-    nu_prev: np.ndarray       # the innovation ν of the last period (offset removed)
-    dnu_prev: np.ndarray      # its last one-period increment
-    var_nu: np.ndarray        # slow variance of ν while normal
-    var_d2: np.ndarray        # slow variance of its second difference d²ν while normal
-    fast_d2: np.ndarray       # fast mean of (d²ν)² (noise bursts)
-    fast_d1: np.ndarray       # fast mean of (dν)² ...
-    fast_dd: np.ndarray       # ... and of dν_k dν_{k−1} (their ratio: −1/2 for white noise, → 1 for a smooth ν)
-    calm_n: np.ndarray        # periods since a jump on any joint of the scenario
-    n_run: np.ndarray         # periods in the current suspect window / noisy or calm run
-    s1: np.ndarray            # suspect window: Σν, Σν²
-    s2: np.ndarray
-    impulse: np.ndarray       # bool: during the suspect window another joint showed a jump too
-    last_raw: np.ndarray      # the raw reading of the last period
-    const_n: np.ndarray       # periods the raw reading has been bitwise constant
-    pred: np.ndarray          # the controller's prediction of this period's reading (nan: none)
-    code: np.ndarray          # int: 0 none, else the sensor-fault code
-
-
-def _channel_start(B, n, floor2) -> ChannelState:
-    z = np.zeros((B, n))
-    return ChannelState(np.zeros((B, n), dtype=np.int64), z, z, z, floor2.copy(), 6.0 * floor2, 6.0 * floor2,
-                        2.0 * floor2, z, z.copy(), z, z, z, np.zeros((B, n), dtype=bool), np.full((B, n), np.nan), z,
-                        np.full((B, n), np.nan), np.zeros((B, n), dtype=np.int64))
-
-
-def _channel_step(c: ChannelState, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast, suspect_n, frozen_n,
-                  codes, frozen_stat_n=np.inf, whiteness=False) -> tuple[ChannelState, np.ndarray, np.ndarray]:
-    """One period of the sensor check on one channel (:class:`SensorCheck`).
-
-    raw : the reading (B, n); c.pred : the controller's prediction of it.  Returns (state,
-    the reading to use, where the reading was replaced by the prediction).  ``codes`` =
-    (bias, frozen, noise) codes of this channel.
-    """
-    bias_code, frozen_code, noise_code = codes
-    have = np.isfinite(c.pred) & np.isfinite(raw) & (k > 1)
-    pred = np.where(have, c.pred, raw)
-    nu = np.where(have, raw - c.offset - pred, 0.0)
-    dnu = nu - c.nu_prev
-    d2 = dnu - c.dnu_prev
-    sd_nu, sd_d2 = np.sqrt(c.var_nu), np.sqrt(c.var_d2)
-    bound = d2_phys + 6.0 * sd_d2                    # what any torque (and the noise) can do to d²ν
-    over = have & (np.abs(d2) > bound)
-    # a jump on another joint of the scenario in the same period: a lock's impulse moves the
-    # coupled joints too, a sensor's fault only its own reading
-    elsewhere = (over.sum(axis=1, keepdims=True) - over) > 0
-    const = raw == c.last_raw
-    const_n = np.where(const, c.const_n + 1.0, 0.0)
-    mode, offset, count, s1, s2, code, impulse = c.mode, c.offset, c.n_run, c.s1, c.s2, c.code, c.impulse
-    normal = (mode == _NORMAL) & have
-    jumped = normal & over
-    far = np.abs(nu) > bound + 6.0 * sd_nu            # the prediction has moved away from the reading
-    # frozen: constant for frozen_n periods while implausible with the prediction away,
-    # or constant for frozen_stat_n periods, which a live sensor's noise makes improbable
-    stuck_raw = normal & ~jumped & (((const_n >= frozen_n) & implausible & far) | (const_n >= frozen_stat_n))
-    fast_d2 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d2 + w_fast * d2 * d2, c.fast_d2)
-    fast_d1 = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_d1 + w_fast * dnu * dnu, c.fast_d1)
-    fast_dd = np.where(normal | (mode == _NOISY), (1.0 - w_fast) * c.fast_dd + w_fast * dnu * c.dnu_prev, c.fast_dd)
-    # a burst of noise: the innovation's second differences far above their normal level,
-    # either beyond what any torque can do to them (d2_phys), or *white*: consecutive
-    # increments anti-correlated (ρ₁ = −1/2 for white noise) where the innovation of a
-    # torque, integrated twice, is smooth (ρ₁ → 1); at a 5 ms period d2_phys = a_max T²
-    # hid bursts of 3e-3 rad (measured: 1 of 11 noise bursts of the benchmark classified)
-    # (not beyond sensor_speed, where d2_phys is infinite: the one-period prediction's own
-    # error is not smooth there; measured, a passive Panda link's spin read as white)
-    # (the encoder's channel only: a measured velocity's innovation is white already,
-    # and the test read a fault-free Z1 wrist's velocity as noisy)
-    # (and not within 10 suspect windows of a jump on any joint of the scenario: a lock's
-    # impulse and the observer's answer to it read as white on the locked joint)
-    calm_n = np.where(over.any(axis=1, keepdims=True), 0.0, c.calm_n + 1.0)
-    white = whiteness & (fast_dd < -0.25 * fast_d1) & np.isfinite(d2_phys) & (calm_n > 10.0 * suspect_n)
-    hot = (fast_d2 > 9.0 * c.var_d2) & ((fast_d2 > d2_phys * d2_phys) | white)
-    run = np.where(normal & hot & ~jumped, count + 1.0, np.where(normal, 0.0, count))
-    burst = normal & ~jumped & (run >= suspect_n)
-    count = np.where(jumped | stuck_raw | burst, 0.0, run)
-    mode = np.where(stuck_raw, _FROZEN, np.where(jumped, _SUSPECT, np.where(burst, _NOISY, mode)))
-    # a suspect reading is already a sensor fault (of a type decided at the window's end)
-    code = np.where(stuck_raw, frozen_code, np.where(burst, noise_code, np.where(jumped & (code == 0),
-                                                                                 SENSOR_SUSPECT, code)))
-    s1, s2 = np.where(jumped, 0.0, s1), np.where(jumped, 0.0, s2)
-    impulse = np.where(jumped, elsewhere, impulse)
-    # suspect: the reading is not used; its innovation is collected over the window
-    sus = mode == _SUSPECT
-    s1, s2 = np.where(sus, s1 + nu, s1), np.where(sus, s2 + nu * nu, s2)
-    count = np.where(sus, count + 1.0, count)
-    resync = np.zeros_like(sus)
-    end = sus & (count >= suspect_n)
-    if end.any():
-        m = s1 / np.maximum(count, 1.0)
-        sd = np.sqrt(np.maximum(s2 / np.maximum(count, 1.0) - m * m, 0.0))
-        frozen = end & (const_n >= count) & (implausible | ~impulse)
-        biased = end & ~frozen & (sd <= np.maximum(3.0 * sd_nu, bound)) & (np.abs(m) > np.maximum(bound, 6.0 * sd_nu))
-        noisy = end & ~frozen & ~biased & (sd > 3.0 * sd_nu) & ~impulse
-        offset = np.where(biased, offset + m, offset)
-        nu = np.where(biased, nu - m, nu)
-        mode = np.where(frozen, _FROZEN, np.where(noisy, _NOISY, np.where(end, _NORMAL, mode)))
-        # the window's class; a glitch, or an offset back to ~0 (the bias ended), clears it
-        code = np.where(frozen, frozen_code, np.where(noisy, noise_code, np.where(end, 0, code)))
-        code = np.where(biased & (np.abs(offset) > bound), bias_code, code)
-        count = np.where(end, 0.0, count)
-        fast_d2 = np.where(end, c.var_d2, fast_d2)
-        resync = end & ~frozen
-    # frozen: until the reading moves again, which is then trusted again (offset 0)
-    moved = (mode == _FROZEN) & ~const & have
-    mode = np.where(moved, _NORMAL, mode)
-    code = np.where(moved, 0, code)
-    offset = np.where(moved, 0.0, offset)
-    nu = np.where(moved, raw - pred, nu)
-    resync = resync | moved
-    # noisy: the reading weighs var_d2 / fast_d2 (the Kalman gain for the larger noise);
-    # normal again after suspect_n calm periods
-    noi = mode == _NOISY
-    calm = noi & (fast_d2 < 4.0 * c.var_d2)
-    count = np.where(noi, np.where(calm, count + 1.0, 0.0), count)
-    back = noi & (count >= suspect_n)
-    mode = np.where(back, _NORMAL, mode)
-    code = np.where(back, 0, code)
-    count = np.where(back, 0.0, count)
-    # the reading's weight: the observer's gains scale about as the noise's std^-1/2, so
-    # (var_d2 / fast_d2)^(1/4), never below 0.1 (a 10× lower bandwidth, not dead reckoning)
-    w = np.clip((c.var_d2 / np.maximum(fast_d2, 1e-300)) ** 0.25, 0.1, 1.0)
-    replaced = have & ((mode == _SUSPECT) | (mode == _FROZEN))
-    used = np.where(replaced, pred, np.where(have & (mode == _NOISY), pred + w * nu, raw - offset))
-    # normal statistics learn while normal and inside the bound (a plain mean at first)
-    learn = (mode == _NORMAL) & have & ~over & ~resync
-    ws = np.maximum(w_slow, 1.0 / (k + 1.0))
-    var_nu = np.maximum(np.where(learn, (1.0 - ws) * c.var_nu + ws * nu * nu, c.var_nu), floor2)
-    var_d2 = np.maximum(np.where(learn, (1.0 - ws) * c.var_d2 + ws * d2 * d2, c.var_d2), 6.0 * floor2)
-    keep = replaced | resync
-    new = ChannelState(mode, offset, np.where(replaced, 0.0, nu), np.where(keep, 0.0, dnu), var_nu, var_d2, fast_d2,
-                       fast_d1, fast_dd, calm_n, count, s1, s2, impulse, np.where(np.isfinite(raw), raw, c.last_raw),
-                       const_n, c.pred, code)
-    return new, used, replaced
-
-
-class SensorCheck:
-    """Sensor faults told from actuator faults by analytical redundancy (issue 19 §1).
-
-    The controller's kinematic observer predicts, every period, the next measurement
-    from the acceleration it commanded (``q_pred``, ``v_pred`` in the DSMC's
-    diagnostics); the momentum residual says which torque was delivered.  An actuator
-    fault changes the delivered torque by at most Δτ (the torque range, 2 u_max), so it
-    changes the acceleration by at most a_max = max_q Σ_j |M⁻¹(q)_ij| 2 u_max,j, and the
-    observer's position innovation ν = q_m − q_pred by at most
-
-        |ν_k − ν_{k−1}| <= a_max T (T/2 + 1/ω_o)          (ω_o the observer's bandwidth)
-
-    in one period (its velocity error is at most a_max/ω_o, its own acceleration a_max).
-    A jump beyond that bound plus 6 σ of the innovation's normal increments cannot come
-    from a torque: it is the sensor.  Per joint and channel (the encoder; the velocity
-    sensor when velocity is measured):
-
-    * **suspect**: from the jump on, the reading is replaced by the prediction for
-      ``suspect_time``; then, from the window's innovations (mean m, std s):
-      **bias** if s <= max(3 σ_ν, G/2) and |m| > G/2 (G the jump bound): the offset m is
-      subtracted from then on (a second jump, the bias ending, moves it back; near 0 the
-      code clears); **frozen** if the raw reading did not change over the window and a
-      constant reading is implausible (the sensor's white noise >= Δ/4, Δ its count, or a
-      measured velocity says the joint moves); **noise** if s > 3 σ_ν; else a glitch;
-    * **frozen** (also without a jump: the raw reading constant for ``frozen_time``
-      while implausible and the innovation beyond G, or constant for n periods whatever
-      the innovation, n = log(1e-9) / log(erf(Δ / (2√2 σ))) with σ the encoder's white
-      noise: a live encoder standing at the middle of a count keeps one reading for n
-      periods with probability < 1e-9; 55 at σ = Δ/2, 446 at Δ/4, never without noise):
-      the prediction is used (dead reckoning) until the reading changes, which is then
-      trusted again;
-    * **noise** (also without a jump: the fast variance of d²ν above 9 times its normal
-      level for ``suspect_time``, and either beyond what a torque can do to it or, on the
-      encoder's channel, white, consecutive increments of ν anti-correlated, ρ₁ < −1/4,
-      where a torque's effect on ν is smooth, and no jump on any joint of the scenario
-      in the last 10 suspect windows, which a lock's impulse would otherwise mimic):
-      the reading is used with the weight σ_ν² / fast variance (the Kalman gain for the
-      larger noise), back to normal after ``suspect_time`` below 4 σ_ν².
-
-    With a differentiated velocity (a drive's), the velocity is made from the faulty
-    reading: while the position is replaced, so is the velocity.  A noise-free
-    quantised encoder that freezes, without a velocity sensor, reads what a locked joint
-    reads (a constant): not called frozen (the residual may call it locked).  σ_ν² and
-    the increments' variance are learnt while normal (time constant 1 s, floors from the
-    datasheet noise).  The actuator diagnosis of a joint with a sensor fault is
-    suspended (its residual is not evidence), and no actuator accommodation follows.
-    """
-
-    def __init__(self, T, a_max, bandwidth, q_step, q_white, v_measured, v_white, params):
-        self.T = T
-        p = params
-        # |d²ν| of the position innovation under any change of torque: a_max T² (the
-        # acceleration's own change within a period; the observer's correction terms are
-        # smooth: measured, free swing, lock, stuck, bias, partial losses and the
-        # paper's disturbance give max |d²ν| <= 1.9e-4 rad = 4 σ of a 17-bit encoder's
-        # noise, against a_max T² = 1.1e-3 on the paper arm's joint2); of a measured
-        # velocity's innovation: a_max T
-        self.d2_q = a_max * T * T
-        self.d2_v = a_max * T
-        self.v_valid = p.sensor_speed
-        q_noise2 = q_white ** 2 + q_step ** 2 / 12.0
-        self.floor_q = np.maximum(q_noise2, 1e-18)
-        self.floor_v = np.maximum(v_white ** 2, 1e-18)
-        self.v_measured = np.broadcast_to(np.asarray(v_measured, dtype=bool)[:, None], q_step.shape)
-        # a constant raw reading is plausible for a standing joint when the count dominates the noise
-        self.q_still = q_white < 0.25 * q_step
-        self.w_slow = T / p.sensor_tau
-        self.w_fast = T / p.suspect_time
-        self.suspect_n = max(2, int(round(p.suspect_time / T)))
-        self.frozen_n = max(2, int(round(p.frozen_time / T)))
-        # the periods of bitwise-constant readings that a live encoder's white noise σ
-        # makes improbable (< 1e-9) even for a joint standing still at the middle of a
-        # count Δ, where a reading stays with probability erf(Δ / (2√2 σ)) per period:
-        # 22 at σ = Δ, 55 at Δ/2, 446 at Δ/4, none without noise; never fewer than frozen_n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            stay = np.where(q_white > 0, _erf(q_step / (2.0 * np.sqrt(2.0) * np.where(q_white > 0, q_white, 1.0))),
-                            1.0)
-            n_stat = np.where(stay < 1.0 - 1e-12, np.log(1e-9) / np.log(np.maximum(stay, 1e-300)), np.inf)
-        self.frozen_stat_n = np.maximum(np.ceil(n_stat), self.frozen_n)
-
-    def initial(self, B, n):
-        return _channel_start(B, n, self.floor_q), _channel_start(B, n, self.floor_v)
-
-    def step(self, cq: ChannelState, cv: ChannelState, k, q_m, v_m):
-        """(new channel states, q to use, q̇ to use, sensor code (B, n))."""
-        moving = self.v_measured & np.isfinite(cv.pred) & (np.abs(v_m) > 6.0 * np.sqrt(cv.var_nu))
-        # beyond sensor_speed the one-period prediction's own error (centripetal terms that
-        # change within the period) exceeds the bound: the jump test is not valid there
-        # (the controller's predicted speed: a measured one is what a sensor fault spoils)
-        fast = (np.isfinite(cv.pred) & (np.abs(cv.pred) > self.v_valid)).any(axis=1, keepdims=True)
-        cq, q_use, q_replaced = _channel_step(cq, q_m, k, d2_phys=np.where(fast, np.inf, self.d2_q),
-                                              floor2=self.floor_q, implausible=~self.q_still | moving,
-                                              w_slow=self.w_slow,
-                                              w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
-                                              codes=(ENC_BIAS, ENC_FROZEN, ENC_NOISE),
-                                              frozen_stat_n=self.frozen_stat_n, whiteness=True)
-        v_pred = np.where(np.isfinite(cv.pred), cv.pred, v_m)
-        if self.v_measured.any():
-            cv2, v_use, _ = _channel_step(cv, v_m, k, d2_phys=np.where(fast, np.inf, self.d2_v),
-                                          floor2=self.floor_v,
-                                          implausible=np.ones_like(self.q_still), w_slow=self.w_slow,
-                                          w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
-                                          codes=(VEL_FAULT, VEL_FAULT, VEL_FAULT))
-            cv = ChannelState(*(np.where(self.v_measured, a, b) for a, b in zip(cv2, cv, strict=True)))
-            v_use = np.where(self.v_measured, v_use, v_m)
-        else:
-            v_use = v_m
-        # a drive's differentiated velocity is made from the faulty reading
-        v_use = np.where(~self.v_measured & q_replaced, v_pred, v_use)
-        code = np.where(cq.code > 0, cq.code, cv.code)
-        return cq, cv, q_use, v_use, code

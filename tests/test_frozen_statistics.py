@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from dsmc_pin.diagnosis import ENC_FROZEN, ENC_NOISE, DiagnosisParams, SensorCheck
+from dsmc_pin.diagnosis import DiagnosisParams
+from dsmc_pin.sensor_check import ENC_FROZEN, ENC_NOISE, SensorCheck
 
 T, STEP = 1e-3, 1e-3          # control period (s), encoder count Δ (rad)
 
