@@ -370,7 +370,8 @@ class DiagnosisParams:
         sticks: the *detection* envelope (rule 4, not rule 7's quiet test) widens by
         |ĉ| (1 − |F[tanh(v/v_c)]|) with the friction fitted, c (1 − |F[tanh(v/v_c)]|)
         without: |ĉ| or c at v = 0, nothing at speed.  So a lock at rest under a command
-        below about c + r₀ is not told from stiction where the fit is not used.
+        below (r₀ + c) / (1 − α), 3.4 N·m with the defaults, is not told from stiction
+        where the fit is not used (tests/test_diagnosis_stiction.py).
         (2.0, 1.0: the benchmark's unknown friction; 0.05 rad/s: smoother than the
         plant's 0.01, since v is the measured, noisy velocity; measured, Coulomb 1 N·m
         and viscous 0.5 N·m·s/rad on a fault-free paper arm, paper-realistic sensors,
