@@ -26,16 +26,21 @@ __all__ = ["SimulationResult", "load_result", "json_safe", "metrics_json", "writ
 
 _ARRAYS = ("t", "q", "v", "q_ref", "v_ref", "tau_cmd", "tau_applied", "disturbance")
 FORMAT_VERSION = 1
-#: The zlib level of a result file's members: 1, the fastest deflate (numpy's default is
-#: 6).  Float histories hardly compress: level 6 takes about twice as long for a file only
-#: slightly smaller, and compressing is most of what ``dsmc-pin simulate`` spends writing.
+#: The zlib level of a result file's members when it is compressed (``save(...,
+#: compress=True)``): 1, the fastest deflate (numpy's default is 6).  Float histories
+#: hardly compress: level 6 takes about twice as long for a file only slightly smaller.
+#: By default the members are stored, not deflated: the paper run's file is 13.2 MB
+#: instead of 9.0 and is written in 0.03-0.04 s instead of 0.23-0.33 s (measured, two
+#: runs each), which was a quarter of ``dsmc-pin simulate``'s whole process.
 NPZ_LEVEL = 1
 
 
-def _write_npz(fh, arrays: dict[str, np.ndarray]) -> None:
-    """The file :func:`numpy.savez_compressed` writes (a zip64 archive of deflated
-    ``<key>.npy`` members, no pickles) at zlib level :data:`NPZ_LEVEL`."""
-    with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL,
+def _write_npz(fh, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
+    """The file :func:`numpy.savez` writes (a zip64 archive of stored ``<key>.npy``
+    members, no pickles) or, with ``compress``, the one :func:`numpy.savez_compressed`
+    writes, at zlib level :data:`NPZ_LEVEL`."""
+    kind = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(fh, mode="w", compression=kind, compresslevel=NPZ_LEVEL if compress else None,
                          allowZip64=True) as zf:
         for key, a in arrays.items():
             with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
@@ -117,9 +122,12 @@ class SimulationResult:
         return plotting.plot_result(self, out_dir=out_dir, prefix=prefix, show_sliding=show_sliding)
 
     # ---------------------------------------------------------------- files
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write a compressed ``.npz`` atomically (:func:`dsmc_pin.atomic.atomic_write`: a
-        uniquely named temporary file, fsync, rename), so concurrent writers never mix.
+    def save(self, path: str | os.PathLike, compress: bool = False) -> Path:
+        """Write a ``.npz`` atomically (:func:`dsmc_pin.atomic.atomic_write`: a uniquely
+        named temporary file, fsync, rename), so concurrent writers never mix; each
+        member carries its CRC-32, so a corrupt file is told on loading.  ``compress``:
+        deflate the members (about 30 % smaller, several times slower to write:
+        :data:`NPZ_LEVEL`).
 
         Raises :class:`~dsmc_pin.errors.OutputError` if the file cannot be written.
         """
@@ -142,7 +150,7 @@ class SimulationResult:
             if np.asanyarray(a).dtype.hasobject:
                 raise OutputError(f"cannot write {path}: the array {k!r} holds Python objects (dtype object); a "
                                   "result file holds numbers, booleans and strings only (no pickles)")
-        return atomic_write(path, lambda fh: _write_npz(fh, arrays))
+        return atomic_write(path, lambda fh: _write_npz(fh, arrays, compress))
 
     def to_pandas(self) -> Any:
         """The time histories as a :class:`pandas.DataFrame` indexed by ``t`` (s).

@@ -203,7 +203,7 @@ def test_read_only_output_folder_exits_2(tmp_path, capsys):
 
 
 def test_full_disk_exits_2_and_leaves_no_temporary_file(tmp_path, capsys, monkeypatch):
-    def full(fh, arrays):
+    def full(fh, arrays, compress=False):
         fh.write(b"PK\x03\x04 half a member")
         raise OSError(errno.ENOSPC, "No space left on device")
 
@@ -220,7 +220,7 @@ def test_zlib_corrupt_npz_is_a_result_file_error(tmp_path):
     import zipfile
 
     path = tmp_path / "r.npz"
-    _small_result().save(path)
+    _small_result().save(path, compress=True)
     raw = path.read_bytes()
     info = zipfile.ZipFile(io.BytesIO(raw)).infolist()[0]
     start = info.header_offset + 30 + len(info.filename) + len(info.extra)
@@ -241,27 +241,53 @@ def test_zlib_corrupt_npz_is_a_result_file_error(tmp_path):
         load_result(path)
 
 
-def test_a_result_file_holds_what_numpy_savez_compressed_writes(tmp_path, monkeypatch):
-    """The result's own zip writer (a faster zlib level) gives numpy's file: the same
-    members in the same order, each deflated, with the same .npy bytes (size and CRC of
-    the uncompressed member) as np.savez_compressed of the same arrays."""
+def test_a_stored_result_file_with_a_flipped_byte_is_a_result_file_error(tmp_path):
+    """The default file's members are stored, not deflated: a corrupt byte is caught by
+    the member's CRC-32 (every byte of the first member tried)."""
+    import io
+    import zipfile
+
+    path = tmp_path / "r.npz"
+    _small_result().save(path)
+    raw = path.read_bytes()
+    info = zipfile.ZipFile(io.BytesIO(raw)).infolist()[0]
+    assert info.compress_type == zipfile.ZIP_STORED
+    # the member's data follow its local header (30 bytes, then its own name and extra
+    # field, whose lengths are at bytes 26-29 of it)
+    h = info.header_offset
+    start = h + 30 + int.from_bytes(raw[h + 26:h + 28], "little") + int.from_bytes(raw[h + 28:h + 30], "little")
+    for off in range(start, start + info.compress_size):
+        bad = bytearray(raw)
+        bad[off] ^= 0xFF
+        path.write_bytes(bytes(bad))
+        with pytest.raises(ResultFileError, match="truncated or corrupt"):
+            load_result(path)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_a_result_file_holds_what_numpy_savez_writes(tmp_path, monkeypatch, compress):
+    """The result's own zip writer gives numpy's file: the same members in the same
+    order, with the same .npy bytes (size and CRC of the member) as np.savez of the same
+    arrays (stored), or with ``compress`` as np.savez_compressed (deflated, at a faster
+    zlib level)."""
     import zipfile
 
     given = {}
     write = results._write_npz
 
-    def capture(fh, arrays):
+    def capture(fh, arrays, compress):
         given.update(arrays)
-        write(fh, arrays)
+        write(fh, arrays, compress)
 
     monkeypatch.setattr(results, "_write_npz", capture)
     r = _small_result()
-    ours = r.save(tmp_path / "ours.npz")
-    np.savez_compressed(tmp_path / "numpy.npz", **given)
+    ours = r.save(tmp_path / "ours.npz", compress=compress)
+    (np.savez_compressed if compress else np.savez)(tmp_path / "numpy.npz", **given)
     with zipfile.ZipFile(ours) as a, zipfile.ZipFile(tmp_path / "numpy.npz") as b:
         got, want = a.infolist(), b.infolist()
         assert [i.filename for i in got] == [i.filename for i in want] == [f"{k}.npy" for k in given]
-        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in got)
+        kind = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+        assert all(i.compress_type == kind for i in got) and all(i.compress_type == kind for i in want)
         assert [(i.file_size, i.CRC) for i in got] == [(i.file_size, i.CRC) for i in want]
     back = load_result(ours)
     assert np.array_equal(back.q, r.q) and np.array_equal(back.tau_cmd, r.tau_cmd)
