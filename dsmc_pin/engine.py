@@ -50,7 +50,7 @@ from .sensors import SensorBank
 from .transmission import TransmissionStage
 from .watch import WatchArgs, reason
 
-__all__ = ["Run", "TABLE_BUDGET"]
+__all__ = ["Run", "TABLE_BUDGET", "sensor_facts"]
 
 #: Floats of tabulated signals per block of control periods (2**20 floats = 8 MiB).
 TABLE_BUDGET = 1 << 20
@@ -139,7 +139,7 @@ class Run:
         assert isinstance(first, DiagnosisParams)               # checked by prepare_cases
         # the limits size the probe of a joint made passive or locked (Diagnoser.probe)
         u_max = joint_constant(getattr(self.controller.params, "u_max", np.inf), self.B, self.n)
-        d = Diagnoser(first, self.n, self.B, self.T, u_max, _sensor_facts(self.cases, self.n, u_max))
+        d = Diagnoser(first, self.n, self.B, self.T, u_max, sensor_facts(self.cases, self.n, u_max))
         return [d, d.initial_state(), [[] for _ in range(self.B)]]
 
     def _args(self, k0: int, k1: int) -> LoopArgs:
@@ -365,7 +365,7 @@ class Run:
                         self.controller.estimate_keys, held, self.acted)
 
 
-def _sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:
+def sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:
     """What the diagnosis's sensor check is told (:class:`~dsmc_pin.diagnosis.SensorCheck`):
     per scenario and joint the encoder's count Δ (rad, 0: none) and white noise (rad),
     whether the velocity is measured and its noise (rad/s), and a_max (rad/s²), the

@@ -98,7 +98,7 @@ def _fault_free(run: dict) -> bool:
     return run.get("fault.type") == "none" and run.get("second") == "single"
 
 
-def _classified_sensor(m: dict) -> bool:
+def classified_sensor(m: dict) -> bool:
     for ev in m.get("diagnosis_events") or []:
         cls = str(ev.get("class", ev.get("classified_as", "")))
         if cls.startswith(("encoder", "velocity")) or cls == "sensor_suspect":
@@ -188,9 +188,9 @@ def table(samples: dict) -> tuple[str, dict]:
         if not math.isnan(dev):
             k_dev = max(k_dev, dev)
     sensor = [c for c in diag.values() if c[A_DIAG].get("fault.type") in SENSOR_FAULTS]
-    sensor_cls = sum(_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
+    sensor_cls = sum(classified_sensor(c[A_DIAG]["metrics"]) for c in sensor)
     sensor_acc = sum(bool(left_passive(c[A_DIAG]["metrics"])) for c in sensor)
-    by_type = {t: [_classified_sensor(c[A_DIAG]["metrics"]) for c in sensor if c[A_DIAG].get("fault.type") == t]
+    by_type = {t: [classified_sensor(c[A_DIAG]["metrics"]) for c in sensor if c[A_DIAG].get("fault.type") == t]
                for t in SENSOR_FAULTS}
     per_type = ", ".join(f"{t} {sum(v)}/{len(v)}" for t, v in by_type.items() if v)
     out.update(abandoned=abandoned, abandoned_joints=abandoned_joints, classified_lost=classified,
