@@ -39,6 +39,7 @@ from generalisation import SENSOR_FAULTS, classified_sensor  # noqa: E402
 
 from dsmc_pin.campaigns.spec import load_campaign  # noqa: E402
 from dsmc_pin.campaigns.store import read_results  # noqa: E402
+from dsmc_pin.cases import prepare_cases  # noqa: E402
 from dsmc_pin.controllers.base import joint_constant  # noqa: E402
 from dsmc_pin.engine import sensor_facts  # noqa: E402
 
@@ -58,6 +59,7 @@ def any_class_sensor(m: dict) -> bool:
 def visible(planned, kind: str) -> tuple[bool, str]:
     """Whether one period's evidence can show this sensor fault (module doc), and why."""
     plant, case, opts = planned.scenario.build()
+    case = prepare_cases(plant, [case], opts)[0]      # as the engine sees it (the controller told the limits)
     fault = next(f for f in case.faults if f.kind == kind)
     j = fault.joint if isinstance(fault.joint, int) else plant.joint_names.index(fault.joint)
     s = case.sensors
