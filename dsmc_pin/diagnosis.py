@@ -199,7 +199,19 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import DimensionError, ParameterError
-from .sensor_check import SENSOR_NAMES, SENSOR_SUSPECT, ChannelState, SensorCheck
+
+# (the sensor codes were defined here before the sensor check had its module: all still importable from here)
+from .sensor_check import (  # noqa: F401
+    ENC_BIAS,
+    ENC_FROZEN,
+    ENC_NOISE,
+    SENSOR_CODES,
+    SENSOR_NAMES,
+    SENSOR_SUSPECT,
+    VEL_FAULT,
+    ChannelState,
+    SensorCheck,
+)
 
 __all__ = ["CODES", "CODE_OF", "DiagnosisParams", "DiagnosisState", "Diagnoser", "events", "attribute", "run_offline"]
 

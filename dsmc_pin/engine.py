@@ -366,7 +366,7 @@ class Run:
 
 
 def sensor_facts(cases, n: int, u_max: np.ndarray, samples: int = 64) -> dict:
-    """What the diagnosis's sensor check is told (:class:`~dsmc_pin.diagnosis.SensorCheck`):
+    """What the diagnosis's sensor check is told (:class:`~dsmc_pin.sensor_check.SensorCheck`):
     per scenario and joint the encoder's count Δ (rad, 0: none) and white noise (rad),
     whether the velocity is measured and its noise (rad/s), and a_max (rad/s²), the
     largest acceleration a change of the delivered torques of at most two joints at once

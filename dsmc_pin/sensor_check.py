@@ -1,30 +1,33 @@
-"""The diagnosis's sensor check: sensor faults told from actuator faults (issue 19 §1).
-
-Sensor faults told from actuator faults by analytical redundancy (issue 19 §1).
+"""The diagnosis's sensor check: sensor faults told from actuator faults by analytical
+redundancy (issue 19 §1).
 
 The controller's kinematic observer predicts, every period, the next measurement
 from the acceleration it commanded (``q_pred``, ``v_pred`` in the DSMC's
 diagnostics); the momentum residual says which torque was delivered.  An actuator
 fault changes the delivered torque by at most Δτ (the torque range, 2 u_max), so it
-changes the acceleration by at most a_max = max_q Σ_j |M⁻¹(q)_ij| 2 u_max,j, and the
-observer's position innovation ν = q_m − q_pred by at most
+changes the acceleration by at most a_max = max_q Σ_j |M⁻¹(q)_ij| 2 u_max,j (the two
+largest terms: two faults at once), and the second difference of the observer's
+position innovation ν = q_m − q_pred by at most
 
-    |ν_k − ν_{k−1}| <= a_max T (T/2 + 1/ω_o)          (ω_o the observer's bandwidth)
+    |d²ν_k| = |ν_k − 2 ν_{k−1} + ν_{k−2}| <= a_max T²
 
-in one period (its velocity error is at most a_max/ω_o, its own acceleration a_max).
-A jump beyond that bound plus 6 σ of the innovation's normal increments cannot come
-from a torque: it is the sensor.  Per joint and channel (the encoder; the velocity
+in one period (the acceleration's own change within it; the observer's correction
+terms are smooth: measured, free swing, lock, stuck, bias, partial losses and the
+paper's disturbance give max |d²ν| <= 1.9e-4 rad against a_max T² = 1.1e-3 on the
+paper arm's joint2); a measured velocity's innovation by a_max T.  A jump beyond
+G = that bound + 6 σ of d²ν's normal level cannot come from a torque: it is the
+sensor.  Per joint and channel (the encoder; the velocity
 sensor when velocity is measured):
 
 * **suspect**: from the jump on, the reading is replaced by the prediction for
   ``suspect_time``; then, from the window's innovations (mean m, std s):
-  **bias** if s <= max(3 σ_ν, G/2) and |m| > G/2 (G the jump bound): the offset m is
-  subtracted from then on (a second jump, the bias ending, moves it back; near 0 the
-  code clears); **frozen** if the raw reading did not change over the window and a
+  **bias** if s <= max(3 σ_ν, G) and |m| > max(G, 6 σ_ν): the offset m is subtracted
+  from then on (a second jump, the bias ending, moves it back; within G of 0 the code
+  clears); **frozen** if the raw reading did not change over the window and a
   constant reading is implausible (the sensor's white noise >= Δ/4, Δ its count, or a
   measured velocity says the joint moves); **noise** if s > 3 σ_ν; else a glitch;
 * **frozen** (also without a jump: the raw reading constant for ``frozen_time``
-  while implausible and the innovation beyond G, or constant for n periods whatever
+  while implausible and the innovation beyond G + 6 σ_ν, or constant for n periods whatever
   the innovation, n = log(1e-9) / log(erf(Δ / (2√2 σ))) with σ the encoder's white
   noise: a live encoder standing at the middle of a count keeps one reading for n
   periods with probability < 1e-9; 55 at σ = Δ/2, 446 at Δ/4, never without noise):
@@ -35,8 +38,9 @@ sensor when velocity is measured):
   encoder's channel, white, consecutive increments of ν anti-correlated, ρ₁ < −1/4,
   where a torque's effect on ν is smooth, and no jump on any joint of the scenario
   in the last 10 suspect windows, which a lock's impulse would otherwise mimic):
-  the reading is used with the weight σ_ν² / fast variance (the Kalman gain for the
-  larger noise), back to normal after ``suspect_time`` below 4 σ_ν².
+  the reading is used with the weight (σ_d²² / fast variance of d²ν)^(1/4), within
+  [0.1, 1] (the observer's gains scale about as the noise's std^(−1/2)), back to
+  normal after ``suspect_time`` with the fast variance below 4 σ_d²².
 
 With a differentiated velocity (a drive's), the velocity is made from the faulty
 reading: while the position is replaced, so is the velocity.  A noise-free
@@ -47,9 +51,11 @@ datasheet noise).  The actuator diagnosis of a joint with a sensor fault is
 suspended (its residual is not evidence), and no actuator accommodation follows.
 
 The per-period rule is one numba kernel over the (B, n) elements (:func:`_channel_rows`;
-its numpy form, the package's until this module, is the reference it is tested against
-bit for bit: ``tests/reference/sensor_check_numpy.py``); :class:`SensorCheck` holds the
-set-up constants and calls it.  :mod:`dsmc_pin.diagnosis` runs it before the controller
+its numpy form, the package's until this module, with the fourth root taken the same
+way, is the reference it is tested against bit for bit:
+``tests/reference/sensor_check_numpy.py``); :class:`SensorCheck` holds the set-up
+constants, checks what it is given and calls it.  (The observer's bandwidth, an argument
+of :class:`SensorCheck`, is not used by the bound above.)  :mod:`dsmc_pin.diagnosis` runs it before the controller
 (its rule 9).
 """
 
@@ -60,6 +66,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import DimensionError, ParameterError
 from .jit import kernel
 
 __all__ = ["ENC_BIAS", "ENC_FROZEN", "ENC_NOISE", "VEL_FAULT", "SENSOR_SUSPECT", "SENSOR_CODES", "SENSOR_NAMES",
@@ -239,7 +246,7 @@ def _channel_rows(c, new, raw, k, d2_base, fast, floor2, implausible, active, w_
                     mode, code, count = _NORMAL, 0, 0.0
             # the reading's weight: the observer's gains scale about as the noise's std^-1/2,
             # so (var_d2 / fast_d2)^(1/4), never below 0.1 (a 10× lower bandwidth, not dead
-            # reckoning); the fourth root as two square roots, correctly rounded everywhere
+            # reckoning); the fourth root as two square roots, the same bits everywhere
             # (numpy's x ** 0.25 takes the CPU's SIMD power, which differs from libm's in the
             # last bit for about 5 % of arguments: measured here)
             w = math.sqrt(math.sqrt(var_d2_old / _mx(fast_d2, 1e-300)))
@@ -324,12 +331,33 @@ class SensorCheck:
         self.every = np.ones(shape, dtype=bool)
         self.never_stat = np.full(shape, np.inf)
 
+    def _reading(self, name, x) -> np.ndarray:
+        try:
+            a = np.ascontiguousarray(x, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"SensorCheck.step: {name} must be an array of real numbers ({exc})") from None
+        if a.shape != self.floor_q.shape:
+            raise DimensionError(f"SensorCheck.step: {name} has shape {a.shape}; it must be (B, n) = "
+                                 f"{self.floor_q.shape}")
+        return a
+
     def initial(self, B, n):
         return _channel_start(B, n, self.floor_q), _channel_start(B, n, self.floor_v)
 
     def step(self, cq: ChannelState, cv: ChannelState, k, q_m, v_m):
-        """(new channel states, q to use, q̇ to use, sensor code (B, n))."""
-        q_m, v_m = np.ascontiguousarray(q_m, dtype=float), np.ascontiguousarray(v_m, dtype=float)
+        """(new channel states, q to use, q̇ to use, sensor code (B, n)) of period k (an
+        integer) from the readings q_m, v_m (B, n); raises a named error on anything else
+        (the kernel indexes the arrays without bounds checks)."""
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ParameterError(f"SensorCheck.step: the period k must be an integer, got {k!r}")
+        q_m, v_m = self._reading("q_m", q_m), self._reading("v_m", v_m)
+        for name, c in (("cq", cq), ("cv", cv)):
+            if not isinstance(c, ChannelState):
+                raise ParameterError(f"SensorCheck.step: {name} must be a ChannelState, got {type(c).__name__}")
+            bad = [f for f, x in zip(c._fields, c, strict=True) if np.shape(x) != self.floor_q.shape]
+            if bad:
+                raise DimensionError(f"SensorCheck.step: {name}.{bad[0]} has shape {np.shape(getattr(c, bad[0]))}; "
+                                     f"every field must be (B, n) = {self.floor_q.shape}")
         moving = self.v_measured & np.isfinite(cv.pred) & (np.abs(v_m) > 6.0 * np.sqrt(cv.var_nu))
         # beyond sensor_speed the one-period prediction's own error (centripetal terms that
         # change within the period) exceeds the bound: the jump test is not valid there

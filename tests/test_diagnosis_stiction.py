@@ -60,7 +60,8 @@ def _lock_at_rest(U: float, duration: float = 1.0):
 def test_a_lock_at_rest_under_a_command_above_the_stiction_allowance_is_detected(U):
     """The price of the stiction term is bounded: where the fit is not used the detection
     envelope at rest is α |φ| + r₀ + c = 0.12 U + 1 + 2 N·m, so a lock at rest under a
-    command above (r₀ + c) / (1 − α) = 3.4 N·m is still detected and classified locked
+    command above (r₀ + c) / (1 − α) = 3.4 N·m (measured edge, with the CUSUM's drift:
+    3.47–3.49 N·m) is still detected and classified locked
     (measured: 17, 8 and 5 ms to the alarm at 4, 6 and 10 N·m; locked 66, 57, 54 ms
     after the lock)."""
     alarm_after, first = _lock_at_rest(U)
