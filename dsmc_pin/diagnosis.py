@@ -969,7 +969,7 @@ class Diagnoser:
     def _arr(self, name, x) -> np.ndarray:
         a = np.asarray(x, dtype=float)
         if a.shape != (self.B, self.n):
-            raise DimensionError(f"Diagnoser.step: {name} must have shape (B, n) = ({self.B}, {self.n}), "
+            raise DimensionError(f"Diagnoser: {name} must have shape (B, n) = ({self.B}, {self.n}), "
                                  f"got {a.shape}")
         return a
 
