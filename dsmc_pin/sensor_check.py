@@ -327,9 +327,15 @@ class SensorCheck:
             n_stat = np.where(stay < 1.0 - 1e-12, np.log(1e-9) / np.log(np.maximum(stay, 1e-300)), np.inf)
         self.frozen_stat_n = np.maximum(np.ceil(n_stat), self.frozen_n)
         shape = self.floor_q.shape
+        # a measured velocity is not quantised: with any white noise a bitwise-constant
+        # reading for frozen_n periods is a frozen sensor (the observer follows the frozen
+        # reading, so the innovation stays small and the other rule never fires: measured,
+        # a tachometer frozen at 0.3 s on the paper arm went unclassified, read as
+        # actuator alarms and a noise burst, and the arm ended 4.8 rad off); without
+        # noise a standing joint reads a constant too, so never then
+        self.frozen_stat_v = np.where(np.broadcast_to(v_white, shape) > 0, float(self.frozen_n), np.inf)
         self.v_measured = np.ascontiguousarray(self.v_measured)
         self.every = np.ones(shape, dtype=bool)
-        self.never_stat = np.full(shape, np.inf)
 
     def _reading(self, name, x) -> np.ndarray:
         try:
@@ -372,7 +378,7 @@ class SensorCheck:
             new_v, v_use, v_replaced = _fresh(cv), np.empty_like(v_m), np.empty(v_m.shape, dtype=bool)
             _channel_rows(cv, new_v, v_m, int(k), self.d2_v, fast, self.floor_v, self.every, self.v_measured,
                           self.w_slow, self.w_fast, self.suspect_n, self.frozen_n, VEL_FAULT, VEL_FAULT, VEL_FAULT,
-                          self.never_stat, False, v_use, v_replaced)
+                          self.frozen_stat_v, False, v_use, v_replaced)
             cv = new_v
         else:
             v_use = v_m

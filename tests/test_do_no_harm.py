@@ -14,7 +14,7 @@ from dsmc_pin.arm import Arm
 from dsmc_pin.controllers import make_controller
 from dsmc_pin.diagnosis import CODE_OF, DiagnosisParams
 from dsmc_pin.disturbances import paper_disturbance
-from dsmc_pin.faults import BiasFault, EncoderBias, LossOfEffectiveness
+from dsmc_pin.faults import BiasFault, EncoderBias, LossOfEffectiveness, VelocitySensorFault
 from dsmc_pin.references import paper_reference
 from dsmc_pin.sensors import Sensors
 from dsmc_pin.simulation import simulate
@@ -188,3 +188,24 @@ def test_coulomb_friction_at_a_reversal_raises_no_alarm():
     }
     r = Scenario(spec).run()
     assert r.metrics["diagnosis_events"] == [], r.metrics["diagnosis_events"]
+
+
+@pytest.mark.slow
+def test_a_frozen_tachometer_is_a_velocity_fault_and_the_arm_keeps_tracking(arm):
+    """A measured velocity (1e-3 rad/s of noise) frozen on joint2 at 0.3 s: classified a
+    velocity fault within frozen_time, never an actuator class on joint2, and both joints
+    track (before the constancy rule on the velocity channel: actuator alarms on both
+    joints, then sensor_suspect cycles and an encoder_noise class, and the arm ended 1.6
+    and 4.8 rad off; fault free, the same run ends within 1.5e-3 and 2.2e-3 rad)."""
+    r = simulate(arm, make_controller("dsmc", arm), paper_reference(), [0.5, 0.0],
+                 faults=[VelocitySensorFault("joint2", 0.3, frozen=True)], disturbance=paper_disturbance(),
+                 duration=1.5, diagnosis=DiagnosisParams(),
+                 sensors=Sensors(counts_per_rev=2 ** 17, q_std=1e-5, v_std=1e-3, latency=1, velocity="measured",
+                                 seed=2),
+                 actuators=Actuators(limit="urdf"))
+    codes = r.sliding["fdi_code"][:, 1]
+    vel = np.flatnonzero(codes == CODE_OF["velocity_fault"])
+    assert vel.size and r.t[vel[0]] <= 0.3 + DiagnosisParams().frozen_time + 0.005, r.t[vel[:1]]
+    assert (codes[r.t >= r.t[vel[0]]] == CODE_OF["velocity_fault"]).all()
+    assert not np.isin(codes, LOST + [CODE_OF["partial_loss"], CODE_OF["bias"]]).any()
+    assert err(r)[r.t >= 1.0].max() <= 0.01, err(r)[r.t >= 1.0].max(axis=0)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dsmc_pin.diagnosis import DiagnosisParams
-from dsmc_pin.sensor_check import ENC_FROZEN, ENC_NOISE, SensorCheck
+from dsmc_pin.sensor_check import ENC_FROZEN, ENC_NOISE, VEL_FAULT, SensorCheck
 
 T, STEP = 1e-3, 1e-3          # control period (s), encoder count Δ (rad)
 
@@ -113,3 +113,46 @@ def test_a_smooth_innovation_of_the_same_size_is_not_noise():
     k = np.arange(200)
     nu[400:] += 0.5 * 500.0 * (k * 5e-3) ** 2
     assert not (_feed_innovation(_slow(1e-5), nu) > 0).any()
+
+
+# ---------------------------------------------------------------------------- a measured velocity
+def _tacho(v_white):
+    return SensorCheck(T, np.full((1, 1), 1e3), 150.0, np.zeros((1, 1)), np.full((1, 1), 1e-5),
+                       np.array([True]), np.full((1, 1), v_white), DiagnosisParams())
+
+
+def _feed_v(c, readings):
+    """A live encoder (its white noise, 1e-5 rad) and the measured velocity given, both
+    predictions exact; the velocity channel's codes per period."""
+    cq, cv = c.initial(1, 1)
+    rng = np.random.default_rng(5)
+    codes = []
+    for k, x in enumerate(readings):
+        q, v = np.full((1, 1), 1e-5 * rng.standard_normal()), np.full((1, 1), x)
+        cq, cv = cq._replace(pred=q.copy()), cv._replace(pred=v.copy())
+        cq, cv, _, _, _ = c.step(cq, cv, k, q, v)
+        codes.append(int(cv.code[0, 0]))
+    return np.array(codes)
+
+
+def test_a_noisy_tachometer_that_holds_its_reading_is_a_velocity_fault():
+    """A measured velocity is not quantised: with white noise (1e-3 rad/s) a reading
+    bitwise constant for frozen_time is a frozen sensor, even though the prediction
+    follows it (the observer trusts it, so the innovation never moves away); live
+    readings of the same noise never are."""
+    c = _tacho(1e-3)
+    rng = np.random.default_rng(3)
+    live = 0.5 + 1e-3 * rng.standard_normal(20000)
+    assert not (_feed_v(c, live) == VEL_FAULT).any()
+    held = np.concatenate([live[:500], np.full(200, live[499])])
+    codes = _feed_v(c, held)
+    first = int(np.flatnonzero(codes == VEL_FAULT)[0])
+    assert 499 + c.frozen_n - 1 <= first <= 499 + c.frozen_n + 1, (first, c.frozen_n)
+
+
+def test_a_noise_free_tachometer_of_a_standing_joint_is_not_frozen():
+    """Without noise a standing (or locked) joint's measured velocity is a constant 0:
+    the constancy rule is off then."""
+    c = _tacho(0.0)
+    assert np.isinf(c.frozen_stat_v).all()
+    assert not (_feed_v(c, np.zeros(2000)) == VEL_FAULT).any()

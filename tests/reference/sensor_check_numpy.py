@@ -6,7 +6,9 @@ and ``SensorCheck.step``), kept as an independent reference: whole-array numpy
 expressions over (B, n), sharing no per-period code with the kernel
 (``dsmc_pin/sensor_check.py``).  ``ref_check_step(check, ...)`` takes the package's
 ``SensorCheck`` for its set-up constants only (the bounds, floors and window lengths).
-One change from that version, made in both: the reading's weight, a fourth root, is two
+Two changes from that version, made in both.  A measured velocity with white noise is
+frozen after ``frozen_n`` bitwise-constant readings (``SensorCheck.frozen_stat_v``; the
+old velocity channel had no constancy rule).  And the reading's weight, a fourth root, is two
 square roots instead of ``** 0.25`` (numpy's power is the CPU's SIMD routine, which
 differs in the last bit from the libm power a kernel calls for about 5 % of arguments;
 two correctly rounded square roots are the same everywhere).
@@ -151,7 +153,7 @@ def ref_check_step(self, cq, cv, k, q_m, v_m):
                                       floor2=self.floor_v,
                                       implausible=np.ones_like(self.q_still), w_slow=self.w_slow,
                                       w_fast=self.w_fast, suspect_n=self.suspect_n, frozen_n=self.frozen_n,
-                                      codes=(VEL_FAULT, VEL_FAULT, VEL_FAULT))
+                                      codes=(VEL_FAULT, VEL_FAULT, VEL_FAULT), frozen_stat_n=self.frozen_stat_v)
         cv = ChannelState(*(np.where(self.v_measured, a, b) for a, b in zip(cv2, cv, strict=True)))
         v_use = np.where(self.v_measured, v_use, v_m)
     else:
