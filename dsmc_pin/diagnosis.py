@@ -164,9 +164,10 @@ gives the measured delays.
    (``q_pred``, ``v_pred`` in the ``diag`` given to :meth:`Diagnoser.step`; the engine
    takes them from the DSMC's state); without them the check never fires.  A reading
    bitwise constant for longer than the encoder's white noise makes plausible (P < 1e-9
-   for a joint standing at the middle of a count) is frozen whatever the prediction; a
-   burst of noise is also told by its whiteness (consecutive increments of the
-   innovation anti-correlated, where a torque's effect is smooth).  A sensor fault drops
+   for a joint standing at the middle of a count) is frozen whatever the prediction, and
+   so is a noisy measured velocity constant for ``frozen_time``; a burst of noise is
+   also told by its whiteness (consecutive increments of the innovation
+   anti-correlated, where a torque's effect is smooth).  A sensor fault drops
    the alarms raised on the scenario's other joints within ``sensor_hold`` before it.
 
 10. **Watchdog** (issue 19: verify every reconfiguration): while lost classes are acted

@@ -30,7 +30,8 @@ sensor when velocity is measured):
   while implausible and the innovation beyond G + 6 σ_ν, or constant for n periods whatever
   the innovation, n = log(1e-9) / log(erf(Δ / (2√2 σ))) with σ the encoder's white
   noise: a live encoder standing at the middle of a count keeps one reading for n
-  periods with probability < 1e-9; 55 at σ = Δ/2, 446 at Δ/4, never without noise):
+  periods with probability < 1e-9; 55 at σ = Δ/2, 446 at Δ/4, never without noise; a
+  measured velocity, not quantised, after ``frozen_time`` when it has white noise):
   the prediction is used (dead reckoning) until the reading changes, which is then
   trusted again;
 * **noise** (also without a jump: the fast variance of d²ν above 9 times its normal
