@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from dsmc_pin.sensor_check import ENC_BIAS, ENC_FROZEN, ENC_NOISE, SENSOR_SUSPECT, VEL_FAULT, ChannelState
+from reference import check_rows
 
 _NORMAL, _SUSPECT, _FROZEN, _NOISY = range(4)      # a channel's modes (the package's numbering)
 
@@ -33,6 +34,15 @@ def ref_channel_step(c, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast,
     the reading to use, where the reading was replaced by the prediction).  ``codes`` =
     (bias, frozen, noise) codes of this channel.
     """
+    # what the whole-array expressions rely on (they would broadcast anything else):
+    # (B, n) float readings and state, integer modes and codes, boolean masks, an integer k
+    B, n = np.shape(raw)
+    floats = [x for f, x in zip(c._fields, c, strict=True) if f not in ("mode", "code", "impulse")]
+    check_rows(B, n, raw, *floats, floor2, np.broadcast_to(d2_phys, (B, n)))
+    for x, kind in ((c.mode, "i"), (c.code, "i"), (c.impulse, "b"), (implausible, "b")):
+        assert isinstance(x, np.ndarray) and x.shape == (B, n) and x.dtype.kind == kind, (x.shape, x.dtype, kind)
+    assert isinstance(k, (int, np.integer)) and not isinstance(k, bool), k
+    assert np.all(np.asarray(frozen_stat_n) >= frozen_n), "the statistical run is never shorter than frozen_n"
     bias_code, frozen_code, noise_code = codes
     have = np.isfinite(c.pred) & np.isfinite(raw) & (k > 1)
     pred = np.where(have, c.pred, raw)
@@ -136,6 +146,9 @@ def ref_channel_step(c, raw, k, *, d2_phys, floor2, implausible, w_slow, w_fast,
 
 def ref_check_step(self, cq, cv, k, q_m, v_m):
     """``SensorCheck.step`` of the numpy version: (new channel states, q to use, q̇ to use, sensor code)."""
+    B, n = self.floor_q.shape
+    check_rows(B, n, q_m, v_m)
+    assert self.v_measured.shape == (B, n) and self.v_measured.dtype == bool, self.v_measured.shape
     moving = self.v_measured & np.isfinite(cv.pred) & (np.abs(v_m) > 6.0 * np.sqrt(cv.var_nu))
     # beyond sensor_speed the one-period prediction's own error (centripetal terms that
     # change within the period) exceeds the bound: the jump test is not valid there
