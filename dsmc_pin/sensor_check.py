@@ -170,6 +170,7 @@ def _channel_rows(c, new, raw, k, d2_base, fast, floor2, implausible, active, w_
                 used[b, i], replaced[b, i] = r, False
                 continue
             d2p = np.inf if fast[b] else d2_base[b, i]
+            # the innovation again (a few flops): a kernel allocates no scratch to keep the first pass's
             have, pred, nu, dnu, d2, sd_nu, sd_d2, bound, over = _innovation(c, raw, k, d2p, b, i)
             elsewhere = n_over - (1 if over else 0) > 0
             const = r == c.last_raw[b, i]
@@ -358,13 +359,14 @@ class SensorCheck:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
             raise ParameterError(f"SensorCheck.step: the period k must be an integer, got {k!r}")
         q_m, v_m = self._reading("q_m", q_m), self._reading("v_m", v_m)
+        shape = self.floor_q.shape
         for name, c in (("cq", cq), ("cv", cv)):
             if not isinstance(c, ChannelState):
                 raise ParameterError(f"SensorCheck.step: {name} must be a ChannelState, got {type(c).__name__}")
-            bad = [f for f, x in zip(c._fields, c, strict=True) if np.shape(x) != self.floor_q.shape]
-            if bad:
-                raise DimensionError(f"SensorCheck.step: {name}.{bad[0]} has shape {np.shape(getattr(c, bad[0]))}; "
-                                     f"every field must be (B, n) = {self.floor_q.shape}")
+            if not all(getattr(x, "shape", None) == shape for x in c):      # the cheap test every period
+                bad = next(f for f, x in zip(c._fields, c, strict=True) if np.shape(x) != shape)
+                raise DimensionError(f"SensorCheck.step: {name}.{bad} has shape {np.shape(getattr(c, bad))}; "
+                                     f"every field must be (B, n) = {shape}")
         moving = self.v_measured & np.isfinite(cv.pred) & (np.abs(v_m) > 6.0 * np.sqrt(cv.var_nu))
         # beyond sensor_speed the one-period prediction's own error (centripetal terms that
         # change within the period) exceeds the bound: the jump test is not valid there
