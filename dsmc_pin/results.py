@@ -30,8 +30,8 @@ FORMAT_VERSION = 1
 #: compress=True)``): 1, the fastest deflate (numpy's default is 6).  Float histories
 #: hardly compress: level 6 takes about twice as long for a file only slightly smaller.
 #: By default the members are stored, not deflated: the paper run's file is 13.2 MB
-#: instead of 9.0 and is written in 0.03-0.04 s instead of 0.23-0.33 s (measured, two
-#: runs each), which was a quarter of ``dsmc-pin simulate``'s whole process.
+#: instead of 9.0 and is written in 0.013 s instead of 0.284 s (``scripts/benchmark.py``
+#: section (b) times both), which was a quarter of ``dsmc-pin simulate``'s whole process.
 NPZ_LEVEL = 1
 
 

@@ -255,6 +255,17 @@ def section_process(reps: int, out_dir: Path) -> dict:
     top = [r for r in rows if r[1].strip() in ("numpy", "pinocchio", "numba", "dsmc_pin", "matplotlib", "msgspec",
                                                "pandas", "tqdm", "yourdfpy")]
     print("  imports of the CLI (cumulative, ms): " + ", ".join(f"{n.strip()} {us / 1000:.0f}" for us, n in top))
+    # the run's result file, written as the CLI writes it (stored) and deflated, best of 3 each
+    from dsmc_pin.results import load_result
+
+    res = load_result(out_dir / "simulate" / "result.npz")
+    saves = {}
+    for compress in (False, True):
+        path = out_dir / f"save-{int(compress)}.npz"
+        saves[compress] = (min(timed(res.save, path, compress=compress)[1] for _ in range(3)), path.stat().st_size)
+    (ws, ss), (wd, sd) = saves[False], saves[True]
+    print(f"  writing its result.npz: stored {ws:.3f} s, {ss / 1e6:.1f} MB; deflated (compress=True) {wd:.3f} s, "
+          f"{sd / 1e6:.1f} MB: stored {ws / wd:.2f}x the time, {ss / sd:.2f}x the size")
     return best
 
 
